@@ -44,6 +44,7 @@ setup(
             'sim_joint = joint_observer.nodes.sim_joint:main',
             'observer = joint_observer.nodes.observer:main',
             'controller = joint_observer.nodes.controller:main',
+            'loop = joint_observer.nodes.loop:main',
             'joint-observer = joint_observer.cli:main',
         ],
     },

@@ -38,6 +38,7 @@
     counts_per_revolution: [0]
     process_noise: [1.0]         # (rad/s^2)^2 s, used by the kalman estimator only
     observer_gain: [5.0, 6.0]    # L = [l1, l2]: 1/s, 1/s^2
+    initial_estimate: [0.0, 0.0] # x_hat0 = 0 at the first sample, as the lesson's lab
     input_source: joint_states
     timeout: 0.1                 # s
     diagnostics_period: 1.0      # s

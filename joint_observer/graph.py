@@ -41,6 +41,27 @@ if TYPE_CHECKING:
         from typing_extensions import Self
 
 NODES: tuple[str, ...] = ('sim_joint', 'observer', 'controller')
+#: what lockstep sets on each node, over its params file (launch/demo.launch.py too): the
+#: simulator steps on the commands and publishes /clock; the others follow that clock and
+#: take every message reliably (one lost would stop the loop). The QoS override names hold
+#: the topics' full names: the graph in the root namespace.
+#: The publishers keep LOCKSTEP_DEPTH messages, so a reliable recorder that falls behind a
+#: loop running at several kHz is resent what it missed rather than losing it.
+LOCKSTEP_DEPTH = 10_000
+LOCKSTEP_PARAMETERS: dict[str, dict[str, Any]] = {
+    'sim_joint': {'lockstep': True,
+                  **{f'qos_overrides./{t}.publisher.depth': LOCKSTEP_DEPTH
+                     for t in ('joint_states', 'joint_states_true', 'clock')}},
+    'observer': {'use_sim_time': True,
+                 'qos_overrides./joint_states.subscription.reliability': 'reliable',
+                 'qos_overrides./joint_states_estimated.publisher.depth': LOCKSTEP_DEPTH},
+    'controller': {'use_sim_time': True,
+                   'qos_overrides./joint_states_estimated.subscription.reliability':
+                       'reliable',
+                   **{f'qos_overrides./{t}.publisher.depth': LOCKSTEP_DEPTH
+                      for t in ('effort_commands', 'effort_commands_stamped')}},
+}
+_CLK_TCK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 DOMAIN_LOCK = '/tmp/joint_observer-ros-domain-{}.lock'  # noqa: S108 - shared with _venv.sh
 DOMAIN_RANGE = range(1, 102)  # 0 is everyone's default; 101 is the top every RMW maps to ports
 LOG_TAIL_LINES = 15
@@ -94,6 +115,41 @@ def claim_domain(start: int | None = None) -> DomainClaim:
     msg = (f'no free ROS_DOMAIN_ID: all of {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1} are held '
            f'by other runs ({DOMAIN_LOCK.format("<id>")}); expected one free')
     raise GraphError(msg)
+
+
+def process_cpu(pid: int) -> float:
+    """CPU seconds (user + system, all threads) process ``pid`` has used; nan if it is gone."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text(encoding='ascii')
+    except OSError:
+        return float('nan')
+    fields = stat.rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+def write_lockstep_params(params_file: str | Path, out: str | Path, *, subscribers: int = 1
+                          ) -> Path:
+    """``params_file`` with :data:`LOCKSTEP_PARAMETERS` over it, written to ``out``.
+
+    ``subscribers``: sim_joint's ``lockstep_subscribers`` (2 with a recorder beside the
+    observer).
+    """
+    import yaml
+
+    from joint_observer.core.config import read_params_file
+
+    sections = read_params_file(params_file)
+    merged: dict[str, Any] = {}
+    for node, extra in LOCKSTEP_PARAMETERS.items():
+        key = next((k for k in sections if k == node or k.endswith(f'/{node}')), f'**/{node}')
+        values = {**sections.get(key, {}), **extra}
+        if node == 'sim_joint':
+            values['lockstep_subscribers'] = subscribers
+        merged['/' + key.lstrip('/')] = {'ros__parameters': values}
+    path = Path(out)
+    path.write_text(f'# {params_file} in lockstep (joint_observer.graph.LOCKSTEP_PARAMETERS)\n'
+                    + yaml.safe_dump(merged, sort_keys=False), encoding='utf-8')
+    return path
 
 
 def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:

@@ -105,9 +105,13 @@ def is_sensor_topic(topic: str) -> bool:
     return topic.rstrip('/').rsplit('/', 1)[-1].startswith('joint_states')
 
 
-def subscription_qos(topic: str) -> QoSProfile:
-    """Best-effort sensor-data QoS for ``joint_states*``, reliable otherwise; history DEPTH."""
-    if is_sensor_topic(topic):
+def subscription_qos(topic: str, *, reliable: bool = False) -> QoSProfile:
+    """Best-effort sensor-data QoS for ``joint_states*``, reliable otherwise; history DEPTH.
+
+    ``reliable``: reliable for every topic (a lockstep graph, whose publishers are reliable
+    and keep enough history to resend what a busy recorder missed).
+    """
+    if is_sensor_topic(topic) and not reliable:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
                           reliability=qos_profile_sensor_data.reliability,
                           durability=qos_profile_sensor_data.durability)
@@ -179,7 +183,8 @@ class Recorder(Node):
     """Subscribe topics raw and write every message into an open :class:`BagWriter`."""
 
     def __init__(self, bag: BagWriter, *, context: Context | None = None,
-                 node_name: str = 'joint_observer_recorder', log_time: str = 'receive') -> None:
+                 node_name: str = 'joint_observer_recorder', log_time: str = 'receive',
+                 reliable: bool = False) -> None:
         """A recorder node writing to ``bag`` (opened by the caller, closed by the caller).
 
         ``log_time``: 'receive' (the default, as ``ros2 bag record``) or 'send' (the
@@ -191,6 +196,7 @@ class Recorder(Node):
         super().__init__(node_name, context=context, start_parameter_services=False)
         self.bag = bag
         self.log_time = log_time
+        self.reliable = reliable  # every subscription reliable (subscription_qos)
         #: messages that came without a send time in 'send' mode (logged at receive time)
         self.unsent = 0
         #: topic -> publishers its subscription matched when record_for last looked
@@ -217,7 +223,7 @@ class Recorder(Node):
         self.counts[name] = 0
         subscription = self.create_subscription(  # two parameters: with its message info
             cls, name, lambda data, info, n=name: self._on_message(n, data, info),
-            subscription_qos(name), raw=True)
+            subscription_qos(name, reliable=self.reliable), raw=True)
         self._by_topic[name] = subscription
         return name
 

@@ -1,12 +1,20 @@
-"""``joint-observer demo``: the closed loop live, recorded, and its figures.
+"""``joint-observer demo``: the closed loop live, recorded, judged, and its figures.
 
-Starts ``sim_joint``, ``observer`` and ``controller`` as separate processes on a private
-ROS_DOMAIN_ID (:class:`joint_observer.graph.Graph`), records every contract topic from
-this process into ``OUT/demo_<YYYYmmdd_HHMMSS>/bag`` (rosbag2 MCAP), waits for estimates
-to flow, runs for ``--duration`` s, stops the nodes, reads the bag back and prints the
-velocity RMSE of the estimate and of finite differences against the truth, the lesson's
-theory sqrt(2) sigma / Ts, the estimate rate and drops and the regulation error; the
-plot goes next to the bag.
+Starts ``sim_joint``, ``observer`` and ``controller`` on a private ROS_DOMAIN_ID
+(:class:`joint_observer.graph.Graph`): in one process on one executor (``loop``, the
+default: a third of the CPU of three processes) or, with ``--separate``, as a process each.
+Records every contract topic from this process into ``OUT/demo_<YYYYmmdd_HHMMSS>/bag``
+(rosbag2 MCAP, log times = the publishers' send times), waits for estimates to flow, runs
+for ``--duration`` s, stops the nodes, reads the bag back and prints the velocity RMSE of
+the estimate and of finite differences against the truth, the lesson's theory
+sqrt(2) sigma / Ts, the estimate rate and drops and the regulation error, then the loop's
+verdict (:mod:`joint_observer.verdict`: the commands' sources, q_true against the nominal
+closed-loop response, the simulator's lag, each process's CPU), written beside the bag as
+``verdict.json``. A loop that did not close exits 1 with one line naming the cause.
+
+``--lockstep``: the simulator takes sample k+1 only once the command answering sample k has
+come, on a published /clock (``duration`` is then simulated seconds, at least 4.002 for the
+lab's lines): the lesson's mini-lab live through ROS, its five lines printed from the bag.
 """
 
 from __future__ import annotations
@@ -33,8 +41,14 @@ ESTIMATES = '/joint_states_estimated'
 FLOWING = ('/joint_states', '/joint_states_true', ESTIMATES, '/effort_commands')
 
 
+#: the lab's lines (t = 0, 1, 2, 3, 4 s), which need 4002 samples
+LAB_LINES = 5
+#: seconds of wall time a lockstep run may take per simulated second, beyond the start-up
+LOCKSTEP_WALL_PER_S = 30.0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """--duration, --config, --out, --transient, --startup-timeout."""
+    """--duration, --config, --out, --transient, --startup-timeout, --separate, --lockstep."""
     parser.add_argument('--duration', type=float, default=10.0, metavar='S',
                         help='seconds to run once estimates flow (default 10)')
     parser.add_argument('--config', type=Path, default=None, metavar='FILE',
@@ -47,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default 1)')
     parser.add_argument('--startup-timeout', type=float, default=30.0, metavar='S',
                         help='how long to wait for the first estimate (default 30)')
+    parser.add_argument('--separate', action='store_true',
+                        help='run each node in a process of its own (default: the three in '
+                             'one process, on one executor)')
+    parser.add_argument('--lockstep', action='store_true',
+                        help='sample k+1 only after the command answering sample k, on a '
+                             'published /clock; --duration is then simulated seconds')
 
 
 def default_config() -> Path:
@@ -108,8 +128,14 @@ class Progress:
 
 
 def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argparse.Namespace,
-            stop: threading.Event) -> float:
-    """Wait for estimates, then spin for the duration with progress; returns the seconds run."""
+            stop: threading.Event, target: int | None) -> dict[str, float]:
+    """Wait for estimates, then record for the duration (or ``target`` estimates, lockstep).
+
+    Returns the CPU of each process over the run (% of one core), the recorder's (this
+    process) included.
+    """
+    from joint_observer.graph import process_cpu
+
     def estimates() -> int:
         return recorder.counts.get(ESTIMATES, 0)
 
@@ -129,26 +155,68 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
         raise KeyboardInterrupt
     progress = Progress(sys.stdout, args.duration)
     start = time.monotonic()
-    end = start + args.duration
-    while (now := time.monotonic()) < end and not interrupted():
+    pids = {name: process.pid for name, process in graph.processes.items()}
+    cpu0 = {name: process_cpu(pid) for name, pid in pids.items()}
+    own0 = time.process_time()
+    if target is None:
+        end = start + args.duration
+        done = lambda: time.monotonic() >= end  # noqa: E731 - one line each
+    else:
+        end = start + LOCKSTEP_WALL_PER_S * args.duration + args.startup_timeout
+        done = lambda: estimates() >= target or time.monotonic() >= end  # noqa: E731
+    while not done() and not interrupted():
         graph.check()
-        recorder.record_for(min(0.05, end - now), stop)
+        recorder.record_for(min(0.05, max(0.0, end - time.monotonic())), stop)
         progress.update(time.monotonic() - start, estimates())
-    elapsed = min(time.monotonic() - start, args.duration)
-    progress.update(elapsed, estimates(), force=True)
+    elapsed = time.monotonic() - start
+    wall = max(elapsed, 1e-9)
+    cpu = {name: 100.0 * (process_cpu(pid) - cpu0[name]) / wall for name, pid in pids.items()}
+    cpu['recorder (demo)'] = 100.0 * (time.process_time() - own0) / wall
+    progress.update(min(elapsed, args.duration) if target is None else elapsed, estimates(),
+                    force=True)
     progress.done()
     if interrupted():
         print(f'interrupted after {elapsed:.1f} s: stopping and evaluating what was recorded')
-    return elapsed
+    elif target is not None and estimates() < target:
+        print(f'lockstep: {estimates()} of {target} estimates after {elapsed:.1f} s: stopped')
+    return cpu
+
+
+def lockstep_lines(bag: Path, joints: tuple[str, ...], dt: float) -> list[str]:
+    """The lab's lines (:func:`joint_observer.core.lab.lesson_lines`) of a lockstep bag.
+
+    Sample k is the one stamped ``LOCKSTEP_START + k dt``; the first joint is shown.
+    """
+    import numpy as np
+
+    from joint_observer.core.lab import LabRun, lesson_lines
+    from joint_observer.evaluation import load_run
+    from joint_observer.nodes.sim_joint import LOCKSTEP_START
+
+    data = load_run(bag, joints)
+    t0, dt_ns = round(LOCKSTEP_START * 1e9), round(dt * 1e9)
+    true, est = data.true, data.estimated
+    n = int(min(true.stamp.max(), est.stamp.max()) - t0) // dt_ns + 1
+    x, x_hat = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
+    for series, out in ((true, x), (est, x_hat)):
+        k = (series.stamp - t0) // dt_ns
+        ok = (k >= 0) & (k < n)
+        out[k[ok], 0] = series.position[ok, 0]
+        out[k[ok], 1] = series.velocity[ok, 0]
+    empty = np.zeros(n)
+    run = LabRun(np.arange(n) * dt, x, x_hat, empty, empty, empty, dt, 0.0)
+    return lesson_lines(run)[:LAB_LINES]
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the demo; 0 when the figures are printed and the plot written."""
+    """Run the demo; 0 when the loop closed and the figures and plot are written, else 1."""
     from joint_observer.bags import BagWriter
     from joint_observer.core import config
     from joint_observer.evaluation import evaluate_config, format_evaluation, load_run
+    from joint_observer.graph import NODES, write_lockstep_params
     from joint_observer.plotting import plot_run
     from joint_observer.recorder import CONTRACT_TYPES, Recorder, ros_session, stop_on_signal
+    from joint_observer.verdict import STAMPED, judge, write
 
     if not args.duration > 0:
         msg = f'--duration must be > 0 s, found {args.duration:g}'
@@ -157,19 +225,30 @@ def run(args: argparse.Namespace) -> int:
     for node in ('sim_joint', 'observer', 'controller'):
         config.load(params, node)  # a bad file is refused here, not by a dying node
     joints = config.load(params, 'observer').joints
+    sim = config.load(params, 'sim_joint')
     folder = run_folder(args.out)
     bag_path, png_path, logs = folder / 'bag', folder / 'run.png', folder / 'logs'
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     print(f'config {params}')
-    with stop_on_signal() as stop, Graph(params, log_dir=logs) as graph:
-        print(f'nodes sim_joint, observer, controller started on private ROS_DOMAIN_ID='
-              f'{graph.domain_id} (logs in {logs})', flush=True)
+    target = None
+    run_params = params
+    if args.lockstep:
+        run_params = write_lockstep_params(params, folder / 'params.yaml', subscribers=2)
+        target = round(args.duration * sim.values['rate']) + 1
+        print(f'lockstep: {target} samples on /clock, params {run_params}')
+    nodes = NODES if args.separate else ('loop',)
+    with stop_on_signal() as stop, Graph(run_params, log_dir=logs, nodes=nodes) as graph:
+        where = 'a process each' if args.separate else 'one process (loop)'
+        print(f'nodes sim_joint, observer, controller started in {where} on private '
+              f'ROS_DOMAIN_ID={graph.domain_id} (logs in {logs})', flush=True)
         with ros_session(graph.domain_id) as session, BagWriter(bag_path) as bag:
-            recorder = Recorder(bag, context=session.context)
+            recorder = Recorder(bag, context=session.context, log_time='send',
+                                reliable=args.lockstep)
             session.executor.add_node(recorder)
-            for topic, msgtype in CONTRACT_TYPES.items():
+            for topic, msgtype in {**CONTRACT_TYPES,
+                                   STAMPED: 'sensor_msgs/msg/JointState'}.items():
                 recorder.record(topic, msgtype)
-            _record(graph, session, recorder, args, stop)
+            cpu = _record(graph, session, recorder, args, stop, target)
             counts = recorder.finish()
             recorder.destroy_node()
         codes = graph.stop_all()
@@ -177,9 +256,19 @@ def run(args: argparse.Namespace) -> int:
     print('nodes stopped' + (f' (exit codes {unclean}; see {logs})' if unclean else ' cleanly'))
     print('recorded ' + ', '.join(f'{t} {c}' for t, c in counts.items()))
     data = load_run(bag_path, joints)
-    evaluation = evaluate_config(data, params, transient=args.transient)
+    evaluation = evaluate_config(data, run_params, transient=args.transient)
     print(format_evaluation(evaluation))
     plot_run(data, png_path, evaluation=evaluation)
+    if args.lockstep:
+        print('the lesson\'s lab, live through ROS in lockstep (q_true, q_hat from the bag):')
+        print('\n'.join(lockstep_lines(bag_path, joints, sim.dt)))
+    verdict = judge(bag_path, run_params, lockstep=args.lockstep, send_times=True,
+                    nodes_cpu=cpu)
+    print('\n'.join(verdict.lines()))
     print(f'bag  {bag_path}')
     print(f'plot {png_path}')
+    print(f'verdict {write(verdict, folder / "verdict.json")}')
+    if not verdict.closed:
+        sys.stderr.write(f'demo: loop not closed: {verdict.cause}\n')
+        return 1
     return 0

@@ -109,6 +109,13 @@ SIM_JOINT: tuple[Param, ...] = (
     Param('publish_truth', 'bool', True, 'publish joint_states_true (ground truth)'),
     Param('faults', 'string_array', [], 'faults to inject, KIND@T[+ARG] (see core.faults): '
           'dropout, nan, inf, duplicate, reorder, jump'),
+    Param('lockstep', 'bool', False, 'take sample k+1 only once the command answering sample k '
+          'has come on effort_commands_stamped, and publish /clock (from 1 s): the loop runs as '
+          'fast as the machine allows and loses no sample; the observer and controller need '
+          'use_sim_time and reliable QoS', read_only=True),
+    Param('lockstep_subscribers', 'integer', 1, 'lockstep: subscribers joint_states must have '
+          'before sample 0 (the observer; 2 with a recorder that must not miss the start, '
+          'which must then also subscribe joint_states_true)', '', 1, 1000, read_only=True),
 )
 
 OBSERVER: tuple[Param, ...] = (
@@ -140,6 +147,10 @@ OBSERVER: tuple[Param, ...] = (
     Param('max_future', 'double', 1.0, 'stamps ahead of the node clock by more than this are '
           'rejected', 's', 0.0, 1e9),
     Param('diagnostics_period', 'double', 1.0, 'period of /diagnostics', 's', 0.01, 3600.0),
+    Param('initial_estimate', 'double_array', [], 'x_hat at the first sample after start, '
+          '[q, qdot] for every joint or per joint (the lesson\'s lab: [0, 0]); empty: from the '
+          'first reading. After a reset the estimate starts from the reading', 'rad, rad/s',
+          -1e4, 1e4),
 )
 
 CONTROLLER: tuple[Param, ...] = (
@@ -302,6 +313,7 @@ class ObserverConfig(JointModelConfig):
     process_noise: Array
     counts_per_revolution: Array
     L: Array
+    initial_estimate: Array | None = None  # (N, 2) rad, rad/s; None: from the first reading
 
     @property
     def measurement_variance(self) -> Array:
@@ -353,7 +365,9 @@ def parse_observer(raw: Mapping[str, Any]) -> ObserverConfig:
     L = per_joint_gain(OBSERVER, v, 'observer_gain', n)
     if v['observer_poles']:
         L = _place_each(OBSERVER, v, 'observer_poles', models, observer=True)
-    config = ObserverConfig(**base, L=L,
+    x_hat0 = (per_joint_gain(OBSERVER, v, 'initial_estimate', n) if v['initial_estimate']
+              else None)
+    config = ObserverConfig(**base, L=L, initial_estimate=x_hat0,
                             encoder_noise=per_joint(OBSERVER, v, 'encoder_noise', n),
                             process_noise=per_joint(OBSERVER, v, 'process_noise', n),
                             counts_per_revolution=per_joint(OBSERVER, v,
@@ -492,11 +506,22 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     return sections
 
 
+#: parameters rclpy itself declares or accepts on every node, and the QoS overrides' prefix
+ROS_OWN = ('use_sim_time', 'start_type_description_service')
+ROS_OWN_PREFIX = 'qos_overrides.'
+
+
+def ros_own(name: str) -> bool:
+    """Whether parameter ``name`` is rclpy's (``use_sim_time``, a QoS override), not ours."""
+    return name in ROS_OWN or name.startswith(ROS_OWN_PREFIX)
+
+
 def node_params(path: str | Path, node: str) -> dict[str, Any]:
     """The raw parameters for ``node`` in a params file: its section over the ``/**`` one.
 
     A section named with a namespace (``ns/observer``) also matches. Refuses a file that
-    has neither, naming the sections it has.
+    has neither, naming the sections it has. rclpy's own parameters (:func:`ros_own`) are
+    left out: the node's rclpy takes them.
     """
     sections = read_params_file(path)
     mine = [k for k in sections if k == node or k.endswith('/' + node)]
@@ -507,7 +532,7 @@ def node_params(path: str | Path, node: str) -> dict[str, Any]:
     merged = dict(sections.get('**', {}))
     for key in mine:
         merged.update(sections[key])
-    return merged
+    return {name: value for name, value in merged.items() if not ros_own(name)}
 
 
 def load(path: str | Path, node: str) -> JointModelConfig:

@@ -32,7 +32,7 @@ DROP_REASONS: tuple[str, ...] = (
     'other_joints', 'missing_joint', 'non_finite', 'out_of_range', 'non_finite_effort',
     'effort_out_of_range',
     'zero_stamp', 'stamp_in_future', 'stamp_not_increasing', 'non_finite_estimate',
-    'estimator_error',
+    'estimator_error', 'cdr_truncated', 'cdr_encoding', 'cdr_malformed',
 )
 #: why the estimate was reset (the sample that follows initializes it)
 RESET_REASONS: tuple[str, ...] = ('gap', 'time_jump_backward', 'request', 'non_finite_estimate',
@@ -210,6 +210,8 @@ class ObserverPipeline:
         self.last_stamp: int | None = None
         self.jump_stamp: int | None = None  # a dropped stamp from before last_stamp - timeout
         self.last_event: str | None = None
+        # x_hat of the very first sample (initial_estimate), taken once: not after a reset
+        self._first_estimate = config.initial_estimate
         self.configure(config)
 
     def configure(self, config: ObserverConfig) -> None:
@@ -250,6 +252,10 @@ class ObserverPipeline:
         self.resets[reason] += 1
         self.last_event = f'reset ({reason})'
 
+    def count_drop(self, reason: str) -> None:
+        """Count a sample dropped before it reached :meth:`process` (one that did not decode)."""
+        self._drop(reason)
+
     def _drop(self, reason: str) -> None:
         self.drops[reason] += 1
         self.last_event = f'dropped ({reason})'
@@ -283,6 +289,10 @@ class ObserverPipeline:
         if self.input_source == 'effort_commands':
             usable = _usable(command, self.config.n_joints, self.reader.max_effort)
             effort = command if usable else None
+        if self._first_estimate is not None:
+            if not self.estimator.initialized:
+                self.estimator.reset(x0=self._first_estimate)
+            self._first_estimate = None
         try:
             estimate = self.estimator.update(sample.stamp, sample.position, effort)
         except JointObserverError as error:  # no gain at this dt, an observer's error growing

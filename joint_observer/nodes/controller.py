@@ -12,6 +12,18 @@ watchdog timer (period min(estimate_timeout / 2, 10 ms)) publishes zero torque w
 newest estimate is older than ``estimate_timeout`` (by its stamp), or there is none yet.
 The switch to zero torque is logged as a warning, the return of estimates as info. No
 non-finite value is ever published.
+
+Every command also goes, while the topic has a subscriber, on ``effort_commands_stamped``
+(``sensor_msgs/JointState``): header.stamp = the stamp of the estimate the torque was
+computed from (0 for a watchdog command, which answers no estimate), header.frame_id = its
+source (``ok``: the control law; else why the torque is zero: ``stale``, ``no_estimate``,
+``non_finite``), ``name`` = ``joints``, ``position`` and ``velocity`` = the reference x_ref
+the law used (rad, rad/s), ``effort`` = the torque (N m). It tells which sample a command
+answers (lockstep) and lets a bag judge tracking and the watchdog's share.
+
+The estimates are taken as serialized bytes and decoded by :mod:`joint_observer.cdr`, the
+commands published pre-serialized: a third of the CPU of rclpy's message conversion. A
+message that does not decode is ignored and logged (reason ``cdr_*``).
 """
 
 from __future__ import annotations
@@ -22,15 +34,27 @@ from typing import cast
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from joint_observer.cdr import (
+    CdrError,
+    Float64MultiArrayEncoder,
+    JointStateEncoder,
+    decode_joint_state,
+)
 from joint_observer.core.config import ControllerConfig, make_feedback, make_reference
 from joint_observer.core.control import Command
 from joint_observer.core.estimators import NS_PER_S
-from joint_observer.core.pipeline import JointIndex, stamp_ns
-from joint_observer.nodes.params import Throttle, declare, float_buffer, run, watch
+from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
+from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
+
+STAMPED_COMMANDS = 'effort_commands_stamped'
+#: the estimates' QoS: sensor data, the newest few (the law acts on the newest only)
+ESTIMATE_QOS = QoSProfile(history=qos_profile_sensor_data.history, depth=5,
+                          reliability=qos_profile_sensor_data.reliability,
+                          durability=qos_profile_sensor_data.durability)
 
 
 class ControllerNode(Node):
@@ -46,16 +70,24 @@ class ControllerNode(Node):
         self.start: int | None = None  # ns, node clock at start (first non-zero reading)
         self.stamp: int | None = None  # ns, stamp of the newest estimate
         self.x_hat: np.ndarray | None = None  # (N, 2) rad, rad/s
+        self.x_ref = np.zeros((self.config.n_joints, 2))  # the reference of the last command
         self.status = 'no_estimate'
         self.throttle = Throttle()
         self._clock = self.get_clock()
-        # one message, refilled in place (publish serializes it before returning)
-        self._effort_msg = Float64MultiArray()
-        self._effort = float_buffer(self._effort_msg, 'data', len(self.config.joints))
-        self.efforts = self.create_publisher(Float64MultiArray, 'effort_commands', 10)
-        self.create_subscription(JointState, 'joint_states_estimated', self._on_estimate,
-                                 qos_profile_sensor_data)
-        self.watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog)
+        n = len(self.config.joints)
+        self._effort_codec = Float64MultiArrayEncoder(n)
+        # one encoder per source: the frame_id is serialized once, as the names are
+        self._stamped_codecs: dict[str, JointStateEncoder] = {}
+        self.efforts = self.create_publisher(Float64MultiArray, 'effort_commands', 10,
+                                             qos_overriding_options=OVERRIDABLE)
+        self.stamped = self.create_publisher(JointState, STAMPED_COMMANDS, 10,
+                                             qos_overriding_options=OVERRIDABLE)
+        self.create_subscription(
+            JointState, 'joint_states_estimated', quiet_at_stop(self, self._on_estimate),
+            ESTIMATE_QOS, raw=True,
+            qos_overriding_options=OVERRIDABLE)
+        self.watchdog = self.create_timer(self._watchdog_period(),
+                                          quiet_at_stop(self, self._on_watchdog))
         watch(self, 'controller', lambda: self.config, self._apply)
 
     def _watchdog_period(self) -> float:
@@ -67,37 +99,47 @@ class ControllerNode(Node):
             self.start = now
         return now
 
-    def _on_estimate(self, msg: JointState) -> None:
-        names = tuple(msg.name)
+    def _ignore(self, reason: str, names: object) -> None:
+        if self.throttle('ignored'):
+            self.get_logger().warn(f'estimate ignored ({reason}): expected position and '
+                                   f'velocity of {list(self.config.joints)}, found names '
+                                   f'{names}')
+
+    def _on_estimate(self, data: bytes) -> None:
+        try:
+            msg = decode_joint_state(data)
+        except CdrError as exc:
+            self._ignore(exc.reason, f'none ({len(data)} bytes: {exc})')
+            return
+        names = msg.name
         idx = self.index.lookup(names)
         if isinstance(idx, str) or not len(msg.position) == len(msg.velocity) == len(names):
-            reason = idx if isinstance(idx, str) else 'length_mismatch'
-            if self.throttle('ignored'):
-                self.get_logger().warn(f'estimate ignored ({reason}): expected position and '
-                                       f'velocity of {list(self.config.joints)}, found names '
-                                       f'{list(names)}')
+            self._ignore(idx if isinstance(idx, str) else 'length_mismatch', list(names))
             return
         x_hat = np.empty((len(idx), 2))
-        x_hat[:, 0] = np.asarray(msg.position, dtype=np.float64)[idx]
-        x_hat[:, 1] = np.asarray(msg.velocity, dtype=np.float64)[idx]
+        x_hat[:, 0] = msg.position[idx]
+        x_hat[:, 1] = msg.velocity[idx]
         self.stamp, self.x_hat = stamp_ns(msg.header.stamp), x_hat
-        self._send(self._compute(self._now()))
+        self._send(self._compute(self._now()), self.stamp)
 
     def _compute(self, now: int) -> Command:
         v = self.config.values
         t = 0.0 if self.start is None else (now - self.start) / NS_PER_S
         if v['feedforward']:
             x_ref, u_ff = self.reference.at(t, self.config.damping, self.config.gain)
+            self.x_ref = x_ref
             return self.feedback.compute(now, self.stamp, self.x_hat, x_ref, u_ff)
         x_ref, _ = self.reference.at(t)
+        self.x_ref = x_ref
         return self.feedback.compute(now, self.stamp, self.x_hat, x_ref)
 
     def _on_watchdog(self) -> None:
         command = self._compute(self._now())
         if command.status != 'ok':
-            self._send(command)
+            self._send(command, 0)
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: Command, answers: int) -> None:
+        """Publish ``command``, computed from the estimate stamped ``answers`` ns (0: none)."""
         if command.status != self.status:
             if command.status == 'ok':
                 self.get_logger().info('estimates received: state feedback active')
@@ -106,8 +148,15 @@ class ControllerNode(Node):
                 self.get_logger().warn(f'estimate {command.status}{age}: zero torque')
             self.status = command.status
         # finite: the law returns zeros for a non-finite torque and clips the others
-        self._effort[:] = command.effort
-        self.efforts.publish(self._effort_msg)
+        self.efforts.publish(self._effort_codec.encode(command.effort))
+        if self.stamped.get_subscription_count():
+            sec, nanosec = split_ns(answers)
+            codec = self._stamped_codecs.get(command.status)
+            if codec is None:
+                codec = JointStateEncoder(self.config.joints, frame_id=command.status)
+                self._stamped_codecs[command.status] = codec
+            self.stamped.publish(codec.encode(sec, nanosec, position=self.x_ref[:, 0],
+                                              velocity=self.x_ref[:, 1], effort=command.effort))
 
     def _apply(self, new: ControllerConfig) -> None:
         timeout = self.config.values['estimate_timeout']
@@ -116,7 +165,8 @@ class ControllerNode(Node):
         self.reference = make_reference(new)
         if new.values['estimate_timeout'] != timeout:
             self.destroy_timer(self.watchdog)
-            self.watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog)
+            self.watchdog = self.create_timer(self._watchdog_period(),
+                                              quiet_at_stop(self, self._on_watchdog))
         self.get_logger().info('parameters changed: control law rebuilt')
 
 

@@ -22,6 +22,13 @@ Publishes (reliable, depth 10):
   (or ever), WARN when samples were dropped in the period, else OK.
 
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
+
+The samples are taken as serialized bytes and decoded by :mod:`joint_observer.cdr` (no
+rclpy message is built), the estimates published pre-serialized: the node's CPU per sample
+is then below that of a bare relay that converts each message. A sample that does not
+decode is a counted drop (``cdr_truncated``, ``cdr_encoding``, ``cdr_malformed``). The
+``joint_states`` subscription takes ROS 2's QoS overrides
+(``qos_overrides./joint_states.subscription.reliability: reliable`` for lockstep).
 """
 
 from __future__ import annotations
@@ -37,13 +44,20 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from joint_observer.cdr import (
+    CdrError,
+    Float64MultiArrayEncoder,
+    JointStateEncoder,
+    decode_float64_multi_array,
+    decode_joint_state,
+)
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import NS_PER_S, Estimate
 from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS, ObserverPipeline
-from joint_observer.nodes.params import Throttle, declare, float_buffer, run, watch
+from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
 
 COVARIANCE_LABELS = 'P_qq,P_qv,P_vv,innovation'
 #: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with
@@ -83,18 +97,22 @@ class ObserverNode(Node):
         self._clock = self.get_clock()
         self.period_start = self._clock.now().nanoseconds
         self.drops_at_period_start = 0
-        self.estimates = self.create_publisher(JointState, 'joint_states_estimated', 10)
+        self.estimates = self.create_publisher(JointState, 'joint_states_estimated', 10,
+                                               qos_overriding_options=OVERRIDABLE)
         self.covariance = self.create_publisher(
             Float64MultiArray, 'joint_states_estimated/covariance', 10)
         self._build_messages()
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
-                                 encoder_qos(self.config.values['rate']))
+        self.create_subscription(
+            JointState, 'joint_states', quiet_at_stop(self, self._on_joint_state),
+            encoder_qos(self.config.values['rate']), raw=True,
+            qos_overriding_options=OVERRIDABLE)
         self.command_subscription = None
         self._subscribe_commands()
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics_timer = self.create_timer(
-            self.config.values['diagnostics_period'], self._publish_diagnostics)
+            self.config.values['diagnostics_period'],
+            quiet_at_stop(self, self._publish_diagnostics))
         watch(self, 'observer', lambda: self.config, self._apply)
 
     # -- input -----------------------------------------------------------------------------
@@ -103,16 +121,30 @@ class ObserverNode(Node):
         wanted = self.config.values['input_source'] == 'effort_commands'
         if wanted and self.command_subscription is None:
             self.command_subscription = self.create_subscription(
-                Float64MultiArray, 'effort_commands', self._on_command, 10)
+                Float64MultiArray, 'effort_commands', quiet_at_stop(self, self._on_command),
+                10, raw=True)
         elif not wanted and self.command_subscription is not None:
             self.destroy_subscription(self.command_subscription)
             self.command_subscription, self.command = None, None
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        self.command = np.asarray(msg.data, dtype=np.float64)  # checked by the pipeline
+    def _on_command(self, data: bytes) -> None:
+        try:
+            self.command = decode_float64_multi_array(data)  # checked by the pipeline
+        except CdrError as exc:
+            self.command = None  # the prediction takes zero torque, as for a bad command
+            if self.throttle('command'):
+                self.get_logger().warn(f'effort command not decoded ({exc.reason}): {exc}')
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, data: bytes) -> None:
         self.received += 1
+        try:
+            msg = decode_joint_state(data)
+        except CdrError as exc:
+            self.pipeline.count_drop(exc.reason)
+            if self.throttle('drop'):
+                self.get_logger().warn(f'sample dropped ({exc.reason}: {exc}); dropped so far: '
+                                       f'{dict(self.pipeline.drops)}')
+            return
         resets = self.pipeline.resets.total()
         estimate = self.pipeline.process(msg, self._clock.now().nanoseconds, self.command)
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
@@ -128,34 +160,21 @@ class ObserverNode(Node):
 
     # -- output ----------------------------------------------------------------------------
     def _build_messages(self) -> None:
-        """The two output messages, built once and refilled in place for every estimate.
-
-        ``publish`` serializes the message before it returns, so one instance serves every
-        estimate; its float64[] fields are ``array.array`` buffers that numpy views write
-        into (the names, the stamp object and the covariance layout never change).
-        """
+        """The encoders of the two outputs (names and layout serialized once)."""
         n = len(self.names)
-        self._estimate_msg = JointState(name=self.names)
-        self._position, self._velocity, self._effort = (
-            float_buffer(self._estimate_msg, field, n)
-            for field in ('position', 'velocity', 'effort'))
-        self._stamp = self._estimate_msg.header.stamp
-        layout = MultiArrayLayout(dim=[
-            MultiArrayDimension(label='joints', size=n, stride=4 * n),
-            MultiArrayDimension(label=COVARIANCE_LABELS, size=4, stride=4)])
-        self._covariance_msg = Float64MultiArray(layout=layout)
-        self._covariance_data = float_buffer(self._covariance_msg, 'data', 4 * n).reshape(n, 4)
+        self._estimate_codec = JointStateEncoder(self.names)
+        self._covariance_codec = Float64MultiArrayEncoder(
+            4 * n, dims=(('joints', n, 4 * n), (COVARIANCE_LABELS, 4, 4)))
+        self._covariance_data = np.zeros((n, 4))
 
     def _publish(self, estimate: Estimate) -> None:
         # No finiteness check here: the pipeline drops every estimate whose state or
         # covariance is not finite, the effort it used is a reading or command it checked
         # (or zeros), and a finite posterior state implies a finite innovation.
         state = estimate.state
-        self._position[:] = state[:, 0]
-        self._velocity[:] = state[:, 1]
-        self._effort[:] = estimate.effort
-        self._stamp.sec, self._stamp.nanosec = divmod(estimate.stamp, NS_PER_S)
-        self.estimates.publish(self._estimate_msg)
+        sec, nanosec = divmod(estimate.stamp, NS_PER_S)
+        self.estimates.publish(self._estimate_codec.encode(
+            sec, nanosec, position=state[:, 0], velocity=state[:, 1], effort=estimate.effort))
         P = estimate.covariance
         if P is not None and self.covariance.get_subscription_count():
             data = self._covariance_data
@@ -163,7 +182,7 @@ class ObserverNode(Node):
             data[:, 1] = P[:, 0, 1]
             data[:, 2] = P[:, 1, 1]
             data[:, 3] = 0.0 if estimate.innovation is None else estimate.innovation
-            self.covariance.publish(self._covariance_msg)
+            self.covariance.publish(self._covariance_codec.encode(data.ravel()))
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -221,7 +240,7 @@ class ObserverNode(Node):
         if new.values['diagnostics_period'] != period:
             self.destroy_timer(self.diagnostics_timer)
             self.diagnostics_timer = self.create_timer(
-                new.values['diagnostics_period'], self._publish_diagnostics)
+                new.values['diagnostics_period'], quiet_at_stop(self, self._publish_diagnostics))
         self.get_logger().info(f'parameters changed: estimator {new.values["estimator"]}')
 
 

@@ -40,10 +40,11 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
@@ -53,6 +54,10 @@ from joint_observer.core.errors import ConfigError
 from joint_observer.teardown import bounded_teardown
 
 EXIT_CONFIG = 2
+#: the nodes' topics take ROS 2's QoS overrides (``qos_overrides./TOPIC.publisher.depth``,
+#: ``...subscription.reliability``: history, depth and reliability), as lockstep sets them
+OVERRIDABLE = QoSOverridingOptions.with_default_policies()
+NODE_KINDS = ('sim_joint', 'observer', 'controller')
 
 TYPES = {
     'double': Parameter.Type.DOUBLE, 'integer': Parameter.Type.INTEGER,
@@ -60,8 +65,6 @@ TYPES = {
     'double_array': Parameter.Type.DOUBLE_ARRAY, 'integer_array': Parameter.Type.INTEGER_ARRAY,
     'string_array': Parameter.Type.STRING_ARRAY,
 }
-#: parameters rclpy itself declares or accepts on every node
-ROS_OWN = ('use_sim_time', 'start_type_description_service')
 #: the environment variable that chooses the executor of :func:`run`, and its values
 EXECUTOR_ENV = 'JOINT_OBSERVER_EXECUTOR'
 EXECUTORS = ('events', 'single')
@@ -73,16 +76,53 @@ _sigints: list[int] = []
 
 
 def remember_sigint(signum: int, _frame: object) -> None:
-    """Python's own SIGINT behaviour, a KeyboardInterrupt, remembered.
+    """A SIGINT remembered; a KeyboardInterrupt only where rclpy will not stop the node.
 
     rclpy's signal handler asks a thread of its own to shut the context down and chains to
-    this one, which may run first. A KeyboardInterrupt raised while rclpy's C++ calls into
-    Python (a message converted in ``take_message``) can come out as another exception,
-    pybind11's RuntimeError "Unable to convert call argument", while the context is still
-    ok: :func:`run` takes an exception after a SIGINT for the stop it is.
+    this one. With that handler installed the shutdown ends the spin loop, so no
+    KeyboardInterrupt is raised: raised inside a callback, the events executor would log it
+    as FATAL with a traceback on every Ctrl-C. Before ``rclpy.init``, or with rclpy's
+    handlers uninstalled, it is Python's own behaviour, a KeyboardInterrupt. One raised
+    while rclpy's C++ calls into Python (a message converted in ``take_message``) can come
+    out as another exception, pybind11's RuntimeError "Unable to convert call argument",
+    while the context is still ok: :func:`run` takes an exception after a SIGINT for the
+    stop it is.
     """
     _sigints.append(signum)
+    if rclpy.ok() and _rclpy_handles_signals():
+        return  # rclpy's own handler shuts the context down and the spin loop ends
     raise KeyboardInterrupt
+
+
+def _rclpy_handles_signals() -> bool:
+    """Whether rclpy's signal handler is installed (it shuts the context down on SIGINT)."""
+    from rclpy.signals import SignalHandlerOptions, get_current_signal_handlers_options
+
+    return bool(get_current_signal_handlers_options() != SignalHandlerOptions.NO)
+
+
+def stopping(node: Node) -> bool:
+    """Whether ``node`` is being stopped: its context shut down, or a SIGINT taken."""
+    return bool(_sigints) or not node.context.ok()
+
+
+def quiet_at_stop(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
+    """``callback`` for ``node``'s entities, silent about an exception raised while stopping.
+
+    A callback that runs while the node is being stopped (its context shut down by a SIGINT,
+    a message still queued) fails to publish ("publisher's context is invalid"); the
+    executor would log that as FATAL with a traceback. It is the stop, not a fault: such an
+    exception is swallowed; any other goes on to the executor.
+    """
+    def guarded(*args: object) -> None:
+        try:
+            callback(*args)
+        except Exception:
+            if not stopping(node):
+                raise
+
+    guarded.__name__ = getattr(callback, '__name__', 'callback')
+    return guarded
 
 
 class Throttle:
@@ -172,8 +212,7 @@ def declare(node: Node, kind: str) -> JointModelConfig:
     for param in schema:
         _declare_one(node, param, overrides.get(param.name))
     unknown = {name: p.value for name, p in overrides.items()
-               if not node.has_parameter(name) and name not in ROS_OWN
-               and not name.startswith('qos_overrides.')}
+               if not node.has_parameter(name) and not config.ros_own(name)}
     if unknown:
         config.check_values(schema, unknown)  # raises, naming the nearest known parameter
     return config.parse(kind, read(node, schema))
@@ -223,6 +262,10 @@ def watch(node: Node, kind: str, current: Callable[[], JointModelConfig],
 
 
 def _epilog(kind: str) -> str:
+    if kind not in config.SCHEMAS:  # a process of several nodes: each node's own --help
+        return (f'Runs {", ".join(NODE_KINDS)} in one process on one executor; their '
+                'parameters are those of each node (sim_joint --help, ...), given per node in '
+                'a params file (sections /**/sim_joint, /**/observer, /**/controller).')
     lines = [('ROS arguments follow --ros-args: -p NAME:=VALUE, --params-file FILE, '
               '-r FROM:=TO.'),
              (f'Environment: {EXECUTOR_ENV}={"|".join(EXECUTORS)} chooses the executor '
@@ -277,8 +320,10 @@ def executor_kind(value: str | None = None) -> str:
     return kind
 
 
-def spin(node: Node, kind: str | None = None) -> None:
-    """Spin ``node`` until its context shuts down on executor ``kind`` (:func:`executor_kind`).
+def spin(node: Node | Sequence[Node], kind: str | None = None) -> None:
+    """Spin ``node`` (or nodes, on one executor) until the context shuts down.
+
+    The executor is ``kind`` (:func:`executor_kind`).
 
     'single' is ``rclpy.spin``. 'events' runs rclpy's C++ EventsExecutor in slices of
     :data:`EVENTS_SLICE` s (``spin_until_future_complete`` on a future that never completes),
@@ -286,26 +331,43 @@ def spin(node: Node, kind: str | None = None) -> None:
     and takes a whole core (its wait until ``time_point::max()`` overflows in the wheels'
     libstdc++, which has no ``pthread_cond_clockwait``, and turns into a busy loop).
     """
+    nodes = [node] if isinstance(node, Node) else list(node)
+    context = nodes[0].context
     if executor_kind(kind) == 'single':
-        rclpy.spin(node)
+        if len(nodes) == 1:
+            rclpy.spin(nodes[0])
+            return
+        single = SingleThreadedExecutor(context=context)
+        for each in nodes:
+            single.add_node(each)
+        try:
+            single.spin()
+        finally:
+            with bounded_teardown():
+                single.shutdown()
         return
     from rclpy.experimental import EventsExecutor
 
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
+    executor = EventsExecutor(context=context)
+    for each in nodes:
+        executor.add_node(each)
     never = Future()
     try:
-        while node.context.ok():
+        while context.ok():
             executor.spin_until_future_complete(never, timeout_sec=EVENTS_SLICE)
     finally:
         with bounded_teardown():
-            executor.remove_node(node)
+            for each in nodes:
+                executor.remove_node(each)
             executor.shutdown()  # unhooks its callbacks from the node's entities now
 
 
-def run(node_class: Callable[[], Node], kind: str, description: str,
-        argv: Sequence[str] | None = None) -> int:
-    """Parse ``--help``, then init rclpy, build the node and spin it until shutdown.
+def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str,
+        description: str, argv: Sequence[str] | None = None) -> int:
+    """Parse ``--help``, then init rclpy, build the node (or nodes) and spin until shutdown.
+
+    Several node classes are built in one process and spun on one executor (``kind`` then
+    names the process, and a params file must apply to each node).
 
     Returns the exit code: 0 after a clean stop (SIGINT included), 2 after a refused
     parameter, params file or ROS argument, reported as one line on stderr. A params file
@@ -314,7 +376,8 @@ def run(node_class: Callable[[], Node], kind: str, description: str,
     middleware ends the process with its stacks on stderr and exit code 1.
     """
     args = list(sys.argv[1:] if argv is None else argv)
-    node = None
+    classes = [node_class] if callable(node_class) else list(node_class)
+    nodes: list[Node] = []
     _sigints.clear()
     previous = None  # the SIGINT handler before run's own, put back at the end
     started = False  # rclpy.init done: from then on a shut-down context is a stop, not a bug
@@ -332,10 +395,12 @@ def run(node_class: Callable[[], Node], kind: str, description: str,
             previous = signal.signal(signal.SIGINT, remember_sigint)
         rclpy.init(args=[kind, *args])
         started = True
-        node = node_class()
+        for cls in classes:
+            nodes.append(cls())
         for path in params_files(args):
-            check_section(path, node)  # a file for other nodes only is a mistake
-        spin(node, executor)
+            for node in nodes:
+                check_section(path, node)  # a file for other nodes only is a mistake
+        spin(nodes, executor)
     except (ConfigError, _rclpy.RCLInvalidROSArgsError) as exc:
         sys.stderr.write(f'{kind}: error: {exc}\n')
         return EXIT_CONFIG
@@ -348,7 +413,7 @@ def run(node_class: Callable[[], Node], kind: str, description: str,
         sys.stderr.write(f'{kind}: stopping on {type(exc).__name__}: {exc}\n')
     finally:
         with bounded_teardown():
-            if node is not None:
+            for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()
         if previous is not None:

@@ -17,29 +17,66 @@ in the stamps) t seconds after the first sample; ``joint_states_true`` is never 
 Stamps: sample k carries ``t0 + round(k * 1e9 / rate)`` ns, t0 being the node clock when
 the first sample is taken (with ``use_sim_time``, the first ``/clock`` received). The
 stamps therefore step by exactly the simulator's period whatever the timer's jitter: each
-timer tick takes every sample that is due by the node clock (at most 20 ms of samples per
-tick), so a late tick is caught up and the stamps stay within a tick of the clock. A
-runtime change of ``rate`` restarts the count from the last stamp; a change of the model or
-noise keeps the joints' state (the noise streams restart from ``seed``).
+timer tick takes every sample that is due by the node clock, up to :data:`MAX_LAG` of them.
+A simulator further behind its clock than that (a machine with no CPU to spare, the slow
+first ticks while DDS discovers the graph) does not deliver the samples it missed late:
+the joint is stepped through them under the held torque, their readings are not published
+(a gap in ``joint_states``, logged and counted as ``skipped``), and the stream resumes on the
+clock. A real joint does not wait for its driver, and an encoder sample delivered late is
+one the controller's watchdog must refuse (its stamp is older than ``estimate_timeout``):
+catching up a lag that never shrinks would keep every estimate stale for the whole run,
+while skipping costs the observer one longer dt, which it takes from the stamps.
+
+``lockstep``: no timer. Sample k+1 is taken once the command answering sample k has come on
+``effort_commands_stamped`` (its stamp is sample k's), and ``/clock`` is published at each
+sample's stamp before the sample, from :data:`LOCKSTEP_START` s. Until the graph is
+connected (a subscriber on ``joint_states``, and on ``joint_states_true`` with
+``publish_truth``; a publisher of ``effort_commands_stamped``) the first ``/clock`` is
+repeated every :data:`LOCKSTEP_POLL` s. The loop then runs as fast as the machine allows
+and never loses a sample; the observer and controller must run with ``use_sim_time`` and
+reliable QoS (one lost message would stop it, which is logged after
+:data:`LOCKSTEP_STALL` s).
+
+A runtime change of ``rate`` restarts the count from the last stamp; a change of the model
+or noise keeps the joints' state (the noise streams restart from ``seed``).
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from collections import Counter
 from collections.abc import Sequence
 from typing import cast
 
 import numpy as np
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from joint_observer.cdr import (
+    CdrError,
+    JointStateEncoder,
+    decode_float64_multi_array,
+    decode_joint_state,
+    encode_clock,
+)
 from joint_observer.core.config import SimJointConfig, make_simulator
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.faults import FaultInjector, parse_faults
-from joint_observer.core.pipeline import split_ns
-from joint_observer.nodes.params import Throttle, declare, float_buffer, run, watch
+from joint_observer.core.pipeline import split_ns, stamp_ns
+from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
+
+#: s of samples a tick takes at most; a simulator further behind skips the samples it missed
+MAX_LAG = 0.02
+#: s, the lockstep /clock and stamp of sample 0 (a clock that starts above 0)
+LOCKSTEP_START = 1.0
+#: s (wall) between two checks of the lockstep graph, before the start and while waiting
+LOCKSTEP_POLL = 0.05
+#: s (wall) without the command answering the newest sample before lockstep says so
+LOCKSTEP_STALL = 2.0
+STAMPED_COMMANDS = 'effort_commands_stamped'
 
 
 class SimJointNode(Node):
@@ -56,32 +93,63 @@ class SimJointNode(Node):
         self.command_time: int | None = None  # ns, node clock at the newest command
         self.commanded = False  # is the newest command fresh?
         self.rejected: Counter[str] = Counter()
+        self.skipped = 0  # samples stepped through but not published (behind the clock)
         self.throttle = Throttle()
         self.t0: int | None = None
         self.first: int | None = None  # ns, stamp of the first sample (faults count from it)
         self.k = 0  # index of the next sample
         self.faults = FaultInjector(parse_faults(self.config.values['faults']))
-        self._build_messages()
-        self.states = self.create_publisher(JointState, 'joint_states', 10)
-        self.truth = self.create_publisher(JointState, 'joint_states_true', 10)
-        self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command, 10)
-        self.timer = self.create_timer(self.config.dt, self._on_timer)
+        self._state_codec = JointStateEncoder(self.names, fields=('position', 'effort'))
+        self._truth_codec = JointStateEncoder(self.names)
+        self._effort = np.zeros(n)  # the torque applied during the interval that ended now
+        self.states = self.create_publisher(JointState, 'joint_states', 10,
+                                            qos_overriding_options=OVERRIDABLE)
+        self.truth = self.create_publisher(JointState, 'joint_states_true', 10,
+                                           qos_overriding_options=OVERRIDABLE)
+        self.lockstep = bool(self.config.values['lockstep'])
+        self.answered = False  # lockstep: has any command answered a sample yet?
+        self._last_sent: list[tuple[object, bytes]] = []
+        if self.lockstep:
+            self.clock = self.create_publisher(Clock, '/clock', 10,
+                                               qos_overriding_options=OVERRIDABLE)
+            self.answers = self.create_subscription(
+                JointState, STAMPED_COMMANDS, quiet_at_stop(self, self._on_answer), 10,
+                raw=True)
+            self.waiting_since = time.monotonic()
+            self.timer = self.create_timer(LOCKSTEP_POLL, quiet_at_stop(self, self._on_poll))
+        else:
+            self.create_subscription(Float64MultiArray, 'effort_commands',
+                                     quiet_at_stop(self, self._on_command), 10, raw=True)
+            self.timer = self.create_timer(self.config.dt, quiet_at_stop(self, self._on_timer))
         watch(self, 'sim_joint', lambda: self.config, self._apply)
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        u = np.asarray(msg.data, dtype=np.float64)
-        reason = ('length' if u.shape != self.command.shape
-                  else 'non_finite' if not np.all(np.isfinite(u)) else None)
-        if reason is not None:
-            self.rejected[reason] += 1
-            if self.throttle('command'):
-                self.get_logger().warn(
-                    f'effort command dropped ({reason}): expected {self.command.size} finite '
-                    f'values in the order {self.names}, found {list(u)}; '
-                    f'dropped so far: {dict(self.rejected)}')
+    def _refuse_command(self, reason: str, found: object) -> None:
+        self.rejected[reason] += 1
+        if self.throttle('command'):
+            self.get_logger().warn(
+                f'effort command dropped ({reason}): expected {self.command.size} finite '
+                f'values in the order {self.names}, found {found}; '
+                f'dropped so far: {dict(self.rejected)}')
+
+    def _checked(self, u: np.ndarray) -> bool:
+        """Whether ``u`` is a command of this node's size with only finite values."""
+        if u.shape != self.command.shape:
+            self._refuse_command('length', list(u))
+            return False
+        if not np.isfinite(u).all():
+            self._refuse_command('non_finite', list(u))
+            return False
+        return True
+
+    def _on_command(self, data: bytes) -> None:
+        try:
+            u = decode_float64_multi_array(data)
+        except CdrError as exc:
+            self._refuse_command(exc.reason, f'{len(data)} bytes ({exc})')
             return
-        self.command = u
-        self.command_time = self.get_clock().now().nanoseconds
+        if self._checked(u):
+            self.command = u.copy()
+            self.command_time = self.get_clock().now().nanoseconds
 
     def stamp(self, k: int) -> int:
         """Stamp of sample k (ns)."""
@@ -96,13 +164,25 @@ class SimJointNode(Node):
             self.t0 = now
         rate = self.config.values['rate']
         due = int((now - self.t0) * rate / NS_PER_S)  # index of the newest due sample
-        burst = max(2, round(0.02 * rate))
+        behind = due + 1 - self.k  # samples due and not yet taken
+        if behind <= 0:
+            return
         effort = self._held_effort(now)
-        for _ in range(min(due + 1 - self.k, burst)):
+        burst = max(2, round(MAX_LAG * rate))
+        if behind > burst:  # too late to be of use: step through, publish the newest only
+            missed = behind - 1
+            for _ in range(missed):
+                self._advance(effort)
+                self.sim.measure()  # the reading is drawn (and lost): the noise stream holds
+            self.skipped += missed
+            if self.throttle('behind'):
+                self.get_logger().warn(
+                    f'{behind} samples ({behind / rate * 1e3:.0f} ms) behind the clock: '
+                    f'stepped the joint through {missed} of them without publishing them (a '
+                    f'gap in joint_states); skipped so far: {self.skipped}')
+            behind = 1
+        for _ in range(behind):
             self._sample(effort)
-        if due + 1 - self.k > 0 and self.throttle('behind'):
-            self.get_logger().warn(f'{due + 1 - self.k} samples behind the clock: the timer '
-                                   'cannot keep up with rate')
 
     def _held_effort(self, now: int) -> np.ndarray:
         timeout_ns = self.config.values['command_timeout'] * NS_PER_S
@@ -117,53 +197,98 @@ class SimJointNode(Node):
                     'applying zero torque')
         return self.command if fresh else np.zeros_like(self.command)
 
-    def _build_messages(self) -> None:
-        """The two output messages, built once and refilled in place for every sample.
-
-        ``publish`` serializes the message before it returns, so one instance serves every
-        sample; its float64[] fields are ``array.array`` buffers that numpy views write into.
-        """
-        n = len(self.names)
-
-        def message(*fields: str) -> tuple[JointState, list[np.ndarray]]:
-            msg = JointState(name=self.names)
-            return msg, [float_buffer(msg, field, n) for field in fields]
-
-        self._state_msg, (self._state_position, self._state_effort) = message(
-            'position', 'effort')
-        self._truth_msg, (self._truth_position, self._truth_velocity, self._truth_effort) = (
-            message('position', 'velocity', 'effort'))
+    def _advance(self, effort: np.ndarray) -> None:
+        """x[k] = Ad x[k-1] + Bd u[k-1] + w[k-1]: the state of the next sample, k counted."""
+        if self.k > 0:
+            self.sim.step(effort)
+            self._effort[:] = effort
+        else:
+            self._effort[:] = 0.0
+        self.k += 1
 
     def _sample(self, effort: np.ndarray) -> None:
-        if self.k > 0:  # x[k] = Ad x[k-1] + Bd u[k-1] + w[k-1]
-            self.sim.step(effort)
-            self._state_effort[:] = effort
-        else:
-            self._state_effort[:] = 0.0
-        t = self.stamp(self.k)
+        self._advance(effort)
+        self._publish(self.stamp(self.k - 1))
+
+    def _publish(self, t: int) -> None:
+        """Publish the reading of the current state, and its truth, stamped ``t`` ns."""
         self.first = t if self.first is None else self.first
-        self.k += 1
-        msg, stamp = self._state_msg, self._state_msg.header.stamp
-        for sent, position in self.faults.apply((t - self.first) / NS_PER_S, t,
-                                                self.sim.measure()):
-            self._state_position[:] = position
-            stamp.sec, stamp.nanosec = split_ns(sent)
-            self.states.publish(msg)
+        sent: list[tuple[object, bytes]] = []
+        if self.lockstep:
+            sent.append((self.clock, encode_clock(*split_ns(t))))
+        for stamp, position in self.faults.apply((t - self.first) / NS_PER_S, t,
+                                                 self.sim.measure()):
+            sec, nanosec = split_ns(stamp)
+            sent.append((self.states, self._state_codec.encode(
+                sec, nanosec, position=position, effort=self._effort)))
         if self.config.values['publish_truth']:
-            true = self._truth_msg
-            self._truth_position[:] = self.sim.position
-            self._truth_velocity[:] = self.sim.velocity
-            self._truth_effort[:] = self._state_effort
-            true.header.stamp.sec, true.header.stamp.nanosec = split_ns(t)
-            self.truth.publish(true)
+            sec, nanosec = split_ns(t)
+            sent.append((self.truth, self._truth_codec.encode(
+                sec, nanosec, position=self.sim.position, velocity=self.sim.velocity,
+                effort=self._effort)))
+        for publisher, data in sent:
+            publisher.publish(data)  # type: ignore[attr-defined]
+        if self.lockstep:
+            self._last_sent = sent  # repeated while sample 0 waits for its answer
+
+    # -- lockstep --------------------------------------------------------------------------
+    def _connected(self) -> bool:
+        """Whether the lockstep graph is up: the readers of the samples, a commander."""
+        wanted = self.config.values['lockstep_subscribers']
+        truth = (not self.config.values['publish_truth'] or wanted < 2
+                 or self.truth.get_subscription_count() >= wanted - 1)
+        return bool(self.states.get_subscription_count() >= wanted and truth
+                    and self.answers.get_publisher_count())
+
+    def _on_poll(self) -> None:
+        if self.t0 is None:
+            self.t0 = round(LOCKSTEP_START * NS_PER_S)
+            self.get_logger().info(f'lockstep: waiting for the graph, /clock at '
+                                   f'{LOCKSTEP_START:g} s')
+        if self.k == 0:
+            self.clock.publish(encode_clock(*split_ns(self.t0)))
+            if self._connected():
+                self.get_logger().info('lockstep: graph connected, sample 0 taken')
+                self.waiting_since = time.monotonic()
+                self._sample(self.command)
+            return
+        if self.k == 1 and not self.answered:
+            # a subscriber the middleware had matched on this side only got nothing yet;
+            # one that has it drops the repeat (stamp_not_increasing)
+            for publisher, data in self._last_sent:
+                publisher.publish(data)  # type: ignore[attr-defined]
+            return
+        waited = time.monotonic() - self.waiting_since
+        if waited > LOCKSTEP_STALL and self.throttle('stall'):
+            self.get_logger().warn(
+                f'lockstep: no command answering sample {self.k - 1} (stamp '
+                f'{self.stamp(self.k - 1)} ns) for {waited:.1f} s; a lost message stops the '
+                'loop: are the observer and controller on use_sim_time with reliable QoS?')
+
+    def _on_answer(self, data: bytes) -> None:
+        try:
+            msg = decode_joint_state(data)
+        except CdrError as exc:
+            self._refuse_command(exc.reason, f'{len(data)} bytes ({exc})')
+            return
+        if self.k == 0 or stamp_ns(msg.header.stamp) != self.stamp(self.k - 1):
+            return  # a watchdog's command, or one answering an earlier sample
+        self.answered = True
+        u = np.asarray(msg.effort, dtype=np.float64)
+        if not self._checked(u):
+            u = np.zeros_like(self.command)  # the loop must go on: zero torque, counted
+        self.command = u.copy()
+        self.waiting_since = time.monotonic()
+        self._sample(self.command)
 
     def _apply(self, new: SimJointConfig) -> None:
         x = self.sim.x.copy()
         if new.values['rate'] != self.config.values['rate'] and self.t0 is not None:
             self.t0, self.k = self.stamp(self.k - 1), 1  # restart the count at the last stamp
-            self.timer.cancel()
-            self.destroy_timer(self.timer)
-            self.timer = self.create_timer(new.dt, self._on_timer)
+            if not self.lockstep:  # lockstep's timer only polls: it runs at its own period
+                self.timer.cancel()
+                self.destroy_timer(self.timer)
+                self.timer = self.create_timer(new.dt, quiet_at_stop(self, self._on_timer))
         if new.values['faults'] != self.config.values['faults']:
             self.faults = FaultInjector(parse_faults(new.values['faults']))
         self.config = new

@@ -1,0 +1,307 @@
+"""Did the live loop close? One definition, used by ``joint-observer demo`` and the tests.
+
+A recorded run (its bag and its params file) is judged on two things:
+
+1. **The commands came from the control law.** Every command the controller sends is also
+   on ``effort_commands_stamped`` with its source in ``header.frame_id`` (``ok``: the law;
+   ``stale``, ``no_estimate``, ``non_finite``: the watchdog's zero torque). Of the commands
+   sent after the first estimate, at most :data:`MAX_WATCHDOG_SHARE` may be the watchdog's.
+2. **q_true follows the nominal closed-loop response.** From the first sample a law
+   command answered (the recorded true state x and estimate x_hat there), the core
+   simulates the loop without noise (:func:`joint_observer.core.loop.nominal_response`:
+   the same K, observer, discretization and dt, the reference the controller used, the
+   delay the design adds). q_true must stay within ``band = N_SIGMA sigma_q + the largest
+   change a delay of up to D samples makes to the nominal response``, with sigma_q the
+   steady-state std of q of the noisy 4x4 loop (the discrete Lyapunov equation,
+   :func:`joint_observer.core.loop.loop_noise_std`). D is :data:`FREE_RUNNING_DELAY` for
+   the free-running graph (a command answers sample k before sample k+1 is taken, or
+   before the one after) and 0 in lockstep, where the plant applies the command of sample k
+   over [k, k+1] exactly as the lesson's lab.
+
+Also reported, not judged: the simulator's largest lag behind its clock (with send-time log
+times: the publisher's send time minus the sample's stamp) and whether the recorder lost
+any sample (an estimate or answered command whose sample is not in the bag).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from joint_observer.core.errors import JointObserverError
+from joint_observer.core.pipeline import JointIndex, stamp_ns
+
+Array = NDArray[np.float64]
+NS_PER_S = 1_000_000_000
+#: the largest share of the commands after the first estimate that may be zero torque
+MAX_WATCHDOG_SHARE = 0.01
+#: half-width of the band in steady-state standard deviations of q
+N_SIGMA = 5.0
+#: samples of delay the free-running graph may add between an estimate and its torque
+FREE_RUNNING_DELAY = 2
+STAMPED = '/effort_commands_stamped'
+SAMPLES, TRUTH, ESTIMATES = '/joint_states', '/joint_states_true', '/joint_states_estimated'
+
+
+class VerdictError(JointObserverError):
+    """A run that cannot be judged: a topic the verdict needs is missing."""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The judgement of a run, with the figures it rests on (JSON with :meth:`to_json`)."""
+
+    closed: bool
+    cause: str | None  # one line naming why the loop did not close; None when it did
+    commands: int  # commands sent after the first estimate
+    sources: dict[str, int]  # of those, by source ('ok' = the law)
+    watchdog_share: float
+    joints: tuple[str, ...]
+    band: list[float]  # rad per joint: the largest half-width over the judged window
+    noise_std: list[float]  # rad per joint, sigma_q of the loop
+    max_deviation: list[float]  # rad per joint, max |q_true - q_nominal|
+    outside: int  # samples outside the band, all joints
+    judged_samples: int
+    delay: int  # samples of delay the band allows for
+    simulator_lag_max: float | None  # s; None when the log times are not send times
+    recorder_missing: int  # answered stamps whose sample the bag does not hold
+    nodes_cpu: dict[str, float] = field(default_factory=dict)  # % of one core, per process
+
+    def to_json(self) -> str:
+        """The verdict as a JSON document."""
+        return json.dumps(asdict(self), indent=2, allow_nan=False, default=_finite)
+
+    def lines(self) -> list[str]:
+        """The figures as a few lines of text, the verdict last."""
+        law = self.sources.get('ok', 0)
+        others = ', '.join(f'{k} {v}' for k, v in sorted(self.sources.items()) if k != 'ok')
+        out = [f'commands after the first estimate: {self.commands}, {law} from the control '
+               f'law, {self.commands - law} from the watchdog ({self.watchdog_share:.2%}'
+               f'{"; " + others if others else ""}; at most {MAX_WATCHDOG_SHARE:.0%} allowed)']
+        for j, name in enumerate(self.joints):
+            out.append(f'{name}: |q_true - nominal| max {self.max_deviation[j]:.2e} rad, band '
+                       f'{self.band[j]:.2e} rad ({N_SIGMA:g} sigma_q = '
+                       f'{N_SIGMA * self.noise_std[j]:.2e} rad + a delay of up to '
+                       f'{self.delay} samples)')
+        lag = ('n/a (lockstep: the clock is the simulator)' if self.simulator_lag_max is None
+               else f'{self.simulator_lag_max * 1e3:.1f} ms')
+        out.append(f'simulator largest lag behind its clock: {lag}; recorder: '
+                   f'{self.recorder_missing} samples missing')
+        if self.nodes_cpu:
+            out.append('CPU (% of one core): ' + ', '.join(
+                f'{k} {v:.1f}' for k, v in self.nodes_cpu.items()))
+        out.append('loop closed' if self.closed else f'loop NOT closed: {self.cause}')
+        return out
+
+
+def _finite(value: object) -> object:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(type(value).__name__)
+
+
+@dataclass
+class _Joined:
+    """The samples of one JointState topic for the judged joints, by stamp."""
+
+    stamp: NDArray[np.int64]
+    position: Array
+    velocity: Array
+    effort: Array
+    log_time: NDArray[np.int64]
+    frame: list[str]
+
+
+def _series(messages: list[Any], index: JointIndex) -> _Joined:
+    rows = []
+    for m in messages:
+        idx = index.lookup(tuple(m.msg.name))
+        if isinstance(idx, str):
+            continue
+        n = len(index.joints)
+
+        def take(values: Any, idx: Any = idx, n: int = n) -> Array:  # noqa: ANN401
+            a = np.asarray(values, dtype=np.float64)
+            return a[idx] if a.shape[0] > int(idx.max()) else np.full(n, np.nan)
+
+        rows.append((stamp_ns(m.msg.header.stamp), take(m.msg.position),
+                     take(m.msg.velocity), take(m.msg.effort), int(m.log_time),
+                     str(m.msg.header.frame_id)))
+    n = len(index.joints)
+    if not rows:
+        z = np.zeros((0, n))
+        return _Joined(np.zeros(0, np.int64), z, z, z, np.zeros(0, np.int64), [])
+    return _Joined(np.array([r[0] for r in rows], np.int64),
+                   np.array([r[1] for r in rows]).reshape(-1, n),
+                   np.array([r[2] for r in rows]).reshape(-1, n),
+                   np.array([r[3] for r in rows]).reshape(-1, n),
+                   np.array([r[4] for r in rows], np.int64), [r[5] for r in rows])
+
+
+def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
+          send_times: bool = False, nodes_cpu: dict[str, float] | None = None) -> Verdict:
+    """Judge the run recorded in ``bag`` with the nodes' ``params_file``.
+
+    Args:
+        bag: the run's rosbag2 bag (``joint-observer demo``'s, or any with the contract
+            topics and ``effort_commands_stamped``).
+        params_file: the params YAML the three nodes ran with.
+        lockstep: the run was in lockstep (no delay allowed; no lag figure).
+        send_times: the bag's log times are the publishers' send times (the simulator's
+            lag is then measured).
+        nodes_cpu: CPU per process (% of one core) to carry into the verdict.
+
+    Raises:
+        VerdictError: the bag has no truth, estimates or stamped commands of the joints.
+
+    """
+    from joint_observer.bags import read_messages_tolerant
+    from joint_observer.core import config
+    from joint_observer.core.loop import loop_noise_std, nominal_response
+
+    sim = config.load(params_file, 'sim_joint')
+    observer = config.load(params_file, 'observer')
+    controller = config.load(params_file, 'controller')
+    joints = controller.joints
+    index = JointIndex(joints)
+    by_topic: dict[str, list[Any]] = {SAMPLES: [], TRUTH: [], ESTIMATES: [], STAMPED: []}
+    for m in read_messages_tolerant(bag)[0]:
+        topic = m.topic if m.topic.startswith('/') else '/' + m.topic
+        if topic in by_topic:
+            by_topic[topic].append(m)
+    series = {topic: _series(items, index) for topic, items in by_topic.items()}
+    truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
+    for topic, s in ((TRUTH, truth), (ESTIMATES, estimates)):
+        if len(s.stamp) < 2:
+            msg = f'{topic} has {len(s.stamp)} samples of joints {list(joints)}: nothing to judge'
+            raise VerdictError(msg)
+
+    # 1. sources of the commands sent after the first estimate
+    first_estimate = int(estimates.log_time.min())
+    after = commands.log_time >= first_estimate
+    sources = Counter(f for f, a in zip(commands.frame, after, strict=True) if a)
+    sent = int(after.sum())
+    share = (sent - sources.get('ok', 0)) / sent if sent else 1.0
+
+    # 2. q_true against the nominal response from the first sample a law command answered
+    delay = 0 if lockstep else FREE_RUNNING_DELAY
+    dt_ns = round(NS_PER_S / sim.values['rate'])
+    std = loop_noise_std(sim, observer, controller)  # type: ignore[arg-type]
+    law = np.array([f == 'ok' for f in commands.frame], dtype=bool) & (commands.stamp > 0)
+    deviation, band, outside, judged = [math.nan] * len(joints), [math.nan] * len(joints), 0, 0
+    start = _first_answered(commands.stamp[law], truth.stamp, estimates.stamp)
+    if start is not None:
+        it0 = int(np.searchsorted(truth.stamp, start))
+        ie0 = int(np.searchsorted(estimates.stamp, start))
+        end = int(truth.stamp[-1])
+        steps = (end - start) // dt_ns + 1
+        x_ref, u_ff = _reference(commands, law, start, dt_ns, steps, estimates, controller)
+        x0 = np.stack([truth.position[it0], truth.velocity[it0]], axis=1)
+        x_hat0 = np.stack([estimates.position[ie0], estimates.velocity[ie0]], axis=1)
+        runs = [nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0,  # type: ignore[arg-type]
+                                 steps=steps, delay=d, x_ref=x_ref, u_ff=u_ff)
+                for d in range(delay + 1)]
+        q0 = runs[0].x[:, :, 0]
+        envelope = np.max([np.abs(r.x[:, :, 0] - q0) for r in runs], axis=0)
+        width = N_SIGMA * std[None, :] + envelope
+        k = (truth.stamp[it0:] - start) // dt_ns
+        k = k[(k >= 0) & (k < steps)]
+        q = truth.position[it0:it0 + len(k)]
+        gap = np.abs(q - q0[k])
+        judged = len(k)
+        outside = int(np.count_nonzero(gap > width[k]))
+        deviation = [float(v) for v in gap.max(axis=0)]
+        band = [float(v) for v in width[k].max(axis=0)]
+        worst = (np.unravel_index(int(np.argmax(gap - width[k])), gap.shape)
+                 if outside else None)
+
+    answered = np.concatenate([estimates.stamp, commands.stamp[commands.stamp > 0]])
+    streams = [s.stamp for s in (series[SAMPLES], truth, estimates) if len(s.stamp)]
+    lo, hi = max(int(s.min()) for s in streams), min(int(s.max()) for s in streams)
+    answered = answered[(answered >= lo) & (answered <= hi)]  # while all three were recorded
+    missing = int(np.count_nonzero(~np.isin(answered, series[SAMPLES].stamp)
+                                   | ~np.isin(answered, truth.stamp)))
+    lag = None
+    if send_times and not lockstep and len(truth.stamp):
+        lag = max(0.0, float((truth.log_time - truth.stamp).max()) / NS_PER_S)
+
+    cause = None
+    if not sent:
+        cause = ('no command after the first estimate reached the recorder '
+                 '(effort_commands_stamped is empty: is the controller running?)')
+    elif share > MAX_WATCHDOG_SHARE:
+        why = ', '.join(f'{k} {v}' for k, v in sorted(sources.items()) if k != 'ok')
+        cause = (f'{share:.1%} of the {sent} commands after the first estimate were the '
+                 f"watchdog's zero torque ({why}), more than {MAX_WATCHDOG_SHARE:.0%}")
+        if 'stale' in sources:
+            cause += (f': estimates older than estimate_timeout '
+                      f"{controller.values['estimate_timeout']:g} s")
+            if lag is not None:
+                cause += f', the simulator up to {lag:.3f} s behind its clock'
+        elif 'no_estimate' in sources and not sources.get('ok'):
+            cause += ": the controller took none of the estimates (do its joints match?)"
+    elif start is None:
+        cause = 'no law command answered a sample the bag holds with its truth and estimate'
+    elif outside:
+        j = int(worst[1])  # type: ignore[index]
+        t = float(truth.stamp[it0 + int(worst[0])] - start) / NS_PER_S  # type: ignore[index]
+        cause = (f'q_true of {joints[j]} left the band around the nominal closed-loop response '
+                 f'in {outside} of {judged} samples: {deviation[j]:.3g} rad from it (band '
+                 f'{band[j]:.3g} rad), first worst at t = {t:.3f} s after the loop closed')
+    return Verdict(cause is None, cause, sent, dict(sources), share, tuple(joints), band,
+                   [float(s) for s in std], deviation, outside, judged, delay, lag, missing,
+                   dict(nodes_cpu or {}))
+
+
+def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],
+                    estimates: NDArray[np.int64]) -> int | None:
+    """The first stamp a law command answered that the bag holds with truth and estimate."""
+    held = answered[np.isin(answered, truth) & np.isin(answered, estimates)]
+    return int(held.min()) if len(held) else None
+
+
+def _reference(commands: _Joined, law: NDArray[np.bool_], start: int, dt_ns: int, steps: int,
+               estimates: _Joined, controller: Any) -> tuple[Array, Array | None]:  # noqa: ANN401
+    """x_ref (steps, N, 2) the law used at each sample (held between answers), and u_ff.
+
+    u_ff is the torque the law added: ``u + K (x_hat - x_ref)`` of each law command, from
+    the estimate it answered (exact while the torque was within its limits).
+    """
+    n = commands.position.shape[1]
+    k = (commands.stamp[law] - start) // dt_ns
+    keep = (k >= 0) & (k < steps)
+    k = k[keep]
+    ref = np.stack([commands.position[law][keep], commands.velocity[law][keep]], axis=2)
+    x_ref = np.zeros((steps, n, 2))
+    slot = np.full(steps, -1)
+    slot[k] = np.arange(len(k))
+    slot = np.maximum.accumulate(slot)
+    x_ref[slot >= 0] = ref[slot[slot >= 0]]
+    if not controller.values['feedforward']:
+        return x_ref, None
+    where = {int(s): i for i, s in enumerate(estimates.stamp.tolist())}
+    stamps = commands.stamp[law][keep]
+    u_ff_at = np.zeros((len(k), n))
+    for i, s in enumerate(stamps.tolist()):
+        e = where.get(int(s))
+        if e is not None:
+            x_hat = np.stack([estimates.position[e], estimates.velocity[e]], axis=1)
+            err = x_hat - ref[i]
+            u_ff_at[i] = commands.effort[law][keep][i] + np.einsum('na,na->n', controller.K, err)
+    u_ff = np.zeros((steps, n))
+    u_ff[slot >= 0] = u_ff_at[slot[slot >= 0]]
+    return x_ref, u_ff
+
+
+def write(verdict: Verdict, path: str | Path) -> Path:
+    """Write ``verdict`` as JSON to ``path``; returns the path."""
+    out = Path(path)
+    out.write_text(verdict.to_json() + '\n', encoding='utf-8')
+    return out
