@@ -75,8 +75,8 @@ class Verdict:
     nodes_cpu: dict[str, float] = field(default_factory=dict)  # % of one core, per process
 
     def to_json(self) -> str:
-        """The verdict as a JSON document."""
-        return json.dumps(asdict(self), indent=2, allow_nan=False, default=_finite)
+        """The verdict as a JSON document (a figure that could not be computed is null)."""
+        return json.dumps(_no_nan(asdict(self)), indent=2, allow_nan=False, default=_finite)
 
     def lines(self) -> list[str]:
         """The figures as a few lines of text, the verdict last."""
@@ -99,6 +99,16 @@ class Verdict:
                 f'{k} {v:.1f}' for k, v in self.nodes_cpu.items()))
         out.append('loop closed' if self.closed else f'loop NOT closed: {self.cause}')
         return out
+
+
+def _no_nan(value: Any) -> Any:  # noqa: ANN401 - any JSON value
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _no_nan(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_no_nan(v) for v in value]
+    return value
 
 
 def _finite(value: object) -> object:
@@ -169,7 +179,7 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
     sim = config.load(params_file, 'sim_joint')
     observer = config.load(params_file, 'observer')
     controller = config.load(params_file, 'controller')
-    joints = controller.joints
+    joints = observer.joints  # the estimated joints; the controller's may differ (a fault)
     index = JointIndex(joints)
     by_topic: dict[str, list[Any]] = {SAMPLES: [], TRUTH: [], ESTIMATES: [], STAMPED: []}
     for m in read_messages_tolerant(bag)[0]:
@@ -183,21 +193,22 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
             msg = f'{topic} has {len(s.stamp)} samples of joints {list(joints)}: nothing to judge'
             raise VerdictError(msg)
 
-    # 1. sources of the commands sent after the first estimate
+    # 1. sources of the commands sent after the first estimate, whatever their joints
     first_estimate = int(estimates.log_time.min())
-    after = commands.log_time >= first_estimate
-    sources = Counter(f for f, a in zip(commands.frame, after, strict=True) if a)
-    sent = int(after.sum())
+    sources = Counter(str(m.msg.header.frame_id) for m in by_topic[STAMPED]
+                      if int(m.log_time) >= first_estimate)
+    sent = sources.total()
     share = (sent - sources.get('ok', 0)) / sent if sent else 1.0
 
     # 2. q_true against the nominal response from the first sample a law command answered
     delay = 0 if lockstep else FREE_RUNNING_DELAY
     dt_ns = round(NS_PER_S / sim.values['rate'])
-    std = loop_noise_std(sim, observer, controller)  # type: ignore[arg-type]
+    std = np.full(len(joints), np.nan)
     law = np.array([f == 'ok' for f in commands.frame], dtype=bool) & (commands.stamp > 0)
     deviation, band, outside, judged = [math.nan] * len(joints), [math.nan] * len(joints), 0, 0
     start = _first_answered(commands.stamp[law], truth.stamp, estimates.stamp)
-    if start is not None:
+    if start is not None and share <= MAX_WATCHDOG_SHARE:  # a loop that ran its law
+        std = loop_noise_std(sim, observer, controller)  # type: ignore[arg-type]
         it0 = int(np.searchsorted(truth.stamp, start))
         ie0 = int(np.searchsorted(estimates.stamp, start))
         end = int(truth.stamp[-1])

@@ -1,0 +1,95 @@
+"""The demo judges its own loop: lockstep gives the lab's lines, planted failures exit 1.
+
+Each test runs ``joint-observer demo`` for real (the three nodes in one process on a private
+domain, the recorder, the verdict) and reads what it leaves: its output, its exit code,
+``verdict.json``. A loop that closes is one whose commands came from the control law and
+whose q_true stayed in the band around the nominal response (joint_observer.verdict).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from joint_observer.verdict import MAX_WATCHDOG_SHARE
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = REPO_ROOT / 'config' / 'default.yaml'
+
+
+def _demo(out: Path, *args: str, timeout: float = 240.0) -> tuple[subprocess.CompletedProcess[str],
+                                                                  dict[str, Any]]:
+    result = subprocess.run([sys.executable, '-m', 'joint_observer.cli', 'demo', '--out',
+                             str(out), *args], cwd=REPO_ROOT, capture_output=True, text=True,
+                            timeout=timeout, check=False, env=dict(os.environ))
+    found = sorted(out.glob('demo_*/verdict.json'))
+    verdict = json.loads(found[0].read_text(encoding='utf-8')) if found else {}
+    return result, verdict
+
+
+def _planted(tmp_path: Path, node: str, **values: object) -> Path:
+    """config/default.yaml with ``values`` set on ``node``."""
+    sections = yaml.safe_load(DEFAULT.read_text(encoding='utf-8'))
+    sections[f'/**/{node}']['ros__parameters'].update(values)
+    path = tmp_path / f'planted_{node}.yaml'
+    path.write_text(yaml.safe_dump(sections), encoding='utf-8')
+    return path
+
+
+@pytest.mark.ros
+def test_lockstep_demo_prints_the_lessons_lab_lines_from_its_bag(tmp_path: Path) -> None:
+    lab = subprocess.run([sys.executable, '-m', 'joint_observer.cli', 'lab'], cwd=REPO_ROOT,
+                         capture_output=True, text=True, timeout=60, check=True)
+    expected = lab.stdout.splitlines()[:5]
+    assert expected[0] == 't=0.000  q= 0.500  q_hat= 0.003'  # the lesson's first line
+    result, verdict = _demo(tmp_path, '--lockstep', '--duration', '4.002')
+    assert result.returncode == 0, result.stdout + result.stderr
+    lines = result.stdout.splitlines()
+    at = lines.index("the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):")
+    assert lines[at + 1:at + 6] == expected
+    assert verdict['closed'] is True
+    assert verdict['delay'] == 0
+    assert verdict['recorder_missing'] == 0
+    assert verdict['sources'] == {'ok': verdict['commands']}  # every command from the law
+
+
+@pytest.mark.ros
+def test_the_demo_loop_closes_and_says_so(tmp_path: Path) -> None:
+    result, verdict = _demo(tmp_path, '--duration', '4')
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.splitlines()[-4] == 'loop closed'
+    assert verdict['closed'] is True and verdict['cause'] is None
+    assert verdict['watchdog_share'] <= MAX_WATCHDOG_SHARE
+    assert verdict['judged_samples'] > 3000
+    assert verdict['max_deviation'][0] <= verdict['band'][0]
+    assert set(verdict['nodes_cpu']) == {'loop', 'recorder (demo)'}
+
+
+@pytest.mark.ros
+def test_a_controller_whose_joints_match_nothing_fails_the_verdict(tmp_path: Path) -> None:
+    planted = _planted(tmp_path, 'controller', joints=['elbow'])
+    result, verdict = _demo(tmp_path / 'out', '--config', str(planted), '--duration', '2')
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith('demo: loop not closed: ')
+    assert verdict['closed'] is False
+    assert verdict['sources'].get('ok', 0) == 0
+    assert 'took none of the estimates' in verdict['cause']
+
+
+@pytest.mark.ros
+def test_a_simulator_that_drops_the_commands_fails_the_band(tmp_path: Path) -> None:
+    # the commands are law commands, but the joint gets them for 1 us of each 1 ms sample
+    planted = _planted(tmp_path, 'sim_joint', command_timeout=1e-6)
+    result, verdict = _demo(tmp_path / 'out', '--config', str(planted), '--duration', '3')
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert verdict['closed'] is False
+    assert verdict['watchdog_share'] <= MAX_WATCHDOG_SHARE  # the law ran: the band caught it
+    assert 'left the band around the nominal closed-loop response' in verdict['cause']
+    assert verdict['outside'] > 0
