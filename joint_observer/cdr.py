@@ -68,7 +68,6 @@ _EMPTY.flags.writeable = False
 _U32: Final = (struct.Struct('>I').unpack_from, struct.Struct('<I').unpack_from)
 _STAMP_LENGTH: Final = (struct.Struct('>iII').unpack_from, struct.Struct('<iII').unpack_from)
 _F8: Final = (np.dtype('>f8'), np.dtype('<f8'))
-_NATIVE_F8: Final = np.dtype(np.float64)
 
 _PACK_STAMP: Final = struct.Struct('<iI').pack_into
 _CLOCK: Final = struct.Struct('<4siI')
@@ -78,7 +77,9 @@ class CdrError(JointObserverError):
     """A message the codec cannot decode; ``reason`` is the word its drop is counted under.
 
     ``reason`` is one of :data:`REASONS`: ``cdr_truncated``, ``cdr_encoding`` or
-    ``cdr_malformed``; ``detail`` says where (it is part of the message too).
+    ``cdr_malformed``; ``detail``, which is also ``str(error)``, says what and where
+    (the reason alone when there is no detail), so ``f'{error.reason}: {error}'`` reads
+    well in a log.
     """
 
     reason: str
@@ -86,7 +87,7 @@ class CdrError(JointObserverError):
 
     def __init__(self, reason: str, detail: str = '') -> None:
         """An error with drop reason ``reason`` (one of :data:`REASONS`)."""
-        super().__init__(f'{reason}: {detail}' if detail else reason)
+        super().__init__(detail or reason)
         self.reason = reason
         self.detail = detail
 
@@ -170,9 +171,10 @@ def _as_bytes(data: Buffer) -> bytes:
     if type(data) is not bytes:
         data = bytes(data)
     if len(data) >= 2 and (data[0] != 0 or data[1] > 1):
-        raise CdrError(ENCODING, f'encapsulation {data[:2].hex()} is not CDR_BE/CDR_LE')
+        raise CdrError(ENCODING,
+                       f'encapsulation {data[:2].hex()} is not CDR_BE (0000) or CDR_LE (0001)')
     if len(data) < 4:
-        raise CdrError(TRUNCATED, f'{len(data)} bytes, no encapsulation header')
+        raise CdrError(TRUNCATED, f'{len(data)} bytes: no room for the encapsulation header')
     return data
 
 
@@ -182,13 +184,15 @@ def _string(data: bytes, pos: int, kind: int) -> tuple[str, int]:
     start = pos + 4
     end = start + length
     if not 0 < length <= MAX_LENGTH:
-        raise CdrError(MALFORMED, f'string length {length} at byte {pos}')
+        raise CdrError(MALFORMED,
+                       f'string length {length} at byte {pos} (with its NUL: 1..{MAX_LENGTH})')
     if end > len(data):
-        raise CdrError(TRUNCATED, f'string of {length} bytes at byte {pos}')
+        raise CdrError(TRUNCATED,
+                       f'string of {length} bytes at byte {pos} runs past the end ({len(data)})')
     if data[end - 1] != 0:
         raise CdrError(MALFORMED, f'string at byte {pos} does not end in NUL')
     try:
-        return data[start:end - 1].decode(), end
+        return data[start:end - 1].decode(errors='replace'), end
     except UnicodeDecodeError:
         raise CdrError(MALFORMED, f'string at byte {pos} is not UTF-8') from None
 
@@ -197,7 +201,7 @@ def _count(data: bytes, pos: int, kind: int) -> int:
     """The sequence length at ``pos``, at most :data:`MAX_LENGTH`."""
     count: int = _U32[kind](data, pos)[0]
     if count > MAX_LENGTH:
-        raise CdrError(MALFORMED, f'sequence length {count} at byte {pos}')
+        raise CdrError(MALFORMED, f'sequence length {count} at byte {pos} is beyond {MAX_LENGTH}')
     return count
 
 
@@ -209,7 +213,8 @@ def _floats(data: bytes, pos: int, kind: int) -> tuple[Array, int]:
     start = ((pos + 7) & ~7) + 4  # after the count, aligned to 8 counted from byte 4
     end = start + 8 * count
     if end > len(data):
-        raise CdrError(MALFORMED, f'float64[{count}] at byte {pos}')
+        raise CdrError(TRUNCATED,
+                       f'float64[{count}] at byte {pos} runs past the end ({len(data)} bytes)')
     return np.frombuffer(data, _F8[kind], count, start), end
 
 
@@ -238,7 +243,8 @@ def _frame_and_names(data: bytes, kind: int) -> tuple[str, tuple[str, ...], int]
         names.append(name)
         pos = (pos + 3) & ~3
     if pos > len(data):  # the padding after the last string is missing
-        raise CdrError(TRUNCATED, f'sequence count at byte {pos}')
+        raise CdrError(TRUNCATED,
+                       f'the message ends in the padding after the names ({len(data)} bytes)')
     return frame_id, tuple(names), pos
 
 
@@ -269,7 +275,7 @@ def decode_joint_state(data: Buffer) -> JointStateView:
     try:
         return _decode_joint_state(data)
     except struct.error:  # a fixed-size field past the end
-        raise CdrError(TRUNCATED, f'a field past the end of {len(data)} bytes') from None
+        raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
 
 
 def _skip_layout(data: bytes, kind: int) -> int:
@@ -280,7 +286,7 @@ def _skip_layout(data: bytes, kind: int) -> int:
         _, pos = _string(data, pos, kind)  # the label, checked
         pos = ((pos + 3) & ~3) + 8  # size and stride, not used
     if pos > len(data):
-        raise CdrError(TRUNCATED, f'layout dimension ending at byte {pos}')
+        raise CdrError(TRUNCATED, f'the message ends inside the layout ({len(data)} bytes)')
     return pos
 
 
@@ -310,7 +316,7 @@ def decode_float64_multi_array(data: Buffer) -> Array:
     try:
         return _decode_float64_multi_array(data)
     except struct.error:  # a fixed-size field past the end
-        raise CdrError(TRUNCATED, f'a field past the end of {len(data)} bytes') from None
+        raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
 
 
 # --- encoding ------------------------------------------------------------------------------
