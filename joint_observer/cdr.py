@@ -192,7 +192,7 @@ def _string(data: bytes, pos: int, kind: int) -> tuple[str, int]:
     if data[end - 1] != 0:
         raise CdrError(MALFORMED, f'string at byte {pos} does not end in NUL')
     try:
-        return data[start:end - 1].decode(errors='replace'), end
+        return data[start:end - 1].decode(), end
     except UnicodeDecodeError:
         raise CdrError(MALFORMED, f'string at byte {pos} is not UTF-8') from None
 

@@ -82,9 +82,11 @@ class Verdict:
         """The figures as a few lines of text, the verdict last."""
         law = self.sources.get('ok', 0)
         others = ', '.join(f'{k} {v}' for k, v in sorted(self.sources.items()) if k != 'ok')
-        out = [f'commands after the first estimate: {self.commands}, {law} from the control '
-               f'law, {self.commands - law} from the watchdog ({self.watchdog_share:.2%}'
-               f'{"; " + others if others else ""}; at most {MAX_WATCHDOG_SHARE:.0%} allowed)']
+        extra = f'; {others}' if others else ''
+        first = (f'commands after the first estimate: {self.commands}, {law} from the control '
+                 f'law, {self.commands - law} from the watchdog ({self.watchdog_share:.2%}'
+                 f'{extra}; at most {MAX_WATCHDOG_SHARE:.0%} allowed)')
+        out = [first]
         for j, name in enumerate(self.joints):
             out.append(f'{name}: |q_true - nominal| max {self.max_deviation[j]:.2e} rad, band '
                        f'{self.band[j]:.2e} rad ({N_SIGMA:g} sigma_q = '
@@ -155,6 +157,106 @@ def _series(messages: list[Any], index: JointIndex) -> _Joined:
                    np.array([r[4] for r in rows], np.int64), [r[5] for r in rows])
 
 
+@dataclass(frozen=True)
+class _Band:
+    """q_true against the band: figures per joint and where it was worst."""
+
+    noise_std: list[float]
+    deviation: list[float]
+    band: list[float]
+    outside: int = 0
+    judged: int = 0
+    worst: tuple[int, int] | None = None  # (sample index from the start, joint)
+
+    @classmethod
+    def none(cls, n: int) -> _Band:
+        nan = [math.nan] * n
+        return cls(nan, nan, nan)
+
+
+def _read(bag: str | Path, joints: tuple[str, ...]) -> tuple[dict[str, _Joined], list[Any]]:
+    """The judged topics of ``bag`` for ``joints``, and the stamped commands as read."""
+    from joint_observer.bags import read_messages_tolerant
+
+    index = JointIndex(joints)
+    by_topic: dict[str, list[Any]] = {SAMPLES: [], TRUTH: [], ESTIMATES: [], STAMPED: []}
+    for m in read_messages_tolerant(bag)[0]:
+        topic = m.topic if m.topic.startswith('/') else '/' + m.topic
+        if topic in by_topic:
+            by_topic[topic].append(m)
+    series = {topic: _series(items, index) for topic, items in by_topic.items()}
+    for topic in (TRUTH, ESTIMATES):
+        if len(series[topic].stamp) < 2:
+            msg = (f'{topic} has {len(series[topic].stamp)} samples of joints {list(joints)}: '
+                   'nothing to judge')
+            raise VerdictError(msg)
+    return series, by_topic[STAMPED]
+
+
+def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
+          delay: int) -> _Band:
+    """q_true from ``start`` against the nominal response and its band (module docstring)."""
+    from joint_observer.core.loop import loop_noise_std, nominal_response
+
+    sim, observer, controller = configs
+    truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
+    std = loop_noise_std(sim, observer, controller)
+    dt_ns = round(NS_PER_S / sim.values['rate'])
+    it0 = int(np.searchsorted(truth.stamp, start))
+    ie0 = int(np.searchsorted(estimates.stamp, start))
+    steps = (int(truth.stamp[-1]) - start) // dt_ns + 1
+    x_ref, u_ff = _reference(commands, _law(commands), start, dt_ns, steps, estimates,
+                             controller)
+    x0 = np.stack([truth.position[it0], truth.velocity[it0]], axis=1)
+    x_hat0 = np.stack([estimates.position[ie0], estimates.velocity[ie0]], axis=1)
+    runs = [nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=steps,
+                             delay=d, x_ref=x_ref, u_ff=u_ff) for d in range(delay + 1)]
+    q0 = runs[0].x[:, :, 0]
+    envelope = np.max([np.abs(r.x[:, :, 0] - q0) for r in runs], axis=0)
+    width = N_SIGMA * std[None, :] + envelope
+    k = (truth.stamp[it0:] - start) // dt_ns
+    k = k[(k >= 0) & (k < steps)]
+    gap = np.abs(truth.position[it0:it0 + len(k)] - q0[k])
+    outside = int(np.count_nonzero(gap > width[k]))
+    worst = None
+    if outside:
+        at = np.unravel_index(int(np.argmax(gap - width[k])), gap.shape)
+        worst = (int(k[at[0]]), int(at[1]))
+    return _Band([float(v) for v in std], [float(v) for v in gap.max(axis=0)],
+                 [float(v) for v in width[k].max(axis=0)], outside, len(k), worst)
+
+
+def _law(commands: _Joined) -> NDArray[np.bool_]:
+    """Which stamped commands came from the law and answered an estimate."""
+    return np.array([f == 'ok' for f in commands.frame], dtype=bool) & (commands.stamp > 0)
+
+
+def _missing(series: dict[str, _Joined]) -> int:
+    """Answered stamps (estimates, commands) whose sample or truth the bag does not hold."""
+    samples, truth = series[SAMPLES].stamp, series[TRUTH].stamp
+    commands = series[STAMPED].stamp
+    answered = np.concatenate([series[ESTIMATES].stamp, commands[commands > 0]])
+    streams = [series[t].stamp for t in (SAMPLES, TRUTH, ESTIMATES) if len(series[t].stamp)]
+    lo, hi = max(int(s.min()) for s in streams), min(int(s.max()) for s in streams)
+    answered = answered[(answered >= lo) & (answered <= hi)]  # while all three were recorded
+    return int(np.count_nonzero(~np.isin(answered, samples) | ~np.isin(answered, truth)))
+
+
+def _watchdog_cause(sources: Counter[str], sent: int, timeout: float, lag: float | None
+                    ) -> str:
+    why = ', '.join(f'{k} {v}' for k, v in sorted(sources.items()) if k != 'ok')
+    share = (sent - sources.get('ok', 0)) / sent
+    cause = (f'{share:.1%} of the {sent} commands after the first estimate were the '
+             f"watchdog's zero torque ({why}), more than {MAX_WATCHDOG_SHARE:.0%}")
+    if 'stale' in sources:
+        cause += f': estimates older than estimate_timeout {timeout:g} s'
+        if lag is not None:
+            cause += f', the simulator up to {lag:.3f} s behind its clock'
+    elif 'no_estimate' in sources and not sources.get('ok'):
+        cause += ': the controller took none of the estimates (do its joints match?)'
+    return cause
+
+
 def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
           send_times: bool = False, nodes_cpu: dict[str, float] | None = None) -> Verdict:
     """Judge the run recorded in ``bag`` with the nodes' ``params_file``.
@@ -169,106 +271,52 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
         nodes_cpu: CPU per process (% of one core) to carry into the verdict.
 
     Raises:
-        VerdictError: the bag has no truth, estimates or stamped commands of the joints.
+        VerdictError: the bag has no truth or estimates of the observer's joints.
 
     """
-    from joint_observer.bags import read_messages_tolerant
     from joint_observer.core import config
-    from joint_observer.core.loop import loop_noise_std, nominal_response
 
-    sim = config.load(params_file, 'sim_joint')
-    observer = config.load(params_file, 'observer')
-    controller = config.load(params_file, 'controller')
-    joints = observer.joints  # the estimated joints; the controller's may differ (a fault)
-    index = JointIndex(joints)
-    by_topic: dict[str, list[Any]] = {SAMPLES: [], TRUTH: [], ESTIMATES: [], STAMPED: []}
-    for m in read_messages_tolerant(bag)[0]:
-        topic = m.topic if m.topic.startswith('/') else '/' + m.topic
-        if topic in by_topic:
-            by_topic[topic].append(m)
-    series = {topic: _series(items, index) for topic, items in by_topic.items()}
+    configs: tuple[Any, Any, Any] = (config.load(params_file, 'sim_joint'),
+                                     config.load(params_file, 'observer'),
+                                     config.load(params_file, 'controller'))
+    joints = configs[1].joints  # the estimated joints; the controller's may differ (a fault)
+    series, stamped = _read(bag, joints)
     truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
-    for topic, s in ((TRUTH, truth), (ESTIMATES, estimates)):
-        if len(s.stamp) < 2:
-            msg = f'{topic} has {len(s.stamp)} samples of joints {list(joints)}: nothing to judge'
-            raise VerdictError(msg)
 
-    # 1. sources of the commands sent after the first estimate, whatever their joints
+    # 1. the sources of the commands sent after the first estimate, whatever their joints
     first_estimate = int(estimates.log_time.min())
-    sources = Counter(str(m.msg.header.frame_id) for m in by_topic[STAMPED]
+    sources = Counter(str(m.msg.header.frame_id) for m in stamped
                       if int(m.log_time) >= first_estimate)
     sent = sources.total()
     share = (sent - sources.get('ok', 0)) / sent if sent else 1.0
+    lag = None
+    if send_times and not lockstep:
+        lag = max(0.0, float((truth.log_time - truth.stamp).max()) / NS_PER_S)
 
     # 2. q_true against the nominal response from the first sample a law command answered
     delay = 0 if lockstep else FREE_RUNNING_DELAY
-    dt_ns = round(NS_PER_S / sim.values['rate'])
-    std = np.full(len(joints), np.nan)
-    law = np.array([f == 'ok' for f in commands.frame], dtype=bool) & (commands.stamp > 0)
-    deviation, band, outside, judged = [math.nan] * len(joints), [math.nan] * len(joints), 0, 0
-    start = _first_answered(commands.stamp[law], truth.stamp, estimates.stamp)
+    start = _first_answered(commands.stamp[_law(commands)], truth.stamp, estimates.stamp)
+    band = _Band.none(len(joints))
     if start is not None and share <= MAX_WATCHDOG_SHARE:  # a loop that ran its law
-        std = loop_noise_std(sim, observer, controller)  # type: ignore[arg-type]
-        it0 = int(np.searchsorted(truth.stamp, start))
-        ie0 = int(np.searchsorted(estimates.stamp, start))
-        end = int(truth.stamp[-1])
-        steps = (end - start) // dt_ns + 1
-        x_ref, u_ff = _reference(commands, law, start, dt_ns, steps, estimates, controller)
-        x0 = np.stack([truth.position[it0], truth.velocity[it0]], axis=1)
-        x_hat0 = np.stack([estimates.position[ie0], estimates.velocity[ie0]], axis=1)
-        runs = [nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0,  # type: ignore[arg-type]
-                                 steps=steps, delay=d, x_ref=x_ref, u_ff=u_ff)
-                for d in range(delay + 1)]
-        q0 = runs[0].x[:, :, 0]
-        envelope = np.max([np.abs(r.x[:, :, 0] - q0) for r in runs], axis=0)
-        width = N_SIGMA * std[None, :] + envelope
-        k = (truth.stamp[it0:] - start) // dt_ns
-        k = k[(k >= 0) & (k < steps)]
-        q = truth.position[it0:it0 + len(k)]
-        gap = np.abs(q - q0[k])
-        judged = len(k)
-        outside = int(np.count_nonzero(gap > width[k]))
-        deviation = [float(v) for v in gap.max(axis=0)]
-        band = [float(v) for v in width[k].max(axis=0)]
-        worst = (np.unravel_index(int(np.argmax(gap - width[k])), gap.shape)
-                 if outside else None)
-
-    answered = np.concatenate([estimates.stamp, commands.stamp[commands.stamp > 0]])
-    streams = [s.stamp for s in (series[SAMPLES], truth, estimates) if len(s.stamp)]
-    lo, hi = max(int(s.min()) for s in streams), min(int(s.max()) for s in streams)
-    answered = answered[(answered >= lo) & (answered <= hi)]  # while all three were recorded
-    missing = int(np.count_nonzero(~np.isin(answered, series[SAMPLES].stamp)
-                                   | ~np.isin(answered, truth.stamp)))
-    lag = None
-    if send_times and not lockstep and len(truth.stamp):
-        lag = max(0.0, float((truth.log_time - truth.stamp).max()) / NS_PER_S)
+        band = _band(configs, series, start, delay)
 
     cause = None
     if not sent:
         cause = ('no command after the first estimate reached the recorder '
                  '(effort_commands_stamped is empty: is the controller running?)')
     elif share > MAX_WATCHDOG_SHARE:
-        why = ', '.join(f'{k} {v}' for k, v in sorted(sources.items()) if k != 'ok')
-        cause = (f'{share:.1%} of the {sent} commands after the first estimate were the '
-                 f"watchdog's zero torque ({why}), more than {MAX_WATCHDOG_SHARE:.0%}")
-        if 'stale' in sources:
-            cause += (f': estimates older than estimate_timeout '
-                      f"{controller.values['estimate_timeout']:g} s")
-            if lag is not None:
-                cause += f', the simulator up to {lag:.3f} s behind its clock'
-        elif 'no_estimate' in sources and not sources.get('ok'):
-            cause += ": the controller took none of the estimates (do its joints match?)"
+        cause = _watchdog_cause(sources, sent, configs[2].values['estimate_timeout'], lag)
     elif start is None:
         cause = 'no law command answered a sample the bag holds with its truth and estimate'
-    elif outside:
-        j = int(worst[1])  # type: ignore[index]
-        t = float(truth.stamp[it0 + int(worst[0])] - start) / NS_PER_S  # type: ignore[index]
+    elif band.worst is not None:
+        k, j = band.worst
         cause = (f'q_true of {joints[j]} left the band around the nominal closed-loop response '
-                 f'in {outside} of {judged} samples: {deviation[j]:.3g} rad from it (band '
-                 f'{band[j]:.3g} rad), first worst at t = {t:.3f} s after the loop closed')
-    return Verdict(cause is None, cause, sent, dict(sources), share, tuple(joints), band,
-                   [float(s) for s in std], deviation, outside, judged, delay, lag, missing,
-                   dict(nodes_cpu or {}))
+                 f'in {band.outside} of {band.judged} samples: {band.deviation[j]:.3g} rad '
+                 f'from it (band {band.band[j]:.3g} rad), worst at t = '
+                 f'{k * configs[0].dt:.3f} s after the loop closed')
+    return Verdict(cause is None, cause, sent, dict(sources), share, tuple(joints), band.band,
+                   band.noise_std, band.deviation, band.outside, band.judged, delay, lag,
+                   _missing(series), dict(nodes_cpu or {}))
 
 
 def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],

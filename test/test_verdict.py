@@ -52,7 +52,8 @@ def test_lockstep_demo_prints_the_lessons_lab_lines_from_its_bag(tmp_path: Path)
     result, verdict = _demo(tmp_path, '--lockstep', '--duration', '4.002')
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.splitlines()
-    at = lines.index("the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):")
+    heading = "the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):"
+    at = lines.index(heading)
     assert lines[at + 1:at + 6] == expected
     assert verdict['closed'] is True
     assert verdict['delay'] == 0
@@ -65,7 +66,8 @@ def test_the_demo_loop_closes_and_says_so(tmp_path: Path) -> None:
     result, verdict = _demo(tmp_path, '--duration', '4')
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.splitlines()[-4] == 'loop closed'
-    assert verdict['closed'] is True and verdict['cause'] is None
+    assert verdict['closed'] is True
+    assert verdict['cause'] is None
     assert verdict['watchdog_share'] <= MAX_WATCHDOG_SHARE
     assert verdict['judged_samples'] > 3000
     assert verdict['max_deviation'][0] <= verdict['band'][0]

@@ -212,11 +212,9 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when the loop closed and the figures and plot are written, else 1."""
     from joint_observer.bags import BagWriter
     from joint_observer.core import config
-    from joint_observer.evaluation import evaluate_config, format_evaluation, load_run
     from joint_observer.graph import NODES, write_lockstep_params
-    from joint_observer.plotting import plot_run
     from joint_observer.recorder import CONTRACT_TYPES, Recorder, ros_session, stop_on_signal
-    from joint_observer.verdict import STAMPED, judge, write
+    from joint_observer.verdict import STAMPED
 
     if not args.duration > 0:
         msg = f'--duration must be > 0 s, found {args.duration:g}'
@@ -224,10 +222,9 @@ def run(args: argparse.Namespace) -> int:
     params = args.config if args.config is not None else default_config()
     for node in ('sim_joint', 'observer', 'controller'):
         config.load(params, node)  # a bad file is refused here, not by a dying node
-    joints = config.load(params, 'observer').joints
     sim = config.load(params, 'sim_joint')
     folder = run_folder(args.out)
-    bag_path, png_path, logs = folder / 'bag', folder / 'run.png', folder / 'logs'
+    bag_path, logs = folder / 'bag', folder / 'logs'
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     print(f'config {params}')
     target = None
@@ -255,15 +252,27 @@ def run(args: argparse.Namespace) -> int:
     unclean = {n: c for n, c in codes.items() if c not in (0, None)}
     print('nodes stopped' + (f' (exit codes {unclean}; see {logs})' if unclean else ' cleanly'))
     print('recorded ' + ', '.join(f'{t} {c}' for t, c in counts.items()))
+    return report(args, folder, run_params, cpu)
+
+
+def report(args: argparse.Namespace, folder: Path, params: Path, cpu: dict[str, float]) -> int:
+    """The figures, the plot, the lab's lines (lockstep) and the verdict of a recorded run."""
+    from joint_observer.core import config
+    from joint_observer.evaluation import evaluate_config, format_evaluation, load_run
+    from joint_observer.plotting import plot_run
+    from joint_observer.verdict import judge, write
+
+    bag_path, png_path = folder / 'bag', folder / 'run.png'
+    sim = config.load(params, 'sim_joint')
+    joints = config.load(params, 'observer').joints
     data = load_run(bag_path, joints)
-    evaluation = evaluate_config(data, run_params, transient=args.transient)
+    evaluation = evaluate_config(data, params, transient=args.transient)
     print(format_evaluation(evaluation))
     plot_run(data, png_path, evaluation=evaluation)
     if args.lockstep:
-        print('the lesson\'s lab, live through ROS in lockstep (q_true, q_hat from the bag):')
-        print('\n'.join(lockstep_lines(bag_path, joints, sim.dt)))
-    verdict = judge(bag_path, run_params, lockstep=args.lockstep, send_times=True,
-                    nodes_cpu=cpu)
+        print("the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):")
+        print('\n'.join(lockstep_lines(bag_path, joints, sim.dt)))  # type: ignore[attr-defined]
+    verdict = judge(bag_path, params, lockstep=args.lockstep, send_times=True, nodes_cpu=cpu)
     print('\n'.join(verdict.lines()))
     print(f'bag  {bag_path}')
     print(f'plot {png_path}')

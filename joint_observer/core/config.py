@@ -148,7 +148,7 @@ OBSERVER: tuple[Param, ...] = (
           'rejected', 's', 0.0, 1e9),
     Param('diagnostics_period', 'double', 1.0, 'period of /diagnostics', 's', 0.01, 3600.0),
     Param('initial_estimate', 'double_array', [], 'x_hat at the first sample after start, '
-          '[q, qdot] for every joint or per joint (the lesson\'s lab: [0, 0]); empty: from the '
+          "[q, qdot] for every joint or per joint (the lesson's lab: [0, 0]); empty: from the "
           'first reading. After a reset the estimate starts from the reading', 'rad, rad/s',
           -1e4, 1e4),
 )

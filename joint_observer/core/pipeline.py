@@ -289,10 +289,7 @@ class ObserverPipeline:
         if self.input_source == 'effort_commands':
             usable = _usable(command, self.config.n_joints, self.reader.max_effort)
             effort = command if usable else None
-        if self._first_estimate is not None:
-            if not self.estimator.initialized:
-                self.estimator.reset(x0=self._first_estimate)
-            self._first_estimate = None
+        self._take_first_estimate()
         try:
             estimate = self.estimator.update(sample.stamp, sample.position, effort)
         except JointObserverError as error:  # no gain at this dt, an observer's error growing
@@ -309,6 +306,14 @@ class ObserverPipeline:
         if estimate.innovation is not None:
             self.innovations.add(estimate.innovation)
         return estimate
+
+    def _take_first_estimate(self) -> None:
+        """Start the estimator at ``initial_estimate`` (once, before the very first sample)."""
+        if self._first_estimate is None:
+            return
+        if not self.estimator.initialized:
+            self.estimator.reset(x0=self._first_estimate)
+        self._first_estimate = None
 
     def _confirms_jump(self, stamp: int) -> bool:
         """Whether ``stamp`` continues from the dropped far-past one: time did jump back.

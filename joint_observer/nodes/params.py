@@ -362,6 +362,15 @@ def spin(node: Node | Sequence[Node], kind: str | None = None) -> None:
             executor.shutdown()  # unhooks its callbacks from the node's entities now
 
 
+def _build(classes: Sequence[Callable[[], Node]], args: Sequence[str], nodes: list[Node]
+           ) -> None:
+    """Build a node of each class into ``nodes``; refuse a params file for none of them."""
+    nodes.extend(cls() for cls in classes)
+    for path in params_files(args):
+        for node in nodes:
+            check_section(path, node)  # a file for other nodes only is a mistake
+
+
 def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str,
         description: str, argv: Sequence[str] | None = None) -> int:
     """Parse ``--help``, then init rclpy, build the node (or nodes) and spin until shutdown.
@@ -395,11 +404,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
             previous = signal.signal(signal.SIGINT, remember_sigint)
         rclpy.init(args=[kind, *args])
         started = True
-        for cls in classes:
-            nodes.append(cls())
-        for path in params_files(args):
-            for node in nodes:
-                check_section(path, node)  # a file for other nodes only is a mistake
+        _build(classes, args, nodes)
         spin(nodes, executor)
     except (ConfigError, _rclpy.RCLInvalidROSArgsError) as exc:
         sys.stderr.write(f'{kind}: error: {exc}\n')
