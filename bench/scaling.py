@@ -4,7 +4,8 @@ In process, on prebuilt rclpy ``sensor_msgs/JointState`` messages (names, positi
 efforts, stamps 1 ms apart, as sim_joint publishes them):
 
 - pipeline: ObserverPipeline.process, the code the node and the replay share;
-- node: ObserverNode._on_joint_state called directly (pipeline + building and publishing
+- node: ObserverNode._on_joint_state called directly on the messages' CDR bytes, as its
+  raw subscription hands them over (decoding, the pipeline, encoding and publishing
   joint_states_estimated and, for kalman, the covariance message; nobody subscribes).
 
 Cost per message is the best of a few runs over the messages; each ratio is to 1 joint
@@ -48,16 +49,17 @@ def config(n_joints: int, estimator: str) -> ObserverConfig:
                            'estimator': estimator})
 
 
-def cost(step: Callable[[Any], object], msgs: list[Any], repeats: int, warmup: int = 50
-         ) -> float:
-    """Best time per message (s) of ``step(msg)`` over ``msgs`` (the first ones warm up).
+def cost(step: Callable[[Any], object], msgs: list[Any], repeats: int, warmup: int = 50,
+         form: Callable[[Any], Any] = lambda m: m) -> float:
+    """Best time per message (s) of ``step(form(msg))`` over ``msgs`` (the first warm up).
 
     Short runs, many of them, the fastest kept: on a shared machine the least disturbed
     run is the closest to the cost itself. Each run restamps the messages 1 ms after the
-    last stamp, so the estimator sees one steady stream.
+    last stamp, so the estimator sees one steady stream; ``form`` (e.g. serializing) is
+    applied before the clock starts.
     """
     for m in msgs[:warmup]:
-        step(m)
+        step(form(m))
     rest = msgs[warmup:]
     last = msgs[warmup - 1].header.stamp
     k = last.sec * 1000 + last.nanosec // 1_000_000
@@ -66,8 +68,9 @@ def cost(step: Callable[[Any], object], msgs: list[Any], repeats: int, warmup: i
         for m in rest:
             k += 1
             m.header.stamp.sec, m.header.stamp.nanosec = k // 1000, (k % 1000) * 1_000_000
+        items = [form(m) for m in rest]
         t0 = time.perf_counter()
-        for m in rest:
+        for m in items:
             step(m)
         best = min(best, (time.perf_counter() - t0) / len(rest))
     return best
@@ -89,6 +92,7 @@ def node_costs(count: int, repeats: int) -> dict[str, dict[int, float]]:
     private_ros_graph()
     import rclpy
     from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
 
     from joint_observer.nodes.observer import ObserverNode
 
@@ -105,7 +109,7 @@ def node_costs(count: int, repeats: int) -> dict[str, dict[int, float]]:
                 node = ObserverNode(parameter_overrides=overrides)
                 try:
                     out[estimator][n] = cost(node._on_joint_state, messages(n, count),  # noqa: SLF001
-                                             repeats)
+                                             repeats, form=serialize_message)
                 finally:
                     node.destroy_node()
     finally:

@@ -26,6 +26,7 @@ HAVE_RCLPY = importlib.util.find_spec('rclpy') is not None
 BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'memory': ([], ['observer RSS growth'], True),
     'online': ([], ['observer / relay', 'latency observer clock p99'], True),
+    'loop': ([], ['nodes total CPU', 'latency p99 observer / relay', 'probe CPU'], True),
     'accuracy': (['--plot', '{tmp}/accuracy.png'],
                  ['kalman RMSE / theory', 'luenberger RMSE / theory',
                   'finite_difference RMSE / theory', 'max |x_ours - x_filterpy|',

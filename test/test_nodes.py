@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from joint_observer import graph
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS, stamp_ns
 from joint_observer.nodes.controller import ControllerNode
@@ -76,7 +77,7 @@ def test_estimates_flow_at_the_encoder_rate_with_the_measurement_stamps(ros):
     measured = record(probe, JointState, 'joint_states')
     estimated = record(probe, JointState, 'joint_states_estimated')
     efforts = record(probe, Float64MultiArray, 'effort_commands')
-    closed_loop(ros)
+    sim, _, _ = closed_loop(ros)
 
     def full_second():
         """Whether some 1 s of estimate stamps holds >= 95 % of the samples of 1 s."""
@@ -86,7 +87,12 @@ def test_estimates_flow_at_the_encoder_rate_with_the_measurement_stamps(ros):
     wait_for(full_second, TIMEOUT, f'1 s of stamps with {0.95 * RATE:g} estimates')
 
     stamps = [stamp_ns(m.header.stamp) for _, m in measured]
-    assert {b - a for a, b in itertools.pairwise(stamps)} == {PERIOD_NS}, 'dt in the stamps'
+    steps = [b - a for a, b in itertools.pairwise(stamps)]
+    # one period, or whole periods where the simulator fell behind and skipped samples
+    assert {dt % PERIOD_NS for dt in steps} == {0}, 'dt in the stamps'
+    assert PERIOD_NS in steps
+    missed = sum(dt // PERIOD_NS - 1 for dt in steps)
+    assert missed <= sim.skipped, (missed, sim.skipped)
     estimate_stamps = [stamp_ns(m.header.stamp) for _, m in estimated]
     echoed = {s for s in estimate_stamps if s <= stamps[-1]}  # the probe may lag a little
     assert echoed <= set(stamps), 'estimates carry the measurement stamps'
@@ -329,12 +335,13 @@ def test_launch_file_names_executables_and_files_that_exist():
     scripts = set(re.findall(r"'(\w+) = joint_observer\.nodes\.\w+:main'", setup))
     names = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
              and isinstance(n.value, str)}
-    nodes = next(n for n in ast.walk(tree) if isinstance(n, ast.Assign)
-                 and getattr(n.targets[0], 'id', '') == 'NODES')
-    executables = {e.value for e in nodes.value.elts}
-    assert executables == {'sim_joint', 'observer', 'controller'}
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                and n.module == 'joint_observer.graph' for a in n.names}
+    assert {'NODES', 'write_lockstep_params'} <= imported  # the demo's nodes and lockstep
+    executables = {*graph.NODES, *({'loop'} & names)}
+    assert executables == {'sim_joint', 'observer', 'controller', 'loop'}
     assert executables <= scripts, 'every executable is a console script in setup.py'
-    yaml_files = {n for n in names if n.endswith('.yaml')}
+    yaml_files = {n for n in names if n.endswith('.yaml')} - {'params.yaml'}  # lockstep's own
     assert yaml_files == {'default.yaml'}
     for name in yaml_files:
         assert (REPO_ROOT / 'config' / name).is_file(), f'config/{name} (share/.../config)'

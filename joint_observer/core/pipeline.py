@@ -32,7 +32,7 @@ DROP_REASONS: tuple[str, ...] = (
     'other_joints', 'missing_joint', 'non_finite', 'out_of_range', 'non_finite_effort',
     'effort_out_of_range',
     'zero_stamp', 'stamp_in_future', 'stamp_not_increasing', 'non_finite_estimate',
-    'estimator_error', 'cdr_truncated', 'cdr_encoding', 'cdr_malformed',
+    'estimator_error',
 )
 #: why the estimate was reset (the sample that follows initializes it)
 RESET_REASONS: tuple[str, ...] = ('gap', 'time_jump_backward', 'request', 'non_finite_estimate',
@@ -253,7 +253,7 @@ class ObserverPipeline:
         self.last_event = f'reset ({reason})'
 
     def count_drop(self, reason: str) -> None:
-        """Count a sample dropped before it reached :meth:`process` (one that did not decode)."""
+        """Count a sample dropped before :meth:`process` (the node's: bytes that do not decode)."""
         self._drop(reason)
 
     def _drop(self, reason: str) -> None:

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
-from joint_observer.nodes.params import run
+from joint_observer.nodes.params import LOOP, run
 from joint_observer.nodes.sim_joint import SimJointNode
 
 NODES = (SimJointNode, ObserverNode, ControllerNode)
@@ -30,7 +30,7 @@ NODES = (SimJointNode, ObserverNode, ControllerNode)
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the three nodes in this process; ``--help`` says how."""
-    return run(NODES, 'loop', __doc__.splitlines()[0], argv)
+    return run(NODES, LOOP, __doc__.splitlines()[0], argv)
 
 
 if __name__ == '__main__':

@@ -47,6 +47,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from joint_observer.cdr import REASONS as CDR_REASONS
 from joint_observer.cdr import (
     CdrError,
     Float64MultiArrayEncoder,
@@ -212,7 +213,7 @@ class ObserverNode(Node):
         values = {'estimator': self.config.values['estimator'],
                   'input rate (Hz)': f'{self.received / elapsed:.1f}',
                   'used': str(self.pipeline.used), 'dropped': str(drops.total())}
-        values.update({f'dropped {r}': str(drops[r]) for r in DROP_REASONS})
+        values.update({f'dropped {r}': str(drops[r]) for r in (*DROP_REASONS, *CDR_REASONS)})
         values.update({f'resets {r}': str(self.pipeline.resets[r]) for r in RESET_REASONS})
         _, mean, rms = self.pipeline.innovations.take()
         for name, m, r in zip(self.names, mean, rms, strict=True):

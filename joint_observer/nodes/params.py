@@ -58,6 +58,7 @@ EXIT_CONFIG = 2
 #: ``...subscription.reliability``: history, depth and reliability), as lockstep sets them
 OVERRIDABLE = QoSOverridingOptions.with_default_policies()
 NODE_KINDS = ('sim_joint', 'observer', 'controller')
+LOOP = 'loop'  # the three in one process (joint_observer.nodes.loop)
 
 TYPES = {
     'double': Parameter.Type.DOUBLE, 'integer': Parameter.Type.INTEGER,
@@ -262,7 +263,7 @@ def watch(node: Node, kind: str, current: Callable[[], JointModelConfig],
 
 
 def _epilog(kind: str) -> str:
-    if kind not in config.SCHEMAS:  # a process of several nodes: each node's own --help
+    if kind == LOOP:  # a process of several nodes: each node's own --help
         return (f'Runs {", ".join(NODE_KINDS)} in one process on one executor; their '
                 'parameters are those of each node (sim_joint --help, ...), given per node in '
                 'a params file (sections /**/sim_joint, /**/observer, /**/controller).')
