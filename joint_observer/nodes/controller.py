@@ -29,7 +29,7 @@ message that does not decode is ignored and logged (reason ``cdr_*``).
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import cast
 
 import numpy as np
@@ -82,7 +82,9 @@ class ControllerNode(Node):
                                              qos_overriding_options=OVERRIDABLE)
         self.stamped = self.create_publisher(JointState, STAMPED_COMMANDS, 10,
                                              qos_overriding_options=OVERRIDABLE)
-        self.create_subscription(
+        #: called with each torque sent (N,) N m (the loop process's handoff to its simulator)
+        self.on_command: Callable[[np.ndarray], None] | None = None
+        self.estimates = self.create_subscription(
             JointState, 'joint_states_estimated', quiet_at_stop(self, self._on_estimate),
             ESTIMATE_QOS, raw=True,
             qos_overriding_options=OVERRIDABLE)
@@ -119,8 +121,16 @@ class ControllerNode(Node):
         x_hat = np.empty((len(idx), 2))
         x_hat[:, 0] = msg.position[idx]
         x_hat[:, 1] = msg.velocity[idx]
-        self.stamp, self.x_hat = stamp_ns(msg.header.stamp), x_hat
-        self._send(self._compute(self._now()), self.stamp)
+        self.take(stamp_ns(msg.header.stamp), x_hat)
+
+    def take(self, stamp: int, x_hat: np.ndarray) -> None:
+        """Send the torque for the estimate ``x_hat`` (N, 2) in ``joints`` order, stamped ns.
+
+        The subscription's path after decoding; the loop process's observer hands its
+        estimates here directly (:mod:`joint_observer.nodes.loop`).
+        """
+        self.stamp, self.x_hat = stamp, x_hat
+        self._send(self._compute(self._now()), stamp)
 
     def _compute(self, now: int) -> Command:
         v = self.config.values
@@ -149,6 +159,8 @@ class ControllerNode(Node):
             self.status = command.status
         # finite: the law returns zeros for a non-finite torque and clips the others
         self.efforts.publish(self._effort_codec.encode(command.effort))
+        if self.on_command is not None:
+            self.on_command(command.effort)
         if self.stamped.get_subscription_count():
             sec, nanosec = split_ns(answers)
             codec = self._stamped_codecs.get(command.status)

@@ -20,6 +20,8 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from rclpy.node import Node
+
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
 from joint_observer.nodes.params import LOOP, run
@@ -28,9 +30,44 @@ from joint_observer.nodes.sim_joint import SimJointNode
 NODES = (SimJointNode, ObserverNode, ControllerNode)
 
 
+def hand_over(nodes: Sequence[Node]) -> list[str]:
+    """Wire the nodes' hot path directly: sample -> observer -> controller -> simulator.
+
+    Each edge whose publisher and subscription are on the same topic (so a remap that
+    separates them keeps them separate) is handed over in the publishing callback, and the
+    receiving node's own subscription to it is destroyed: one callback per sample instead
+    of four, no decoding, the torque of sample k applied from sample k + 1 as in the
+    lesson's lab. Every topic is still published for everyone else. Lockstep keeps its
+    topics (its simulator steps on the answers it receives). Returns the edges wired.
+    """
+    sim, observer, controller = nodes
+    if not (isinstance(sim, SimJointNode) and isinstance(observer, ObserverNode)
+            and isinstance(controller, ControllerNode)) or sim.lockstep:
+        return []
+    wired = []
+    if sim.states.topic_name == observer.samples.topic_name:
+        observer.destroy_subscription(observer.samples)
+        sim.on_sample = observer.take
+        wired.append(sim.states.topic_name)
+    if observer.estimates.topic_name == controller.estimates.topic_name:
+        order = controller.index.lookup(tuple(observer.names))
+        if not isinstance(order, str):  # the controller's joints among the observer's
+            controller.destroy_subscription(controller.estimates)
+            observer.on_estimate = lambda e: controller.take(e.stamp, e.state[order, :2])
+            wired.append(observer.estimates.topic_name)
+    same_order = tuple(controller.config.joints) == tuple(sim.names)  # effort_commands'
+    if controller.efforts.topic_name == sim.commands.topic_name and same_order:
+        sim.destroy_subscription(sim.commands)
+        controller.on_command = sim.take_command
+        wired.append(controller.efforts.topic_name)
+    sim.get_logger().info(f'in one process: {", ".join(wired) or "nothing"} handed over '
+                          'directly')
+    return wired
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the three nodes in this process; ``--help`` says how."""
-    return run(NODES, LOOP, __doc__.splitlines()[0], argv)
+    return run(NODES, LOOP, __doc__.splitlines()[0], argv, wire=hand_over)
 
 
 if __name__ == '__main__':

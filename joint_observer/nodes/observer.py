@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import sys
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import cast
 
 import numpy as np
@@ -57,7 +57,12 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import NS_PER_S, Estimate
-from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS, ObserverPipeline
+from joint_observer.core.pipeline import (
+    DROP_REASONS,
+    RESET_REASONS,
+    JointStateLike,
+    ObserverPipeline,
+)
 from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
 
 COVARIANCE_LABELS = 'P_qq,P_qv,P_vv,innovation'
@@ -104,10 +109,12 @@ class ObserverNode(Node):
             Float64MultiArray, 'joint_states_estimated/covariance', 10)
         self._build_messages()
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(
+        self.samples = self.create_subscription(
             JointState, 'joint_states', quiet_at_stop(self, self._on_joint_state),
             encoder_qos(self.config.values['rate']), raw=True,
             qos_overriding_options=OVERRIDABLE)
+        #: called with each published estimate (the loop process's handoff to its controller)
+        self.on_estimate: Callable[[Estimate], None] | None = None
         self.command_subscription = None
         self._subscribe_commands()
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -146,6 +153,14 @@ class ObserverNode(Node):
                 self.get_logger().warn(f'sample dropped ({exc.reason}: {exc}); dropped so far: '
                                        f'{dict(self.pipeline.drops)}')
             return
+        self.take(msg)
+
+    def take(self, msg: JointStateLike) -> None:
+        """Estimate from one JointState-like sample and publish the estimate.
+
+        The subscription's path after decoding; the loop process's simulator hands its
+        samples here directly (:mod:`joint_observer.nodes.loop`).
+        """
         resets = self.pipeline.resets.total()
         estimate = self.pipeline.process(msg, self._clock.now().nanoseconds, self.command)
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
@@ -158,6 +173,8 @@ class ObserverNode(Node):
                                        f'{dict(self.pipeline.drops)}')
             return
         self._publish(estimate)
+        if self.on_estimate is not None:
+            self.on_estimate(estimate)
 
     # -- output ----------------------------------------------------------------------------
     def _build_messages(self) -> None:

@@ -373,11 +373,13 @@ def _build(classes: Sequence[Callable[[], Node]], args: Sequence[str], nodes: li
 
 
 def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str,
-        description: str, argv: Sequence[str] | None = None) -> int:
+        description: str, argv: Sequence[str] | None = None,
+        wire: Callable[[Sequence[Node]], object] | None = None) -> int:
     """Parse ``--help``, then init rclpy, build the node (or nodes) and spin until shutdown.
 
     Several node classes are built in one process and spun on one executor (``kind`` then
-    names the process, and a params file must apply to each node).
+    names the process, and a params file must apply to each node); ``wire(nodes)`` is
+    called once they are built, before they spin.
 
     Returns the exit code: 0 after a clean stop (SIGINT included), 2 after a refused
     parameter, params file or ROS argument, reported as one line on stderr. A params file
@@ -406,6 +408,8 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
         rclpy.init(args=[kind, *args])
         started = True
         _build(classes, args, nodes)
+        if wire is not None:
+            wire(nodes)
         spin(nodes, executor)
     except (ConfigError, _rclpy.RCLInvalidROSArgsError) as exc:
         sys.stderr.write(f'{kind}: error: {exc}\n')

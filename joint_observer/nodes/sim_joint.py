@@ -46,7 +46,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import cast
 
 import numpy as np
@@ -57,7 +57,10 @@ from std_msgs.msg import Float64MultiArray
 
 from joint_observer.cdr import (
     CdrError,
+    Header,
     JointStateEncoder,
+    JointStateView,
+    Time,
     decode_float64_multi_array,
     decode_joint_state,
     encode_clock,
@@ -77,6 +80,7 @@ LOCKSTEP_POLL = 0.05
 #: s (wall) without the command answering the newest sample before lockstep says so
 LOCKSTEP_STALL = 2.0
 STAMPED_COMMANDS = 'effort_commands_stamped'
+EMPTY = np.zeros(0)
 
 
 class SimJointNode(Node):
@@ -89,6 +93,7 @@ class SimJointNode(Node):
         self.sim = make_simulator(self.config)
         n = self.config.n_joints
         self.names = list(self.config.joints)
+        self._names = tuple(self.names)
         self.command = np.zeros(n)
         self.command_time: int | None = None  # ns, node clock at the newest command
         self.commanded = False  # is the newest command fresh?
@@ -102,6 +107,8 @@ class SimJointNode(Node):
         self._state_codec = JointStateEncoder(self.names, fields=('position', 'effort'))
         self._truth_codec = JointStateEncoder(self.names)
         self._effort = np.zeros(n)  # the torque applied during the interval that ended now
+        #: called with each published reading (the loop process's handoff to its observer)
+        self.on_sample: Callable[[JointStateView], None] | None = None
         self.states = self.create_publisher(JointState, 'joint_states', 10,
                                             qos_overriding_options=OVERRIDABLE)
         self.truth = self.create_publisher(JointState, 'joint_states_true', 10,
@@ -118,8 +125,9 @@ class SimJointNode(Node):
             self.waiting_since = time.monotonic()
             self.timer = self.create_timer(LOCKSTEP_POLL, quiet_at_stop(self, self._on_poll))
         else:
-            self.create_subscription(Float64MultiArray, 'effort_commands',
-                                     quiet_at_stop(self, self._on_command), 10, raw=True)
+            self.commands = self.create_subscription(
+                Float64MultiArray, 'effort_commands', quiet_at_stop(self, self._on_command), 10,
+                raw=True)
             self.timer = self.create_timer(self.config.dt, quiet_at_stop(self, self._on_timer))
         watch(self, 'sim_joint', lambda: self.config, self._apply)
 
@@ -147,6 +155,14 @@ class SimJointNode(Node):
         except CdrError as exc:
             self._refuse_command(exc.reason, f'{len(data)} bytes ({exc})')
             return
+        self.take_command(u)
+
+    def take_command(self, u: np.ndarray) -> None:
+        """Hold the torque ``u`` (N,) N m, in ``joints`` order, from now on (if it is usable).
+
+        The subscription's path after decoding; the loop process's controller hands its
+        commands here directly (:mod:`joint_observer.nodes.loop`).
+        """
         if self._checked(u):
             self.command = u.copy()
             self.command_time = self.get_clock().now().nanoseconds
@@ -216,8 +232,8 @@ class SimJointNode(Node):
         sent: list[tuple[object, bytes]] = []
         if self.lockstep:
             sent.append((self.clock, encode_clock(*split_ns(t))))
-        for stamp, position in self.faults.apply((t - self.first) / NS_PER_S, t,
-                                                 self.sim.measure()):
+        readings = self.faults.apply((t - self.first) / NS_PER_S, t, self.sim.measure())
+        for stamp, position in readings:
             sec, nanosec = split_ns(stamp)
             sent.append((self.states, self._state_codec.encode(
                 sec, nanosec, position=position, effort=self._effort)))
@@ -230,6 +246,10 @@ class SimJointNode(Node):
             publisher.publish(data)  # type: ignore[attr-defined]
         if self.lockstep:
             self._last_sent = sent  # repeated while sample 0 waits for its answer
+        elif self.on_sample is not None:  # after the publishing: the handoff sends a command
+            for stamp, position in readings:
+                self.on_sample(JointStateView(Header(Time(*split_ns(stamp)), ''), self._names,
+                                              position.copy(), EMPTY, self._effort.copy()))
 
     # -- lockstep --------------------------------------------------------------------------
     def _connected(self) -> bool:
