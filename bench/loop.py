@@ -1,7 +1,9 @@
 """Loop: the CPU the live closed loop costs (sim_joint, observer, controller at 1 kHz, one joint).
 
-Per params file of ``--configs`` (default config/default.yaml, config/kalman.yaml), the three
-nodes run as a :class:`joint_observer.graph.Graph` beside a bare relay (bench/_ros.py's
+Per params file of ``--configs`` (default config/default.yaml, config/kalman.yaml) and per
+layout of ``--layouts`` (``separate``: a process per node; ``one``: the three in one process,
+the ``loop`` executable the demo runs), the nodes run as a
+:class:`joint_observer.graph.Graph` beside a bare relay (bench/_ros.py's
 :func:`relay_main`, root namespace: it deserializes each ``joint_states`` message, the stream
 the observer gets, and publishes it on ``joint_states_relayed``), all on ``--executor``. A
 probe process (EventsExecutor, reliable raw readers) keeps every message of these three
@@ -46,8 +48,10 @@ from joint_observer.graph import Graph, GraphError
 STATES, ESTIMATES, RELAYED, COMMANDS = TOPICS = (
     'joint_states', 'joint_states_estimated', 'joint_states_relayed', 'effort_commands')
 NODES = ('sim_joint', 'observer', 'controller')
+LOOP = ('loop',)  # the three in one process (joint_observer.nodes.loop)
 PER = {'sim_joint': (STATES, 'sample'), 'observer': (ESTIMATES, 'estimate'),
-       'controller': (COMMANDS, 'command'), 'relay': (RELAYED, 'relayed message')}
+       'controller': (COMMANDS, 'command'), 'relay': (RELAYED, 'relayed message'),
+       'loop': (STATES, 'sample')}
 RELAY_CODE = 'import sys; sys.path.insert(0, {!r}); import _ros; _ros.relay_main("/", {!r})'
 Window = tuple[int, int, dict[str, float], float]  # t0, t1 (ns), CPU s per process, seconds
 
@@ -157,19 +161,22 @@ def cpu(pid: int) -> float:
 
 
 def measure(config: Path, probe: Helper, domain: int, executor: str, seconds: float,
-            warmup: float, logs: Path) -> None:
+            warmup: float, logs: Path, nodes: tuple[str, ...]) -> None:
     """Run the loop on ``config`` beside a relay; print the figures of the two windows."""
-    name, params = config.stem, yaml.safe_load(config.read_text(encoding='utf-8'))
+    params = yaml.safe_load(config.read_text(encoding='utf-8'))
+    name = config.stem + (' one process' if nodes == LOOP else '')
     estimator = params.get('/**/observer', {}).get('ros__parameters', {}).get('estimator')
-    print(f'-- {config} (observer {estimator}), executor {executor} --')
+    where = 'one process (loop)' if nodes == LOOP else 'a process each'
+    print(f'-- {config} (observer {estimator}), {where}, executor {executor} --')
     probe.ask('subscribe')
-    with Graph(config, domain_id=domain, env={EXECUTOR_ENV: executor},
-               log_dir=logs / name) as graph, (logs / f'{name}-relay.log').open('wb') as log:
+    logs = logs / f'{config.stem}-{len(nodes)}'
+    with Graph(config, domain_id=domain, env={EXECUTOR_ENV: executor}, nodes=nodes,
+               log_dir=logs) as graph, (logs.parent / f'{logs.name}-relay.log').open('wb') as log:
         relay = subprocess.Popen(  # noqa: S603 - our own interpreter and code
             [sys.executable, '-c', RELAY_CODE.format(str(REPO_ROOT / 'bench'), executor)],
             cwd=REPO_ROOT, env={**graph.env, EXECUTOR_ENV: executor},
             stdout=subprocess.DEVNULL, stderr=log)
-        pids = {n: graph.processes[n].pid for n in NODES}
+        pids = {n: graph.processes[n].pid for n in nodes}
         pids |= {'relay': relay.pid, 'probe': probe.process.pid}
 
         def step() -> None:  # between the checks of a condition: the relay must be alive too
@@ -199,10 +206,11 @@ def measure(config: Path, probe: Helper, domain: int, executor: str, seconds: fl
             bare = window()
         finally:
             stop_system(relay)
-    report(name, got, probed, bare)
+    report(name, got, probed, bare, nodes)
 
 
-def report(name: str, got: dict[str, Any], probed: Window, bare: Window) -> None:
+def report(name: str, got: dict[str, Any], probed: Window, bare: Window,
+           nodes: tuple[str, ...]) -> None:
     """Print the figures: CPU, CPU per message, latencies, torque; CPU without the probe."""
     used, elapsed = probed[2:]
 
@@ -210,14 +218,15 @@ def report(name: str, got: dict[str, Any], probed: Window, bare: Window) -> None
         count = got[PER[node][0]]
         return used[node] / count * 1e6 if count else float('nan')
 
-    for node, (topic, what) in PER.items():
+    for node in (*nodes, 'relay'):
+        topic, what = PER[node]
         figure(f'{name} {node} CPU', 100 * used[node] / elapsed, '% of a core',
                f'{got[topic]} {what}s in {elapsed:.1f} s')
         figure(f'{name} {node} CPU per {what}', per(node), 'us')
         if node != 'relay':
-            figure(f'{name} {node} / relay per message', per(node) / per('relay'), '',
-                   'target <= 1')
-    figure(f'{name} nodes total CPU', 100 * sum(used[n] for n in NODES) / elapsed,
+            target = 'the three nodes' if node == 'loop' else 'target <= 1'
+            figure(f'{name} {node} / relay per message', per(node) / per('relay'), '', target)
+    figure(f'{name} nodes total CPU', 100 * sum(used[n] for n in nodes) / elapsed,
            '% of a core', 'target <= 60 %')
     p99 = {}
     for label, topic in (('observer', ESTIMATES), ('relay', RELAYED)):
@@ -233,11 +242,11 @@ def report(name: str, got: dict[str, Any], probed: Window, bare: Window) -> None
     messages = sum(got[t] for t in TOPICS)
     figure(f'{name} probe CPU', 100 * used['probe'] / elapsed, '% of a core',
            f'{used["probe"] / max(messages, 1) * 1e6:.1f} us per message, {messages} messages')
-    for node in (*NODES, 'relay'):  # the same processes, the probe's readers gone
+    for node in (*nodes, 'relay'):  # the same processes, the probe's readers gone
         figure(f'{name} {node} CPU without the probe', 100 * bare[2][node] / bare[3],
                '% of a core', f'{100 * used[node] / elapsed:.1f} % with it')
     figure(f'{name} nodes total CPU without the probe',
-           100 * sum(bare[2][n] for n in NODES) / bare[3], '% of a core', 'target <= 60 %')
+           100 * sum(bare[2][n] for n in nodes) / bare[3], '% of a core', 'target <= 60 %')
     figure(f'{name} load average', os.getloadavg()[0], '', '1 minute, at the end')
 
 
@@ -249,6 +258,9 @@ def main() -> None:
     p.add_argument('--seconds', type=float, help='measurement window (default 30, quick 2)')
     p.add_argument('--warmup', type=float, help='s of flow before it (default 5, quick 1)')
     p.add_argument('--busy', type=int, default=0, help='busy loops beside the loop')
+    p.add_argument('--layouts', nargs='+', choices=['separate', 'one'],
+                   default=['separate', 'one'],
+                   help='a process per node, and/or the three in one process (default both)')
     p.add_argument('--executor', choices=['events', 'single'],
                    default=os.environ.get(EXECUTOR_ENV) or 'events')
     args = p.parse_args()
@@ -266,7 +278,9 @@ def main() -> None:
         probe = Helper(probe_main, [])
         with tempfile.TemporaryDirectory(prefix='bench-loop-') as tmp:
             for config in args.configs:
-                measure(config, probe, domain, args.executor, seconds, warmup, Path(tmp))
+                for layout in args.layouts:
+                    measure(config, probe, domain, args.executor, seconds, warmup, Path(tmp),
+                            LOOP if layout == 'one' else NODES)
     finally:
         if probe is not None:
             probe.close()
