@@ -13,7 +13,10 @@ import math
 import re
 import time
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+import numpy as np
 import pytest
 from ros_fixtures import wait_for
 
@@ -347,3 +350,52 @@ def test_launch_file_names_executables_and_files_that_exist():
         assert (REPO_ROOT / 'config' / name).is_file(), f'config/{name} (share/.../config)'
     assert "glob('config/*.yaml')" in setup, 'config/*.yaml installed under share/'
     assert "glob('launch/*.launch.py')" in setup, 'launch/ installed under share/'
+
+
+class _Clock:
+    """A node clock the test sets: ``now().nanoseconds``."""
+
+    def __init__(self, ns: int) -> None:
+        self.ns = ns
+
+    def now(self) -> Any:
+        return SimpleNamespace(nanoseconds=self.ns)
+
+
+def test_a_simulator_far_behind_its_clock_skips_the_samples_rather_than_sending_them_late(
+        ros_context):
+    """Up to MAX_LAG of samples are caught up; further behind, the joint steps through them."""
+    from joint_observer.cdr import decode_joint_state
+    from joint_observer.core.config import make_simulator, parse_sim_joint
+    from joint_observer.nodes.sim_joint import MAX_LAG
+
+    MS = 1_000_000  # noqa: N806 - the period at 1 kHz, ns
+    overrides = [Parameter(k, value=v) for k, v in {**SIM, 'rate': 1000.0}.items()]
+    node = SimJointNode(context=ros_context, parameter_overrides=overrides,
+                        namespace='/skip_test')  # never spun: the test calls its timer
+    try:
+        clock, sent = _Clock(5 * 10**9), []
+        node.get_clock = lambda: clock
+        node.states = SimpleNamespace(publish=sent.append)
+        node.truth = SimpleNamespace(publish=lambda _data: None)
+
+        def stamps() -> list[int]:
+            return [stamp_ns(decode_joint_state(d).header.stamp) for d in sent]
+
+        node._on_timer()  # sample 0 at the clock
+        clock.ns += round(0.5 * MAX_LAG * 1e9)  # 10 ms late: caught up, every stamp sent
+        node._on_timer()
+        assert np.diff(stamps()).tolist() == [MS] * 10
+        assert node.skipped == 0
+        clock.ns += 100 * MS  # 100 samples late: only the newest is sent
+        node._on_timer()
+        assert stamps()[-1] - stamps()[-2] == 100 * MS
+        assert stamps()[-1] == clock.ns
+        assert node.skipped == 99
+        # the joint moved through the skipped samples: the state of 111 steps of the plant
+        reference = make_simulator(parse_sim_joint({**SIM, 'rate': 1000.0}))
+        for _ in range(110):
+            reference.step(np.zeros(1))
+        np.testing.assert_array_equal(node.sim.x, reference.x)
+    finally:
+        node.destroy_node()

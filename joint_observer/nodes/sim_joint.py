@@ -30,9 +30,11 @@ while skipping costs the observer one longer dt, which it takes from the stamps.
 ``lockstep``: no timer. Sample k+1 is taken once the command answering sample k has come on
 ``effort_commands_stamped`` (its stamp is sample k's), and ``/clock`` is published at each
 sample's stamp before the sample, from :data:`LOCKSTEP_START` s. Until the graph is
-connected (a subscriber on ``joint_states``, and on ``joint_states_true`` with
-``publish_truth``; a publisher of ``effort_commands_stamped``) the first ``/clock`` is
-repeated every :data:`LOCKSTEP_POLL` s. The loop then runs as fast as the machine allows
+connected (``lockstep_subscribers`` subscribers on ``joint_states``, all but the observer
+also on ``joint_states_true`` with ``publish_truth``; a publisher of
+``effort_commands_stamped``) the first ``/clock`` is repeated every :data:`LOCKSTEP_POLL`
+s, and then sample 0 (the same bytes) until a command answers it: a subscriber the
+middleware had matched on this side only gets it, one that had it drops the repeat. The loop then runs as fast as the machine allows
 and never loses a sample; the observer and controller must run with ``use_sim_time`` and
 reliable QoS (one lost message would stop it, which is logged after
 :data:`LOCKSTEP_STALL` s).
