@@ -369,7 +369,7 @@ def test_a_simulator_far_behind_its_clock_skips_the_samples_rather_than_sending_
     from joint_observer.core.config import make_simulator, parse_sim_joint
     from joint_observer.nodes.sim_joint import MAX_LAG
 
-    MS = 1_000_000  # noqa: N806 - the period at 1 kHz, ns
+    MS = 1_000_000  # the period at 1 kHz, ns
     overrides = [Parameter(k, value=v) for k, v in {**SIM, 'rate': 1000.0}.items()]
     node = SimJointNode(context=ros_context, parameter_overrides=overrides,
                         namespace='/skip_test')  # never spun: the test calls its timer

@@ -34,9 +34,9 @@ connected (``lockstep_subscribers`` subscribers on ``joint_states``, all but the
 also on ``joint_states_true`` with ``publish_truth``; a publisher of
 ``effort_commands_stamped``) the first ``/clock`` is repeated every :data:`LOCKSTEP_POLL`
 s, and then sample 0 (the same bytes) until a command answers it: a subscriber the
-middleware had matched on this side only gets it, one that had it drops the repeat. The loop then runs as fast as the machine allows
-and never loses a sample; the observer and controller must run with ``use_sim_time`` and
-reliable QoS (one lost message would stop it, which is logged after
+middleware had matched on this side only gets it, one that had it drops the repeat. The
+loop then runs as fast as the machine allows and never loses a sample; the observer and
+controller must run with ``use_sim_time`` and reliable QoS (one lost message would stop it, which is logged after
 :data:`LOCKSTEP_STALL` s).
 
 A runtime change of ``rate`` restarts the count from the last stamp; a change of the model
