@@ -36,8 +36,8 @@ also on ``joint_states_true`` with ``publish_truth``; a publisher of
 s, and then sample 0 (the same bytes) until a command answers it: a subscriber the
 middleware had matched on this side only gets it, one that had it drops the repeat. The
 loop then runs as fast as the machine allows and never loses a sample; the observer and
-controller must run with ``use_sim_time`` and reliable QoS (one lost message would stop it, which is logged after
-:data:`LOCKSTEP_STALL` s).
+controller must run with ``use_sim_time`` and reliable QoS (one lost message would stop
+it, which is logged after :data:`LOCKSTEP_STALL` s).
 
 A runtime change of ``rate`` restarts the count from the last stamp; a change of the model
 or noise keeps the joints' state (the noise streams restart from ``seed``).
