@@ -72,6 +72,12 @@ def test_the_demo_loop_closes_and_says_so(tmp_path: Path) -> None:
     assert verdict['judged_samples'] > 3000
     assert verdict['max_deviation'][0] <= verdict['band'][0]
     assert set(verdict['nodes_cpu']) == {'loop', 'recorder (demo)'}
+    # stopped by SIGINT as ros2 launch stops its nodes: a clean stop, nothing FATAL
+    logs = [p.read_text(encoding='utf-8') for p in tmp_path.glob('demo_*/logs/*.log')]
+    assert logs
+    assert not [line for text in logs for line in text.splitlines()
+                if 'FATAL' in line or 'Traceback' in line]
+    assert 'nodes stopped cleanly' in result.stdout
 
 
 @pytest.mark.ros
