@@ -372,3 +372,23 @@ def test_age_is_infinite_before_any_sample_then_seconds_since_the_last():
     pipeline.process(good(0))
     assert pipeline.age(T0 + 250 * MS) == pytest.approx(0.25, abs=1e-12)
     assert pipeline.joints == tuple(JOINTS)
+
+
+@pytest.mark.parametrize('estimator', ['luenberger', 'kalman'])
+def test_initial_estimate_starts_the_first_sample_only(estimator):
+    """initial_estimate is x_hat at the very first sample; after a reset the reading starts it."""
+    config = observer_config(estimator=estimator, initial_estimate=[0.0, 0.0])
+    pipeline = ObserverPipeline(config)
+    first = pipeline.process(joint_state(1000 * MS, position=(0.5, -0.3)))
+    np.testing.assert_array_equal(first.state, np.zeros((2, 2)))  # not the reading
+    pipeline.reset('request')
+    again = pipeline.process(joint_state(2000 * MS, position=(0.5, -0.3)))
+    np.testing.assert_array_equal(again.state[:, 0], [0.5, -0.3])  # from the reading now
+    plain = ObserverPipeline(observer_config(estimator=estimator))
+    np.testing.assert_array_equal(
+        plain.process(joint_state(1000 * MS, position=(0.5, -0.3))).state[:, 0], [0.5, -0.3])
+
+
+def test_initial_estimate_of_the_wrong_length_is_refused():
+    with pytest.raises(cfg.ConfigError, match="parameter 'initial_estimate'.*give 2 values"):
+        observer_config(initial_estimate=[0.0, 0.0, 0.0])
