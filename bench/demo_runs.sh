@@ -35,9 +35,11 @@ path, duration, i, rc, regulation = sys.argv[1:]
 v = json.load(open(path, encoding='utf-8'))
 cpu = ', '.join(f'{k} {c:.0f} %' for k, c in v['nodes_cpu'].items())
 lag = v['simulator_lag_max']
+deviation, band = (f'{x:.2e}' if x is not None else 'n/a'
+                   for x in (v['max_deviation'][0], v['band'][0]))
 print(f"{duration} s run {i}: exit {rc}, closed {v['closed']}, law "
       f"{v['sources'].get('ok', 0)}/{v['commands']}, watchdog {v['watchdog_share']:.2%}, "
-      f"deviation {v['max_deviation'][0]:.2e} / band {v['band'][0]:.2e} rad, lag "
+      f"deviation {deviation} / band {band} rad, lag "
       f"{'n/a' if lag is None else f'{lag * 1e3:.0f} ms'}, missing {v['recorder_missing']}, "
       f"{cpu}, regulation RMS {regulation} rad", flush=True)
 PY
