@@ -399,3 +399,56 @@ def test_a_simulator_far_behind_its_clock_skips_the_samples_rather_than_sending_
         np.testing.assert_array_equal(node.sim.x, reference.x)
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('feedforward', [False, True])
+@pytest.mark.parametrize(('reference', 'extra'), [
+    ('constant', {'reference_offset': [0.2]}),
+    ('step', {'reference_offset': [0.1], 'reference_amplitude': [0.3],
+              'reference_step_time': 0.02}),
+    ('sine', {'reference_amplitude': [0.004], 'reference_frequency': 3.0}),
+])
+def test_the_controller_sends_bit_for_bit_what_the_law_and_reference_compute(
+        ros_context, reference, extra, feedforward):
+    """Fed estimates on a fixed clock, the node's torques and x_ref are the core's, exactly."""
+    from joint_observer.cdr import decode_float64_multi_array, decode_joint_state
+    from joint_observer.core.config import make_feedback, make_reference, parse_controller
+
+    values = {**CONTROLLER, 'rate': 1000.0, 'reference': reference, 'feedforward': feedforward,
+              'effort_min': [-2.0], 'effort_max': [2.0], **extra}  # limits reached, too
+    node = ControllerNode(context=ros_context, namespace='/law_test',
+                          parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    try:
+        start = 7 * 10**9
+        clock, efforts, stamped = _Clock(start), [], []
+        node._clock = clock
+        node.efforts = SimpleNamespace(publish=efforts.append)
+        node.stamped = SimpleNamespace(publish=stamped.append, get_subscription_count=lambda: 1)
+        config = parse_controller(values)
+        law, ref = make_feedback(config), make_reference(config)
+        rng = np.random.default_rng(3)
+        expected_u, expected_ref = [], []
+        for k in range(60):
+            clock.ns = start + k * 10**6
+            x_hat = rng.normal(0.0, 0.4, (1, 2))
+            node.take(clock.ns, x_hat)
+            t = (clock.ns - start) / 1e9  # the node's time: ns since its first clock reading
+            if feedforward:
+                x_ref, u_ff = ref.at(t, config.damping, config.gain)
+                command = law.compute(clock.ns, clock.ns, x_hat, x_ref, u_ff)
+            else:
+                x_ref, _ = ref.at(t)
+                command = law.compute(clock.ns, clock.ns, x_hat, x_ref)
+            expected_u.append(command.effort.tobytes())
+            expected_ref.append(x_ref.tobytes())
+        assert [decode_float64_multi_array(d).tobytes() for d in efforts] == expected_u
+        views = [decode_joint_state(d) for d in stamped]
+        got_ref = [np.stack([v.position, v.velocity], axis=1).tobytes() for v in views]
+        assert got_ref == expected_ref
+        assert [v.header.frame_id for v in views] == ['ok'] * 60
+        assert [stamp_ns(v.header.stamp) for v in views] == [start + k * 10**6 for k in range(60)]
+        torques = np.frombuffer(b''.join(expected_u))
+        assert len(set(expected_u)) > 20  # the torques vary: the comparison means something
+        assert np.any(np.abs(torques) == 2.0)  # and the limits were reached
+    finally:
+        node.destroy_node()
