@@ -147,3 +147,20 @@ def test_run_lab_options_change_the_noise(lab, kwargs, label):
     other = run_lab(steps=200, **kwargs)
     assert not np.allclose(other.y, lab.y[:201]), label
     np.testing.assert_array_equal(other.x[0], [0.5, 0.0])
+
+
+def test_joint_observer_lab_prints_the_theory_and_the_ratios_of_its_own_run(capsys, lab):
+    """The lines after the lesson's five: the figures of this very run, not any numbers."""
+    import re
+
+    assert main(['lab']) == 0
+    out = capsys.readouterr().out
+    theory = np.sqrt(2.0) * lab.sigma / lab.Ts  # the lesson's Problem 3: 14.142 rad/s
+    settled = lab.t >= 1.0  # the lab's default --settle
+    fd_std = np.std(lab.fd_velocity[settled] - lab.x[settled, 1])
+    line = re.search(r'finite differences\s+std\s+([0-9.]+) rad/s\s+\(theory sqrt\(2\) sigma '
+                     r'/ Ts = ([0-9.]+) rad/s, ratio ([0-9.]+)\)', out)
+    assert line, out
+    assert float(line.group(2)) == pytest.approx(theory, abs=5e-4)
+    assert float(line.group(1)) == pytest.approx(fd_std, abs=5e-4)
+    assert float(line.group(3)) == pytest.approx(fd_std / theory, abs=5e-4)
