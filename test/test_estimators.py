@@ -706,3 +706,41 @@ def test_kalman_error_variance_on_a_matched_simulation_is_the_steady_state_P(ste
         assert abs(measured - theory) < 4 * standard_error, (index, measured, theory)
     # the filter is far better than differencing: P_vv << 2 sigma^2 / dt^2
     assert _kalman_error_theory(q, sigma, dt, 1, 1)[0] < 0.05 * 2 * sigma ** 2 / dt ** 2
+
+
+#: the README's promise: back at the fixed gain once P is within 1e-6 of the steady state
+PROMISED_RTOL = 1e-6
+
+
+def test_steady_state_kalman_switches_back_at_the_first_step_within_1e_6():
+    """Back at the fixed gain at the first step within 1e-6 of the DARE's P, and not before.
+
+    After an irregular step the filter is the time-varying one, to 1e-9, until P is back
+    within 1e-6 of the DARE's (relative to its largest entry) after a run of SETTLE_STEPS;
+    then it switches, at that very step: neither a looser tolerance (an early switch) nor a
+    tighter one (a late switch) passes.
+    """
+    stamps, positions, efforts = _stream(3000, 1, seed=5)
+    stamps[300:] += 4 * MS  # one 5 ms step between 1 ms ones
+    est = make('kalman', q=2.0, R=1e-4)
+    _run(est, stamps[:300], positions[:300], efforts[:300])
+    _, P_ss = est.steady_state_design(MS / NS_PER_S)
+    exact = make('kalman', q=2.0, R=1e-4, steady_state=False)  # the time-varying filter
+    exact.reset(x0=est.x.copy(), P0=P_ss)
+    exact.update(int(stamps[299]), positions[299], efforts[299])
+    scale = np.abs(P_ss[0]).max()
+    switched = None
+    for k in range(300, 3000):
+        got = est.update(int(stamps[k]), positions[k], efforts[k])
+        want = exact.update(int(stamps[k]), positions[k], efforts[k])
+        distance = np.abs(want.covariance[0] - P_ss[0]).max() / scale
+        if est._settled is None:  # still time-varying: the time-varying filter's estimate
+            np.testing.assert_allclose(got.state, want.state, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(got.covariance, want.covariance, rtol=0, atol=1e-12)
+            assert k - 300 < SETTLE_STEPS or distance > PROMISED_RTOL, (k, distance)
+        else:
+            switched = k
+            assert distance <= PROMISED_RTOL * (1 + 1e-6), (k, distance)
+            break
+    assert switched is not None, 'never back at the steady state'
+    assert switched - 300 >= SETTLE_STEPS - 1
