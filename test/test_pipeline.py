@@ -390,5 +390,5 @@ def test_initial_estimate_starts_the_first_sample_only(estimator):
 
 
 def test_initial_estimate_of_the_wrong_length_is_refused():
-    with pytest.raises(cfg.ConfigError, match="parameter 'initial_estimate'.*give 2 values"):
+    with pytest.raises(cfg.ConfigError, match=r"parameter 'initial_estimate'.*give 2 values"):
         observer_config(initial_estimate=[0.0, 0.0, 0.0])
