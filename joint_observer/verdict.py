@@ -346,14 +346,14 @@ def _reference(commands: _Joined, law: NDArray[np.bool_], start: int, dt_ns: int
     if not controller.values['feedforward']:
         return x_ref, None
     where = {int(s): i for i, s in enumerate(estimates.stamp.tolist())}
-    stamps = commands.stamp[law][keep]
+    stamps, efforts = commands.stamp[law][keep], commands.effort[law][keep]
     u_ff_at = np.zeros((len(k), n))
     for i, s in enumerate(stamps.tolist()):
         e = where.get(int(s))
         if e is not None:
             x_hat = np.stack([estimates.position[e], estimates.velocity[e]], axis=1)
             err = x_hat - ref[i]
-            u_ff_at[i] = commands.effort[law][keep][i] + np.einsum('na,na->n', controller.K, err)
+            u_ff_at[i] = efforts[i] + np.einsum('na,na->n', controller.K, err)
     u_ff = np.zeros((steps, n))
     u_ff[slot >= 0] = u_ff_at[slot[slot >= 0]]
     return x_ref, u_ff
