@@ -193,12 +193,49 @@ def _read(bag: str | Path, joints: tuple[str, ...]) -> tuple[dict[str, _Joined],
     return series, by_topic[STAMPED]
 
 
+#: array parameters holding 2 values per joint, and those that are not per joint at all
+#: (the rest of the arrays hold 1 value per joint, or 1 for all)
+PAIRED = ('feedback_gain', 'observer_gain', 'initial_estimate')
+SHARED = ('joints', 'observer_poles', 'feedback_poles', 'output_matrix', 'faults')
+
+
+def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # noqa: ANN401
+    """``node_config`` with its joints, and every per-joint array, in the order ``joints``.
+
+    The nodes match joints by name, so each may list them in an order of its own; the
+    nominal loop needs one order. Raises VerdictError for a config of other joints.
+    """
+    from joint_observer.core import config
+
+    own = tuple(node_config.joints)
+    if own == joints:
+        return node_config
+    if sorted(own) != sorted(joints):
+        msg = f'{node} estimates or drives joints {list(own)}, not {list(joints)}'
+        raise VerdictError(msg)
+    where = [own.index(j) for j in joints]
+    values = dict(node_config.values, joints=list(joints))
+    n = len(joints)
+    for param in config.SCHEMAS[node]:
+        value = values[param.name]
+        if not param.kind.endswith('_array') or param.name in SHARED:
+            continue
+        if param.name in PAIRED and len(value) == 2 * n:
+            values[param.name] = [v for i in where for v in value[2 * i:2 * i + 2]]
+        elif param.name not in PAIRED and len(value) == n:
+            values[param.name] = [value[i] for i in where]
+    return config.parse(node, values)
+
+
 def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
           delay: int) -> _Band:
     """q_true from ``start`` against the nominal response and its band (module docstring)."""
     from joint_observer.core.loop import loop_noise_std, nominal_response
 
-    sim, observer, controller = configs
+    joints = tuple(configs[1].joints)  # the series are in the observer's order
+    sim, observer, controller = (in_order(node, c, joints) for node, c in
+                                 zip(('sim_joint', 'observer', 'controller'), configs,
+                                     strict=True))
     truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
     std = loop_noise_std(sim, observer, controller)
     dt_ns = round(NS_PER_S / sim.values['rate'])

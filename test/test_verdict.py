@@ -101,3 +101,23 @@ def test_a_simulator_that_drops_the_commands_fails_the_band(tmp_path: Path) -> N
     assert verdict['watchdog_share'] <= MAX_WATCHDOG_SHARE  # the law ran: the band caught it
     assert 'left the band around the nominal closed-loop response' in verdict['cause']
     assert verdict['outside'] > 0
+
+
+def test_in_order_puts_every_per_joint_value_in_the_observers_order() -> None:
+    from joint_observer.core import config
+    from joint_observer.verdict import VerdictError, in_order
+
+    params = REPO_ROOT / 'config' / 'scenarios' / 'arm_7dof.yaml'
+    sim = config.load(params, 'sim_joint')
+    controller = config.load(params, 'controller')
+    joints = tuple(config.load(params, 'observer').joints)
+    assert joints != tuple(sim.joints)  # the scenario lists them in another order
+    ordered = in_order('sim_joint', sim, joints)
+    assert ordered.joints == joints
+    by_name = dict(zip(sim.joints, zip(sim.damping, sim.x0.tolist(), strict=True), strict=True))
+    assert [(d, x) for d, x in zip(ordered.damping, ordered.x0.tolist(), strict=True)] == [
+        by_name[j] for j in joints]
+    gains = dict(zip(controller.joints, controller.K.tolist(), strict=True))
+    assert in_order('controller', controller, joints).K.tolist() == [gains[j] for j in joints]
+    with pytest.raises(VerdictError, match='not'):
+        in_order('sim_joint', sim, ('joint1',))
