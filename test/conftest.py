@@ -55,7 +55,7 @@ def pytest_report_header() -> str:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Skip ``slow`` tests unless asked for, and ``ros`` tests where rclpy is missing."""
     run_slow = config.getoption('--slow') or os.environ.get('JOINT_OBSERVER_SLOW') == '1'
-    skip_slow = pytest.mark.skip(reason='slow: run with --slow or JOINT_OBSERVER_SLOW=1')
+    skip_slow = pytest.mark.skip(reason=SLOW_REASON)
     have_rclpy = importlib.util.find_spec('rclpy') is not None
     skip_ros = pytest.mark.skip(reason='ros: rclpy is not installed in this environment')
     for item in items:
@@ -63,6 +63,36 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip_slow)
         if not have_rclpy and item.get_closest_marker('ros'):
             item.add_marker(skip_ros)
+
+
+#: with this set to 1 (.ci/run does), a skip for any reason but ``slow`` fails the session:
+#: CI installs everything and runs as root, so a test it skipped is one it lost
+STRICT_SKIPS = 'JOINT_OBSERVER_STRICT_SKIPS'
+SLOW_REASON = 'slow: run with --slow or JOINT_OBSERVER_SLOW=1'
+_UNEXPECTED_SKIPS: list[str] = []
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """Under :data:`STRICT_SKIPS`, keep every skip that is not the ``slow`` one."""
+    if not report.skipped or os.environ.get(STRICT_SKIPS) != '1':
+        return
+    reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    if not reason.removeprefix('Skipped: ').startswith(SLOW_REASON):
+        _UNEXPECTED_SKIPS.append(f'{report.nodeid}: {reason}')
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """Name the skips that fail a strict session."""
+    if _UNEXPECTED_SKIPS:
+        terminalreporter.section(f'skipped, and {STRICT_SKIPS}=1 allows no skip but slow ones')
+        for line in _UNEXPECTED_SKIPS:
+            terminalreporter.write_line(line)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Fail a strict session that skipped a test it could run."""
+    if _UNEXPECTED_SKIPS and exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 @pytest.fixture(scope='session')
