@@ -351,6 +351,45 @@ def test_a_sigint_that_surfaces_as_another_exception_is_a_clean_stop(executor):
     assert 'observer: stopping on RuntimeError: Unable to convert call argument' in proc.stderr
 
 
+RACED_NODE = """
+import os
+import signal
+import sys
+
+from rclpy.node import Node
+
+from joint_observer.nodes import params
+
+
+class Raced(Node):
+    def __init__(self):
+        super().__init__('raced')
+        self.create_timer(0.01, params.quiet_at_stop(self, self.tick))
+
+    def tick(self):
+        self.context.try_shutdown()  # rclpy's signal thread first, as it may be
+        os.kill(os.getpid(), signal.SIGINT)
+        while not params._sigints:  # then Python's own SIGINT handler, in this callback
+            pass
+
+
+sys.exit(params.run(Raced, 'observer', 'a node whose context is down at its SIGINT', []))
+"""
+
+
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_a_sigint_after_the_context_is_down_is_a_clean_stop_without_fatal(executor):
+    """A SIGINT whose context rclpy had shut before Python's handler ran: no FATAL.
+
+    The handler used to raise a KeyboardInterrupt there, which the events executor logged
+    as FATAL with its traceback (CI saw it once in the demo's log).
+    """
+    proc = _run_script(RACED_NODE, executor)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'FATAL' not in proc.stdout + proc.stderr, proc.stdout + proc.stderr
+    assert 'Traceback' not in proc.stdout + proc.stderr, proc.stdout + proc.stderr
+
+
 def test_an_unknown_executor_is_refused_in_one_line():
     proc = _node('observer', executor='threads')
     _, stderr = proc.communicate(timeout=START_TIMEOUT)

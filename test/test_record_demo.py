@@ -83,7 +83,7 @@ def test_demo_estimate_beats_finite_differences(demo: SimpleNamespace) -> None:
     estimate = _figure(out, 'velocity RMSE, estimate vs true')
     fd = _figure(out, 'velocity RMSE, finite differences vs true')
     theory = _figure(out, 'theory sqrt(2) sigma / Ts')
-    assert 0 < estimate < fd
+    assert 0 < estimate < fd / 100  # the lesson's lab: 375x; the Kalman filter far more
     assert theory == pytest.approx(np.sqrt(2) * 0.01 / 1e-3, rel=1e-3)  # config/default.yaml
     assert fd == pytest.approx(theory, rel=0.15)
     assert 'left out as transient' in out

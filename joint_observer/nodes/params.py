@@ -74,6 +74,8 @@ DEFAULT_EXECUTOR = 'events'
 EVENTS_SLICE = 1.0
 #: the SIGINTs this process has taken in Python (:func:`remember_sigint`)
 _sigints: list[int] = []
+#: :func:`run` has initialized rclpy (and not yet shut it down)
+_started = False
 
 
 def remember_sigint(signum: int, _frame: object) -> None:
@@ -90,8 +92,8 @@ def remember_sigint(signum: int, _frame: object) -> None:
     stop it is.
     """
     _sigints.append(signum)
-    if rclpy.ok() and _rclpy_handles_signals():
-        return  # rclpy's own handler shuts the context down and the spin loop ends
+    if _started and (_rclpy_handles_signals() or not rclpy.ok()):
+        return  # rclpy's own handler shuts (or has shut) the context down: the spin ends
     raise KeyboardInterrupt
 
 
@@ -118,6 +120,9 @@ def quiet_at_stop(node: Node, callback: Callable[..., None]) -> Callable[..., No
     def guarded(*args: object) -> None:
         try:
             callback(*args)
+        except KeyboardInterrupt:  # a SIGINT whose context is down already: the stop
+            if node.context.ok():
+                raise
         except Exception:
             if not stopping(node):
                 raise
@@ -387,6 +392,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
     teardown runs under :func:`~joint_observer.teardown.bounded_teardown`: one stuck in the
     middleware ends the process with its stacks on stderr and exit code 1.
     """
+    global _started  # noqa: PLW0603 - the process-wide state the signal handler reads
     args = list(sys.argv[1:] if argv is None else argv)
     classes = [node_class] if callable(node_class) else list(node_class)
     nodes: list[Node] = []
@@ -406,7 +412,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
                 and signal.getsignal(signal.SIGINT) is signal.default_int_handler):  # not ignored
             previous = signal.signal(signal.SIGINT, remember_sigint)
         rclpy.init(args=[kind, *args])
-        started = True
+        started = _started = True
         _build(classes, args, nodes)
         if wire is not None:
             wire(nodes)
@@ -426,6 +432,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
             for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()
+        _started = False
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     return 0
