@@ -194,6 +194,27 @@ RECORDED = ('joint_states_estimated', 'effort_commands')
 ERROR_LEVEL = 2  # diagnostic_msgs/DiagnosticStatus.ERROR
 
 
+def graph_velocity_errors(rate: float, **sections: dict[str, Any]) -> tuple[float, float]:
+    """What the velocity error of :func:`graph_params`'s graph must be, from theory (rad/s).
+
+    (the steady-state std of the observer's velocity error on this plant with this plant's
+    noise, from the loop's discrete Lyapunov equation; finite differences' sqrt(2) sigma /
+    Ts, what any estimate must beat).
+    """
+    import tempfile
+
+    from joint_observer.core import config
+    from joint_observer.core.loop import velocity_error_std
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = graph_params(Path(tmp) / 'params.yaml', rate=rate, **sections)
+        sim, observer, controller = (config.load(path, n)
+                                     for n in ('sim_joint', 'observer', 'controller'))
+    lyapunov = float(velocity_error_std(sim, observer, controller)[0])  # type: ignore[arg-type]
+    fd = float(np.sqrt(2.0) * sim.encoder_noise[0] * rate)  # type: ignore[attr-defined]
+    return lyapunov, fd
+
+
 def graph_params(path: Path, *, rate: float, joints: Sequence[str] = ('joint1',),
                  **sections: dict[str, Any]) -> Path:
     """Write a params file for the three nodes at ``rate`` (Hz); ``sections`` override values.

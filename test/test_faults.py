@@ -35,6 +35,7 @@ from reliability_fixtures import (
     RecorderProcess,
     check_commands,
     graph_params,
+    graph_velocity_errors,
     netns_unavailable,
     spin_for,
 )
@@ -60,8 +61,16 @@ TOLERANCE = 0.05  # s: a controller's clock read to its send, on a loaded 2-core
 WATCHDOG_SLACK = 0.1  # s: the watchdog's period (10 ms) and its process's scheduling
 START_TIMEOUT = 90.0  # s for processes to start and connect on a loaded machine
 STEP_TIMEOUT = 20.0  # s for anything else to happen
-VELOCITY_RMS_BOUND = 0.2  # rad/s over 100 estimates: ~2 sqrt(P_vv) of this Kalman filter
+# rad/s over 100 estimates: the observer's velocity error std on this plant (the loop's
+# Lyapunov equation: 0.0565 at 100 Hz) with room for one short window, below finite
+# differences' sqrt(2) sigma / Ts = 0.141 (which 0.2 let the naive estimator pass)
+VELOCITY_ERROR, FD_ERROR = graph_velocity_errors(RATE)
+VELOCITY_RMS_BOUND = 1.6 * VELOCITY_ERROR
 WINDOW = 100  # estimates of a convergence check
+
+
+def test_the_convergence_bound_is_one_finite_differences_would_fail():
+    assert VELOCITY_RMS_BOUND < 0.7 * FD_ERROR
 
 
 class FaultRun:

@@ -18,7 +18,12 @@ from joint_observer.core import config
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.lab import run_lab
-from joint_observer.core.loop import _loop, loop_noise_std, nominal_response
+from joint_observer.core.loop import (
+    _loop,
+    loop_noise_std,
+    nominal_response,
+    velocity_error_std,
+)
 from joint_observer.core.model import closed_loop_matrix
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
@@ -197,6 +202,11 @@ def monte_carlo_std(configs, *, joints, settle, window):
     the first ``settle`` seconds (5 time constants of the slowest mode) are left out, the
     next ``window`` seconds of every copy are pooled.
     """
+    return monte_carlo(configs, joints=joints, settle=settle, window=window)[0]
+
+
+def monte_carlo(configs, *, joints, settle, window):
+    """(std of q around the noise-free response (rad), RMS of qdot_hat - qdot (rad/s))."""
     sim, observer, controller = configs
     names = {'joints': [f'copy{i}' for i in range(joints)]}
     wide_sim, wide_observer, wide_controller = changed(configs, sim=names, observer=names,
@@ -207,19 +217,20 @@ def monte_carlo_std(configs, *, joints, settle, window):
     est.reset(x0=np.zeros((joints, 2)))
     skip, keep = round(settle / sim.dt), round(window / sim.dt)
     dt_ns = round(sim.dt * NS_PER_S)
-    q = np.empty((keep, joints))
+    q, e_v = np.empty((keep, joints)), np.empty((keep, joints))
     u = np.zeros(joints)
     for k in range(skip + keep):
+        estimate = est.update(k * dt_ns, plant.measure(), u)
         if k >= skip:
             q[k - skip] = plant.x[:, 0]
-        estimate = est.update(k * dt_ns, plant.measure(), u)
+            e_v[k - skip] = estimate.state[:, 1] - plant.x[:, 1]
         u = law.compute(k * dt_ns, k * dt_ns, estimate.state).effort
         plant.step(u)
     assert np.abs(u).max() < 0.5 * controller.effort_max[0]  # the loop stayed linear
     nominal = nominal_response(sim, observer, controller, x0=sim.x0, x_hat0=np.zeros((1, 2)),
                                steps=skip + keep)
     deviation = q - nominal.x[skip:, :, 0]
-    return float(np.sqrt(np.mean(deviation ** 2)))
+    return float(np.sqrt(np.mean(deviation ** 2))), float(np.sqrt(np.mean(e_v ** 2)))
 
 
 def without(configs, **sim):
@@ -282,3 +293,14 @@ def test_configs_of_different_joints_are_refused():
         loop_noise_std(sim, other, controller)
     with pytest.raises(ModelError, match=r'same joints'):
         nominal_response(sim, other, controller, x0=sim.x0, x_hat0=sim.x0, steps=1)
+
+
+@pytest.mark.parametrize('configs', [the_lesson, the_kalman_filter, coarse_noisy_zoh],
+                         ids=['default.yaml', 'kalman.yaml', 'zoh-250Hz-process-noise-quantized'])
+def test_velocity_error_std_is_the_monte_carlo_rms(configs):
+    """The velocity estimate's error on this plant, not the error its filter assumes."""
+    configs = configs()
+    lyapunov = float(velocity_error_std(*configs)[0])
+    _, empirical = monte_carlo(configs, joints=200, settle=3.0, window=2.0)
+    assert abs(empirical / lyapunov - 1.0) < TOLERANCE, (empirical, lyapunov)
+    assert abs(empirical / (np.sqrt(2.0) * lyapunov) - 1.0) > TOLERANCE  # a sharp check

@@ -40,6 +40,7 @@ from reliability_fixtures import (
     NS_PER_S,
     DiagnosticsTap,
     graph_params,
+    graph_velocity_errors,
     node_executable,
     stamp_of,
     vm_rss_kb,
@@ -61,7 +62,11 @@ START_TIMEOUT = 90.0  # s for the graph and the recorder to start on a loaded ma
 LOSS_BOUND = 0.01  # of the samples, end to end (sim -> observer -> recorder)
 RSS_GROWTH_KB = 5 * 1024
 RMS_RATIO = 1.5  # last window's velocity error RMS / first window's, and the inverse
-RMS_BOUND = 0.2  # rad/s: the velocity error RMS of this Kalman filter is ~0.02-0.1
+# rad/s: the observer's velocity error std on this plant (the loop's Lyapunov equation:
+# 0.0444 at 1 kHz; the soak measures 0.044), with a margin for one window's RMS, and far
+# below finite differences' 1.41 rad/s
+VELOCITY_ERROR, FD_ERROR = graph_velocity_errors(RATE, observer={'diagnostics_period': 1.0})
+RMS_BOUND = 1.25 * VELOCITY_ERROR
 TOPICS = ('joint_states_estimated', 'joint_states_true', '/diagnostics')
 
 
@@ -244,7 +249,8 @@ def test_soak_keeps_memory_flat_and_publishes_nothing_non_finite(request, which)
 def test_soak_estimate_error_is_stationary(request, which):
     figures = request.getfixturevalue(f'{which}_soak')
     assert min(figures['window_samples']) >= 500, shown(figures)
-    assert figures['velocity_rms_last'] < RMS_BOUND, shown(figures)
+    assert figures['velocity_rms_last'] < RMS_BOUND < FD_ERROR / 10, shown(figures)
+    assert figures['velocity_rms_first'] < RMS_BOUND, shown(figures)
     ratio = figures['velocity_rms_last'] / figures['velocity_rms_first']
     assert 1.0 / RMS_RATIO <= ratio <= RMS_RATIO, shown(figures)
 

@@ -301,9 +301,24 @@ def loop_noise_std(sim: SimJointConfig, observer: ObserverConfig,
             (spectral radius of Phi >= 1), naming the joint and the radius.
 
     """
+    return np.sqrt(loop_covariance(sim, observer, controller)[:, 0, 0])
+
+
+def loop_covariance(sim: SimJointConfig, observer: ObserverConfig,
+                    controller: ControllerConfig) -> Array:
+    """Steady-state covariance (N, 4, 4) of the loop state ``[q, qdot, q_hat, qdot_hat]``.
+
+    The noisy linear loop of :func:`loop_noise_std`, its discrete Lyapunov equation solved
+    per joint.
+
+    Raises:
+        ModelError: different joints in the configs, or a loop that does not settle
+            (spectral radius of Phi >= 1), naming the joint and the radius.
+
+    """
     loop = _loop(sim, observer, controller)
     Phi, W = loop.Phi, loop.W
-    std = np.empty(len(sim.joints))
+    out = np.empty((len(sim.joints), 4, 4))
     for i, name in enumerate(sim.joints):
         radius = spectral_radius(Phi[i])
         if not radius < 1.0:
@@ -311,6 +326,17 @@ def loop_noise_std(sim: SimJointConfig, observer: ObserverConfig,
                    f'radius {radius:.6f} >= 1 (check feedback_gain, the observer and the '
                    'models)')
             raise ModelError(msg)
-        S = scipy.linalg.solve_discrete_lyapunov(Phi[i], W[i])
-        std[i] = np.sqrt(S[0, 0])
-    return std
+        out[i] = scipy.linalg.solve_discrete_lyapunov(Phi[i], W[i])
+    return out
+
+
+def velocity_error_std(sim: SimJointConfig, observer: ObserverConfig,
+                       controller: ControllerConfig) -> Array:
+    """Steady-state std of the published velocity estimate's error, qdot_hat - qdot (N,).
+
+    rad/s, per joint, from :func:`loop_covariance`: the error the estimator makes on this
+    plant with this plant's noise (not the noise the estimator assumes: a Kalman filter
+    tuned for q = 1 on a plant with q = 0 does better than its own sqrt(P_vv)).
+    """
+    S = loop_covariance(sim, observer, controller)
+    return np.sqrt(S[:, 1, 1] + S[:, 3, 3] - 2.0 * S[:, 1, 3])
