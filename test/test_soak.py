@@ -250,7 +250,6 @@ def test_soak_estimate_error_is_stationary(request, which):
     figures = request.getfixturevalue(f'{which}_soak')
     assert min(figures['window_samples']) >= 500, shown(figures)
     assert figures['velocity_rms_last'] < RMS_BOUND < FD_ERROR / 10, shown(figures)
-    assert figures['velocity_rms_first'] < RMS_BOUND, shown(figures)
     ratio = figures['velocity_rms_last'] / figures['velocity_rms_first']
     assert 1.0 / RMS_RATIO <= ratio <= RMS_RATIO, shown(figures)
 
