@@ -61,6 +61,7 @@ WARMUP = 5.0  # s after the loop runs before memory and errors count
 START_TIMEOUT = 90.0  # s for the graph and the recorder to start on a loaded machine
 LOSS_BOUND = 0.01  # of the samples, end to end (sim -> observer -> recorder)
 RSS_GROWTH_KB = 5 * 1024
+OBSERVER_TIMEOUT = 0.1  # s, graph_params' observer timeout: a longer gap resets the estimate
 RMS_RATIO = 1.5  # last window's velocity error RMS / first window's, and the inverse
 # rad/s: the observer's velocity error std on this plant (the loop's Lyapunov equation:
 # 0.0444 at 1 kHz; the soak measures 0.044), with a margin for one window's RMS, and far
@@ -151,6 +152,7 @@ class Analysis:
     n_last: int = 0
     diagnostics: list[tuple[int, dict[str, str]]] = field(default_factory=list)
     non_finite: int = 0
+    simulator_gaps: int = 0  # gaps longer than the observer's timeout in what sim_joint sent
 
 
 def _analyse(bag: Path, seconds: float) -> Analysis:
@@ -176,6 +178,9 @@ def _analyse(bag: Path, seconds: float) -> Analysis:
     out.stamps = len(stamps)
     out.expected = round((stamps[-1] - stamps[0]) / PERIOD_NS) + 1
     out.longest_gap_ms = max(b - a for a, b in itertools.pairwise(stamps)) / 1e6
+    published = sorted(truth)  # every sample sim_joint published: its skips are gaps here
+    out.simulator_gaps = sum(b - a > OBSERVER_TIMEOUT * NS_PER_S
+                             for a, b in itertools.pairwise(published))
     # the recording starts WARMUP s before the soak proper
     begin = stamps[0] + int(WARMUP * NS_PER_S)
     span = int(window(seconds) * NS_PER_S)
@@ -210,6 +215,7 @@ def _figures(soak: Soak, out: Path) -> dict[str, Any]:
         'rss_growth_kb': growth, 'rss_kb_end': {n: s[-1][1] for n, s in soak.rss.items()},
         'velocity_rms_first': a.rms_first, 'velocity_rms_last': a.rms_last,
         'window_samples': (a.n_first, a.n_last), 'non_finite': a.non_finite,
+        'simulator_gaps_over_timeout': a.simulator_gaps,
     }
     (out / 'soak.txt').write_text(repr(figures) + '\n', encoding='utf-8')
     print(f'soak {soak.seconds:g} s: {figures}')  # noqa: T201 - the figures, shown with -s
@@ -260,4 +266,9 @@ def test_soak_loses_no_samples_beyond_the_bound(request, which):
     assert figures['end_to_end_loss'] <= LOSS_BOUND, shown(figures)
     assert figures['observer_received_of_due'] >= 1.0 - LOSS_BOUND, shown(figures)
     assert not figures['observer_drops'], shown(figures)
-    assert not figures['observer_resets'], shown(figures)
+    # a reset only where the simulator, starved of CPU, skipped more than the observer's
+    # timeout of samples (as a real driver that misses them): never for another reason
+    resets = dict(figures['observer_resets'])
+    gap_resets = int(resets.pop('resets gap', 0))
+    assert not resets, shown(figures)
+    assert gap_resets <= figures['simulator_gaps_over_timeout'], shown(figures)
