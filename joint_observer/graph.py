@@ -127,6 +127,25 @@ def process_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
+def write_params(params_file: str | Path, out: str | Path,
+                 changes: Mapping[str, Mapping[str, Any]], note: str = '') -> Path:
+    """``params_file`` with ``changes`` ({node: {name: value}}) over it, written to ``out``."""
+    import yaml
+
+    from joint_observer.core.config import read_params_file
+
+    sections = read_params_file(params_file)
+    merged: dict[str, Any] = {}
+    for node in NODES:
+        key = next((k for k in sections if k == node or k.endswith(f'/{node}')), f'**/{node}')
+        values = {**sections.get(key, {}), **changes.get(node, {})}
+        merged['/' + key.lstrip('/')] = {'ros__parameters': values}
+    path = Path(out)
+    path.write_text(f'# {params_file}{note}, written by joint_observer\n'
+                    + yaml.safe_dump(merged, sort_keys=False), encoding='utf-8')
+    return path
+
+
 def write_lockstep_params(params_file: str | Path, out: str | Path, *, subscribers: int = 1
                           ) -> Path:
     """``params_file`` with :data:`LOCKSTEP_PARAMETERS` over it, written to ``out``.
@@ -134,22 +153,10 @@ def write_lockstep_params(params_file: str | Path, out: str | Path, *, subscribe
     ``subscribers``: sim_joint's ``lockstep_subscribers`` (2 with a recorder beside the
     observer).
     """
-    import yaml
-
-    from joint_observer.core.config import read_params_file
-
-    sections = read_params_file(params_file)
-    merged: dict[str, Any] = {}
-    for node, extra in LOCKSTEP_PARAMETERS.items():
-        key = next((k for k in sections if k == node or k.endswith(f'/{node}')), f'**/{node}')
-        values = {**sections.get(key, {}), **extra}
-        if node == 'sim_joint':
-            values['lockstep_subscribers'] = subscribers
-        merged['/' + key.lstrip('/')] = {'ros__parameters': values}
-    path = Path(out)
-    path.write_text(f'# {params_file} in lockstep (joint_observer.graph.LOCKSTEP_PARAMETERS)\n'
-                    + yaml.safe_dump(merged, sort_keys=False), encoding='utf-8')
-    return path
+    changes = {node: dict(extra) for node, extra in LOCKSTEP_PARAMETERS.items()}
+    changes['sim_joint']['lockstep_subscribers'] = subscribers
+    return write_params(params_file, out, changes,
+                        ' in lockstep (joint_observer.graph.LOCKSTEP_PARAMETERS)')
 
 
 def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:

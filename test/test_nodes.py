@@ -377,7 +377,7 @@ def test_a_simulator_far_behind_its_clock_skips_the_samples_rather_than_sending_
         clock, sent = _Clock(5 * 10**9), []
         node.get_clock = lambda: clock
         node.states = SimpleNamespace(publish=sent.append)
-        node.truth = SimpleNamespace(publish=lambda _data: None)
+        node.truth = SimpleNamespace(publish=lambda _data: None, get_subscription_count=lambda: 0)
 
         def stamps() -> list[int]:
             return [stamp_ns(decode_joint_state(d).header.stamp) for d in sent]
@@ -450,5 +450,32 @@ def test_the_controller_sends_bit_for_bit_what_the_law_and_reference_compute(
         torques = np.frombuffer(b''.join(expected_u))
         assert len(set(expected_u)) > 20  # the torques vary: the comparison means something
         assert np.any(np.abs(torques) == 2.0)  # and the limits were reached
+    finally:
+        node.destroy_node()
+
+
+def test_a_simulator_waits_at_rest_for_its_start_subscribers(ros_context):
+    """start_subscribers: no sample, and no clock origin, until joint_states_true is read."""
+    overrides = [Parameter(k, value=v)
+                 for k, v in {**SIM, 'rate': 1000.0, 'start_subscribers': 1}.items()]
+    node = SimJointNode(context=ros_context, parameter_overrides=overrides,
+                        namespace='/start_test')  # never spun: the test calls its timer
+    try:
+        clock, sent, readers = _Clock(5 * 10**9), [], [0]
+        node.get_clock = lambda: clock
+        node.states = SimpleNamespace(publish=sent.append)
+        node.truth = SimpleNamespace(publish=lambda _data: None,
+                                     get_subscription_count=lambda: readers[0])
+        x0 = node.sim.x.copy()
+        for _ in range(3):
+            clock.ns += 10**7
+            node._on_timer()
+        assert sent == []
+        assert node.t0 is None
+        np.testing.assert_array_equal(node.sim.x, x0)  # the joint waited
+        readers[0] = 1
+        node._on_timer()
+        assert len(sent) == 1
+        assert node.t0 == clock.ns  # the stamps start when the recorder does
     finally:
         node.destroy_node()

@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when the loop closed and the figures and plot are written, else 1."""
     from joint_observer.bags import BagWriter
     from joint_observer.core import config
-    from joint_observer.graph import NODES, write_lockstep_params
+    from joint_observer.graph import NODES, write_lockstep_params, write_params
     from joint_observer.recorder import CONTRACT_TYPES, Recorder, ros_session, stop_on_signal
     from joint_observer.verdict import STAMPED
 
@@ -231,6 +231,9 @@ def run(args: argparse.Namespace) -> int:
     run_params = params
     if args.lockstep:
         run_params = write_lockstep_params(params, folder / 'params.yaml', subscribers=2)
+    else:  # the recorder sees the run from its first sample
+        run_params = write_params(params, folder / 'params.yaml',
+                                  {'sim_joint': {'start_subscribers': 1}})
         target = round(args.duration * sim.values['rate']) + 1
         print(f'lockstep: {target} samples on /clock, params {run_params}')
     nodes = NODES if args.separate else ('loop',)

@@ -109,6 +109,9 @@ SIM_JOINT: tuple[Param, ...] = (
     Param('publish_truth', 'bool', True, 'publish joint_states_true (ground truth)'),
     Param('faults', 'string_array', [], 'faults to inject, KIND@T[+ARG] (see core.faults): '
           'dropout, nan, inf, duplicate, reorder, jump'),
+    Param('start_subscribers', 'integer', 0, 'the first sample waits (the joint at rest) until '
+          'joint_states_true has this many subscribers: a recorder that must see the run from '
+          'its start; 0 starts at once', '', 0, 1000, read_only=True),
     Param('lockstep', 'bool', False, 'take sample k+1 only once the command answering sample k '
           'has come on effort_commands_stamped, and publish /clock (from 1 s): the loop runs as '
           'fast as the machine allows and loses no sample; the observer and controller need '

@@ -27,6 +27,9 @@ one the controller's watchdog must refuse (its stamp is older than ``estimate_ti
 catching up a lag that never shrinks would keep every estimate stale for the whole run,
 while skipping costs the observer one longer dt, which it takes from the stamps.
 
+``start_subscribers``: the first sample waits until ``joint_states_true`` has that many
+subscribers (the demo's recorder, so that its bag holds the run from the start).
+
 ``lockstep``: no timer. Sample k+1 is taken once the command answering sample k has come on
 ``effort_commands_stamped`` (its stamp is sample k's), and ``/clock`` is published at each
 sample's stamp before the sample, from :data:`LOCKSTEP_START` s. Until the graph is
@@ -179,6 +182,8 @@ class SimJointNode(Node):
         if now == 0:  # use_sim_time and no /clock yet
             return
         if self.t0 is None:
+            if self.truth.get_subscription_count() < self.config.values['start_subscribers']:
+                return  # a recorder must see the start: the joint waits at rest
             self.t0 = now
         rate = self.config.values['rate']
         due = int((now - self.t0) * rate / NS_PER_S)  # index of the newest due sample
