@@ -22,8 +22,8 @@ the law used (rad, rad/s), ``effort`` = the torque (N m). It tells which sample 
 answers (lockstep) and lets a bag judge tracking and the watchdog's share.
 
 The estimates are taken as serialized bytes and decoded by :mod:`joint_observer.cdr`, the
-commands published pre-serialized: a third of the CPU of rclpy's message conversion. A
-message that does not decode is ignored and logged (reason ``cdr_*``).
+commands published pre-serialized, without rclpy's message conversion. A message that does
+not decode is ignored and logged (reason ``cdr_*``).
 """
 
 from __future__ import annotations

@@ -24,8 +24,8 @@ Publishes (reliable, depth 10):
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
 The samples are taken as serialized bytes and decoded by :mod:`joint_observer.cdr` (no
-rclpy message is built), the estimates published pre-serialized: the node's CPU per sample
-is then below that of a bare relay that converts each message. A sample that does not
+rclpy message is built), the estimates published pre-serialized (docs/BENCHMARKS.md,
+the live loop). A sample that does not
 decode is a counted drop (``cdr_truncated``, ``cdr_encoding``, ``cdr_malformed``). The
 ``joint_states`` subscription takes ROS 2's QoS overrides
 (``qos_overrides./joint_states.subscription.reliability: reliable`` for lockstep).

@@ -21,7 +21,6 @@ message of the other, docs/BENCHMARKS.md) or ``single`` (rclpy's SingleThreadedE
 from __future__ import annotations
 
 import argparse
-import array
 import os
 import re
 import signal
@@ -31,7 +30,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -150,16 +148,6 @@ class Throttle:
             return False
         self._next[key] = now + self.period
         return True
-
-
-def float_buffer(msg: object, field: str, size: int) -> np.ndarray:
-    """Give ``msg.field`` (a float64[]) ``size`` zeros and return a numpy view that writes it.
-
-    An output message built once and refilled in place: ``publish`` serializes it before
-    it returns, so one instance serves every message, without a list per field.
-    """
-    setattr(msg, field, array.array('d', bytes(8 * size)))
-    return np.frombuffer(getattr(msg, field), dtype=np.float64)
 
 
 def descriptor(param: Param) -> ParameterDescriptor:

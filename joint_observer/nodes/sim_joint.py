@@ -74,6 +74,7 @@ from joint_observer.core.config import SimJointConfig, make_simulator
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.faults import FaultInjector, parse_faults
 from joint_observer.core.pipeline import split_ns, stamp_ns
+from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
 
 #: s of samples a tick takes at most; a simulator further behind skips the samples it missed
@@ -84,7 +85,6 @@ LOCKSTEP_START = 1.0
 LOCKSTEP_POLL = 0.05
 #: s (wall) without the command answering the newest sample before lockstep says so
 LOCKSTEP_STALL = 2.0
-STAMPED_COMMANDS = 'effort_commands_stamped'
 EMPTY = np.zeros(0)
 
 
