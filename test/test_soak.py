@@ -192,6 +192,12 @@ def _analyse(bag: Path, seconds: float) -> Analysis:
     return out
 
 
+def _grown(first: dict[str, str], last: dict[str, str], prefix: str) -> dict[str, int]:
+    """The counters named ``prefix``... that grew from the ``first`` diagnostics to the ``last``."""
+    grown = {k: int(v) - int(first.get(k, 0)) for k, v in last.items() if k.startswith(prefix)}
+    return {k: n for k, n in grown.items() if n}
+
+
 def _figures(soak: Soak, out: Path) -> dict[str, Any]:
     """Reduce a soak to its figures (also written to ``out``/soak.txt and printed)."""
     assert soak.bag is not None
@@ -210,8 +216,10 @@ def _figures(soak: Soak, out: Path) -> dict[str, Any]:
         'end_to_end_loss': round(1.0 - a.stamps / a.expected, 5),
         'longest_stamp_gap_ms': a.longest_gap_ms,
         'observer_received_of_due': round(received / due, 5) if due else math.nan,
-        'observer_drops': {k: v for k, v in last.items() if k.startswith('dropped ') and v != '0'},
-        'observer_resets': {k: v for k, v in last.items() if k.startswith('resets ') and v != '0'},
+        # counted over the recording, as the gaps are: the observer's counters run from its
+        # start, and a simulator starved while the three processes start may skip before it
+        'observer_drops': _grown(first, last, 'dropped '),
+        'observer_resets': _grown(first, last, 'resets '),
         'rss_growth_kb': growth, 'rss_kb_end': {n: s[-1][1] for n, s in soak.rss.items()},
         'velocity_rms_first': a.rms_first, 'velocity_rms_last': a.rms_last,
         'window_samples': (a.n_first, a.n_last), 'non_finite': a.non_finite,
