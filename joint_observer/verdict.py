@@ -18,7 +18,11 @@ A recorded run (its bag and its params file) is judged on two things:
    before the one after) and 0 in lockstep, where the plant applies the command of sample k
    over [k, k+1] exactly as the lesson's lab.
 
-Also reported, not judged: the simulator's largest lag behind its clock (with send-time log
+Also reported, not judged: how closely q_true followed the reference the controller used,
+RMS of ``q_true - q_ref`` over the last half of the judged window, beside the same figure
+for the noise-free loop and sigma_q; with the noise independent of the reference, the
+expected value is ``sqrt(nominal^2 + sigma_q^2)`` (the tests hold a run to
+:data:`TRACKING_FACTOR` times that). Also the simulator's largest lag behind its clock (with send-time log
 times: the publisher's send time minus the sample's stamp) and whether the recorder lost
 any sample (an estimate or answered command whose sample is not in the bag).
 """
@@ -46,6 +50,9 @@ MAX_WATCHDOG_SHARE = 0.01
 N_SIGMA = 5.0
 #: samples of delay the free-running graph may add between an estimate and its torque
 FREE_RUNNING_DELAY = 2
+#: a run tracks when its RMS q_true - q_ref is at most this times sqrt(nominal^2 + sigma_q^2)
+#: (the spread of an RMS of a few correlation times of noise, with room)
+TRACKING_FACTOR = 1.5
 STAMPED = '/effort_commands_stamped'
 SAMPLES, TRUTH, ESTIMATES = '/joint_states', '/joint_states_true', '/joint_states_estimated'
 
@@ -73,6 +80,15 @@ class Verdict:
     simulator_lag_max: float | None  # s; None when the log times are not send times
     recorder_missing: int  # answered stamps whose sample the bag does not hold
     nodes_cpu: dict[str, float] = field(default_factory=dict)  # % of one core, per process
+    # rad per joint, RMS q_true - q_ref over the last half of the judged window, and the same
+    # for the noise-free loop (the reference as the controller published it)
+    tracking_rms: list[float] = field(default_factory=list)
+    nominal_tracking_rms: list[float] = field(default_factory=list)
+
+    def tracking_bound(self) -> list[float]:
+        """Per joint, TRACKING_FACTOR sqrt(nominal_tracking_rms^2 + sigma_q^2) (rad)."""
+        return [TRACKING_FACTOR * math.hypot(n, s)
+                for n, s in zip(self.nominal_tracking_rms, self.noise_std, strict=True)]
 
     def to_json(self) -> str:
         """The verdict as a JSON document (a figure that could not be computed is null)."""
@@ -92,6 +108,12 @@ class Verdict:
                        f'{self.band[j]:.2e} rad ({N_SIGMA:g} sigma_q = '
                        f'{N_SIGMA * self.noise_std[j]:.2e} rad + a delay of up to '
                        f'{self.delay} samples)')
+        bound = self.tracking_bound()
+        for j, name in enumerate(self.joints[:len(self.tracking_rms)]):
+            out.append(f'{name}: RMS q_true - q_ref over the last half {self.tracking_rms[j]:.2e} '
+                       f'rad (noise-free loop {self.nominal_tracking_rms[j]:.2e}, sigma_q '
+                       f'{self.noise_std[j]:.2e}; tracks within {TRACKING_FACTOR:g} x their '
+                       f'root sum square, {bound[j]:.2e} rad)')
         lag = ('n/a (lockstep: the clock is the simulator)' if self.simulator_lag_max is None
                else f'{self.simulator_lag_max * 1e3:.1f} ms')
         out.append(f'simulator largest lag behind its clock: {lag}; recorder: '
@@ -167,11 +189,13 @@ class _Band:
     outside: int = 0
     judged: int = 0
     worst: tuple[int, int] | None = None  # (sample index from the start, joint)
+    tracking: list[float] = field(default_factory=list)
+    nominal_tracking: list[float] = field(default_factory=list)
 
     @classmethod
     def none(cls, n: int) -> _Band:
         nan = [math.nan] * n
-        return cls(nan, nan, nan)
+        return cls(nan, nan, nan, tracking=nan, nominal_tracking=nan)
 
 
 def _read(bag: str | Path, joints: tuple[str, ...]) -> tuple[dict[str, _Joined], list[Any]]:
@@ -253,14 +277,25 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
     width = N_SIGMA * std[None, :] + envelope
     k = (truth.stamp[it0:] - start) // dt_ns
     k = k[(k >= 0) & (k < steps)]
-    gap = np.abs(truth.position[it0:it0 + len(k)] - q0[k])
+    q_true = truth.position[it0:it0 + len(k)]
+    gap = np.abs(q_true - q0[k])
     outside = int(np.count_nonzero(gap > width[k]))
     worst = None
     if outside:
         at = np.unravel_index(int(np.argmax(gap - width[k])), gap.shape)
         worst = (int(k[at[0]]), int(at[1]))
+    half = k >= k[-1] // 2 if len(k) else k.astype(bool)
+    q_ref = x_ref[k[half], :, 0]
     return _Band([float(v) for v in std], [float(v) for v in gap.max(axis=0)],
-                 [float(v) for v in width[k].max(axis=0)], outside, len(k), worst)
+                 [float(v) for v in width[k].max(axis=0)], outside, len(k), worst,
+                 _rms(q_true[half] - q_ref), _rms(q0[k[half]] - q_ref))
+
+
+def _rms(e: Array) -> list[float]:
+    """RMS per joint of the rows of ``e`` (NaN for none)."""
+    if not len(e):
+        return [math.nan] * e.shape[1]
+    return [float(v) for v in np.sqrt(np.mean(e * e, axis=0))]
 
 
 def _law(commands: _Joined) -> NDArray[np.bool_]:
@@ -353,7 +388,8 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
                  f'{k * configs[0].dt:.3f} s after the loop closed')
     return Verdict(cause is None, cause, sent, dict(sources), share, tuple(joints), band.band,
                    band.noise_std, band.deviation, band.outside, band.judged, delay, lag,
-                   _missing(series), dict(nodes_cpu or {}))
+                   _missing(series), dict(nodes_cpu or {}), band.tracking,
+                   band.nominal_tracking)
 
 
 def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],

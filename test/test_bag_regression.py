@@ -16,8 +16,9 @@ published. Here:
 - live: the observer node fed by ``joint-observer play`` gives the offline estimates.
 
 The controller's reference time base. The node computes ``t = (now - start) / 1e9`` with
-``now`` its node clock when it handles an estimate and ``start`` its first non-zero clock
-reading. The bags are recorded on a published clock (``use_sim_time``) that ticks
+``now`` its node clock when it handles an estimate and ``start`` its clock at the first
+estimate it took (the bags were recorded when it was its first non-zero clock reading, a
+grid point before the bag; the search below finds either). The bags are recorded on a published clock (``use_sim_time``) that ticks
 ``T0 + k ms`` exactly, the controller's one tick ahead of the simulator's, so both are on
 the 1 ms grid of the sample stamps: ``now = stamp + d ms`` with d a small integer (the
 tick the controller had when the estimate came), and ``start`` one grid point before the

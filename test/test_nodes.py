@@ -427,12 +427,16 @@ def test_the_controller_sends_bit_for_bit_what_the_law_and_reference_compute(
         config = parse_controller(values)
         law, ref = make_feedback(config), make_reference(config)
         rng = np.random.default_rng(3)
+        clock.ns = start - 5 * 10**8  # a watchdog tick before any estimate: zero torque,
+        node._on_watchdog()  # and the reference's clock does not start with it
+        assert decode_joint_state(stamped.pop()).header.frame_id == 'no_estimate'
+        assert not decode_float64_multi_array(efforts.pop()).any()
         expected_u, expected_ref = [], []
         for k in range(60):
             clock.ns = start + k * 10**6
             x_hat = rng.normal(0.0, 0.4, (1, 2))
             node.take(clock.ns, x_hat)
-            t = (clock.ns - start) / 1e9  # the node's time: ns since its first clock reading
+            t = (clock.ns - start) / 1e9  # the reference's time: from the first estimate
             if feedforward:
                 x_ref, u_ff = ref.at(t, config.damping, config.gain)
                 command = law.compute(clock.ns, clock.ns, x_hat, x_ref, u_ff)

@@ -18,10 +18,11 @@ from typing import Any
 import pytest
 import yaml
 
-from joint_observer.verdict import MAX_WATCHDOG_SHARE
+from joint_observer.verdict import MAX_WATCHDOG_SHARE, TRACKING_FACTOR, Verdict
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = REPO_ROOT / 'config' / 'default.yaml'
+SCENARIOS = REPO_ROOT / 'config' / 'scenarios'
 
 
 def _demo(out: Path, *args: str, timeout: float = 240.0) -> tuple[subprocess.CompletedProcess[str],
@@ -78,6 +79,48 @@ def test_the_demo_loop_closes_and_says_so(tmp_path: Path) -> None:
     assert not [line for text in logs for line in text.splitlines()
                 if 'FATAL' in line or 'Traceback' in line]
     assert 'nodes stopped cleanly' in result.stdout
+
+
+def _stamped_references(out: Path) -> tuple[list[float], list[float]]:
+    """q_ref and qdot_ref of every law command on the run's effort_commands_stamped."""
+    from joint_observer.bags import read_messages
+
+    bag = sorted(out.glob('demo_*/bag'))[0]
+    q, qd = [], []
+    for m in read_messages(bag, topics=['/effort_commands_stamped']):
+        if m.msg.header.frame_id == 'ok':
+            q.append(float(m.msg.position[0]))
+            qd.append(float(m.msg.velocity[0]))
+    return q, qd
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', ['step', 'sine'])
+def test_the_live_loop_tracks_the_scenarios_reference(tmp_path: Path, scenario: str) -> None:
+    # step: 0.5 rad at 1 s, poles -6, -8; sine: 0.3 rad at 1 Hz with model feedforward
+    result, verdict = _demo(tmp_path, '--config', str(SCENARIOS / f'{scenario}.yaml'),
+                            '--duration', '4')
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert verdict['closed'] is True, verdict['cause']
+    # the reference the controller used is the scenario's, as it published it
+    q_ref, qd_ref = _stamped_references(tmp_path)
+    if scenario == 'step':
+        assert set(q_ref) == {0.0, 0.5}
+        assert set(qd_ref) == {0.0}
+        amplitude = 0.5
+    else:
+        assert max(q_ref) == pytest.approx(0.3, abs=1e-4)
+        assert min(q_ref) == pytest.approx(-0.3, abs=1e-4)
+        assert max(qd_ref) == pytest.approx(0.3 * 2 * 3.141592653589793, abs=1e-3)
+        amplitude = 0.3
+    # q_true follows it: RMS q_true - q_ref over the last half within TRACKING_FACTOR of
+    # what the noise-free loop and the loop's noise give, which is far below the amplitude
+    # a loop that ignored its reference (or lost it) would leave
+    judged = Verdict(**{k: tuple(v) if k == 'joints' else v for k, v in verdict.items()})
+    bound = judged.tracking_bound()[0]
+    assert bound < amplitude / 5
+    assert verdict['tracking_rms'][0] <= bound, verdict
+    assert verdict['nominal_tracking_rms'][0] < verdict['noise_std'][0]
 
 
 @pytest.mark.ros

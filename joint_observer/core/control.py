@@ -86,7 +86,7 @@ class Reference:
     """Reference position per joint: 'constant', 'step' or 'sine'.
 
     ``q_ref(t) = offset + amplitude * s(t)`` with ``s = 0`` (constant), ``s = [t >= step_time]``
-    (step) or ``s = sin(2 pi f t)`` (sine); t (s) from the controller's start. With
+    (step) or ``s = sin(2 pi f t)`` (sine); t (s) from the controller's first estimate. With
     ``feedforward``, ``u_ff = (q_ref'' + d q_ref') / b`` inverts the joint model so that the
     reference is tracked with zero error in the nominal model.
     """

@@ -5,7 +5,8 @@ matched by name) and, on every estimate, publishes ``effort_commands``
 (``std_msgs/Float64MultiArray``, N m, in ``joints`` order: the ros2_control
 forward-command convention, so remapping to ``/effort_controller/commands`` drives a real
 robot). x_ref (rad, rad/s) and u_ff (N m, with ``feedforward``) come from the reference at
-t = seconds since the controller started.
+t = seconds since the first estimate the controller took (0 before it: a graph that waits for
+its subscribers, or a robot whose driver starts late, still sees the whole reference).
 
 ros2_control's forward controller holds the last command, so stopping is not enough: a
 watchdog timer (period min(estimate_timeout / 2, 10 ms)) publishes zero torque whenever the
@@ -67,7 +68,7 @@ class ControllerNode(Node):
         self.index = JointIndex(self.config.joints)
         self.feedback = make_feedback(self.config)
         self.reference = make_reference(self.config)
-        self.start: int | None = None  # ns, node clock at start (first non-zero reading)
+        self.start: int | None = None  # ns, node clock at the first estimate (non-zero)
         self.stamp: int | None = None  # ns, stamp of the newest estimate
         self.x_hat: np.ndarray | None = None  # (N, 2) rad, rad/s
         self.x_ref = np.zeros((self.config.n_joints, 2))  # the reference of the last command
@@ -96,10 +97,7 @@ class ControllerNode(Node):
         return min(self.config.values['estimate_timeout'] / 2.0, 0.01)
 
     def _now(self) -> int:
-        now = self._clock.now().nanoseconds
-        if self.start is None and now:
-            self.start = now
-        return now
+        return self._clock.now().nanoseconds
 
     def _ignore(self, reason: str, names: object) -> None:
         if self.throttle('ignored'):
@@ -130,7 +128,10 @@ class ControllerNode(Node):
         estimates here directly (:mod:`joint_observer.nodes.loop`).
         """
         self.stamp, self.x_hat = stamp, x_hat
-        self._send(self._compute(self._now()), stamp)
+        now = self._now()
+        if self.start is None and now:  # the reference's t = 0
+            self.start = now
+        self._send(self._compute(now), stamp)
 
     def _compute(self, now: int) -> Command:
         v = self.config.values
