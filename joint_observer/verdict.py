@@ -20,11 +20,14 @@ A recorded run (its bag and its params file) is judged on two things:
 
 Also reported, not judged: how closely q_true followed the reference the controller used,
 RMS of ``q_true - q_ref`` over the last half of the judged window, beside the same figure
-for the noise-free loop and sigma_q; with the noise independent of the reference, the
-expected value is ``sqrt(nominal^2 + sigma_q^2)`` (the tests hold a run to
-:data:`TRACKING_FACTOR` times that). Also the simulator's largest lag behind its clock (with send-time log
-times: the publisher's send time minus the sample's stamp) and whether the recorder lost
-any sample (an estimate or answered command whose sample is not in the bag).
+for the noise-free loop and the bound a run tracking as the theory says stays under: the
+mean square's expected value ``nominal^2 + sigma_q^2`` plus :data:`TRACKING_SPREADS` of its
+standard deviations, from the loop's autocovariance over the window
+(:func:`joint_observer.core.loop.mean_square_spread`; a short window of a slow loop holds few
+independent samples, and its RMS spreads wide). Also the simulator's largest lag behind
+its clock (with send-time log times: the publisher's send time minus the sample's stamp)
+and whether the recorder lost any sample (an estimate or answered command whose sample is
+not in the bag).
 """
 
 from __future__ import annotations
@@ -50,9 +53,9 @@ MAX_WATCHDOG_SHARE = 0.01
 N_SIGMA = 5.0
 #: samples of delay the free-running graph may add between an estimate and its torque
 FREE_RUNNING_DELAY = 2
-#: a run tracks when its RMS q_true - q_ref is at most this times sqrt(nominal^2 + sigma_q^2)
-#: (the spread of an RMS of a few correlation times of noise, with room)
-TRACKING_FACTOR = 1.5
+#: standard deviations of the mean square q_true - q_ref above its expected value that the
+#: tracking bound allows
+TRACKING_SPREADS = 4.0
 STAMPED = '/effort_commands_stamped'
 SAMPLES, TRUTH, ESTIMATES = '/joint_states', '/joint_states_true', '/joint_states_estimated'
 
@@ -84,11 +87,7 @@ class Verdict:
     # for the noise-free loop (the reference as the controller published it)
     tracking_rms: list[float] = field(default_factory=list)
     nominal_tracking_rms: list[float] = field(default_factory=list)
-
-    def tracking_bound(self) -> list[float]:
-        """Per joint, TRACKING_FACTOR sqrt(nominal_tracking_rms^2 + sigma_q^2) (rad)."""
-        return [TRACKING_FACTOR * math.hypot(n, s)
-                for n, s in zip(self.nominal_tracking_rms, self.noise_std, strict=True)]
+    tracking_bound: list[float] = field(default_factory=list)  # rad per joint (docstring)
 
     def to_json(self) -> str:
         """The verdict as a JSON document (a figure that could not be computed is null)."""
@@ -108,12 +107,10 @@ class Verdict:
                        f'{self.band[j]:.2e} rad ({N_SIGMA:g} sigma_q = '
                        f'{N_SIGMA * self.noise_std[j]:.2e} rad + a delay of up to '
                        f'{self.delay} samples)')
-        bound = self.tracking_bound()
         for j, name in enumerate(self.joints[:len(self.tracking_rms)]):
             out.append(f'{name}: RMS q_true - q_ref over the last half {self.tracking_rms[j]:.2e} '
-                       f'rad (noise-free loop {self.nominal_tracking_rms[j]:.2e}, sigma_q '
-                       f'{self.noise_std[j]:.2e}; tracks within {TRACKING_FACTOR:g} x their '
-                       f'root sum square, {bound[j]:.2e} rad)')
+                       f'rad (noise-free loop {self.nominal_tracking_rms[j]:.2e} rad; the '
+                       f'theory with sigma_q: at most {self.tracking_bound[j]:.2e} rad)')
         lag = ('n/a (lockstep: the clock is the simulator)' if self.simulator_lag_max is None
                else f'{self.simulator_lag_max * 1e3:.1f} ms')
         out.append(f'simulator largest lag behind its clock: {lag}; recorder: '
@@ -191,11 +188,12 @@ class _Band:
     worst: tuple[int, int] | None = None  # (sample index from the start, joint)
     tracking: list[float] = field(default_factory=list)
     nominal_tracking: list[float] = field(default_factory=list)
+    tracking_bound: list[float] = field(default_factory=list)
 
     @classmethod
     def none(cls, n: int) -> _Band:
         nan = [math.nan] * n
-        return cls(nan, nan, nan, tracking=nan, nominal_tracking=nan)
+        return cls(nan, nan, nan, tracking=nan, nominal_tracking=nan, tracking_bound=nan)
 
 
 def _read(bag: str | Path, joints: tuple[str, ...]) -> tuple[dict[str, _Joined], list[Any]]:
@@ -254,7 +252,12 @@ def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # no
 def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
           delay: int) -> _Band:
     """q_true from ``start`` against the nominal response and its band (module docstring)."""
-    from joint_observer.core.loop import loop_noise_std, nominal_response
+    from joint_observer.core.loop import (
+        loop_noise_std,
+        mean_square_spread,
+        nominal_response,
+        position_autocovariance,
+    )
 
     joints = tuple(configs[1].joints)  # the series are in the observer's order
     sim, observer, controller = (in_order(node, c, joints) for node, c in
@@ -286,9 +289,14 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
         worst = (int(k[at[0]]), int(at[1]))
     half = k >= k[-1] // 2 if len(k) else k.astype(bool)
     q_ref = x_ref[k[half], :, 0]
+    offset = q0[k[half]] - q_ref
+    r = position_autocovariance(sim, observer, controller, int(half.sum()))
+    bound = [math.sqrt(float(np.mean(offset[:, j] ** 2)) + r[j, 0]
+                       + TRACKING_SPREADS * mean_square_spread(r[j], offset[:, j]))
+             for j in range(len(joints))]
     return _Band([float(v) for v in std], [float(v) for v in gap.max(axis=0)],
                  [float(v) for v in width[k].max(axis=0)], outside, len(k), worst,
-                 _rms(q_true[half] - q_ref), _rms(q0[k[half]] - q_ref))
+                 _rms(q_true[half] - q_ref), _rms(offset), bound)
 
 
 def _rms(e: Array) -> list[float]:
@@ -389,7 +397,7 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
     return Verdict(cause is None, cause, sent, dict(sources), share, tuple(joints), band.band,
                    band.noise_std, band.deviation, band.outside, band.judged, delay, lag,
                    _missing(series), dict(nodes_cpu or {}), band.tracking,
-                   band.nominal_tracking)
+                   band.nominal_tracking, band.tracking_bound)
 
 
 def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],

@@ -18,15 +18,15 @@ published. Here:
 The controller's reference time base. The node computes ``t = (now - start) / 1e9`` with
 ``now`` its node clock when it handles an estimate and ``start`` its clock at the first
 estimate it took (the bags were recorded when it was its first non-zero clock reading, a
-grid point before the bag; the search below finds either). The bags are recorded on a published clock (``use_sim_time``) that ticks
-``T0 + k ms`` exactly, the controller's one tick ahead of the simulator's, so both are on
-the 1 ms grid of the sample stamps: ``now = stamp + d ms`` with d a small integer (the
-tick the controller had when the estimate came), and ``start`` one grid point before the
-bag (the clock starts a warm-up before recording). Neither is in the bag, so the test
-recovers them: ``start`` once for the whole bag (a search over the grid, needed only when
-the reference depends on t: step, sine), d per command among a few values. With the
-exact integers recovered, the law is evaluated as the node evaluates it, and the commands
-must be equal with ``==``, not to a tolerance.
+grid point before the bag; the search below finds either). The bags are recorded on a
+published clock (``use_sim_time``) that ticks ``T0 + k ms`` exactly, the controller's one
+tick ahead of the simulator's, so both are on the 1 ms grid of the sample stamps: ``now =
+stamp + d ms`` with d a small integer (the tick the controller had when the estimate came),
+and ``start`` one grid point before the bag (the clock starts a warm-up before recording).
+Neither is in the bag, so the test recovers them: ``start`` once for the whole bag (a search
+over the grid, needed only when the reference depends on t: step, sine), d per command among
+a few values. With the exact integers recovered, the law is evaluated as the node evaluates
+it, and the commands must be equal with ``==``, not to a tolerance.
 """
 
 from __future__ import annotations
@@ -295,6 +295,71 @@ def test_controller_law_reproduces_the_recorded_effort_commands(bag):
           f'{len(estimates)} estimates), {zeros} zero-torque commands, all with a stale or no '
           f'estimate; now = stamp + d ms with d in {sorted(offsets)}; start = first stamp - '
           f'{(estimates[0][1] - start) // TICK} ms')
+
+
+def with_stamped_commands(bag: Path, out: Path) -> Path:
+    """A copy of ``bag`` with the ``effort_commands_stamped`` its controller would have sent.
+
+    The bags predate that topic. Each effort command is matched to the estimate whose law
+    gives it (as above); the copy gets, at the command's log time, a JointState stamped with
+    that estimate's stamp, frame_id ``ok`` and the reference the law used (a zero torque: no
+    stamp, frame_id ``stale``). The verdict then judges the bag as it judges a live run.
+    """
+    from joint_observer.cdr import JointStateEncoder
+
+    law = ControllerLaw(params(bag))
+    estimates, commands = controller_inputs(bag, law)
+    start = find_start(law, estimates, commands)
+    names = law.config.joints
+    ok, stale = JointStateEncoder(names, frame_id='ok'), JointStateEncoder(names, 'stale')
+    stamped, pointer = [], 0
+    for log_time, u in commands:
+        found = match(law, start, estimates, pointer, u) if np.any(u != 0.0) else None
+        if found is None:
+            stamped.append((log_time, stale.encode(0, 0, position=u * 0, velocity=u * 0,
+                                                   effort=u)))
+            continue
+        pointer = found[0] + 1
+        stamp = estimates[found[0]][1]
+        t = (stamp + found[1] * TICK - start) / NS_PER_S
+        x_ref, _ = law.reference.at(t)
+        stamped.append((log_time, ok.encode(stamp // NS_PER_S, stamp % NS_PER_S,
+                                            position=x_ref[:, 0], velocity=x_ref[:, 1],
+                                            effort=u)))
+    copy_bag(bag, out)
+    with BagWriter(out / 'with_stamped', storage='mcap') as writer:
+        for m in read_messages(out):
+            if m.topic not in writer.counts:
+                writer.add_topic(m.topic, m.msgtype, qos='reliable')
+            writer.write_raw(m.topic, m.log_time, m.raw)
+        writer.add_topic('/effort_commands_stamped', 'sensor_msgs/msg/JointState',
+                         qos='reliable')
+        for log_time, data in stamped:
+            writer.write_raw('/effort_commands_stamped', log_time, data)
+    return out / 'with_stamped'
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[b.name for b in BAGS])
+def test_every_bag_regulates_or_tracks_its_reference(bag, tmp_path):
+    """ROS-free: the recorded q_true stays in the live verdict's band around the nominal loop.
+
+    Regulation (lesson_1dof, coarse_encoder, arm_7dof) and tracking (step, sine): q_true
+    within 5 sigma_q + a delay of up to 2 samples of the noise-free loop from the first
+    answered sample, the commands the law's. faults: the drop-out and the stamps from the
+    future leave the watchdog's zero torque for over 1 % of the commands, and the verdict
+    says so.
+    """
+    from joint_observer.verdict import judge
+
+    verdict = judge(with_stamped_commands(bag, tmp_path / 'copy'), params(bag))
+    if bag.name == 'faults':
+        assert not verdict.closed
+        assert "watchdog's zero torque" in (verdict.cause or ''), verdict.cause
+        return
+    assert verdict.closed, verdict.cause
+    assert verdict.judged_samples > 1500
+    for j, bound in enumerate(verdict.tracking_bound):
+        assert verdict.tracking_rms[j] <= bound, (verdict.joints[j], verdict.lines())
 
 
 # -- an independent reader ----------------------------------------------------------------------

@@ -21,7 +21,9 @@ from joint_observer.core.lab import run_lab
 from joint_observer.core.loop import (
     _loop,
     loop_noise_std,
+    mean_square_spread,
     nominal_response,
+    position_autocovariance,
     velocity_error_std,
 )
 from joint_observer.core.model import closed_loop_matrix
@@ -207,6 +209,12 @@ def monte_carlo_std(configs, *, joints, settle, window):
 
 def monte_carlo(configs, *, joints, settle, window):
     """(std of q around the noise-free response (rad), RMS of qdot_hat - qdot (rad/s))."""
+    deviation, e_v = monte_carlo_series(configs, joints=joints, settle=settle, window=window)
+    return float(np.sqrt(np.mean(deviation ** 2))), float(np.sqrt(np.mean(e_v ** 2)))
+
+
+def monte_carlo_series(configs, *, joints, settle, window):
+    """(q - the noise-free response, qdot_hat - qdot), each (window samples, joints)."""
     sim, observer, controller = configs
     names = {'joints': [f'copy{i}' for i in range(joints)]}
     wide_sim, wide_observer, wide_controller = changed(configs, sim=names, observer=names,
@@ -229,8 +237,7 @@ def monte_carlo(configs, *, joints, settle, window):
     assert np.abs(u).max() < 0.5 * controller.effort_max[0]  # the loop stayed linear
     nominal = nominal_response(sim, observer, controller, x0=sim.x0, x_hat0=np.zeros((1, 2)),
                                steps=skip + keep)
-    deviation = q - nominal.x[skip:, :, 0]
-    return float(np.sqrt(np.mean(deviation ** 2))), float(np.sqrt(np.mean(e_v ** 2)))
+    return q - nominal.x[skip:, :, 0], e_v
 
 
 def without(configs, **sim):
@@ -304,3 +311,24 @@ def test_velocity_error_std_is_the_monte_carlo_rms(configs):
     _, empirical = monte_carlo(configs, joints=200, settle=3.0, window=2.0)
     assert abs(empirical / lyapunov - 1.0) < TOLERANCE, (empirical, lyapunov)
     assert abs(empirical / (np.sqrt(2.0) * lyapunov) - 1.0) > TOLERANCE  # a sharp check
+
+
+def test_the_mean_square_over_a_window_spreads_as_the_autocovariance_says():
+    """The tracking bound's spread: per copy, the mean of (a + dq)^2 over a 2 s window."""
+    configs = changed(the_kalman_filter(), sim={'process_noise': [1.0]})
+    # settled: with process noise the variance of q takes ~10 s to reach its steady state
+    deviation, _ = monte_carlo_series(configs, joints=1000, settle=10.0, window=2.0)
+    n = deviation.shape[0]
+    r = position_autocovariance(*configs, n)[0]
+    # the autocovariance itself, at lags of 0, 0.5 and 1 s (pooled over the copies)
+    for m in (0, 500, 1000):
+        empirical = float(np.mean(deviation[m:] * deviation[:n - m]))
+        assert abs(empirical - r[m]) < 0.1 * r[0], (m, empirical, r[m])
+    assert r[1000] < 0.5 * r[0]  # the lags are far enough apart to tell a wrong decay
+    offset = 2.0 * np.sqrt(r[0]) * np.sin(np.linspace(0.0, 3.0, n))  # a known signal a
+    for a in (np.zeros(n), offset):
+        squares = np.mean((a[:, None] + deviation) ** 2, axis=0)  # one per copy
+        spread = mean_square_spread(r, a)
+        assert abs(np.std(squares) / spread - 1.0) < 0.15, (np.std(squares), spread)
+        # a window's samples are not independent: the white-noise spread is far too small
+        assert spread > 3.0 * np.sqrt(2.0 * r[0] ** 2 / n)

@@ -193,7 +193,7 @@ def _analyse(bag: Path, seconds: float) -> Analysis:
 
 
 def _grown(first: dict[str, str], last: dict[str, str], prefix: str) -> dict[str, int]:
-    """The counters named ``prefix``... that grew from the ``first`` diagnostics to the ``last``."""
+    """The counters named ``prefix``... that grew from the ``first`` diagnostics to the last."""
     grown = {k: int(v) - int(first.get(k, 0)) for k, v in last.items() if k.startswith(prefix)}
     return {k: n for k, n in grown.items() if n}
 

@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from joint_observer.verdict import MAX_WATCHDOG_SHARE, TRACKING_FACTOR, Verdict
+from joint_observer.verdict import MAX_WATCHDOG_SHARE
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = REPO_ROOT / 'config' / 'default.yaml'
@@ -113,11 +113,10 @@ def test_the_live_loop_tracks_the_scenarios_reference(tmp_path: Path, scenario: 
         assert min(q_ref) == pytest.approx(-0.3, abs=1e-4)
         assert max(qd_ref) == pytest.approx(0.3 * 2 * 3.141592653589793, abs=1e-3)
         amplitude = 0.3
-    # q_true follows it: RMS q_true - q_ref over the last half within TRACKING_FACTOR of
-    # what the noise-free loop and the loop's noise give, which is far below the amplitude
-    # a loop that ignored its reference (or lost it) would leave
-    judged = Verdict(**{k: tuple(v) if k == 'joints' else v for k, v in verdict.items()})
-    bound = judged.tracking_bound()[0]
+    # q_true follows it: RMS q_true - q_ref over the last half within what the noise-free
+    # loop and the loop's noise give, far below the amplitude a loop that ignored its
+    # reference (or lost it) would leave
+    bound = verdict['tracking_bound'][0]
     assert bound < amplitude / 5
     assert verdict['tracking_rms'][0] <= bound, verdict
     assert verdict['nominal_tracking_rms'][0] < verdict['noise_std'][0]

@@ -175,7 +175,8 @@ CONTROLLER: tuple[Param, ...] = (
     Param('reference_amplitude', 'double_array', [0.0], 'step height or sine amplitude', 'rad',
           -1e4, 1e4),
     Param('reference_frequency', 'double', 0.5, 'sine frequency', 'Hz', 0.0, 1e3),
-    Param('reference_step_time', 'double', 1.0, 'time of the step after the first estimate', 's', 0.0, 1e6),
+    Param('reference_step_time', 'double', 1.0, 'time of the step after the first estimate',
+          's', 0.0, 1e6),
     Param('feedforward', 'bool', False, "add u_ff = (q_ref'' + d q_ref') / b"),
 )
 

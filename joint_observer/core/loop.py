@@ -340,3 +340,41 @@ def velocity_error_std(sim: SimJointConfig, observer: ObserverConfig,
     """
     S = loop_covariance(sim, observer, controller)
     return np.sqrt(S[:, 1, 1] + S[:, 3, 3] - 2.0 * S[:, 1, 3])
+
+
+def position_autocovariance(sim: SimJointConfig, observer: ObserverConfig,
+                            controller: ControllerConfig, lags: int) -> Array:
+    """E[dq[k + m] dq[k]] for m = 0 .. lags - 1, per joint (N, lags), rad^2.
+
+    dq is q_true's deviation from the nominal response in the steady state of the noisy
+    loop: ``[Phi^m S]_00`` with S from :func:`loop_covariance` (the noise after sample k is
+    independent of the loop state at k).
+    """
+    Phi = _loop(sim, observer, controller).Phi
+    S = loop_covariance(sim, observer, controller)
+    out = np.empty((len(sim.joints), lags))
+    for i in range(len(sim.joints)):
+        v = S[i][:, 0].copy()
+        for m in range(lags):
+            out[i, m] = v[0]
+            v = Phi[i] @ v
+    return out
+
+
+def mean_square_spread(autocovariance: Array, offset: Array) -> float:
+    """Standard deviation of the mean of ``(offset[k] + dq[k])^2`` over k = 0 .. n - 1.
+
+    For one joint: dq a zero-mean Gaussian process with the ``autocovariance`` (n,) of
+    :func:`position_autocovariance`, ``offset`` (n,) a known signal (the nominal response's
+    distance from the reference). The mean square's variance is the noise term
+    ``2 / n^2 sum_ij r(i - j)^2`` plus the cross term ``4 / n^2 sum_ij a_i a_j r(i - j)``.
+    """
+    r = np.asarray(autocovariance, dtype=np.float64)
+    a = np.asarray(offset, dtype=np.float64)
+    n = a.shape[0]
+    m = np.arange(1, n)
+    weight = n - m  # pairs (i, i + m) in the window
+    noise = 2.0 * (n * r[0] ** 2 + 2.0 * np.sum(weight * r[1:n] ** 2))
+    lagged = np.correlate(a, a, mode='full')[n - 1:]  # sum_i a_i a_{i+m}, m = 0 .. n - 1
+    cross = 4.0 * (r[0] * lagged[0] + 2.0 * np.sum(r[1:n] * lagged[1:]))
+    return float(np.sqrt(max(noise + cross, 0.0)) / n)
