@@ -42,9 +42,9 @@ from joint_observer.core.model import (
     discretize_process_noise,
     require_observable,
 )
+from joint_observer.core.units import NS_PER_S
 
 Array = NDArray[np.float64]
-NS_PER_S = 1_000_000_000
 #: steps in a row at one dt before the steady-state Kalman filter checks whether its
 #: propagated P is back at that dt's steady state (a jittered stream never solves a DARE)
 SETTLE_STEPS = 8
