@@ -12,17 +12,12 @@ Messages are rosbags dataclasses from :data:`TYPESTORE` (ROS 2 Jazzy), see :func
 
 from __future__ import annotations
 
+from joint_observer.bags.discovery import bag_topics, find_topic, readable_topics
 from joint_observer.bags.info import BagInfo, bag_info, format_info
-from joint_observer.bags.reader import (
-    BagMessage,
-    TopicInfo,
-    bag_topics,
-    find_topic,
-    read_messages,
-    readable_topics,
-)
+from joint_observer.bags.reader import BagMessage, read_messages
 from joint_observer.bags.source import DamagedBagError
 from joint_observer.bags.tolerant import ReadReport, read_messages_tolerant
+from joint_observer.bags.topics import TopicInfo
 from joint_observer.bags.types import TYPESTORE, msg_class
 from joint_observer.bags.writer import (
     METADATA_VERSION,

@@ -6,8 +6,9 @@ import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-from joint_observer.bags.reader import TopicInfo, open_reader, raw_messages, topics_of
+from joint_observer.bags.reader import open_reader, raw_messages
 from joint_observer.bags.source import resolve
+from joint_observer.bags.topics import TopicInfo, topics_of
 
 if TYPE_CHECKING:
     from pathlib import Path

@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING
 from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
 
 from joint_observer.bags.mcap_scan import McapScan, Status, scan_mcap
-from joint_observer.bags.reader import BagMessage, TopicInfo, iterate_source, select
-from joint_observer.bags.source import BagSource, DamagedBagError, one_line, resolve
+from joint_observer.bags.reader import BagMessage, iterate_source
+from joint_observer.bags.source import BagSource, DamagedBagError, resolve
+from joint_observer.bags.topics import metadata_topics, select
 from joint_observer.bags.types import Decoder
-from joint_observer.core.errors import BagError
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterable
@@ -112,27 +112,6 @@ def _expectations(
     known = metadata_topics(source)
     chosen = select(source, known, names)
     return sum(known[n].count for n in chosen), chosen.__contains__
-
-
-def metadata_topics(source: BagSource) -> dict[str, TopicInfo]:
-    """The topics metadata.yaml lists, with their types and message counts."""
-    info = source.metadata or {}
-    try:
-        return {
-            entry['topic_metadata']['name']: TopicInfo(
-                entry['topic_metadata']['name'],
-                entry['topic_metadata']['type'],
-                int(entry['message_count']),
-            )
-            for entry in info.get('topics_with_message_count') or []
-        }
-    except (KeyError, TypeError, ValueError) as err:
-        msg = (
-            f'{source.path}/metadata.yaml is corrupt: expected topics_with_message_count entries '
-            'with topic_metadata name and type and message_count, '
-            f'found an entry without {one_line(err)}'
-        )
-        raise BagError(msg) from err
 
 
 def _salvage(
