@@ -5,7 +5,7 @@ Every participant is a process of its own:
 - the system under test: the observer node (``python -m joint_observer.nodes.observer``)
   or :func:`relay_main`, a bare rclpy node that republishes each JointState unchanged
   (the observer's QoS: its encoder QoS in, reliable out; spun by the nodes' own
-  ``joint_observer.nodes.params.spin`` like it, on the same executor: ``single``, rclpy's
+  ``joint_observer.nodes.runtime.spin`` like it, on the same executor: ``single``, rclpy's
   SingleThreadedExecutor as ``rclpy.spin``, or ``events``, rclpy's EventsExecutor);
 - :func:`publisher_main`: publishes JointState bursts at a given rate, busy-waiting to the
   schedule, header.stamp either on the sequence grid (``t0 + k period``: constant dt, as
@@ -45,7 +45,7 @@ INPUT = 'joint_states'
 RELAY_OUTPUT = 'joint_states_relayed'
 OBSERVER_OUTPUT = 'joint_states_estimated'
 NS_PER_S = 1_000_000_000
-EXECUTOR_ENV = 'JOINT_OBSERVER_EXECUTOR'  # as joint_observer.nodes.params reads it
+EXECUTOR_ENV = 'JOINT_OBSERVER_EXECUTOR'  # as joint_observer.nodes.runtime reads it
 
 
 def is_relay(namespace: str) -> bool:
@@ -73,7 +73,7 @@ def relay_main(namespace: str, executor: str | None = None) -> None:
 
     from joint_observer.core.config import parse_observer
     from joint_observer.nodes.observer import encoder_qos
-    from joint_observer.nodes.params import spin
+    from joint_observer.nodes.runtime import spin
 
     rclpy.init()
     node = Node('relay', namespace=namespace)

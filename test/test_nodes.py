@@ -323,7 +323,7 @@ def test_bad_parameter_at_start_is_refused_naming_it(ros, params, message):
     ('/**/controller', '/ns/observer', False),
 ])
 def test_params_file_sections_apply_as_rcl_matches_them(section, node, applies):
-    from joint_observer.nodes.params import applies as section_applies
+    from joint_observer.nodes.parameters import applies as section_applies
 
     assert section_applies(section, node) is applies
 

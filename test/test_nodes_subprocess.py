@@ -40,7 +40,7 @@ from std_srvs.srv import Trigger
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.pipeline import stamp_ns
 from joint_observer.graph import escalate
-from joint_observer.nodes.params import EXECUTOR_ENV, EXECUTORS
+from joint_observer.nodes.runtime import EXECUTOR_ENV, EXECUTORS
 from joint_observer.teardown import TEARDOWN_LIMIT
 
 pytestmark = pytest.mark.ros
@@ -251,7 +251,7 @@ import sys
 from rclpy.node import Node
 
 from joint_observer import teardown
-from joint_observer.nodes import params
+from joint_observer.nodes import runtime
 
 teardown.TEARDOWN_LIMIT = 0.2
 
@@ -267,7 +267,7 @@ class Stuck(Node):
         super().destroy_node()
 
 
-sys.exit(params.run(Stuck, 'observer', 'an observer whose teardown takes long', []))
+sys.exit(runtime.run(Stuck, 'observer', 'an observer whose teardown takes long', []))
 """
 
 
@@ -284,7 +284,7 @@ import sys
 
 from rclpy.node import Node
 
-from joint_observer.nodes import params
+from joint_observer.nodes import runtime
 
 
 class Broken(Node):
@@ -293,7 +293,7 @@ class Broken(Node):
         raise RuntimeError('a bug in the node')
 
 
-sys.exit(params.run(Broken, KIND, 'a node that cannot be built', []))
+sys.exit(runtime.run(Broken, KIND, 'a node that cannot be built', []))
 """
 
 
@@ -317,7 +317,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import uninstall_signal_handlers
 
-from joint_observer.nodes import params
+from joint_observer.nodes import runtime
 
 
 class Interrupted(Node):
@@ -338,7 +338,7 @@ class Interrupted(Node):
             raise RuntimeError('Unable to convert call argument') from None
 
 
-sys.exit(params.run(Interrupted, 'observer', 'an observer interrupted in a callback', []))
+sys.exit(runtime.run(Interrupted, 'observer', 'an observer interrupted in a callback', []))
 """
 
 
@@ -358,22 +358,22 @@ import sys
 
 from rclpy.node import Node
 
-from joint_observer.nodes import params
+from joint_observer.nodes import runtime
 
 
 class Raced(Node):
     def __init__(self):
         super().__init__('raced')
-        self.create_timer(0.01, params.quiet_at_stop(self, self.tick))
+        self.create_timer(0.01, runtime.quiet_at_stop(self, self.tick))
 
     def tick(self):
         self.context.try_shutdown()  # rclpy's signal thread first, as it may be
         os.kill(os.getpid(), signal.SIGINT)
-        while not params._sigints:  # then Python's own SIGINT handler, in this callback
+        while not runtime._sigints:  # then Python's own SIGINT handler, in this callback
             pass
 
 
-sys.exit(params.run(Raced, 'observer', 'a node whose context is down at its SIGINT', []))
+sys.exit(runtime.run(Raced, 'observer', 'a node whose context is down at its SIGINT', []))
 """
 
 

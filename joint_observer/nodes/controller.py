@@ -49,7 +49,8 @@ from joint_observer.core.config import ControllerConfig, make_feedback, make_ref
 from joint_observer.core.control import Command
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
-from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
+from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 STAMPED_COMMANDS = 'effort_commands_stamped'
 #: the estimates' QoS: sensor data, the newest few (the law acts on the newest only)

@@ -24,7 +24,7 @@ from rclpy.node import Node
 
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
-from joint_observer.nodes.params import LOOP, run
+from joint_observer.nodes.runtime import LOOP, run
 from joint_observer.nodes.sim_joint import SimJointNode
 
 NODES = (SimJointNode, ObserverNode, ControllerNode)

@@ -63,7 +63,8 @@ from joint_observer.core.pipeline import (
     JointStateLike,
     ObserverPipeline,
 )
-from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
+from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 COVARIANCE_LABELS = 'P_qq,P_qv,P_vv,innovation'
 #: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with

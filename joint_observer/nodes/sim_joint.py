@@ -75,7 +75,8 @@ from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.faults import FaultInjector, parse_faults
 from joint_observer.core.pipeline import split_ns, stamp_ns
 from joint_observer.nodes.controller import STAMPED_COMMANDS
-from joint_observer.nodes.params import OVERRIDABLE, Throttle, declare, quiet_at_stop, run, watch
+from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 #: s of samples a tick takes at most; a simulator further behind skips the samples it missed
 MAX_LAG = 0.02
