@@ -3,7 +3,7 @@
 Per params file of ``--configs`` (default config/default.yaml, config/kalman.yaml) and per
 layout of ``--layouts`` (``separate``: a process per node; ``one``: the three in one process,
 the ``loop`` executable the demo runs), the nodes run as a
-:class:`joint_observer.graph.Graph` beside a bare relay (bench/_ros.py's
+:class:`joint_observer.live.launcher.Graph` beside a bare relay (bench/_ros.py's
 :func:`relay_main`, root namespace: it deserializes each ``joint_states`` message, the stream
 the observer gets, and publishes it on ``joint_states_relayed``), all on ``--executor``. A
 probe process (EventsExecutor, reliable raw readers) keeps every message of these three
@@ -43,7 +43,7 @@ import yaml
 from _common import REPO_ROOT, figure, header, parser, private_ros_graph
 from _ros import EXECUTOR_ENV, NS_PER_S, Helper, stop_system
 
-from joint_observer.graph import Graph, GraphError
+from joint_observer.live.launcher import Graph, GraphError
 
 STATES, ESTIMATES, RELAYED, COMMANDS = TOPICS = (
     'joint_states', 'joint_states_estimated', 'joint_states_relayed', 'effort_commands')

@@ -5,7 +5,7 @@ records them) is written with BagWriter in a temporary directory. Timed, interle
 best of a few runs:
 
 - read: ``read_messages(bag, [topic])`` iterated to the end (read and CDR-decode);
-- replay: ``joint_observer.replay.replay(bag, config)`` (read, decode, the observer
+- replay: ``joint_observer.offline.replay.replay(bag, config)`` (read, decode, the observer
   pipeline on every message, the result arrays).
 
 The ratio replay / read is the figure. The pipeline's own cost per message
@@ -25,7 +25,7 @@ from _common import figure, header, parser
 from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.core.config import ObserverConfig, parse_observer
 from joint_observer.core.pipeline import ObserverPipeline
-from joint_observer.replay import replay
+from joint_observer.offline.replay import replay
 
 TOPIC = '/joint_states'
 

@@ -13,7 +13,7 @@ inside the process, and the loop takes about a third of the CPU of three process
 
 ``lockstep:=true``: sim_joint takes sample k+1 only once the command answering sample k has
 come, and publishes /clock; the observer and controller run on that clock with reliable
-QoS (``joint_observer.graph.LOCKSTEP_PARAMETERS``, the demo's ``--lockstep``).
+QoS (``joint_observer.live.launcher.LOCKSTEP_PARAMETERS``, the demo's ``--lockstep``).
 
 Each node runs with OPENBLAS_NUM_THREADS=1 and OMP_NUM_THREADS=1 unless the environment
 sets them (2x2 matrices: BLAS threads only contend with the node's own); the rest of the
@@ -35,7 +35,7 @@ from launch.substitutions import (
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from joint_observer.graph import NODES, write_lockstep_params
+from joint_observer.live.launcher import NODES, write_lockstep_params
 from launch import LaunchDescription
 
 PACKAGE = 'joint_observer'

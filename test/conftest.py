@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from joint_observer.graph import DomainClaim, GraphError, claim_domain
+from joint_observer.live.launcher import DomainClaim, GraphError, claim_domain
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _HELD_CLAIMS: list[DomainClaim] = []  # held for the whole session: the locks are the claim

@@ -100,7 +100,7 @@ class Tap:
             self.msg_type, self.topic, self._on_message, self.qos or reliable())
 
     def _on_message(self, msg: Any, info: Any) -> None:
-        from joint_observer.recorder import send_time
+        from joint_observer.live.recorder import send_time
 
         self.messages.append((send_time(info) or self.node.get_clock().now().nanoseconds, msg))
 
@@ -271,7 +271,7 @@ class ErrorBuckets:
 class LiveProbe:
     """Watches a running loop and records it: estimates vs truth, commands, diagnostics.
 
-    Records :data:`RECORDED` into an MCAP bag with :class:`joint_observer.recorder.Recorder`
+    Records :data:`RECORDED` into an MCAP bag with :class:`joint_observer.live.recorder.Recorder`
     at send times (``bag_path``; None: no bag; see :func:`check_commands`), and keeps, from
     its own subscriptions: the estimates' send times (the publisher's source timestamps: a
     busy test process does not delay them) and stamps, the velocity error against
@@ -294,7 +294,7 @@ class LiveProbe:
         self.recorder: Any = None
         if bag_path is not None:
             from joint_observer.bags import BagWriter
-            from joint_observer.recorder import CONTRACT_TYPES, Recorder
+            from joint_observer.live.recorder import CONTRACT_TYPES, Recorder
 
             self.bag = BagWriter(bag_path).open()
             self.recorder = Recorder(self.bag, context=context, log_time='send')
@@ -329,7 +329,7 @@ class LiveProbe:
 
     def sent(self, info: Any) -> int:
         """The send time (ns) of a message from its message info; now if it has none."""
-        from joint_observer.recorder import send_time
+        from joint_observer.live.recorder import send_time
 
         return send_time(info) or self.now()
 
@@ -644,7 +644,7 @@ def interrupt(process: Any, timeout: float) -> int:
     """SIGINT a ``subprocess.Popen`` still running, kill it after ``timeout`` s; its exit code."""
     import signal
 
-    from joint_observer.graph import escalate
+    from joint_observer.live.launcher import escalate
 
     return escalate(process, (signal.SIGINT, signal.SIGKILL), timeout)
 
@@ -672,7 +672,7 @@ def run_probe_process(argv: Sequence[str]) -> int:
     import json
     import signal
 
-    from joint_observer.recorder import ros_session
+    from joint_observer.live.recorder import ros_session
 
     bag, hardware_id = argv
     stop = threading.Event()

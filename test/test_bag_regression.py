@@ -5,7 +5,7 @@ record-scenario NAME`` with config/scenarios/NAME.yaml (see bags/README.md), so 
 encoder samples the observer node received and the estimates and commands the nodes
 published. Here:
 
-- the offline replay (:func:`joint_observer.replay.replay`, the observer's own pipeline)
+- the offline replay (:func:`joint_observer.offline.replay.replay`, the observer's own pipeline)
   gives the recorded ``joint_states_estimated`` bit for bit, stamps and all, in order;
 - the controller's law (:class:`~joint_observer.core.control.StateFeedback` and
   :class:`~joint_observer.core.control.Reference` of the scenario's controller config)
@@ -54,7 +54,7 @@ from joint_observer.core import config
 from joint_observer.core.config import make_feedback, make_reference
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.pipeline import JointIndex, ObserverPipeline, stamp_ns
-from joint_observer.replay import replay
+from joint_observer.offline.replay import replay
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 BAGS = sorted(p.parent for p in (REPO_ROOT / 'bags').glob('*/metadata.yaml'))
@@ -135,7 +135,7 @@ def test_replay_cli_says_it_reproduces_the_recorded_estimates(capsys):
 
 def test_replay_of_a_bag_that_starts_late_says_how_far_from_the_recording(tmp_path, capsys):
     """The bag misses the first 100 samples the live observer estimated from."""
-    from joint_observer.replay import compare_recorded
+    from joint_observer.offline.replay import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     late = copy_bag(bag, tmp_path / 'late', skip=('/joint_states', 100))
@@ -159,7 +159,7 @@ def test_replay_of_a_bag_that_starts_late_says_how_far_from_the_recording(tmp_pa
 
 
 def test_replay_of_a_bag_whose_estimates_were_recorded_late_matches_the_rest(tmp_path, capsys):
-    from joint_observer.replay import compare_recorded
+    from joint_observer.offline.replay import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     late = copy_bag(bag, tmp_path / 'late', skip=(ESTIMATES, 100))
@@ -176,7 +176,7 @@ def test_replay_of_a_bag_whose_estimates_were_recorded_late_matches_the_rest(tmp
 
 def test_replay_comparison_pairs_the_repeated_stamps_of_a_looped_bag(tmp_path):
     """The lesson bag twice, the second time 1 s after the first ended: stamps repeat."""
-    from joint_observer.replay import compare_recorded
+    from joint_observer.offline.replay import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     messages = list(read_messages(bag))
@@ -349,7 +349,7 @@ def test_every_bag_regulates_or_tracks_its_reference(bag, tmp_path):
     future leave the watchdog's zero torque for over 1 % of the commands, and the verdict
     says so.
     """
-    from joint_observer.verdict import judge
+    from joint_observer.offline.verdict import judge
 
     verdict = judge(with_stamped_commands(bag, tmp_path / 'copy'), params(bag))
     if bag.name == 'faults':

@@ -1,7 +1,7 @@
 """Faults of the running loop: nodes killed and restarted, started in any order, the link cut.
 
 Each test runs ``sim_joint``, ``observer`` and ``controller`` as processes
-(:class:`joint_observer.graph.Graph`, a private ROS domain) at :data:`RATE` with the
+(:class:`joint_observer.live.launcher.Graph`, a private ROS domain) at :data:`RATE` with the
 params of :func:`reliability_fixtures.graph_params`, and a :class:`LiveProbe` that
 records ``joint_states_estimated`` and ``effort_commands`` into an MCAP bag with the
 package's recorder. Every step waits on a condition with a timeout; the graph and the
@@ -42,8 +42,8 @@ from reliability_fixtures import (
 
 pytest.importorskip('rclpy')
 
-from joint_observer.graph import NODES, Graph
-from joint_observer.recorder import ros_session
+from joint_observer.live.launcher import NODES, Graph
+from joint_observer.live.recorder import ros_session
 
 pytestmark = pytest.mark.ros
 

@@ -30,9 +30,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from joint_observer import graph
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS, stamp_ns
+from joint_observer.live import launcher
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
 from joint_observer.nodes.sim_joint import SimJointNode
@@ -339,9 +339,9 @@ def test_launch_file_names_executables_and_files_that_exist():
     names = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
              and isinstance(n.value, str)}
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
-                and n.module == 'joint_observer.graph' for a in n.names}
+                and n.module == 'joint_observer.live.launcher' for a in n.names}
     assert {'NODES', 'write_lockstep_params'} <= imported  # the demo's nodes and lockstep
-    executables = {*graph.NODES, *({'loop'} & names)}
+    executables = {*launcher.NODES, *({'loop'} & names)}
     assert executables == {'sim_joint', 'observer', 'controller', 'loop'}
     assert executables <= scripts, 'every executable is a console script in setup.py'
     yaml_files = {n for n in names if n.endswith('.yaml')} - {'params.yaml'}  # lockstep's own

@@ -39,9 +39,9 @@ from std_srvs.srv import Trigger
 
 from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.pipeline import stamp_ns
-from joint_observer.graph import escalate
+from joint_observer.live.launcher import escalate
+from joint_observer.live.teardown import TEARDOWN_LIMIT
 from joint_observer.nodes.runtime import EXECUTOR_ENV, EXECUTORS
-from joint_observer.teardown import TEARDOWN_LIMIT
 
 pytestmark = pytest.mark.ros
 
@@ -162,7 +162,8 @@ def test_closed_loop_processes_publish_estimates_and_efforts_then_stop_on_sigint
     for name, code in codes.items():
         text = logs[name].read_text()
         assert 'Traceback' not in text, f'{name}:\n{text}'
-        if code == 1 and _abandoned(text):  # the middleware's livelock (joint_observer.teardown)
+        # the middleware's livelock (joint_observer.live.teardown)
+        if code == 1 and _abandoned(text):
             warnings.warn(f'{name}: teardown stuck in the middleware, ended by its limit',
                           stacklevel=1)
             continue
@@ -250,7 +251,7 @@ import sys
 
 from rclpy.node import Node
 
-from joint_observer import teardown
+from joint_observer.live import teardown
 from joint_observer.nodes import runtime
 
 teardown.TEARDOWN_LIMIT = 0.2

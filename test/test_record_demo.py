@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from joint_observer.core.control import Reference
-from joint_observer.evaluation import (
+from joint_observer.offline.figures import (
     EvaluationError,
     RunData,
     Series,
@@ -159,7 +159,7 @@ def test_recorder_logs_the_arrival_not_the_late_callback(ros, tmp_path: Path, si
     from rclpy.parameter import Parameter
 
     from joint_observer.bags import BagWriter, read_messages
-    from joint_observer.recorder import Recorder
+    from joint_observer.live.recorder import Recorder
 
     with BagWriter(tmp_path / 'bag') as bag:
         recorder = Recorder(bag, context=ros.context, node_name='late_recorder')
@@ -184,7 +184,7 @@ def test_recorder_logs_the_send_time_when_asked(ros, tmp_path: Path) -> None:
     import time
 
     from joint_observer.bags import BagWriter, read_messages
-    from joint_observer.recorder import Recorder, RecordError
+    from joint_observer.live.recorder import Recorder, RecordError
 
     with pytest.raises(RecordError, match="log_time 'sent' is not one of receive, send"):
         Recorder(BagWriter(tmp_path / 'never'), context=ros.context, log_time='sent')
@@ -240,7 +240,7 @@ def test_record_at_send_times_logs_when_the_publisher_wrote(ros, tmp_path: Path)
 # -- graph -------------------------------------------------------------------------------------
 @pytest.mark.ros
 def test_graph_reports_a_node_that_exits_early_with_its_log(tmp_path: Path) -> None:
-    from joint_observer.graph import Graph, GraphError
+    from joint_observer.live.launcher import Graph, GraphError
 
     params = REPO_ROOT / 'config' / 'default.yaml'
     with Graph(params, log_dir=tmp_path, nodes=('observer',),
@@ -308,7 +308,7 @@ def test_finite_differences_of_white_noise_match_sqrt2_sigma_over_ts() -> None:
 
 
 def test_finite_differences_skip_the_samples_the_observer_drops() -> None:
-    from joint_observer.evaluation import finite_difference
+    from joint_observer.offline.figures import finite_difference
 
     ms = 10**6
     # a NaN sample, a duplicated stamp and an out-of-order one among increasing stamps
@@ -392,7 +392,7 @@ def test_messages_are_matched_by_name_and_aligned_by_stamp() -> None:
 
 
 def test_plot_run_writes_a_png(tmp_path: Path) -> None:
-    from joint_observer.plotting import plot_run
+    from joint_observer.offline.plotting import plot_run
 
     t = np.arange(M) * TS
     q, v = np.cos(t), -np.sin(t)

@@ -1,6 +1,6 @@
 """Soak: the closed loop at 1 kHz for a long time; nothing lost, no memory growth, no drift.
 
-The three nodes run as processes (:class:`joint_observer.graph.Graph`) at 1 kHz, and the
+The three nodes run as processes (:class:`joint_observer.live.launcher.Graph`) at 1 kHz, and the
 package's recorder (``joint-observer record``, a process of its own) records
 ``joint_states_estimated``, ``joint_states_true`` and ``/diagnostics`` into an MCAP bag.
 Once the loop runs (the observer's /diagnostics say OK), :data:`WARMUP` s pass, then the
@@ -48,8 +48,8 @@ from reliability_fixtures import (
 
 pytest.importorskip('rclpy')
 
-from joint_observer.graph import NODES, Graph
-from joint_observer.recorder import ros_session
+from joint_observer.live.launcher import NODES, Graph
+from joint_observer.live.recorder import ros_session
 
 pytestmark = pytest.mark.ros
 

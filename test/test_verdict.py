@@ -3,7 +3,7 @@
 Each test runs ``joint-observer demo`` for real (the three nodes in one process on a private
 domain, the recorder, the verdict) and reads what it leaves: its output, its exit code,
 ``verdict.json``. A loop that closes is one whose commands came from the control law and
-whose q_true stayed in the band around the nominal response (joint_observer.verdict).
+whose q_true stayed in the band around the nominal response (joint_observer.offline.verdict).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from joint_observer.verdict import MAX_WATCHDOG_SHARE
+from joint_observer.offline.verdict import MAX_WATCHDOG_SHARE
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = REPO_ROOT / 'config' / 'default.yaml'
@@ -147,7 +147,7 @@ def test_a_simulator_that_drops_the_commands_fails_the_band(tmp_path: Path) -> N
 
 def test_in_order_puts_every_per_joint_value_in_the_observers_order() -> None:
     from joint_observer.core import config
-    from joint_observer.verdict import VerdictError, in_order
+    from joint_observer.offline.verdict import VerdictError, in_order
 
     params = REPO_ROOT / 'config' / 'scenarios' / 'arm_7dof.yaml'
     sim = config.load(params, 'sim_joint')

@@ -1,14 +1,14 @@
 """``joint-observer demo``: the closed loop live, recorded, judged, and its figures.
 
 Starts ``sim_joint``, ``observer`` and ``controller`` on a private ROS_DOMAIN_ID
-(:class:`joint_observer.graph.Graph`): in one process on one executor (``loop``, the
+(:class:`joint_observer.live.launcher.Graph`): in one process on one executor (``loop``, the
 default: a third of the CPU of three processes) or, with ``--separate``, as a process each.
 Records every contract topic from this process into ``OUT/demo_<YYYYmmdd_HHMMSS>/bag``
 (rosbag2 MCAP, log times = the publishers' send times), waits for estimates to flow, runs
 for ``--duration`` s, stops the nodes, reads the bag back and prints the velocity RMSE of
 the estimate and of finite differences against the truth, the lesson's theory
 sqrt(2) sigma / Ts, the estimate rate and drops and the regulation error, then the loop's
-verdict (:mod:`joint_observer.verdict`: the commands' sources, q_true against the nominal
+verdict (:mod:`joint_observer.offline.verdict`: the commands' sources, q_true against the nominal
 closed-loop response, the simulator's lag, each process's CPU), written beside the bag as
 ``verdict.json``. A loop that did not close exits 1 with one line naming the cause.
 
@@ -28,12 +28,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from joint_observer.cli import CliError
-from joint_observer.graph import Graph, GraphError
+from joint_observer.live.launcher import Graph, GraphError
 
 if TYPE_CHECKING:
     import threading
 
-    from joint_observer.recorder import Recorder, RosSession
+    from joint_observer.live.recorder import Recorder, RosSession
 
 HELP = 'run the three nodes on a private ROS domain, record a bag, print the figures and plot'
 ESTIMATES = '/joint_states_estimated'
@@ -134,7 +134,7 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
     Returns the CPU of each process over the run (% of one core), the recorder's (this
     process) included.
     """
-    from joint_observer.graph import process_cpu
+    from joint_observer.live.launcher import process_cpu
 
     def estimates() -> int:
         return recorder.counts.get(ESTIMATES, 0)
@@ -190,8 +190,8 @@ def lockstep_lines(bag: Path, joints: tuple[str, ...], dt: float) -> list[str]:
     import numpy as np
 
     from joint_observer.core.lab import LabRun, lesson_lines
-    from joint_observer.evaluation import load_run
     from joint_observer.nodes.sim_joint import LOCKSTEP_START
+    from joint_observer.offline.figures import load_run
 
     data = load_run(bag, joints)
     t0, dt_ns = round(LOCKSTEP_START * 1e9), round(dt * 1e9)
@@ -212,9 +212,9 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when the loop closed and the figures and plot are written, else 1."""
     from joint_observer.bags import BagWriter
     from joint_observer.core import config
-    from joint_observer.graph import NODES, write_lockstep_params, write_params
-    from joint_observer.recorder import CONTRACT_TYPES, Recorder, ros_session, stop_on_signal
-    from joint_observer.verdict import STAMPED
+    from joint_observer.live.launcher import NODES, write_lockstep_params, write_params
+    from joint_observer.live.recorder import CONTRACT_TYPES, Recorder, ros_session, stop_on_signal
+    from joint_observer.offline.verdict import STAMPED
 
     if not args.duration > 0:
         msg = f'--duration must be > 0 s, found {args.duration:g}'
@@ -261,9 +261,9 @@ def run(args: argparse.Namespace) -> int:
 def report(args: argparse.Namespace, folder: Path, params: Path, cpu: dict[str, float]) -> int:
     """The figures, the plot, the lab's lines (lockstep) and the verdict of a recorded run."""
     from joint_observer.core import config
-    from joint_observer.evaluation import evaluate_config, format_evaluation, load_run
-    from joint_observer.plotting import plot_run
-    from joint_observer.verdict import judge, write
+    from joint_observer.offline.figures import evaluate_config, format_evaluation, load_run
+    from joint_observer.offline.plotting import plot_run
+    from joint_observer.offline.verdict import judge, write
 
     bag_path, png_path = folder / 'bag', folder / 'run.png'
     sim = config.load(params, 'sim_joint')

@@ -1,6 +1,6 @@
 """``joint-observer play BAG``: publish a bag's topics live at their recorded pace, with /clock.
 
-What ``ros2 bag play --clock`` does, for a plain venv: see :mod:`joint_observer.player`.
+What ``ros2 bag play --clock`` does, for a plain venv: see :mod:`joint_observer.live.player`.
 Uses the environment's ROS_DOMAIN_ID and discovery range. Ctrl-C stops at once and prints
 what was played.
 """
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     """Play the bag; print the counts per topic, the durations and the pace achieved."""
     import sys
 
-    from joint_observer.player import (
+    from joint_observer.live.player import (
         CLOCK_TOPIC,
         BagStream,
         Player,
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         player_node,
         remap_args,
     )
-    from joint_observer.recorder import stop_on_signal
+    from joint_observer.live.recorder import stop_on_signal
 
     for name in ('rate', 'clock_rate'):
         if not getattr(args, name) > 0:

@@ -22,8 +22,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from joint_observer.cli import CliError
-    from joint_observer.evaluation import evaluate_config, load_run
-    from joint_observer.plotting import plot_run
+    from joint_observer.offline.figures import evaluate_config, load_run
+    from joint_observer.offline.plotting import plot_run
 
     out = Path(args.output)
     if out.exists() and not args.force:

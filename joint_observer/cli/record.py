@@ -17,7 +17,7 @@ import sys
 import time
 
 from joint_observer.cli import CliError
-from joint_observer.teardown import bounded_teardown
+from joint_observer.live.teardown import bounded_teardown
 
 HELP = ('record topics into a rosbag2 MCAP bag (raw CDR, receive or send time), until Ctrl-C '
         'or --duration')
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from joint_observer.bags import BagWriter
 
     bag = BagWriter(args.out, force=args.force)  # refuses an existing OUT before ROS starts
-    from joint_observer.recorder import (
+    from joint_observer.live.recorder import (
         Recorder,
         check_type,
         resolve_types,

@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from joint_observer.core import config
-    from joint_observer.replay import (
+    from joint_observer.offline.replay import (
         compare_recorded,
         format_comparison,
         print_progress,
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_truth(bag: str, result: object, cfg: object) -> None:
     """Velocity RMSE of the estimates and of finite differences, if the bag has ground truth."""
-    from joint_observer.replay import truth_figures
+    from joint_observer.offline.replay import truth_figures
 
     text = truth_figures(bag, result, cfg)  # type: ignore[arg-type]
     if text:

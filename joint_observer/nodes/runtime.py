@@ -31,8 +31,8 @@ from rclpy.utilities import remove_ros_args
 
 from joint_observer.core import config
 from joint_observer.core.errors import ConfigError
+from joint_observer.live.teardown import bounded_teardown
 from joint_observer.nodes.parameters import check_section, params_files
-from joint_observer.teardown import bounded_teardown
 
 EXIT_CONFIG = 2
 NODE_KINDS = ('sim_joint', 'observer', 'controller')
@@ -218,7 +218,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
     Returns the exit code: 0 after a clean stop (SIGINT included), 2 after a refused
     parameter, params file or ROS argument, reported as one line on stderr. A params file
     must parse and have a section that applies to this node (see :func:`applies`). The
-    teardown runs under :func:`~joint_observer.teardown.bounded_teardown`: one stuck in the
+    teardown runs under :func:`~joint_observer.live.teardown.bounded_teardown`: one stuck in the
     middleware ends the process with its stacks on stderr and exit code 1.
     """
     global _started  # noqa: PLW0603 - the process-wide state the signal handler reads

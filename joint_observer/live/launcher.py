@@ -156,7 +156,7 @@ def write_lockstep_params(params_file: str | Path, out: str | Path, *, subscribe
     changes = {node: dict(extra) for node, extra in LOCKSTEP_PARAMETERS.items()}
     changes['sim_joint']['lockstep_subscribers'] = subscribers
     return write_params(params_file, out, changes,
-                        ' in lockstep (joint_observer.graph.LOCKSTEP_PARAMETERS)')
+                        ' in lockstep (joint_observer.live.launcher.LOCKSTEP_PARAMETERS)')
 
 
 def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
@@ -190,7 +190,7 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
 
 def _package_path() -> str | None:
     """The folder holding this joint_observer, unless it is a site-packages one already."""
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     known = {str(Path(p).resolve()) for p in [*site.getsitepackages(), site.getusersitepackages()]}
     return None if root in known else root
 

@@ -295,7 +295,7 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
     """
     from dataclasses import replace
 
-    from joint_observer.evaluation import (
+    from joint_observer.offline.figures import (
         EvaluationError,
         Series,
         evaluate,

@@ -1,7 +1,7 @@
 """A run as a PNG: position, velocity and torque over time (matplotlib, Agg backend, no ROS).
 
-:func:`plot_run` takes a :class:`joint_observer.evaluation.RunData` (plain arrays; build
-one from a bag with ``evaluation.load_run``), never a bag path, so the demo and
+:func:`plot_run` takes a :class:`joint_observer.offline.figures.RunData` (plain arrays; build
+one from a bag with ``figures.load_run``), never a bag path, so the demo and
 ``joint-observer plot`` draw the same figure.
 """
 
@@ -16,7 +16,7 @@ mpl.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
-from joint_observer.evaluation import NS_PER_S, finite_difference
+from joint_observer.offline.figures import NS_PER_S, finite_difference
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from numpy.typing import NDArray
 
-    from joint_observer.evaluation import Evaluation, RunData
+    from joint_observer.offline.figures import Evaluation, RunData
 
     ToSeconds = Callable[[NDArray[np.int64]], NDArray[np.float64]]
 
