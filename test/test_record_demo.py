@@ -237,6 +237,18 @@ def test_record_at_send_times_logs_when_the_publisher_wrote(ros, tmp_path: Path)
     assert not outside, outside[:5]
 
 
+# -- record-scenario ---------------------------------------------------------------------------
+@pytest.mark.ros
+def test_record_scenario_records_a_bag_that_replays_bit_for_bit(tmp_path: Path) -> None:
+    bag = tmp_path / 'lesson_1dof'
+    result = _cli('record-scenario', 'lesson_1dof', '--out', str(bag), '--duration', '0.3',
+                  '--attempts', '2', timeout=240.0)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr, result.stderr
+    assert 'the replay reproduces the live observer exactly' in result.stdout, result.stdout
+    assert (bag / 'metadata.yaml').is_file()
+
+
 # -- graph -------------------------------------------------------------------------------------
 @pytest.mark.ros
 def test_graph_reports_a_node_that_exits_early_with_its_log(tmp_path: Path) -> None:

@@ -37,8 +37,8 @@ import struct
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterable, Mapping
+from typing import TYPE_CHECKING, Any
 
 from rclpy.parameter import Parameter
 
@@ -84,7 +84,7 @@ class FlowRecorder(Recorder):
         self.newest: dict[str, int] = {}  # header stamp (ns) of the newest JointState
         self.first_written: int | None = None  # stamp of the first sample in the bag
 
-    def _on_message(self, name: str, data: bytes) -> None:
+    def _on_message(self, name: str, data: bytes, info: Mapping[str, Any] | None = None) -> None:
         self.seen[name] += 1
         if name in STAMPED:  # JointState CDR: 4-byte encapsulation, then header.stamp
             sec, nanosec = _STAMP.unpack_from(data, 4)
@@ -92,7 +92,7 @@ class FlowRecorder(Recorder):
         if self.writing:
             if self.first_written is None and name == '/joint_states':
                 self.first_written = self.newest[name]
-            super()._on_message(name, data)
+            super()._on_message(name, data, info)
 
     def reset_observer(self, session: RosSession, timeout: float) -> None:
         """Call the observer's ~/reset service and wait for its answer."""
