@@ -10,21 +10,22 @@ machine is shared, so the load is part of the figure).
 from __future__ import annotations
 
 import argparse
-import fcntl
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT) not in sys.path:  # run from a checkout without an install
     sys.path.insert(0, str(REPO_ROOT))
 
-DOMAIN_LOCK = '/tmp/joint_observer-ros-domain-{}.lock'  # noqa: S108 - shared with _venv.sh
-_HELD: list[TextIO] = []
+if TYPE_CHECKING:
+    from joint_observer.live.launcher import DomainClaim
+
+_HELD: list[DomainClaim] = []  # the domain claims this process holds
 
 
 def cpu_model() -> str:
@@ -84,24 +85,20 @@ def private_ros_graph() -> str:
     """Put this process (and its children) on localhost discovery and a domain of its own.
 
     Keeps a ROS_DOMAIN_ID already set; else claims one in 1..101 the way test/conftest.py
-    and scripts/_venv.sh do (a held lock file), so benchmarks and tests never share one.
+    and scripts/_venv.sh do (a held lock file: :func:`joint_observer.live.launcher.claim_domain`),
+    so benchmarks and tests never share one. With all 101 held it takes one by pid.
     """
+    from joint_observer.live.launcher import GraphError, claim_domain
+
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if not os.environ.get('ROS_DOMAIN_ID'):
-        start = os.getpid() % 101
-        for offset in range(101):
-            domain = (start + offset) % 101 + 1
-            handle = Path(DOMAIN_LOCK.format(domain)).open('a')  # noqa: SIM115 - held
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                handle.close()
-                continue
-            _HELD.append(handle)
-            os.environ['ROS_DOMAIN_ID'] = str(domain)
-            break
+        try:
+            claim = claim_domain()
+        except GraphError:
+            os.environ['ROS_DOMAIN_ID'] = str(os.getpid() % 101 + 1)
         else:
-            os.environ['ROS_DOMAIN_ID'] = str(start + 1)
+            _HELD.append(claim)  # held for the life of the process
+            os.environ['ROS_DOMAIN_ID'] = str(claim.domain_id)
     return os.environ['ROS_DOMAIN_ID']
 
 

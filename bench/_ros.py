@@ -35,6 +35,8 @@ from typing import TYPE_CHECKING, Any
 
 from _common import REPO_ROOT, private_ros_graph
 
+from joint_observer.core.units import NS_PER_S
+
 if TYPE_CHECKING:
     from rclpy.publisher import Publisher
     from sensor_msgs.msg import JointState
@@ -44,7 +46,6 @@ OBSERVER_NS = '/bench_observer'
 INPUT = 'joint_states'
 RELAY_OUTPUT = 'joint_states_relayed'
 OBSERVER_OUTPUT = 'joint_states_estimated'
-NS_PER_S = 1_000_000_000
 EXECUTOR_ENV = 'JOINT_OBSERVER_EXECUTOR'  # as joint_observer.nodes.runtime reads it
 
 

@@ -41,13 +41,13 @@ import numpy as np
 import psutil
 import yaml
 from _common import REPO_ROOT, figure, header, parser, private_ros_graph
-from _ros import EXECUTOR_ENV, NS_PER_S, Helper, stop_system
+from _ros import EXECUTOR_ENV, Helper, stop_system
 
-from joint_observer.live.launcher import Graph, GraphError
+from joint_observer.core.units import NS_PER_S
+from joint_observer.live.launcher import NODES, Graph, GraphError
 
 STATES, ESTIMATES, RELAYED, COMMANDS = TOPICS = (
     'joint_states', 'joint_states_estimated', 'joint_states_relayed', 'effort_commands')
-NODES = ('sim_joint', 'observer', 'controller')
 LOOP = ('loop',)  # the three in one process (joint_observer.nodes.loop)
 PER = {'sim_joint': (STATES, 'sample'), 'observer': (ESTIMATES, 'estimate'),
        'controller': (COMMANDS, 'command'), 'relay': (RELAYED, 'relayed message'),

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from joint_observer.bags.reader import open_reader, raw_messages
 from joint_observer.bags.source import resolve
 from joint_observer.bags.topics import TopicInfo, topics_of
+from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -97,7 +98,7 @@ def _stamp(ns: int | None) -> str:
     """Format a time (local) like rosbag2: 'May  6 2024 13:38:59.339734546 (1715020739.3...)'."""
     if ns is None:
         return 'n/a'
-    sec, nsec = divmod(ns, 1_000_000_000)
+    sec, nsec = divmod(ns, NS_PER_S)
     local = time.localtime(sec)
     month, rest = time.strftime('%b', local), time.strftime('%Y %H:%M:%S', local)
     return f'{month} {local.tm_mday:2d} {rest}.{nsec:09d} ({sec}.{nsec:09d})'
@@ -110,7 +111,7 @@ def _row(label: str, value: object) -> str:
 
 def format_info(info: BagInfo) -> str:
     """Format a BagInfo as ``ros2 bag info`` prints it, with '| Rate: ... Hz' per topic."""
-    sec, nsec = divmod(info.duration_ns, 1_000_000_000)
+    sec, nsec = divmod(info.duration_ns, NS_PER_S)
     topic_lines = [
         f'Topic: {name} | Type: {t.msgtype} | Count: {t.count} | Serialization Format: '
         f'{t.serialization_format}'

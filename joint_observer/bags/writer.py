@@ -28,6 +28,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.serde import SerdeError
 
+from joint_observer import qos
 from joint_observer.bags.source import one_line
 from joint_observer.bags.types import TYPESTORE, msg_class, normalize_msgtype
 from joint_observer.core.errors import BagError
@@ -44,21 +45,29 @@ if TYPE_CHECKING:
 
 METADATA_VERSION: Literal[9] = 9
 _INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as Jazzy records defaults
-RELIABLE_QOS = Qos(
-    QosHistory.KEEP_LAST,
-    10,
-    QosReliability.RELIABLE,
-    QosDurability.VOLATILE,
-    _INFINITE,
-    _INFINITE,
-    QosLiveliness.AUTOMATIC,
-    _INFINITE,
-    False,
-)
+
+
+def offered_qos(profile: qos.Profile) -> Qos:
+    """A profile as rosbag2 stores a publisher's offer: the rest as Jazzy records defaults."""
+    return Qos(
+        QosHistory[profile.history.upper()],
+        profile.depth,
+        QosReliability[profile.reliability.upper()],
+        QosDurability[profile.durability.upper()],
+        _INFINITE,
+        _INFINITE,
+        QosLiveliness.AUTOMATIC,
+        _INFINITE,
+        False,
+    )
+
+
+#: the bag's QoS presets (:data:`joint_observer.qos.PRESETS`), as ``add_topic`` takes them
+QOS_PRESETS = {name: offered_qos(profile) for name, profile in qos.PRESETS.items()}
+RELIABLE_QOS = QOS_PRESETS['reliable']
 """rclpy's default publisher profile: keep last 10, reliable, volatile."""
-SENSOR_DATA_QOS = RELIABLE_QOS._replace(depth=5, reliability=QosReliability.BEST_EFFORT)
+SENSOR_DATA_QOS = QOS_PRESETS['sensor_data']
 """rclpy's ``qos_profile_sensor_data``: keep last 5, best effort, volatile."""
-QOS_PRESETS = {'reliable': RELIABLE_QOS, 'sensor_data': SENSOR_DATA_QOS}
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 _MAX_TIME = 2**63
 

@@ -42,8 +42,10 @@ from typing import TYPE_CHECKING, Any
 
 from rclpy.parameter import Parameter
 
+from joint_observer import qos
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.launcher import GraphError
+from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.live.recorder import Recorder
 
 if TYPE_CHECKING:
@@ -129,16 +131,14 @@ class FlowClock:
     def __init__(self, node: Node, recorder: FlowRecorder, *, pace: float,
                  period_ns: int = CLOCK_PERIOD_NS) -> None:
         """A best-effort /clock publisher (depth 1, as rclpy's time source subscribes)."""
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
         self.recorder = recorder
         self.pace = pace
         self.period_ns = period_ns
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.publisher: Publisher = node.create_publisher(Clock, '/clock', qos)
-        self.sim_publisher: Publisher = node.create_publisher(Clock, SIM_CLOCK, qos)
+        profile = qos_profile(qos.CLOCK)
+        self.publisher: Publisher = node.create_publisher(Clock, '/clock', profile)
+        self.sim_publisher: Publisher = node.create_publisher(Clock, SIM_CLOCK, profile)
         self.t0 = 0
         self.ticks = 0
         self.held_ns = 0

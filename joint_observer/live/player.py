@@ -23,7 +23,6 @@ subscriber with ``qos_profile_sensor_data`` matches), the others reliable (depth
 from __future__ import annotations
 
 import contextlib
-import importlib
 import itertools
 import threading
 import time
@@ -32,11 +31,14 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from joint_observer import qos
 from joint_observer.bags import read_messages_tolerant
 from joint_observer.bags.reader import open_reader, raw_messages
 from joint_observer.bags.source import DamagedBagError, resolve
 from joint_observer.bags.topics import select, topics_of
 from joint_observer.core.errors import JointObserverError
+from joint_observer.core.units import NS_PER_S
+from joint_observer.live.rclpy_types import message_type, qos_profile
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -47,7 +49,6 @@ if TYPE_CHECKING:
 
 CLOCK_TOPIC = '/clock'
 DEPTH = 100
-NS_PER_S = 1_000_000_000
 
 
 class PlayError(JointObserverError):
@@ -93,36 +94,9 @@ class PlayStats:
         return self.bag_ns / self.wall_ns if self.wall_ns > 0 else None
 
 
-def is_sensor_topic(topic: str) -> bool:
-    """Whether ``topic`` is a sensor-rate one (its last name starts with ``joint_states``)."""
-    return topic.rstrip('/').rsplit('/', 1)[-1].startswith('joint_states')
-
-
 def publisher_qos(topic: str) -> QoSProfile:
     """Best effort for ``joint_states*``, reliable otherwise; volatile, keep last DEPTH."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    reliability = (ReliabilityPolicy.BEST_EFFORT if is_sensor_topic(topic)
-                   else ReliabilityPolicy.RELIABLE)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH, reliability=reliability,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
-def message_type(msgtype: str) -> type:
-    """The rclpy message class of ``pkg/msg/Name`` (imported from ``pkg.msg``)."""
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts):
-        msg = f'message type {msgtype!r} is malformed; expected pkg/msg/Name'
-        raise PlayError(msg)
-    try:
-        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])  # type: ignore[no-any-return]
-    except (ImportError, AttributeError):
-        msg = (f'message type {msgtype} is not installed in this Python, cannot publish it '
-               f'(pip install ros-jazzy-{parts[0].replace("_", "-")}, or leave the topic out '
-               'with --topics)')
-        raise PlayError(msg) from None
+    return qos_profile(qos.for_topic(topic, DEPTH))
 
 
 class BagStream:
@@ -222,8 +196,6 @@ class Player:
                  clock: bool = True, clock_rate: float = 100.0,
                  stop: threading.Event | None = None) -> None:
         """Create a publisher per topic (and /clock); see the module docstring for QoS."""
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
         if not rate > 0:
             msg = f'rate must be > 0 (1 = recorded pace), found {rate:g}'
             raise PlayError(msg)
@@ -234,16 +206,16 @@ class Player:
         self.stop = stop or threading.Event()
         self.pacer = Pacer(rate, self.stop)
         self.clock_period = round(NS_PER_S / clock_rate) if clock else 0
-        types = {topic: message_type(msgtype) for topic, msgtype in stream.topics.items()}
+        types = {topic: message_type(msgtype, PlayError, 'publish it',
+                                     ', or leave the topic out with --topics')
+                 for topic, msgtype in stream.topics.items()}
         self.publishers = {topic: node.create_publisher(cls, topic, publisher_qos(topic))
                            for topic, cls in types.items()}
         self.clock = None
         if clock:
             from rosgraph_msgs.msg import Clock
 
-            self.clock = node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=1,
-                reliability=ReliabilityPolicy.BEST_EFFORT))
+            self.clock = node.create_publisher(Clock, CLOCK_TOPIC, qos_profile(qos.CLOCK))
         self.stats = PlayStats()
 
     def unmatched(self) -> list[str]:

@@ -36,7 +36,6 @@ times are unaffected: they are the receive (or send) times the middleware took.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import signal
 import threading
 import time
@@ -50,13 +49,7 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import (
     Qos,
@@ -67,8 +60,11 @@ from rosbags.interfaces import (
     QosTime,
 )
 
+from joint_observer import qos
 from joint_observer.bags import BagWriter, msg_class
 from joint_observer.core.errors import JointObserverError
+from joint_observer.core.units import NS_PER_S
+from joint_observer.live.rclpy_types import message_type, qos_profile
 
 if TYPE_CHECKING:
     from types import FrameType
@@ -84,7 +80,6 @@ CONTRACT_TYPES: dict[str, str] = {
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 DEPTH = 1000
-_NS = 1_000_000_000
 
 
 def send_time(info: Mapping[str, Any] | None) -> int:
@@ -100,39 +95,13 @@ class RecordError(JointObserverError):
     """A topic cannot be recorded: unknown type, no publisher in time, type not installed."""
 
 
-def is_sensor_topic(topic: str) -> bool:
-    """Whether ``topic`` is a sensor-rate one (its last name starts with ``joint_states``)."""
-    return topic.rstrip('/').rsplit('/', 1)[-1].startswith('joint_states')
-
-
 def subscription_qos(topic: str, *, reliable: bool = False) -> QoSProfile:
     """Best-effort sensor-data QoS for ``joint_states*``, reliable otherwise; history DEPTH.
 
     ``reliable``: reliable for every topic (a lockstep graph, whose publishers are reliable
     and keep enough history to resend what a busy recorder missed).
     """
-    if is_sensor_topic(topic) and not reliable:
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
-                          reliability=qos_profile_sensor_data.reliability,
-                          durability=qos_profile_sensor_data.durability)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def message_type(msgtype: str) -> type:
-    """The rclpy message class of ``pkg/msg/Name``; RecordError if it is not installed."""
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or parts[1] != 'msg' or not all(parts):
-        msg = f'message type {msgtype!r} is malformed; expected pkg/msg/Name (std_msgs/msg/String)'
-        raise RecordError(msg)
-    try:
-        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])  # type: ignore[no-any-return]
-    except (ImportError, AttributeError):
-        msg = (f'message type {msgtype} is not installed in this Python '
-               f'(pip install ros-jazzy-{parts[0].replace("_", "-")}); cannot subscribe')
-        raise RecordError(msg) from None
+    return qos_profile(qos.for_topic(topic, DEPTH, reliable=reliable))
 
 
 def check_type(msgtype: str) -> type:
@@ -141,7 +110,7 @@ def check_type(msgtype: str) -> type:
         msg_class(msgtype)  # a ROS 2 Jazzy type, which the bag's typestore knows
     except JointObserverError as exc:
         raise RecordError(str(exc)) from None
-    return message_type(msgtype)
+    return message_type(msgtype, RecordError, 'subscribe')
 
 
 def resolve_name(node: Node, topic: str) -> str:
@@ -155,7 +124,7 @@ def resolve_name(node: Node, topic: str) -> str:
 
 
 def _time(duration: Duration) -> QosTime:
-    sec, nsec = divmod(int(duration.nanoseconds), _NS)
+    sec, nsec = divmod(int(duration.nanoseconds), NS_PER_S)
     return QosTime(sec, nsec)
 
 
@@ -283,11 +252,11 @@ class Recorder(Node):
         return int(clock.now().nanoseconds)
 
     def _add_to_bag(self, name: str, *, offered: bool) -> None:
-        qos: str | Qos = 'sensor_data' if is_sensor_topic(name) else 'reliable'
+        offers: str | Qos = 'sensor_data' if qos.is_sensor_topic(name) else 'reliable'
         publishers = self.get_publishers_info_by_topic(name) if offered else []
         if publishers:
-            qos = bag_qos(publishers[0].qos_profile)
-        self.bag.add_topic(name, self.types[name], qos=qos)
+            offers = bag_qos(publishers[0].qos_profile)
+        self.bag.add_topic(name, self.types[name], qos=offers)
         self._in_bag.add(name)
 
     def finish(self) -> dict[str, int]:

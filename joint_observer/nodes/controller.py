@@ -35,10 +35,10 @@ from typing import cast
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from joint_observer import qos
 from joint_observer.cdr import (
     CdrError,
     Float64MultiArrayEncoder,
@@ -47,16 +47,15 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import ControllerConfig, make_feedback, make_reference
 from joint_observer.core.control import Command
-from joint_observer.core.estimators import NS_PER_S
 from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
+from joint_observer.core.units import NS_PER_S
+from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 STAMPED_COMMANDS = 'effort_commands_stamped'
 #: the estimates' QoS: sensor data, the newest few (the law acts on the newest only)
-ESTIMATE_QOS = QoSProfile(history=qos_profile_sensor_data.history, depth=5,
-                          reliability=qos_profile_sensor_data.reliability,
-                          durability=qos_profile_sensor_data.durability)
+ESTIMATE_QOS = qos_profile(qos.SENSOR_DATA)
 
 
 class ControllerNode(Node):

@@ -37,16 +37,16 @@ import math
 import sys
 from collections import Counter
 from collections.abc import Callable, Sequence
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from joint_observer import qos
 from joint_observer.cdr import REASONS as CDR_REASONS
 from joint_observer.cdr import (
     CdrError,
@@ -56,15 +56,20 @@ from joint_observer.cdr import (
     decode_joint_state,
 )
 from joint_observer.core.config import ObserverConfig
-from joint_observer.core.estimators import NS_PER_S, Estimate
+from joint_observer.core.estimators import Estimate
 from joint_observer.core.pipeline import (
     DROP_REASONS,
     RESET_REASONS,
     JointStateLike,
     ObserverPipeline,
 )
+from joint_observer.core.units import NS_PER_S
+from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
+
+if TYPE_CHECKING:
+    from rclpy.qos import QoSProfile
 
 COVARIANCE_LABELS = 'P_qq,P_qv,P_vv,innovation'
 #: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with
@@ -84,9 +89,7 @@ def encoder_qos(rate: float) -> QoSProfile:
     """
     low, high = QUEUE_DEPTHS
     depth = min(max(math.ceil(QUEUE_SECONDS * rate), low), high)
-    return QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
-                      reliability=qos_profile_sensor_data.reliability,
-                      durability=qos_profile_sensor_data.durability)
+    return qos_profile(qos.SENSOR_DATA.with_depth(depth))
 
 
 class ObserverNode(Node):

@@ -31,35 +31,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.pipeline import JointIndex, stamp_ns
+from joint_observer.core.pipeline import JointIndex, JointStateLike, Readings, stamp_ns
+from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
     from joint_observer.core.control import Reference
 
 Array = NDArray[np.float64]
 Stamps = NDArray[np.int64]
-NS_PER_S = 1_000_000_000
 TOPICS = {'measured': 'joint_states', 'true': 'joint_states_true',
           'estimated': 'joint_states_estimated', 'commands': 'effort_commands'}
-
-
-class _Stamp(Protocol):
-    sec: int
-    nanosec: int
-
-
-class _Header(Protocol):
-    stamp: _Stamp
-
-
-class JointStateLike(Protocol):
-    """What is read of a sensor_msgs/JointState (rosbags or rclpy alike)."""
-
-    header: _Header
-    name: Sequence[str]
-    position: Sequence[float]
-    velocity: Sequence[float]
-    effort: Sequence[float]
 
 
 class CommandLike(Protocol):
@@ -134,7 +115,7 @@ class RunData:
 
 
 # -- from messages --------------------------------------------------------------------------------
-def _field(values: Sequence[float], idx: NDArray[np.intp], n: int) -> Array:
+def _field(values: Readings, idx: NDArray[np.intp], n: int) -> Array:
     a = np.asarray(values, dtype=np.float64)
     return a[idx] if a.shape[0] > int(idx.max()) else np.full(n, np.nan)
 

@@ -16,7 +16,8 @@ mpl.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
-from joint_observer.offline.figures import NS_PER_S, finite_difference
+from joint_observer.core.units import NS_PER_S
+from joint_observer.offline.figures import finite_difference
 
 if TYPE_CHECKING:
     from collections.abc import Callable

@@ -44,9 +44,9 @@ from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.pipeline import JointIndex, stamp_ns
+from joint_observer.core.units import NS_PER_S
 
 Array = NDArray[np.float64]
-NS_PER_S = 1_000_000_000
 #: the largest share of the commands after the first estimate that may be zero torque
 MAX_WATCHDOG_SHARE = 0.01
 #: half-width of the band in steady-state standard deviations of q

@@ -1,0 +1,55 @@
+"""The QoS profiles of the package's topics, as plain data: every value in one place, no ROS.
+
+A :class:`Profile` holds what the package sets of a profile (reliability, durability,
+history, depth); everything else is the middleware's default. rclpy profiles are built
+from these by :func:`joint_observer.live.rclpy_types.qos_profile` (the nodes, the recorder,
+the player), and the ``offered_qos_profiles`` of a bag's metadata by
+:mod:`joint_observer.bags.writer`.
+
+A topic whose last name starts with ``joint_states`` is a sensor-rate one
+(:func:`is_sensor_topic`): best effort, as a driver publishes it; every other topic is
+reliable (:func:`for_topic`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Reliability, durability, history and depth of a QoS profile."""
+
+    reliability: Literal['reliable', 'best_effort']
+    durability: Literal['volatile', 'transient_local']
+    history: Literal['keep_last', 'keep_all']
+    depth: int
+
+    def with_depth(self, depth: int) -> Profile:
+        """The same profile with a history of ``depth`` messages."""
+        return replace(self, depth=depth)
+
+
+#: rclpy's default publisher profile (a bare depth of 10): keep last 10, reliable, volatile
+RELIABLE = Profile('reliable', 'volatile', 'keep_last', 10)
+#: rclpy's ``qos_profile_sensor_data``: keep last 5, best effort, volatile
+SENSOR_DATA = Profile('best_effort', 'volatile', 'keep_last', 5)
+#: /clock: best effort, keep last 1, as rclpy's time source subscribes it
+CLOCK = Profile('best_effort', 'volatile', 'keep_last', 1)
+#: the profiles a bag's topic may name (``BagWriter.add_topic(..., qos=NAME)``)
+PRESETS = {'reliable': RELIABLE, 'sensor_data': SENSOR_DATA}
+
+
+def is_sensor_topic(topic: str) -> bool:
+    """Whether ``topic`` is a sensor-rate one (its last name starts with ``joint_states``)."""
+    return topic.rstrip('/').rsplit('/', 1)[-1].startswith('joint_states')
+
+
+def for_topic(topic: str, depth: int, *, reliable: bool = False) -> Profile:
+    """Sensor data for a sensor-rate ``topic``, reliable otherwise; a history of ``depth``.
+
+    ``reliable``: reliable for every topic (a lockstep graph, whose publishers are reliable).
+    """
+    base = SENSOR_DATA if is_sensor_topic(topic) and not reliable else RELIABLE
+    return base.with_depth(depth)
