@@ -1,10 +1,10 @@
 """CDR bytes of the messages the nodes exchange at 1 kHz, without rclpy: decode and encode.
 
 The nodes subscribe with ``create_subscription(..., raw=True)`` and publish bytes with
-``publisher.publish(data)``: at 1 kHz rclpy's own conversions are the largest cost of a
-sample (``deserialize_message`` ~43 us and ``publish(msg)`` ~29 us per one-joint
-JointState, ``publish(bytes)`` 8.6 us). This module reads and writes those bytes with
-``struct`` and ``numpy`` only, so it also serves offline tools that have no ROS install.
+``publisher.publish(data)``: at 1 kHz rclpy's own message conversions are the largest cost
+of a sample (docs/BENCHMARKS.md, "Measurements behind the code's choices"). This module
+reads and writes those bytes with ``struct`` and ``numpy`` only, so it also serves offline
+tools that have no ROS install.
 
 Covered: ``sensor_msgs/JointState`` (:func:`decode_joint_state`,
 :class:`JointStateEncoder`), ``std_msgs/Float64MultiArray``

@@ -8,8 +8,8 @@
 
 ``one_process`` (default true): the three nodes in one process on one executor (the
 ``loop`` executable, as ``joint-observer demo`` runs them): a message between them stays
-inside the process, and the loop takes about a third of the CPU of three processes at
-1 kHz (docs/BENCHMARKS.md). ``one_process:=false`` starts a process per node.
+inside the process, and the loop takes less CPU than three processes (docs/BENCHMARKS.md).
+``one_process:=false`` starts a process per node.
 
 ``lockstep:=true``: sim_joint takes sample k+1 only once the command answering sample k has
 come, and publishes /clock; the observer and controller run on that clock with reliable

@@ -27,10 +27,9 @@ both with a deep history (:data:`DEPTH`) so a busy machine queues rather than lo
 
 :meth:`Recorder.record_for` takes the messages in batches: every :data:`BATCH_PERIOD` s it
 drains each subscription's queue (``take_message`` until empty) instead of waking an
-executor per message. On the 2-core machine this package is developed on, that took the
-recorder of the 1 kHz soak (2000 messages/s) from 53 % to 11 % of a core (``top`` and
-``ps -o pcpu`` during ``test/test_soak.py``), CPU which the nodes it records need. Log
-times are unaffected: they are the receive (or send) times the middleware took.
+executor per message, which leaves the nodes it records the CPU they need
+(docs/BENCHMARKS.md, "Measurements behind the code's choices"). Log times are unaffected:
+they are the receive (or send) times the middleware took.
 """
 
 from __future__ import annotations

@@ -3,9 +3,10 @@
 Importing this package before numpy (as every node's entry point does: ``observer``,
 ``python -m joint_observer.nodes.observer``) sets ``OPENBLAS_NUM_THREADS`` and
 ``OMP_NUM_THREADS`` to 1 unless they are set: the estimators' matrices are 2x2 to 4x4, and
-OpenBLAS's thread pool contending with the node's own thread made a discretization (a new
-dt) cost 20-40 ms instead of 1.7 ms on a 2-core machine. A process that has imported
-numpy already keeps its environment as it is (it would no longer change numpy's threads).
+a BLAS thread pool only contends with the node's own thread (a new dt's discretization
+costs many times more with it: docs/BENCHMARKS.md, "Measurements behind the code's
+choices"). A process that has imported numpy already keeps its environment as it is (it
+would no longer change numpy's threads).
 """
 
 import os as _os

@@ -5,10 +5,10 @@ executables (``sim_joint``, ``observer``, ``controller``), with their names, par
 topics and services, so a params file, remaps and every subscriber from outside see the
 same graph. What changes is the cost: a message between two nodes of this process is
 handed over inside Fast DDS's participant, without a transport, a second wake-up or a
-context switch; and :func:`hand_over` calls the hot path directly. At 1 kHz on a 2-core
-machine the three nodes took 48-60 % of one core in one process and 116 % in three
-(docs/BENCHMARKS.md, ``bench/loop.py``), with every callback on one thread: an estimate is
-computed and its torque sent before the simulator takes its next sample.
+context switch; and :func:`hand_over` calls the hot path directly. So the three take less
+CPU in one process than in three (docs/BENCHMARKS.md, ``bench/loop.py``), with every
+callback on one thread: an estimate is computed and its torque sent before the simulator
+takes its next sample.
 
 Run it like the nodes: ``loop --ros-args --params-file config/default.yaml`` (or
 ``ros2 run joint_observer loop ...``, ``ros2 launch joint_observer demo.launch.py``). The

@@ -84,8 +84,8 @@ def encoder_qos(rate: float) -> QoSProfile:
     the estimate from it is exact: a stall of the node (a busy machine, a late simulator
     tick caught up in a burst) is worth queueing rather than losing. The controller's
     watchdog, which judges the estimates by their stamps, gives zero torque while they are
-    late. With 100 samples at 1 kHz, the 30 s soak lost 4.3 % of the samples at the
-    observer on a machine with two busy loops beside the loop; with 1 s, none.
+    late. The depth is clipped to :data:`QUEUE_DEPTHS` (why 1 s and not 100 samples:
+    docs/BENCHMARKS.md, "Measurements behind the code's choices").
     """
     low, high = QUEUE_DEPTHS
     depth = min(max(math.ceil(QUEUE_SECONDS * rate), low), high)

@@ -7,9 +7,8 @@ is one line on stderr and exit code 2. SIGINT is a clean stop (:func:`remember_s
 
 The executor that spins a node is chosen by the environment variable
 ``JOINT_OBSERVER_EXECUTOR`` (:func:`spin`): ``events`` (rclpy's C++
-``rclpy.experimental.EventsExecutor``, the default: a third to a half of the CPU per
-message of the other, docs/BENCHMARKS.md) or ``single`` (rclpy's SingleThreadedExecutor,
-``rclpy.spin``).
+``rclpy.experimental.EventsExecutor``, the default: less CPU per message than the other,
+docs/BENCHMARKS.md) or ``single`` (rclpy's SingleThreadedExecutor, ``rclpy.spin``).
 """
 
 from __future__ import annotations
