@@ -56,3 +56,25 @@ def test_the_observer_queues_one_second_of_samples_within_its_bounds() -> None:
     assert depths == {10.0: 100, 100.0: 100, 1000.0: 1000, 2500.5: 2501, 1e6: 10_000}
     assert encoder_qos(1000.0).reliability == pytest.importorskip(
         'rclpy.qos').ReliabilityPolicy.BEST_EFFORT
+
+
+def test_a_publishers_offered_profile_goes_into_the_bag_field_for_field() -> None:
+    rclpy_qos = pytest.importorskip('rclpy.qos')
+    from rclpy.duration import Duration
+    from rosbags.interfaces import QosDurability, QosLiveliness, QosTime
+
+    from joint_observer.live.recorder import bag_qos
+
+    offered = rclpy_qos.QoSProfile(
+        depth=3, durability=rclpy_qos.DurabilityPolicy.TRANSIENT_LOCAL,
+        deadline=Duration(seconds=1, nanoseconds=5), lifespan=Duration(nanoseconds=2_500_000_000),
+        liveliness=rclpy_qos.LivelinessPolicy.MANUAL_BY_TOPIC,
+        liveliness_lease_duration=Duration(nanoseconds=2**63 - 1),
+        avoid_ros_namespace_conventions=True)
+    stored = bag_qos(offered)
+    assert stored.depth == 3
+    assert stored.durability == QosDurability.TRANSIENT_LOCAL
+    assert (stored.deadline, stored.lifespan) == (QosTime(1, 5), QosTime(2, 500_000_000))
+    assert stored.liveliness == QosLiveliness.MANUAL_BY_TOPIC
+    assert stored.liveliness_lease_duration == RELIABLE_QOS.deadline  # infinite, as Jazzy's
+    assert stored.avoid_ros_namespace_conventions is True

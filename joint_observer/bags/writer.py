@@ -32,6 +32,7 @@ from joint_observer import qos
 from joint_observer.bags.source import one_line
 from joint_observer.bags.types import TYPESTORE, msg_class, normalize_msgtype
 from joint_observer.core.errors import BagError
+from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
     from types import TracebackType
@@ -44,21 +45,43 @@ if TYPE_CHECKING:
         from typing_extensions import Self
 
 METADATA_VERSION: Literal[9] = 9
-_INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as Jazzy records defaults
+#: RMW_DURATION_INFINITE (ns), as Jazzy records a default duration
+INFINITE_NS = 2**63 - 1
+
+
+def rosbag_qos(
+    history: int,
+    depth: int,
+    reliability: int,
+    durability: int,
+    *,
+    deadline_ns: int = INFINITE_NS,
+    lifespan_ns: int = INFINITE_NS,
+    liveliness: int = QosLiveliness.AUTOMATIC,
+    lease_ns: int = INFINITE_NS,
+    avoid_ros_namespace_conventions: bool = False,
+) -> Qos:
+    """A QoS profile as rosbag2 stores a publisher's offer (the policies as rmw numbers them)."""
+    return Qos(
+        QosHistory(history),
+        depth,
+        QosReliability(reliability),
+        QosDurability(durability),
+        QosTime(*divmod(deadline_ns, NS_PER_S)),
+        QosTime(*divmod(lifespan_ns, NS_PER_S)),
+        QosLiveliness(liveliness),
+        QosTime(*divmod(lease_ns, NS_PER_S)),
+        avoid_ros_namespace_conventions,
+    )
 
 
 def offered_qos(profile: qos.Profile) -> Qos:
     """A profile as rosbag2 stores a publisher's offer: the rest as Jazzy records defaults."""
-    return Qos(
+    return rosbag_qos(
         QosHistory[profile.history.upper()],
         profile.depth,
         QosReliability[profile.reliability.upper()],
         QosDurability[profile.durability.upper()],
-        _INFINITE,
-        _INFINITE,
-        QosLiveliness.AUTOMATIC,
-        _INFINITE,
-        False,
     )
 
 

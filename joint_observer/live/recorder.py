@@ -44,29 +44,22 @@ from typing import TYPE_CHECKING, Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
 
 from joint_observer import qos
 from joint_observer.bags import BagWriter, msg_class
+from joint_observer.bags.writer import rosbag_qos
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import message_type, qos_profile
 
 if TYPE_CHECKING:
     from types import FrameType
+
+    from rosbags.interfaces import Qos
 
 RCLError = _rclpy.RCLError
 
@@ -122,18 +115,14 @@ def resolve_name(node: Node, topic: str) -> str:
         raise RecordError(msg) from None
 
 
-def _time(duration: Duration) -> QosTime:
-    sec, nsec = divmod(int(duration.nanoseconds), NS_PER_S)
-    return QosTime(sec, nsec)
-
-
 def bag_qos(profile: QoSProfile) -> Qos:
     """An rclpy QoS profile (e.g. a publisher's offered one) as a rosbags Qos for the bag."""
-    return Qos(QosHistory(int(profile.history)), int(profile.depth),
-               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
-               _time(profile.deadline), _time(profile.lifespan),
-               QosLiveliness(int(profile.liveliness)), _time(profile.liveliness_lease_duration),
-               bool(profile.avoid_ros_namespace_conventions))
+    return rosbag_qos(
+        int(profile.history), int(profile.depth), int(profile.reliability),
+        int(profile.durability), deadline_ns=int(profile.deadline.nanoseconds),
+        lifespan_ns=int(profile.lifespan.nanoseconds), liveliness=int(profile.liveliness),
+        lease_ns=int(profile.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 
 #: how long the recorder lets messages queue before it takes them all (s); DEPTH holds 1 s
