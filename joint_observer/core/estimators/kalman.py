@@ -1,0 +1,291 @@
+"""The Kalman filter: time-varying (Joseph form) or steady-state (DARE) between irregular dts."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterable, Sequence
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from joint_observer.core.design import steady_state_kalman
+from joint_observer.core.errors import ModelError
+from joint_observer.core.estimators.base import (
+    Array,
+    Estimate,
+    Estimator,
+    EstimatorError,
+    _DtCache,
+    _mv,
+    stack_models,
+)
+from joint_observer.core.estimators.scan import lti_scan_joints
+from joint_observer.core.model import (
+    DiscreteModel,
+    Discretization,
+    LinearModel,
+    discretize_process_noise,
+)
+from joint_observer.core.units import NS_PER_S
+
+#: steps in a row at one dt before the steady-state Kalman filter checks whether its
+#: propagated P is back at that dt's steady state (a jittered stream never solves a DARE)
+SETTLE_STEPS = 8
+#: how close (relative to its largest entry) P must be to the DARE's to take it again
+SETTLE_RTOL = 1e-6
+
+
+class Kalman(Estimator):
+    """Kalman filter of ``x[k] = Ad x[k-1] + Bd u + w``, ``y[k] = C x[k] + v``.
+
+    ``w ~ N(0, Qd(dt))`` from the continuous process noise Q (Van Loan), ``v ~ N(0, R)``::
+
+        x- = Ad x + Bd u                  P- = Ad P Ad' + Qd
+        S  = C P- C' + R                  G  = P- C' S^-1
+        x  = x- + G (y - C x-)            P  = (I - G C) P- (I - G C)' + G R G'   (Joseph)
+
+    ``steady_state=True`` is the fixed-gain filter, the optimum after the transient: while
+    samples come at one dt it uses the DARE's steady-state gain and covariance at that dt
+    (from the first step after a reset on). A step at another dt, or a predict-only one,
+    leaves the steady state: P is then propagated exactly from the steady-state P, as the
+    time-varying filter does, until a run of :data:`SETTLE_STEPS` steps at one dt brings it
+    back within :data:`SETTLE_RTOL` of that dt's steady state. Switching between the
+    fixed gains of different dts can be unstable, and the propagated covariance cannot: the
+    Kalman filter is stable for any sequence of dts; with a real driver's jittered stamps,
+    no DARE is solved per new dt either. ``steady_state=False`` always propagates P.
+    """
+
+    name: ClassVar[str] = 'kalman'
+    has_covariance: ClassVar[bool] = True
+
+    def __init__(self, models: Sequence[LinearModel], Q: ArrayLike, R: ArrayLike, *,
+                 steady_state: bool = True, initial_velocity_std: float = 1.0,
+                 discretization: Discretization = 'zoh', cache_size: int = 256) -> None:
+        """Build with continuous Q ((n, n) or (N, n, n)) and R (rad^2, scalar or (N,))."""
+        A, _, _ = stack_models(models)
+        N, n = A.shape[0], A.shape[1]
+        Qc = np.array(Q, dtype=np.float64)
+        if Qc.shape == (n, n):
+            Qc = np.broadcast_to(Qc, (N, n, n)).copy()
+        if Qc.shape != (N, n, n) or not np.all(np.isfinite(Qc)):
+            msg = (f'Incompatible dimensions of Q; expected ({n}, {n}) or ({N}, {n}, {n}) '
+                   f'but found {Qc.shape}')
+            raise ModelError(msg)
+        if np.any(np.linalg.eigvalsh(0.5 * (Qc + np.swapaxes(Qc, 1, 2))) < -1e-12):
+            msg = f'Q must be positive semi-definite; found {Qc.tolist()}'
+            raise ModelError(msg)
+        Rv = np.broadcast_to(np.asarray(R, dtype=np.float64), (N,)).copy()
+        if not np.all(np.isfinite(Rv)) or np.any(Rv <= 0):
+            msg = f'R (encoder noise variance, rad^2) must be finite and > 0; found {Rv.tolist()}'
+            raise ModelError(msg)
+        if not np.isfinite(initial_velocity_std) or initial_velocity_std <= 0:
+            msg = ('initial_velocity_std must be finite and > 0 (rad/s); '
+                   f'found {initial_velocity_std!r}')
+            raise ModelError(msg)
+        self.Q, self.R = Qc, Rv
+        self.steady_state = steady_state
+        # the DARE's (gain, P) per dt, solved only at a dt the filter settles at
+        self._designs = _DtCache(self._design_at, cache_size)
+        self._identity = np.eye(n)[None]  # built once, not per update
+        self.initial_velocity_std = float(initial_velocity_std)
+        super().__init__(models, discretization=discretization, cache_size=cache_size)
+
+    def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
+        """Forget the state and covariance."""
+        super().reset(x0, P0)
+        self.P: Array | None = None
+        self._settled: int | None = None  # the dt (ns) whose steady state P is at
+        self._run = 0  # steps in a row at the dt of the last one
+        self._last_dt: int | None = None
+
+    def _discretize(self, dt: float) -> tuple[Array, ...]:
+        """Return (Ad, Bd, Qd) for dt (s)."""
+        Ad, Bd = super()._discretize(dt)
+        Qd = np.stack([discretize_process_noise(self.A[i], self.Q[i], dt)
+                       for i in self._unique])[self._inverse]
+        return Ad, Bd, Qd
+
+    def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
+        """(Ad, Bd, Qd) at dt (s), refusing a euler model unstable at dt for a stable joint."""
+        Ad, Bd, Qd = self._discretize(dt)
+        if self.discretization == 'euler':
+            _check_euler_limit(self.A[self._unique], dt)
+        return Ad, Bd, Qd
+
+    def _design_at(self, dt: float) -> tuple[Array, Array]:
+        """The DARE's gain (N, n, 1) and filtered P (N, n, n) at dt (s)."""
+        Ad, Bd, Qd = self._cache.get(round(dt * NS_PER_S))
+        return self._steady_state(Ad, Bd, Qd, dt)
+
+    def prepare(self, dts_ns: Iterable[int]) -> None:
+        """Cache the matrices, and for the steady-state filter the DARE, for these dt (ns)."""
+        dts = [self._dt_key(int(dt_ns)) for dt_ns in dts_ns]
+        super().prepare(dts)
+        if self.steady_state:
+            for dt_ns in dts:
+                with contextlib.suppress(ValueError, ArithmeticError):
+                    self._designs.get(dt_ns)
+
+    def _joint_definition(self) -> list[Array]:
+        return [*super()._joint_definition(), self.Q, self.R[:, None]]
+
+    def _steady_state(self, Ad: Array, Bd: Array, Qd: Array, dt: float) -> tuple[Array, Array]:
+        """The DARE's gain (N, n, 1) and filtered P (N, n, n), solved once per joint group."""
+        designs = [steady_state_kalman(DiscreteModel(Ad[i], Bd[i], self.C[i], dt), Qd[i],
+                                       [[self.R[i]]]) for i in self._unique]
+        return (np.stack([d.gain for d in designs])[self._inverse],
+                np.stack([d.P for d in designs])[self._inverse])
+
+    def steady_state_design(self, dt: float) -> tuple[Array, Array]:
+        """Steady-state gain G (N, n, 1) and filtered covariance P (N, n, n) at dt (s)."""
+        Ad, Bd, Qd = self._discretize(dt)
+        return self._steady_state(Ad, Bd, Qd, dt)
+
+    @property
+    def time_invariant(self) -> bool:
+        """Only the steady-state filter: the time-varying one propagates P each step."""
+        return self.steady_state
+
+    @property
+    def _batch_fast_path(self) -> bool:
+        """Both filters: the time-varying one becomes a fixed recursion (see _batch_converging)."""
+        return True
+
+    def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
+        if self.x is None or self.P is None:  # batch() initializes both first
+            msg = 'Kalman batch before its first sample'
+            raise RuntimeError(msg)
+        if self.steady_state and self._settled is None and self._last_dt is None:
+            self._settled = dt_ns  # the first step after a reset: steady state at once
+        if self.steady_state and self._settled == dt_ns:
+            return self._scan_steady_state(dt_ns, Y, U)
+        return self._batch_converging(dt_ns, Y, U)
+
+    def _scan_steady_state(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
+        Ad, Bd = self._cache.get(dt_ns)[:2]
+        G, P = self._designs.get(dt_ns)
+        X, innovation = self._scan_fixed_gain(Ad, Bd, G, Y, U)
+        self.P = P.copy()
+        self._last_dt, self._run = dt_ns, self._run + len(Y)
+        return X, innovation
+
+    def _scan_fixed_gain(self, Ad: Array, Bd: Array, G: Array, Y: Array, U: Array
+                         ) -> tuple[Array, Array]:
+        """States and innovations of the filter with the fixed gain G (N, n, 1), from self.x."""
+        assert self.x is not None  # noqa: S101 - the callers check
+        I_GC = np.eye(self.n_states)[None] - G @ self.C
+        # x[k] = (I - G C) Ad x[k-1] + (I - G C) Bd u[k] + G y[k], all joints at once
+        X = lti_scan_joints(I_GC @ Ad, np.concatenate([I_GC @ Bd, G], axis=2), [U, Y], self.x)
+        # innovation y[k] - C x-[k], with C x-[k] = Ad[0, :] x[k-1] + Bd[0] u[k]
+        predicted = np.empty_like(Y)
+        predicted[0] = np.einsum('jc,jc->j', Ad[:, 0], self.x)
+        predicted[1:] = Ad[:, 0, 0] * X[:-1, :, 0]
+        for c in range(1, self.n_states):
+            predicted[1:] += Ad[:, 0, c] * X[:-1, :, c]
+        predicted += Bd[:, 0, 0] * U
+        self.x = X[-1].copy()
+        return X, Y - predicted
+
+    def _batch_converging(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
+        """P propagated at a fixed dt: stepped until it settles, then the rest scanned.
+
+        At a fixed dt the floating-point Riccati recursion reaches a fixed point exactly
+        (P[k] == P[k-1] to the bit), after which every step uses the very same gain: the
+        rest is the fixed-gain filter, scanned. The steady-state filter settles earlier, at
+        its DARE solution (see the class). If P does not settle within the samples, they
+        are all stepped.
+        """
+        T = Y.shape[0]
+        X = np.empty((T, self.n_joints, self.n_states))
+        innovation = np.empty(Y.shape)
+        k, settled = 0, False
+        while k < T and not settled:
+            before = self.P
+            est = self._step(0, dt_ns, Y[k], U[k])  # the stamp only labels the Estimate
+            X[k], innovation[k] = est.state, est.innovation
+            k += 1
+            settled = (self._settled == dt_ns if self.steady_state else
+                       self.P is not None and before is not None
+                       and np.array_equal(self.P, before))
+        if k < T and self.steady_state:
+            X[k:], innovation[k:] = self._scan_steady_state(dt_ns, Y[k:], U[k:])
+        elif k < T and self.P is not None:
+            Ad, Bd, Qd = self._cache.get(dt_ns)[:3]
+            P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # the gain as _step computes it
+            PCt = P_pred[:, :, 0]
+            G = (PCt / (PCt[:, 0] + self.R)[:, None])[:, :, None]
+            X[k:], innovation[k:] = self._scan_fixed_gain(Ad, Bd, G, Y[k:], U[k:])
+        return X, innovation
+
+    def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
+        est = super()._initialize(stamp, y, u)
+        if self._P0 is not None:
+            self.P = self._P0.copy()
+        else:
+            self.P = np.zeros((self.n_joints, self.n_states, self.n_states))
+            self.P[:, 0, 0] = self.R
+            self.P[:, 1, 1] = self.initial_velocity_std ** 2
+        return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
+
+    def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
+        if self.x is None or self.P is None:  # update() initializes both first
+            msg = 'Kalman filter stepped before its first sample'
+            raise RuntimeError(msg)
+        Ad, Bd, Qd = self._cache.get(dt_ns)
+        self._run = self._run + 1 if dt_ns == self._last_dt else 1
+        first = self._last_dt is None
+        self._last_dt = dt_ns
+        x_pred = _mv(Ad, self.x) + Bd[:, :, 0] * u[:, None]  # x- = Ad x + Bd u
+        if self.steady_state and y is not None and (first or self._settled == dt_ns):
+            G3, P = self._designs.get(dt_ns)
+            self._settled = dt_ns
+            innovation = y - x_pred[:, 0]  # y - C x- with C = [1, 0, ...]
+            self.x, self.P = x_pred + G3[:, :, 0] * innovation[:, None], P
+            return Estimate(stamp, self.x.copy(), u, P.copy(), innovation)
+        self._settled = None
+        P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # P- = Ad P Ad' + Qd
+        if y is None:
+            self.x, self.P = x_pred, P_pred
+            return Estimate(stamp, x_pred.copy(), u, P_pred.copy(), None)
+        innovation = y - x_pred[:, 0]  # y - C x- with C = [1, 0, ...]
+        PCt = P_pred[:, :, 0]  # P- C'
+        S = PCt[:, 0] + self.R  # S = C P- C' + R
+        G = PCt / S[:, None]  # G = P- C' S^-1
+        I_GC = self._identity - G[:, :, None] * self.C  # I - G C
+        GRGt = (G[:, :, None] * G[:, None, :]) * self.R[:, None, None]
+        P = I_GC @ P_pred @ I_GC.swapaxes(1, 2) + GRGt  # Joseph form
+        x = x_pred + G * innovation[:, None]  # x = x- + G (y - C x-)
+        self.x, self.P = x, P
+        if self.steady_state and self._run >= SETTLE_STEPS:
+            self._settle(dt_ns)
+        return Estimate(stamp, x.copy(), u, self.P.copy(), innovation)
+
+    def _settle(self, dt_ns: int) -> None:
+        """Return to the steady state at dt_ns if P is within SETTLE_RTOL of it."""
+        assert self.P is not None  # noqa: S101 - the caller has just set it
+        try:
+            P_ss = self._designs.get(dt_ns)[1]
+        except (ValueError, ArithmeticError):  # no stabilizing DARE at this dt: stay exact
+            return
+        scale = np.abs(P_ss).max(axis=(1, 2))
+        if np.all(np.abs(self.P - P_ss).max(axis=(1, 2)) <= SETTLE_RTOL * scale):
+            self.P, self._settled = P_ss, dt_ns
+
+
+def _check_euler_limit(A: Array, dt: float) -> None:
+    """Refuse a dt at which euler maps a stable continuous eigenvalue outside the unit circle.
+
+    The joint's ``-damping`` becomes ``1 - damping dt``: beyond ``dt = 2 / damping`` the
+    euler model of a stable joint diverges (and the filter built on it).
+    """
+    for i, Ai in enumerate(A):
+        lam = np.linalg.eigvals(Ai)
+        stable = lam.real <= 0.0
+        radius = np.abs(1.0 + lam[stable] * dt)
+        if np.any(radius > 1.0 + 1e-12):
+            msg = (f'the euler model of joint group {i} is unstable at dt = {dt:g} s: its stable '
+                   f'eigenvalue(s) {np.round(lam[stable], 6).tolist()} map to |1 + lambda dt| = '
+                   f'{float(radius.max()):.6g} > 1 (dt must be < 2 / |lambda| = '
+                   f'{2.0 / float(np.abs(lam[stable]).max()):.6g} s); zoh has no such limit')
+            raise EstimatorError(msg)

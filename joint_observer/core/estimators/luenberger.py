@@ -1,0 +1,192 @@
+"""The Luenberger observer of the lesson, in predictor form, with its error-growth guard."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import ClassVar
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike
+
+from joint_observer.core.design import ackermann
+from joint_observer.core.errors import ModelError
+from joint_observer.core.estimators.base import (
+    Array,
+    Estimate,
+    Estimator,
+    EstimatorError,
+    _DtCache,
+    _mv,
+    stack_models,
+)
+from joint_observer.core.estimators.scan import lti_scan_joints
+from joint_observer.core.model import Discretization, LinearModel, require_observable
+from joint_observer.core.units import NS_PER_S
+
+#: how far a Luenberger observer may amplify its error under switching dts (see the class)
+GROWTH_LIMIT = 100.0
+
+
+class Luenberger(Estimator):
+    """Luenberger observer ``x_hat' = A x_hat + B u + L (y - C x_hat)`` (lesson section 5).
+
+    In discrete time, as the lesson's mini-lab runs it (the predictor form)::
+
+        x_hat[k] = Ad x_hat[k-1] + Bd u + Ld (y[k-1] - C x_hat[k-1])
+                 = F x_hat[k-1] + Gu u + Gy y[k-1],     F = Ad - Ld C, Gu = Bd, Gy = Ld
+
+        euler (the lesson): Ad = I + dt A, Bd = dt B, Ld = dt L, so F = I + dt (A - L C)
+        zoh: Ad, Bd exact, and Ld placed so that eig(Ad - Ld C) = exp(eig(A - L C) dt)
+
+    so the error obeys ``e[k] = F e[k-1]`` exactly for the discretized plant: the zoh
+    observer is unbiased at any dt and keeps the continuous design's error dynamics.
+    The estimate at a stamp uses the measurements before it; the innovation is
+    ``y[k] - C x_hat[k]``.
+
+    Every F is stable, but a sequence of different ones need not be: with fast poles F is
+    far from normal, and alternating dts can grow the error step after step. So the
+    observer keeps the product M of the F since a reference step, which bounds the error:
+    ``|e[k]| <= |M| |e[ref]|``.
+    M restarts (the reference moves to now) whenever ``|M| <= 1``, and a step that would
+    take ``|M|`` beyond :data:`GROWTH_LIMIT` is refused with an :class:`EstimatorError`
+    before the estimate grows: the error never exceeds GROWTH_LIMIT times the error at the
+    last reset. At one dt F^k decays, so a regular stream, at any rate, never trips it.
+    (Frobenius norms, which bound the 2-norm from above.)
+    """
+
+    name: ClassVar[str] = 'luenberger'
+    time_invariant: ClassVar[bool] = True
+
+    def __init__(self, models: Sequence[LinearModel], L: ArrayLike, *,
+                 discretization: Discretization = 'zoh', cache_size: int = 256) -> None:
+        """Build with the continuous observer gain ``L``, (n, 1) for all joints or (N, n, 1)."""
+        A, _, C = stack_models(models)
+        N, n = A.shape[0], A.shape[1]
+        gain = np.array(L, dtype=np.float64)
+        if gain.shape in ((n,), (n, 1)):
+            gain = np.broadcast_to(gain.reshape(n, 1), (N, n, 1)).copy()
+        if gain.shape != (N, n, 1) or not np.all(np.isfinite(gain)):
+            msg = (f'Incompatible dimensions of observer gain L; expected ({n}, 1) or '
+                   f'({N}, {n}, 1) but found {gain.shape}')
+            raise ModelError(msg)
+        for i in range(N):
+            require_observable(A[i], C[i], f'joint {i}')
+            poles = np.linalg.eigvals(A[i] - gain[i] @ C[i])
+            if not np.all(poles.real < 0):
+                msg = (f'joint {i}: observer gain L = {gain[i].ravel().tolist()} is unstable: '
+                       f'eig(A - L C) = {np.round(poles, 6).tolist()} must have real parts < 0')
+                raise ModelError(msg)
+        self.L = gain
+        self._eye = np.eye(A.shape[1])
+        super().__init__(models, discretization=discretization, cache_size=cache_size)
+        self._peaks = _DtCache(self._peak_at, cache_size)  # the largest |F^k| over k, per dt
+
+    def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
+        """Forget the state; the error bound restarts."""
+        super().reset(x0, P0)
+        self._growth = np.broadcast_to(self._eye, self.A.shape).copy()
+
+    def _guard(self, F: Array, dt_ns: int) -> Array:
+        """The growth product after a step with F, refused if it passes GROWTH_LIMIT."""
+        M = F @ self._growth
+        squared = np.einsum('nab,nab->n', M, M)  # |M|^2, Frobenius: one reduction
+        if squared.max() > GROWTH_LIMIT ** 2:
+            msg = (f'the {self.discretization} observer may have amplified its error '
+                   f'{float(np.sqrt(squared.max())):.3g}x since its last reset under this '
+                   f'sequence of dts (now {dt_ns / NS_PER_S:g} s); more than {GROWTH_LIMIT:g}x '
+                   'is refused: its poles are too fast for this jitter')
+            raise EstimatorError(msg)
+        return self._restarted(M, squared)
+
+    def _restarted(self, M: Array, squared: Array) -> Array:
+        """M with I for each joint whose |M|^2 (``squared``) is <= 1: its reference is now."""
+        if squared.min() <= 1.0:  # the error is no larger than at the reference
+            M[squared <= 1.0] = self._eye
+        return M
+
+    def _peak_at(self, dt: float) -> tuple[Array]:
+        """Max over k of |F(dt)^k|, up to where it falls to 1 (inf if it does not)."""
+        F = self._cache.get(round(dt * NS_PER_S))[0]
+        power, peak = F, 1.0
+        for _ in range(10_000):
+            norm = float(np.sqrt(np.einsum('nab,nab->n', power, power)).max())
+            if norm <= 1.0:
+                break
+            peak = max(peak, norm)
+            power = F @ power
+        else:
+            peak = math.inf
+        return (np.array(peak),)
+
+    def _discretize(self, dt: float) -> tuple[Array, ...]:
+        """Return (F, Gu, Gy) for dt (s)."""
+        if self.discretization == 'euler':
+            Fo = self.A - self.L @ self.C  # A - L C
+            return np.eye(self.n_states)[None] + dt * Fo, dt * self.B, dt * self.L
+        Ad, Bd = super()._discretize(dt)
+        # det(z I - (Ad - Ld C)) = det(z I - expm((A - L C) dt)), by Ackermann on the dual
+        target = scipy.linalg.expm(((self.A - self.L @ self.C) * dt)[self._unique])
+        Ld = np.stack([ackermann(Ad[i].T, self.C[i].T, np.poly(target[k])).T
+                       for k, i in enumerate(self._unique)])[self._inverse]
+        return Ad - Ld @ self.C, Bd, Ld
+
+    def _joint_definition(self) -> list[Array]:
+        return [*super()._joint_definition(), self.L]
+
+    def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
+        """(F, Gu, Gy) at dt (s), refusing a dt at which the error would grow (euler only)."""
+        F, Gu, Gy = self._discretize(dt)
+        radius = np.max(np.abs(np.linalg.eigvals(F)), axis=1)
+        if not np.all(radius < 1.0):
+            msg = (f'the {self.discretization} observer is unstable at dt = {dt:g} s: spectral '
+                   f'radius {float(radius.max()):.6f} >= 1 (zoh is stable at any dt)')
+            raise EstimatorError(msg)
+        return F, Gu, Gy
+
+    def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
+        if self.x is None or self._last_position is None:  # batch() initializes both first
+            msg = 'Luenberger batch before its first sample'
+            raise RuntimeError(msg)
+        F, Gu, Gy = self._cache.get(dt_ns)
+        fresh = np.array_equal(self._growth, np.broadcast_to(self._eye, F.shape))
+        if not fresh or self._peaks.get(dt_ns)[0] > GROWTH_LIMIT:  # the guard needs every step
+            return self._batch_stepped(dt_ns, Y, U)
+        power = np.linalg.matrix_power(F, len(Y))  # the growth after the run, from I
+        self._growth = self._restarted(power, np.einsum('nab,nab->n', power, power))
+        held = np.vstack([self._last_position, Y[:-1]])  # y[k-1]
+        # x[k] = F x[k-1] + [Gu Gy] [u; y[k-1]], all joints at once
+        X = lti_scan_joints(F, np.concatenate([Gu, Gy], axis=2), [U, held], self.x)
+        self.x, self._last_position = X[-1].copy(), Y[-1].copy()
+        return X, Y - X[:, :, 0]
+
+    def _batch_stepped(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
+        assert self.stamp is not None  # noqa: S101 - batch() initializes first
+        X = np.empty((len(Y), self.n_joints, self.n_states))
+        innovation = np.empty(Y.shape)
+        for k in range(len(Y)):
+            est = self._step(self.stamp + (k + 1) * dt_ns, dt_ns, Y[k], U[k])
+            X[k], innovation[k] = est.state, est.innovation
+        return X, innovation
+
+    def error_matrix(self, dt: float) -> Array:
+        """F (N, n, n) at period dt (s): the discrete error dynamics ``e[k] = F e[k-1]``."""
+        return self._discretize(dt)[0]
+
+    def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
+        if self.x is None or self._last_position is None:  # update() initializes both first
+            msg = 'Luenberger stepped before its first sample'
+            raise RuntimeError(msg)
+        F, Gu, Gy = self._cache.get(dt_ns)
+        self._growth = self._guard(F, dt_ns)
+        # x_hat[k] = F x_hat[k-1] + Gu u + Gy y[k-1]
+        x = _mv(F, self.x) + Gu[:, :, 0] * u[:, None] + Gy[:, :, 0] * self._last_position[:, None]
+        innovation = None
+        if y is None:  # no new measurement: keep the last one held
+            pass
+        else:
+            innovation = y - x[:, 0]  # y - C x_hat with C = [1, 0, ...]
+            self._last_position = y
+        self.x = x
+        return Estimate(stamp, x.copy(), u, None, innovation)
