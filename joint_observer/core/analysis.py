@@ -29,6 +29,7 @@ from joint_observer.core.model import (
     separation_error,
     spectral_radius,
 )
+from joint_observer.core.state import VELOCITY
 
 Array = NDArray[np.float64]
 Eigenvalues = NDArray[np.inexact[Any]]  # np.linalg.eigvals: real if every one is, else complex
@@ -60,17 +61,16 @@ class JointAnalysis:
 def analyze(observer: ObserverConfig, controller: ControllerConfig | None = None
             ) -> list[JointAnalysis]:
     """Analyze every joint of ``observer`` (with the gains K of ``controller`` if given)."""
-    v = observer.values
-    dt = 1.0 / v['rate']
-    luenberger = Luenberger(observer.models, observer.L[:, :, None],
-                            discretization=v['discretization'])
+    dt = 1.0 / observer.rate
+    n = observer.layout.n
+    luenberger = Luenberger.from_config(observer)
     F, _, Gy = luenberger._discretize(dt)  # noqa: SLF001 - the discrete observer itself
     Q, R = kalman_noise(observer)
-    kalman = Kalman(observer.models, Q, R, discretization=v['discretization'])
+    kalman = Kalman(observer.models, Q, R, discretization=observer.discretization)
     out = []
     for i, (name, model) in enumerate(zip(observer.joints, observer.models, strict=True)):
-        K = np.zeros((1, 2)) if controller is None else controller.K[i:i + 1]
-        L = observer.L[i].reshape(2, 1)
+        K = np.zeros((1, n)) if controller is None else controller.K[i:i + 1]
+        L = observer.L[i].reshape(n, 1)
         dmodel = kalman.discrete_models(dt)[i]
         Qd = discretize_process_noise(model.A, Q[i], dt)
         design = steady_state_kalman(dmodel, Qd, [[R[i]]])
@@ -89,7 +89,7 @@ def analyze(observer: ObserverConfig, controller: ControllerConfig | None = None
             observer_radius=spectral_radius(F[i]),
             kalman_gain=design.gain, kalman_P=design.P,
             fd_velocity_std=float(np.sqrt(2.0 * R[i]) / dt),
-            luenberger_velocity_std=float(np.sqrt(sigma_l[1, 1])),
-            kalman_velocity_std=float(np.sqrt(design.P[1, 1])),
+            luenberger_velocity_std=float(np.sqrt(sigma_l[VELOCITY, VELOCITY])),
+            kalman_velocity_std=float(np.sqrt(design.P[VELOCITY, VELOCITY])),
         ))
     return out

@@ -7,6 +7,7 @@ pole-placement routine serves the observer and the state feedback.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,11 +18,13 @@ from numpy.typing import ArrayLike
 from joint_observer.core.errors import ModelError
 from joint_observer.core.model import (
     DiscreteModel,
+    LinearModel,
     Matrix,
     as_matrix,
     controllability_matrix,
     require_observable,
 )
+from joint_observer.core.state import POSITION_VELOCITY
 
 
 def _as_poles(poles: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -96,11 +99,12 @@ def continuous_poles(discrete_poles: ArrayLike, dt: float) -> np.ndarray:
     return np.where(np.abs(s.imag) < 1e-12, s.real, s)
 
 
-def white_acceleration_noise(q: float, n_states: int = 2) -> Matrix:
-    """Continuous process-noise intensity Q for white acceleration noise of intensity q.
+def white_acceleration_noise(q: float, n_states: int = POSITION_VELOCITY.n) -> Matrix:
+    """Continuous process-noise intensity Q for white noise of intensity q on the last state.
 
-    ``Q = diag(0, ..., 0, q)``: the noise drives the last state (velocity), in
-    (rad/s^2)^2 s. A real joint's unmodeled friction and load torque enter here.
+    ``Q = diag(0, ..., 0, q)``: for the joint's [q, qdot] the noise drives the velocity,
+    white acceleration in (rad/s^2)^2 s. A real joint's unmodeled friction and load torque
+    enter here.
     """
     if not np.isfinite(q) or q < 0:
         msg = f'process noise q must be finite and >= 0 ((rad/s^2)^2 s); found {q!r}'
@@ -173,3 +177,26 @@ def lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> Matrix:
         msg = f'lqr: the Riccati equation has no stabilizing solution: {exc}'
         raise ModelError(msg) from None
     return np.asarray(np.linalg.solve(R, B.T @ P))
+
+
+def place_each(models: Sequence[LinearModel], poles: Sequence[float], *, observer: bool
+               ) -> Matrix:
+    """Gains (N, n) placing the same real ``poles`` (1/s, < 0) for each joint's model.
+
+    ``observer=True``: L with eig(A - L C) = poles, one column per joint as a row;
+    otherwise K with eig(A - B K) = poles.
+
+    Raises:
+        ModelError: not one pole per state, a pole >= 0, or a placement that fails.
+
+    """
+    n = models[0].n_states
+    if len(poles) != n:
+        msg = f'give the {n} poles of the joint'
+        raise ModelError(msg)
+    if any(p >= 0 for p in poles):
+        msg = 'poles must be < 0 for a stable loop'
+        raise ModelError(msg)
+    if observer:
+        return np.stack([observer_gain(m.A, m.C, poles)[:, 0] for m in models])
+    return np.stack([place(m.A, m.B, poles)[0] for m in models])

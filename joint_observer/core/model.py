@@ -107,24 +107,17 @@ class DiscreteModel:
 def joint_model(damping: float, gain: float) -> LinearModel:
     """Return the lesson's linearized revolute joint, measured by its encoder.
 
-    ``A = [[0, 1], [0, -d]]``, ``B = [[0], [b]]``, ``C = [[1, 0]]``.
+    ``A = [[0, 1], [0, -d]]``, ``B = [[0], [b]]``, ``C = [[1, 0]]``: a
+    :class:`~joint_observer.core.models.damped_joint.DampedJoint`.
 
     Args:
         damping: d, viscous damping over inertia (1/s), >= 0.
         gain: b, acceleration per unit torque (rad/s^2 per N m), != 0.
 
     """
-    if not np.isfinite(damping) or damping < 0:
-        msg = f'damping must be finite and >= 0 (1/s); found {damping!r}'
-        raise ModelError(msg)
-    if not np.isfinite(gain) or gain == 0:
-        msg = f'gain must be finite and non-zero (rad/s^2 per N m); found {gain!r}'
-        raise ModelError(msg)
-    return LinearModel(
-        A=np.array([[0.0, 1.0], [0.0, -float(damping)]]),
-        B=np.array([[0.0], [float(gain)]]),
-        C=np.array([[1.0, 0.0]]),
-    )
+    from joint_observer.core.models.damped_joint import DampedJoint  # builds on this module
+
+    return DampedJoint(damping, gain)
 
 
 def discretize(model: LinearModel, dt: float, method: Discretization = 'zoh') -> DiscreteModel:

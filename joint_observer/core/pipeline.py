@@ -19,9 +19,11 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from joint_observer.core.config import ObserverConfig, make_estimator
+from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import NS_PER_S, Estimate, Estimator
+from joint_observer.core.registry import make_estimator
+from joint_observer.core.state import POSITION, StateLayout
 
 Array = NDArray[np.float64]
 LARGEST = float(np.finfo(np.float64).max)
@@ -39,6 +41,8 @@ RESET_REASONS: tuple[str, ...] = ('gap', 'time_jump_backward', 'request', 'non_f
                                   'estimator_error')
 #: multiples of the nominal sample period whose discretization is computed at configure
 PREPARED_PERIODS = 4
+#: the field after the covariance entries in each joint's covariance row
+INNOVATION_FIELD = 'innovation'
 
 Readings = Sequence[float] | Array  # a float64[] field: a list or array.array (rclpy), numpy
 
@@ -75,6 +79,32 @@ def split_ns(t: int) -> tuple[int, int]:
     """Integer nanoseconds as (sec, nanosec) for a builtin_interfaces/Time."""
     sec, nanosec = divmod(int(t), NS_PER_S)
     return sec, nanosec
+
+
+def covariance_fields(layout: StateLayout) -> tuple[str, ...]:
+    """The fields of a joint's covariance row: P's upper triangle, then the innovation.
+
+    ``P_qq, P_qv, P_vv, innovation`` for [q, qdot] (rad^2, rad^2/s, rad^2/s^2, rad).
+    """
+    return (*layout.covariance_fields(), INNOVATION_FIELD)
+
+
+def covariance_rows(estimate: Estimate, layout: StateLayout, out: Array | None = None) -> Array:
+    """The covariance rows (N, len(covariance_fields(layout))) of an estimate with a P.
+
+    Row i holds joint i's P entries in the order of :meth:`StateLayout.covariance_entries`
+    and its innovation (0 when the estimate has none); written into ``out`` if given.
+    """
+    P = estimate.covariance
+    if P is None:
+        msg = 'covariance_rows needs an estimate with a covariance (has_covariance)'
+        raise ValueError(msg)
+    entries = layout.covariance_entries()
+    rows = np.empty((P.shape[0], len(entries) + 1)) if out is None else out
+    for k, (i, j) in enumerate(entries):
+        rows[:, k] = P[:, i, j]
+    rows[:, len(entries)] = 0.0 if estimate.innovation is None else estimate.innovation
+    return rows
 
 
 @dataclass(frozen=True)
@@ -216,34 +246,47 @@ class ObserverPipeline:
 
     def configure(self, config: ObserverConfig) -> None:
         """Take a new config, keeping the current estimate as the new estimator's start."""
-        v = config.values
         self.config = config
-        self.timeout_ns = int(v['timeout'] * NS_PER_S)
-        self.input_source = v['input_source']
-        self.reader = MessageReader(config.joints, max_position=v['max_position'],
-                                    max_effort=v['max_effort'],
-                                    max_future=v['max_future'],
+        self.timeout_ns = int(config.timeout * NS_PER_S)
+        self.input_source = config.input_source
+        self.reader = MessageReader(config.joints, max_position=config.max_position,
+                                    max_effort=config.max_effort,
+                                    max_future=config.max_future,
                                     use_effort=self.input_source == 'joint_states')
         old: Estimator | None = getattr(self, 'estimator', None)
         self.estimator = make_estimator(config)
         # the nominal period and its first multiples (dropped samples) discretized now: a
         # miss in the stream stalls the callback, the queue overflows, the next dt is new
-        period = round(NS_PER_S / v['rate'])
+        period = round(NS_PER_S / config.rate)
         self.estimator.prepare(k * period for k in range(1, PREPARED_PERIODS + 1))
         self.innovations = InnovationStats(config.n_joints)
         if old is not None and old.x is not None and old.stamp is not None:
-            P = getattr(old, 'P', None)
-            takes_P = getattr(self.estimator, 'P', 0) is None  # a covariance, not yet set
-            self.estimator.reset(x0=old.x, P0=P if takes_P else None)
+            P = getattr(old, 'P', None) if old.has_covariance else None
+            self.estimator.reset(x0=old.x, P0=P if self.estimator.has_covariance else None)
             # initialize from the reading the old one holds (the Luenberger predictor has not
             # used it yet), the state itself coming from x0
             held = old._last_position  # noqa: SLF001 - the same class family
-            self.estimator.update(old.stamp, old.x[:, 0] if held is None else held)
+            self.estimator.update(old.stamp, old.x[:, POSITION] if held is None else held)
 
     @property
     def joints(self) -> tuple[str, ...]:
         """The estimated joints, in the order of every output."""
         return self.config.joints
+
+    @property
+    def layout(self) -> StateLayout:
+        """The states of every estimate."""
+        return self.estimator.layout
+
+    @property
+    def has_covariance(self) -> bool:
+        """Whether the estimates carry a covariance (the covariance output has rows)."""
+        return self.estimator.has_covariance
+
+    @property
+    def covariance_fields(self) -> tuple[str, ...]:
+        """The fields of each joint's covariance row (see :func:`covariance_rows`)."""
+        return covariance_fields(self.layout)
 
     def reset(self, reason: str = 'request') -> None:
         """Forget the estimate; the next good sample initializes it."""

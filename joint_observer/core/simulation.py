@@ -13,11 +13,11 @@ the process noise from an independent stream ``default_rng([seed, 1])``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import stack_models
 from joint_observer.core.model import (
@@ -27,6 +27,11 @@ from joint_observer.core.model import (
     discretize,
     discretize_process_noise,
 )
+from joint_observer.core.models.base import continuous_process_noise
+from joint_observer.core.state import POSITION, VELOCITY
+
+if TYPE_CHECKING:
+    from joint_observer.core.config import SimJointConfig
 
 Array = NDArray[np.float64]
 
@@ -83,26 +88,34 @@ class JointSimulator:
         self.counts = _per_joint(counts_per_revolution, N, 'counts_per_revolution')
         self._w_factor = np.stack([
             _psd_sqrt(discretize_process_noise(
-                A[i], white_acceleration_noise(self.q[i], self.n_states), dt))
+                A[i], continuous_process_noise(models[i], self.q[i]), dt))
             for i in range(N)])
         self.x = (np.zeros((N, self.n_states)) if x0 is None
                   else as_matrix(x0, 'x0', (N, self.n_states)).copy())
         self._encoder_rng = np.random.default_rng(seed)
         self._process_rng = np.random.default_rng([seed, 1])
 
+    @classmethod
+    def from_config(cls, config: SimJointConfig) -> JointSimulator:
+        """The simulated joints of a sim_joint config."""
+        return cls(config.models, dt=config.dt, encoder_noise=config.encoder_noise,
+                   process_noise=config.process_noise,
+                   counts_per_revolution=config.counts_per_revolution, x0=config.x0,
+                   seed=config.seed, discretization=config.discretization)
+
     @property
     def position(self) -> Array:
         """True q (N,), rad."""
-        return self.x[:, 0]
+        return self.x[:, POSITION]
 
     @property
     def velocity(self) -> Array:
         """True q' (N,), rad/s."""
-        return self.x[:, 1]
+        return self.x[:, VELOCITY]
 
     def measure(self) -> Array:
         """Return the encoder reading (N,), rad: noisy, then quantized."""
-        noisy = self.x[:, 0] + self.sigma * self._encoder_rng.standard_normal(self.n_joints)
+        noisy = self.x[:, POSITION] + self.sigma * self._encoder_rng.standard_normal(self.n_joints)
         return quantize(noisy, self.counts)
 
     def step(self, effort: ArrayLike) -> Array:

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import contextlib
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import scipy.linalg
@@ -37,7 +37,13 @@ from joint_observer.core.model import (
     LinearModel,
     as_matrix,
 )
+from joint_observer.core.models.base import shared_layout
+from joint_observer.core.schema import Param
+from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
+
+if TYPE_CHECKING:
+    from joint_observer.core.config import ObserverConfig
 
 Array = NDArray[np.float64]
 #: the resolution (ns) of the dt the model is discretized at, and the dt from which it applies
@@ -84,12 +90,12 @@ class Estimate:
     @property
     def position(self) -> Array:
         """q_hat (N,), rad."""
-        return self.state[:, 0]
+        return self.state[:, POSITION]
 
     @property
     def velocity(self) -> Array:
         """qdot_hat (N,), rad/s."""
-        return self.state[:, 1]
+        return self.state[:, VELOCITY]
 
 
 @dataclass(frozen=True)
@@ -103,12 +109,12 @@ class BatchEstimate:
     @property
     def position(self) -> Array:
         """q_hat (T, N), rad."""
-        return self.state[:, :, 0]
+        return self.state[:, :, POSITION]
 
     @property
     def velocity(self) -> Array:
         """qdot_hat (T, N), rad/s."""
-        return self.state[:, :, 1]
+        return self.state[:, :, VELOCITY]
 
 
 def stack_models(models: Sequence[LinearModel]) -> tuple[Array, Array, Array]:
@@ -191,11 +197,20 @@ def _distinct_joints(arrays: Sequence[Array]) -> tuple[NDArray[np.intp], NDArray
 
 
 class Estimator:
-    """Base of the estimators: state bookkeeping, stamps, input checks, batch loop."""
+    """Base of the estimators: state bookkeeping, stamps, input checks, batch loop.
+
+    A subclass, one per file, sets ``name`` (its value of the observer's ``estimator``
+    parameter), ``has_covariance`` (its estimates carry P) and ``params`` (the observer
+    parameters it reads), and builds itself from an observer config in
+    :meth:`from_config`, with its parameters read by :meth:`settings` and checked against
+    the rest of the config by :meth:`check`.
+    """
 
     name: ClassVar[str] = 'estimator'
     has_covariance: ClassVar[bool] = False
     has_innovation: ClassVar[bool] = True
+    #: the observer parameters it reads, in the order of the observer's schema
+    params: ClassVar[tuple[Param, ...]] = ()
 
     def __init__(self, models: Sequence[LinearModel], *, discretization: Discretization = 'zoh',
                  cache_size: int = 256) -> None:
@@ -204,12 +219,38 @@ class Estimator:
             msg = f'discretization must be one of {DISCRETIZATIONS}; found {discretization!r}'
             raise ModelError(msg)
         self.A, self.B, self.C = stack_models(models)
+        self.layout = shared_layout(models)
         self.n_joints, self.n_states = self.A.shape[0], self.A.shape[1]
         self.discretization: Discretization = discretization
         # joints with the same matrices share their discretization: computed once per group
         self._unique, self._inverse = _distinct_joints(self._joint_definition())
         self._cache = _DtCache(self._discretization_in_use, cache_size)
         self.reset()
+
+    # -- construction from a config ----------------------------------------------------------
+    @classmethod
+    def settings(cls, values: Mapping[str, Any], models: Sequence[LinearModel]) -> object:  # noqa: ARG003 - the interface's
+        """Its parameters in ``values`` (checked raw values) for ``models``, typed; None if none.
+
+        Called for every registered estimator while an observer config is parsed (a
+        refused value raises :class:`~joint_observer.core.errors.ConfigError`); the result
+        is ``config.settings[cls.name]``.
+        """
+        return None
+
+    @classmethod
+    def settings_of(cls, config: ObserverConfig) -> object:
+        """The settings :meth:`settings` read from ``config`` (a subclass narrows the type)."""
+        return config.settings[cls.name]
+
+    @classmethod
+    def check(cls, config: ObserverConfig) -> None:
+        """Refuse (ConfigError) a config the observer cannot run with this estimator."""
+
+    @classmethod
+    def from_config(cls, config: ObserverConfig) -> Estimator:
+        """The estimator of ``config``, for its joints' models."""
+        return cls(config.models, discretization=config.discretization)
 
     # -- state ---------------------------------------------------------------------------
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
@@ -251,7 +292,7 @@ class Estimator:
         if self._x0 is not None:
             return self._x0.copy()
         x = np.zeros((self.n_joints, self.n_states))
-        x[:, 0] = position
+        x[:, POSITION] = position
         return x
 
     # -- the step ------------------------------------------------------------------------

@@ -8,6 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from joint_observer.core.estimators.base import Array, Estimate, Estimator
+from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 
 
@@ -37,10 +38,10 @@ class FiniteDifference(Estimator):
         assert self._last_position is not None  # noqa: S101
         assert self.stamp is not None  # noqa: S101
         x = np.zeros((Y.shape[0], self.n_joints, self.n_states))
-        x[:, :, 0] = Y
+        x[:, :, POSITION] = Y
         dt = np.full((Y.shape[0], 1), dt_ns / NS_PER_S)
         dt[0] = (self.stamp + dt_ns - self._position_stamp) / NS_PER_S  # since the last reading
-        x[:, :, 1] = np.diff(np.vstack([self._last_position, Y]), axis=0) / dt
+        x[:, :, VELOCITY] = np.diff(np.vstack([self._last_position, Y]), axis=0) / dt
         self.x, self._last_position = x[-1].copy(), Y[-1].copy()
         self._position_stamp = self.stamp + Y.shape[0] * dt_ns
         return x, None
@@ -51,11 +52,11 @@ class FiniteDifference(Estimator):
             raise RuntimeError(msg)
         if y is None:  # no measurement: hold the velocity, extrapolate the position
             self.x = self.x.copy()
-            self.x[:, 0] += self.x[:, 1] * (dt_ns / NS_PER_S)
+            self.x[:, POSITION] += self.x[:, VELOCITY] * (dt_ns / NS_PER_S)
             return Estimate(stamp, self.x.copy(), u)
         x = np.zeros((self.n_joints, self.n_states))
-        x[:, 0] = y
+        x[:, POSITION] = y
         # over the time since the last reading, not the last step (predict-only ones between)
-        x[:, 1] = (y - self._last_position) / ((stamp - self._position_stamp) / NS_PER_S)
+        x[:, VELOCITY] = (y - self._last_position) / ((stamp - self._position_stamp) / NS_PER_S)
         self.x, self._last_position, self._position_stamp = x, y, stamp
         return Estimate(stamp, x.copy(), u)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Sequence
-from typing import ClassVar
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -27,13 +28,41 @@ from joint_observer.core.model import (
     LinearModel,
     discretize_process_noise,
 )
+from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
+from joint_observer.core.schema import Param, refuse
+from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
+
+if TYPE_CHECKING:
+    from joint_observer.core.config import ObserverConfig
 
 #: steps in a row at one dt before the steady-state Kalman filter checks whether its
 #: propagated P is back at that dt's steady state (a jittered stream never solves a DARE)
 SETTLE_STEPS = 8
 #: how close (relative to its largest entry) P must be to the DARE's to take it again
 SETTLE_RTOL = 1e-6
+
+KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
+                            'gain while samples come at one period (the covariance is '
+                            'propagated across irregular ones until it settles again); false '
+                            'always propagates the covariance (Joseph form)')
+INITIAL_VELOCITY_STD = Param('initial_velocity_std', 'double', 1.0, 'velocity uncertainty at '
+                             'initialization', 'rad/s', 1e-9, 1e9)
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """The Kalman filter's parameters of a config."""
+
+    steady_state: bool
+    initial_velocity_std: float  # rad/s
+
+
+def kalman_noise(config: ObserverConfig) -> tuple[Array, Array]:
+    """Continuous Q (N, n, n) of the joints' models and R (N,) rad^2 of their encoders."""
+    Q = np.stack([continuous_process_noise(m, q)
+                  for m, q in zip(config.models, config.process_noise, strict=True)])
+    return Q, config.measurement_variance
 
 
 class Kalman(Estimator):
@@ -58,6 +87,35 @@ class Kalman(Estimator):
 
     name: ClassVar[str] = 'kalman'
     has_covariance: ClassVar[bool] = True
+    params: ClassVar[tuple[Param, ...]] = (KALMAN_STEADY_STATE, INITIAL_VELOCITY_STD)
+
+    @classmethod
+    def settings(cls, values: Mapping[str, Any], models: Sequence[LinearModel]  # noqa: ARG003 - the interface's
+                 ) -> KalmanSettings:
+        """kalman_steady_state and initial_velocity_std."""
+        return KalmanSettings(steady_state=values[KALMAN_STEADY_STATE.name],
+                              initial_velocity_std=values[INITIAL_VELOCITY_STD.name])
+
+    @classmethod
+    def settings_of(cls, config: ObserverConfig) -> KalmanSettings:
+        """The Kalman filter's parameters of ``config``."""
+        return cast('KalmanSettings', config.settings[cls.name])
+
+    @classmethod
+    def check(cls, config: ObserverConfig) -> None:
+        """Refuse an encoder without noise: R = 0 makes the filter's S singular."""
+        if np.any(config.measurement_variance <= 0):
+            raise refuse(ENCODER_NOISE, config.values[ENCODER_NOISE.name],
+                         'the Kalman filter needs sigma > 0 or a quantized encoder')
+
+    @classmethod
+    def from_config(cls, config: ObserverConfig) -> Kalman:
+        """The filter of ``config``: Q from its models' process noise, R from its encoders."""
+        settings = cls.settings_of(config)
+        Q, R = kalman_noise(config)
+        return cls(config.models, Q, R, steady_state=settings.steady_state,
+                   initial_velocity_std=settings.initial_velocity_std,
+                   discretization=config.discretization)
 
     def __init__(self, models: Sequence[LinearModel], Q: ArrayLike, R: ArrayLike, *,
                  steady_state: bool = True, initial_velocity_std: float = 1.0,
@@ -179,11 +237,11 @@ class Kalman(Estimator):
         X = lti_scan_joints(I_GC @ Ad, np.concatenate([I_GC @ Bd, G], axis=2), [U, Y], self.x)
         # innovation y[k] - C x-[k], with C x-[k] = Ad[0, :] x[k-1] + Bd[0] u[k]
         predicted = np.empty_like(Y)
-        predicted[0] = np.einsum('jc,jc->j', Ad[:, 0], self.x)
-        predicted[1:] = Ad[:, 0, 0] * X[:-1, :, 0]
+        predicted[0] = np.einsum('jc,jc->j', Ad[:, POSITION], self.x)
+        predicted[1:] = Ad[:, POSITION, 0] * X[:-1, :, 0]
         for c in range(1, self.n_states):
-            predicted[1:] += Ad[:, 0, c] * X[:-1, :, c]
-        predicted += Bd[:, 0, 0] * U
+            predicted[1:] += Ad[:, POSITION, c] * X[:-1, :, c]
+        predicted += Bd[:, POSITION, 0] * U
         self.x = X[-1].copy()
         return X, Y - predicted
 
@@ -213,8 +271,8 @@ class Kalman(Estimator):
         elif k < T and self.P is not None:
             Ad, Bd, Qd = self._cache.get(dt_ns)[:3]
             P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # the gain as _step computes it
-            PCt = P_pred[:, :, 0]
-            G = (PCt / (PCt[:, 0] + self.R)[:, None])[:, :, None]
+            PCt = P_pred[:, :, POSITION]
+            G = (PCt / (PCt[:, POSITION] + self.R)[:, None])[:, :, None]
             X[k:], innovation[k:] = self._scan_fixed_gain(Ad, Bd, G, Y[k:], U[k:])
         return X, innovation
 
@@ -224,8 +282,8 @@ class Kalman(Estimator):
             self.P = self._P0.copy()
         else:
             self.P = np.zeros((self.n_joints, self.n_states, self.n_states))
-            self.P[:, 0, 0] = self.R
-            self.P[:, 1, 1] = self.initial_velocity_std ** 2
+            self.P[:, POSITION, POSITION] = self.R
+            self.P[:, VELOCITY, VELOCITY] = self.initial_velocity_std ** 2
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
 
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
@@ -240,7 +298,7 @@ class Kalman(Estimator):
         if self.steady_state and y is not None and (first or self._settled == dt_ns):
             G3, P = self._designs.get(dt_ns)
             self._settled = dt_ns
-            innovation = y - x_pred[:, 0]  # y - C x- with C = [1, 0, ...]
+            innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
             self.x, self.P = x_pred + G3[:, :, 0] * innovation[:, None], P
             return Estimate(stamp, self.x.copy(), u, P.copy(), innovation)
         self._settled = None
@@ -248,9 +306,9 @@ class Kalman(Estimator):
         if y is None:
             self.x, self.P = x_pred, P_pred
             return Estimate(stamp, x_pred.copy(), u, P_pred.copy(), None)
-        innovation = y - x_pred[:, 0]  # y - C x- with C = [1, 0, ...]
-        PCt = P_pred[:, :, 0]  # P- C'
-        S = PCt[:, 0] + self.R  # S = C P- C' + R
+        innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
+        PCt = P_pred[:, :, POSITION]  # P- C'
+        S = PCt[:, POSITION] + self.R  # S = C P- C' + R
         G = PCt / S[:, None]  # G = P- C' S^-1
         I_GC = self._identity - G[:, :, None] * self.C  # I - G C
         GRGt = (G[:, :, None] * G[:, None, :]) * self.R[:, None, None]

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import ClassVar
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from joint_observer.core.design import ackermann
+from joint_observer.core.design import ackermann, place_each
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import (
     Array,
@@ -22,11 +23,36 @@ from joint_observer.core.estimators.base import (
     stack_models,
 )
 from joint_observer.core.estimators.scan import lti_scan_joints
-from joint_observer.core.model import Discretization, LinearModel, require_observable
+from joint_observer.core.model import (
+    Discretization,
+    LinearModel,
+    require_observable,
+    spectral_radius,
+)
+from joint_observer.core.models.base import shared_layout
+from joint_observer.core.schema import Param, per_joint_gain, refuse
+from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
+
+if TYPE_CHECKING:
+    from joint_observer.core.config import ObserverConfig
 
 #: how far a Luenberger observer may amplify its error under switching dts (see the class)
 GROWTH_LIMIT = 100.0
+
+OBSERVER_GAIN = Param('observer_gain', 'double_array', [5.0, 6.0], 'Luenberger gain L = '
+                      '[l1, l2] of the continuous observer, for every joint or per joint',
+                      '1/s, 1/s^2', -1e9, 1e9)
+OBSERVER_POLES = Param('observer_poles', 'double_array', [], 'if set: continuous observer '
+                       'poles (real, 1/s, negative) placed instead of observer_gain', '1/s',
+                       -1e9, 1e9)
+
+
+@dataclass(frozen=True)
+class LuenbergerSettings:
+    """The observer gain of a config: L (N, n), from observer_gain or placed at observer_poles."""
+
+    L: Array
 
 
 class Luenberger(Estimator):
@@ -58,6 +84,48 @@ class Luenberger(Estimator):
 
     name: ClassVar[str] = 'luenberger'
     time_invariant: ClassVar[bool] = True
+    params: ClassVar[tuple[Param, ...]] = (OBSERVER_GAIN, OBSERVER_POLES)
+
+    @classmethod
+    def settings(cls, values: Mapping[str, Any], models: Sequence[LinearModel]
+                 ) -> LuenbergerSettings:
+        """L (N, n): observer_gain, n values per joint or for all, or placed at observer_poles."""
+        n = shared_layout(models).n
+        L = per_joint_gain(cls.params, values, OBSERVER_GAIN.name, len(models), width=n)
+        poles = values[OBSERVER_POLES.name]
+        if poles:
+            try:
+                L = place_each(models, poles, observer=True)
+            except ModelError as exc:
+                raise refuse(OBSERVER_POLES, poles, str(exc)) from None
+        return LuenbergerSettings(L)
+
+    @classmethod
+    def settings_of(cls, config: ObserverConfig) -> LuenbergerSettings:
+        """The observer gain of ``config``."""
+        return cast('LuenbergerSettings', config.settings[cls.name])
+
+    @classmethod
+    def check(cls, config: ObserverConfig) -> None:
+        """Refuse an L whose discrete error dynamics at the nominal rate do not decay."""
+        param = OBSERVER_POLES if config.values[OBSERVER_POLES.name] else OBSERVER_GAIN
+        given = config.values[param.name]
+        try:
+            observer = cls.from_config(config)
+        except ModelError as exc:  # unstable already in continuous time
+            raise refuse(param, given, str(exc)) from None
+        F = observer.error_matrix(1.0 / config.rate)
+        for i, name in enumerate(config.joints):
+            radius = spectral_radius(F[i])
+            if radius >= 1.0:
+                raise refuse(param, given, f'the observer of {name} is unstable at '
+                             f'{config.rate:g} Hz: spectral radius {radius:.6f} >= 1')
+
+    @classmethod
+    def from_config(cls, config: ObserverConfig) -> Luenberger:
+        """The observer with the gain of ``config`` (observer_gain or observer_poles)."""
+        return cls(config.models, cls.settings_of(config).L[:, :, None],
+                   discretization=config.discretization)
 
     def __init__(self, models: Sequence[LinearModel], L: ArrayLike, *,
                  discretization: Discretization = 'zoh', cache_size: int = 256) -> None:
@@ -159,7 +227,7 @@ class Luenberger(Estimator):
         # x[k] = F x[k-1] + [Gu Gy] [u; y[k-1]], all joints at once
         X = lti_scan_joints(F, np.concatenate([Gu, Gy], axis=2), [U, held], self.x)
         self.x, self._last_position = X[-1].copy(), Y[-1].copy()
-        return X, Y - X[:, :, 0]
+        return X, Y - X[:, :, POSITION]
 
     def _batch_stepped(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
         assert self.stamp is not None  # noqa: S101 - batch() initializes first
@@ -186,7 +254,7 @@ class Luenberger(Estimator):
         if y is None:  # no new measurement: keep the last one held
             pass
         else:
-            innovation = y - x[:, 0]  # y - C x_hat with C = [1, 0, ...]
+            innovation = y - x[:, POSITION]  # y - C x_hat with C = [1, 0, ...]
             self._last_position = y
         self.x = x
         return Estimate(stamp, x.copy(), u, None, innovation)

@@ -1,0 +1,33 @@
+"""Joint models, one file each: the lesson's damped joint, the kinematic white-acceleration one.
+
+The interface and the parameters every model shares are in :mod:`.base`; the registry
+(:mod:`joint_observer.core.registry`) lists the models by name.
+"""
+
+from joint_observer.core.models.base import (
+    COUNTS_PER_REVOLUTION,
+    DISCRETIZATION,
+    ENCODER_NOISE,
+    PROCESS_NOISE,
+    JointModel,
+    continuous_process_noise,
+    layout_of,
+    shared_layout,
+)
+from joint_observer.core.models.damped_joint import DampedJoint
+from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.state import StateLayout
+
+__all__ = [
+    'COUNTS_PER_REVOLUTION',
+    'DISCRETIZATION',
+    'ENCODER_NOISE',
+    'PROCESS_NOISE',
+    'DampedJoint',
+    'JointModel',
+    'StateLayout',
+    'WhiteAcceleration',
+    'continuous_process_noise',
+    'layout_of',
+    'shared_layout',
+]
