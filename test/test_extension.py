@@ -18,8 +18,9 @@ import pytest
 
 from joint_observer.core import config as cfg
 from joint_observer.core import registry
-from joint_observer.core.design import observer_gain
+from joint_observer.core.design import observer_gain, white_acceleration_noise
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
+from joint_observer.core.model import LinearModel
 from joint_observer.core.models import DampedJoint, JointModel, WhiteAcceleration, shared_layout
 from joint_observer.core.pipeline import (
     ObserverPipeline,
@@ -91,6 +92,22 @@ def test_covariance_rows_hold_the_upper_triangle_and_the_innovation():
 def test_a_layout_with_a_name_twice_is_refused():
     with pytest.raises(ValueError, match='unique'):
         StateLayout(('q', 'q'), ('q', 'v'), ('rad', 'rad/s'))
+
+
+def test_a_bare_linear_model_gets_the_layout_of_q_and_its_derivatives():
+    A = np.diag(np.ones(4), 1)  # a chain of five integrators
+    model = LinearModel(A, np.zeros((5, 1)), np.eye(1, 5))
+    estimator = Kalman([model], white_acceleration_noise(1.0, 5), 1e-6)
+    assert estimator.layout.names == ('q', 'qdot', 'qddot', 'qdddot', 'q_d4')
+    estimator.update(T0, [0.0])
+    estimate = estimator.update(T0 + MS, [1e-6])
+    assert len(covariance_fields(estimator.layout)) == 5 * 6 // 2 + 1
+    assert covariance_rows(estimate, estimator.layout).shape == (1, 16)
+
+
+def test_a_layout_needs_a_symbol_and_a_unit_per_name():
+    with pytest.raises(ValueError, match='one symbol and one unit per name'):
+        StateLayout(('q', 'qdot'), ('q',), ('rad', 'rad/s'))
 
 
 def test_joints_of_different_layouts_are_refused():

@@ -29,7 +29,7 @@ T = TypeVar('T')
 
 #: the models, by name
 MODELS: dict[str, type[JointModel]] = {cls.name: cls for cls in (DampedJoint, WhiteAcceleration)}
-#: the model the nodes' configs build (no parameter selects another yet)
+#: the model the nodes' configs build (a parser takes another as its ``model``)
 DEFAULT_MODEL: type[JointModel] = DampedJoint
 
 #: the estimators, by name, in the lesson's order (the naive baseline first): the order of

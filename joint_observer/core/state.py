@@ -79,11 +79,17 @@ class StateLayout:
 
 
 def derivatives(n: int) -> StateLayout:
-    """The layout ``[q, qdot, ...]`` of n states: q and its first n - 1 derivatives."""
-    if not 1 <= n <= len(_DERIVATIVES):
-        msg = f'a layout of q and its derivatives has 1 to {len(_DERIVATIVES)} states; found {n}'
+    """The layout ``[q, qdot, ...]`` of n states: q and its first n - 1 derivatives.
+
+    Beyond the third derivative the k-th is named ``q_d<k>``, symbol ``d<k>``, unit
+    ``rad/s^<k>``.
+    """
+    if n < 1:
+        msg = f'a layout of q and its derivatives needs at least 1 state; found {n}'
         raise ModelError(msg)
-    names, symbols, units = zip(*_DERIVATIVES[:n], strict=True)
+    rows = [_DERIVATIVES[k] if k < len(_DERIVATIVES) else (f'q_d{k}', f'd{k}', f'rad/s^{k}')
+            for k in range(n)]
+    names, symbols, units = zip(*rows, strict=True)
     return StateLayout(names, symbols, units)
 
 
