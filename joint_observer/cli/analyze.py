@@ -29,9 +29,8 @@ def run(args: argparse.Namespace) -> int:
     controller = None
     if any(k == 'controller' or k.endswith('/controller') for k in sections):
         controller = config.load(args.config, 'controller')
-    v = observer.values
-    print(f'{args.config}: {len(observer.joints)} joint(s), estimator {v["estimator"]}, '
-          f'{v["rate"]:g} Hz, {v["discretization"]} discretization')
+    print(f'{args.config}: {len(observer.joints)} joint(s), estimator {observer.estimator}, '
+          f'{observer.rate:g} Hz, {observer.discretization} discretization')
     for j in analyze(observer, controller):  # type: ignore[arg-type]
         print(f'\njoint {j.name}: A = {j.model.A.tolist()}, B = {j.model.B.ravel().tolist()}, '
               f'C = {j.model.C.ravel().tolist()}')
@@ -42,13 +41,14 @@ def run(args: argparse.Namespace) -> int:
         print(f'  eig(A - L C)            {_eig(j.eig_observer)}')
         print(f'  eig(closed loop, 4x4)   {_eig(j.eig_closed_loop)}')
         print(f'  separation principle: largest difference {j.separation_error:.2e}')
-        print(f'  discrete observer spectral radius at {v["rate"]:g} Hz: {j.observer_radius:.6f}'
-              f' ({"stable" if j.observer_radius < 1 else "UNSTABLE"})')
+        print(f'  discrete observer spectral radius at {observer.rate:g} Hz: '
+              f'{j.observer_radius:.6f} ({"stable" if j.observer_radius < 1 else "UNSTABLE"})')
         kalman_P = np.array2string(j.kalman_P, precision=4, separator=', ').replace(chr(10), '')
         print(f'  steady-state Kalman gain {np.round(j.kalman_gain.ravel(), 6).tolist()}, '
               f'P = {kalman_P}')
-        print(f'  predicted velocity noise (std, rad/s), sigma = {v["encoder_noise"]}, '
-              f'process noise q = {v["process_noise"]}:')
+        print(f'  predicted velocity noise (std, rad/s), sigma = '
+              f'{observer.encoder_noise.tolist()}, process noise q = '
+              f'{observer.process_noise.tolist()}:')
         print(f'    finite differences sqrt(2) sigma / Ts  {j.fd_velocity_std:10.4f}')
         print(f'    Luenberger L                          {j.luenberger_velocity_std:10.4f}')
         print(f'    Kalman sqrt(P_vv)                     {j.kalman_velocity_std:10.4f}')

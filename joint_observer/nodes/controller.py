@@ -48,6 +48,7 @@ from joint_observer.cdr import (
 from joint_observer.core.config import ControllerConfig, make_feedback, make_reference
 from joint_observer.core.control import Command
 from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
+from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
@@ -94,7 +95,7 @@ class ControllerNode(Node):
         watch(self, 'controller', lambda: self.config, self._apply)
 
     def _watchdog_period(self) -> float:
-        return min(self.config.values['estimate_timeout'] / 2.0, 0.01)
+        return min(self.config.estimate_timeout / 2.0, 0.01)
 
     def _now(self) -> int:
         return self._clock.now().nanoseconds
@@ -116,9 +117,9 @@ class ControllerNode(Node):
         if isinstance(idx, str) or not len(msg.position) == len(msg.velocity) == len(names):
             self._ignore(idx if isinstance(idx, str) else 'length_mismatch', list(names))
             return
-        x_hat = np.empty((len(idx), 2))
-        x_hat[:, 0] = msg.position[idx]
-        x_hat[:, 1] = msg.velocity[idx]
+        x_hat = np.empty((len(idx), 2))  # the JointState's two: position, velocity
+        x_hat[:, POSITION] = msg.position[idx]
+        x_hat[:, VELOCITY] = msg.velocity[idx]
         self.take(stamp_ns(msg.header.stamp), x_hat)
 
     def take(self, stamp: int, x_hat: np.ndarray) -> None:
@@ -134,9 +135,8 @@ class ControllerNode(Node):
         self._send(self._compute(now), stamp)
 
     def _compute(self, now: int) -> Command:
-        v = self.config.values
         t = 0.0 if self.start is None else (now - self.start) / NS_PER_S
-        if v['feedforward']:
+        if self.config.feedforward:
             x_ref, u_ff = self.reference.at(t, self.config.damping, self.config.gain)
             self.x_ref = x_ref
             return self.feedback.compute(now, self.stamp, self.x_hat, x_ref, u_ff)
@@ -168,15 +168,16 @@ class ControllerNode(Node):
             if codec is None:
                 codec = JointStateEncoder(self.config.joints, frame_id=command.status)
                 self._stamped_codecs[command.status] = codec
-            self.stamped.publish(codec.encode(sec, nanosec, position=self.x_ref[:, 0],
-                                              velocity=self.x_ref[:, 1], effort=command.effort))
+            self.stamped.publish(codec.encode(
+                sec, nanosec, position=self.x_ref[:, POSITION], velocity=self.x_ref[:, VELOCITY],
+                effort=command.effort))
 
     def _apply(self, new: ControllerConfig) -> None:
-        timeout = self.config.values['estimate_timeout']
+        timeout = self.config.estimate_timeout
         self.config = new
         self.feedback = make_feedback(new)
         self.reference = make_reference(new)
-        if new.values['estimate_timeout'] != timeout:
+        if new.estimate_timeout != timeout:
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(self._watchdog_period(),
                                               quiet_at_stop(self, self._on_watchdog))

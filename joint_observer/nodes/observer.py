@@ -62,6 +62,7 @@ from joint_observer.core.pipeline import (
     RESET_REASONS,
     JointStateLike,
     ObserverPipeline,
+    covariance_rows,
 )
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
@@ -71,7 +72,6 @@ from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 if TYPE_CHECKING:
     from rclpy.qos import QoSProfile
 
-COVARIANCE_LABELS = 'P_qq,P_qv,P_vv,innovation'
 #: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with
 QUEUE_SECONDS = 1.0
 QUEUE_DEPTHS = (100, 10_000)  # the queue's depth is clipped to this range
@@ -115,7 +115,7 @@ class ObserverNode(Node):
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.samples = self.create_subscription(
             JointState, 'joint_states', quiet_at_stop(self, self._on_joint_state),
-            encoder_qos(self.config.values['rate']), raw=True,
+            encoder_qos(self.config.rate), raw=True,
             qos_overriding_options=OVERRIDABLE)
         #: called with each published estimate (the loop process's handoff to its controller)
         self.on_estimate: Callable[[Estimate], None] | None = None
@@ -123,14 +123,14 @@ class ObserverNode(Node):
         self._subscribe_commands()
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics_timer = self.create_timer(
-            self.config.values['diagnostics_period'],
+            self.config.diagnostics_period,
             quiet_at_stop(self, self._publish_diagnostics))
         watch(self, 'observer', lambda: self.config, self._apply)
 
     # -- input -----------------------------------------------------------------------------
     def _subscribe_commands(self) -> None:
         """Subscribe effort_commands only while input_source asks for them."""
-        wanted = self.config.values['input_source'] == 'effort_commands'
+        wanted = self.config.input_source == 'effort_commands'
         if wanted and self.command_subscription is None:
             self.command_subscription = self.create_subscription(
                 Float64MultiArray, 'effort_commands', quiet_at_stop(self, self._on_command),
@@ -185,25 +185,23 @@ class ObserverNode(Node):
         """The encoders of the two outputs (names and layout serialized once)."""
         n = len(self.names)
         self._estimate_codec = JointStateEncoder(self.names)
+        fields = self.pipeline.covariance_fields  # from the model's state layout
+        self._covariance_fields = fields
         self._covariance_codec = Float64MultiArrayEncoder(
-            4 * n, dims=(('joints', n, 4 * n), (COVARIANCE_LABELS, 4, 4)))
-        self._covariance_data = np.zeros((n, 4))
+            len(fields) * n, dims=(('joints', n, len(fields) * n),
+                                   (','.join(fields), len(fields), len(fields))))
+        self._covariance_data = np.zeros((n, len(fields)))
 
     def _publish(self, estimate: Estimate) -> None:
         # No finiteness check here: the pipeline drops every estimate whose state or
         # covariance is not finite, the effort it used is a reading or command it checked
         # (or zeros), and a finite posterior state implies a finite innovation.
-        state = estimate.state
         sec, nanosec = divmod(estimate.stamp, NS_PER_S)
         self.estimates.publish(self._estimate_codec.encode(
-            sec, nanosec, position=state[:, 0], velocity=state[:, 1], effort=estimate.effort))
-        P = estimate.covariance
-        if P is not None and self.covariance.get_subscription_count():
-            data = self._covariance_data
-            data[:, 0] = P[:, 0, 0]
-            data[:, 1] = P[:, 0, 1]
-            data[:, 2] = P[:, 1, 1]
-            data[:, 3] = 0.0 if estimate.innovation is None else estimate.innovation
+            sec, nanosec, position=estimate.position, velocity=estimate.velocity,
+            effort=estimate.effort))
+        if estimate.covariance is not None and self.covariance.get_subscription_count():
+            data = covariance_rows(estimate, self.pipeline.layout, out=self._covariance_data)
             self.covariance.publish(self._covariance_codec.encode(data.ravel()))
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response
@@ -222,7 +220,7 @@ class ObserverNode(Node):
         age = self.pipeline.age(now)
         status = DiagnosticStatus(name=f'{self.get_name()}: estimator',
                                   hardware_id=','.join(self.names))
-        if age > self.config.values['timeout']:
+        if age > self.config.timeout:
             status.level = DiagnosticStatus.ERROR
             status.message = ('no usable sample yet' if math.isinf(age)
                               else f'no usable sample for {age:.3f} s')
@@ -231,7 +229,7 @@ class ObserverNode(Node):
             status.message = f'{new_drops} samples dropped in the last {elapsed:.2f} s'
         else:
             status.level, status.message = DiagnosticStatus.OK, 'estimating'
-        values = {'estimator': self.config.values['estimator'],
+        values = {'estimator': self.config.estimator,
                   'input rate (Hz)': f'{self.received / elapsed:.1f}',
                   'used': str(self.pipeline.used), 'dropped': str(drops.total())}
         values.update({f'dropped {r}': str(drops[r]) for r in (*DROP_REASONS, *CDR_REASONS)})
@@ -255,15 +253,17 @@ class ObserverNode(Node):
 
     # -- runtime changes -------------------------------------------------------------------
     def _apply(self, new: ObserverConfig) -> None:
-        period = self.config.values['diagnostics_period']
+        period = self.config.diagnostics_period
         self.config = new
         self.pipeline.configure(new)
+        if self.pipeline.covariance_fields != self._covariance_fields:
+            self._build_messages()
         self._subscribe_commands()
-        if new.values['diagnostics_period'] != period:
+        if new.diagnostics_period != period:
             self.destroy_timer(self.diagnostics_timer)
             self.diagnostics_timer = self.create_timer(
-                new.values['diagnostics_period'], quiet_at_stop(self, self._publish_diagnostics))
-        self.get_logger().info(f'parameters changed: estimator {new.values["estimator"]}')
+                new.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
+        self.get_logger().info(f'parameters changed: estimator {new.estimator}')
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -109,7 +109,7 @@ class SimJointNode(Node):
         self.t0: int | None = None
         self.first: int | None = None  # ns, stamp of the first sample (faults count from it)
         self.k = 0  # index of the next sample
-        self.faults = FaultInjector(parse_faults(self.config.values['faults']))
+        self.faults = FaultInjector(parse_faults(self.config.faults))
         self._state_codec = JointStateEncoder(self.names, fields=('position', 'effort'))
         self._truth_codec = JointStateEncoder(self.names)
         self._effort = np.zeros(n)  # the torque applied during the interval that ended now
@@ -119,7 +119,7 @@ class SimJointNode(Node):
                                             qos_overriding_options=OVERRIDABLE)
         self.truth = self.create_publisher(JointState, 'joint_states_true', 10,
                                            qos_overriding_options=OVERRIDABLE)
-        self.lockstep = bool(self.config.values['lockstep'])
+        self.lockstep = bool(self.config.lockstep)
         self.answered = False  # lockstep: has any command answered a sample yet?
         self._last_sent: list[tuple[object, bytes]] = []
         if self.lockstep:
@@ -176,17 +176,17 @@ class SimJointNode(Node):
     def stamp(self, k: int) -> int:
         """Stamp of sample k (ns)."""
         assert self.t0 is not None  # noqa: S101 - set by the first tick
-        return self.t0 + round(k * NS_PER_S / self.config.values['rate'])
+        return self.t0 + round(k * NS_PER_S / self.config.rate)
 
     def _on_timer(self) -> None:
         now = self.get_clock().now().nanoseconds
         if now == 0:  # use_sim_time and no /clock yet
             return
         if self.t0 is None:
-            if self.truth.get_subscription_count() < self.config.values['start_subscribers']:
+            if self.truth.get_subscription_count() < self.config.start_subscribers:
                 return  # a recorder must see the start: the joint waits at rest
             self.t0 = now
-        rate = self.config.values['rate']
+        rate = self.config.rate
         due = int((now - self.t0) * rate / NS_PER_S)  # index of the newest due sample
         behind = due + 1 - self.k  # samples due and not yet taken
         if behind <= 0:
@@ -209,7 +209,7 @@ class SimJointNode(Node):
             self._sample(effort)
 
     def _held_effort(self, now: int) -> np.ndarray:
-        timeout_ns = self.config.values['command_timeout'] * NS_PER_S
+        timeout_ns = self.config.command_timeout * NS_PER_S
         fresh = self.command_time is not None and now - self.command_time <= timeout_ns
         if fresh != self.commanded:
             self.commanded = fresh
@@ -217,7 +217,7 @@ class SimJointNode(Node):
                 self.get_logger().info('effort commands received: applying them')
             else:
                 self.get_logger().warn(
-                    f'no effort command for {self.config.values["command_timeout"]:g} s: '
+                    f'no effort command for {self.config.command_timeout:g} s: '
                     'applying zero torque')
         return self.command if fresh else np.zeros_like(self.command)
 
@@ -245,7 +245,7 @@ class SimJointNode(Node):
             sec, nanosec = split_ns(stamp)
             sent.append((self.states, self._state_codec.encode(
                 sec, nanosec, position=position, effort=self._effort)))
-        if self.config.values['publish_truth']:
+        if self.config.publish_truth:
             sec, nanosec = split_ns(t)
             sent.append((self.truth, self._truth_codec.encode(
                 sec, nanosec, position=self.sim.position, velocity=self.sim.velocity,
@@ -262,8 +262,8 @@ class SimJointNode(Node):
     # -- lockstep --------------------------------------------------------------------------
     def _connected(self) -> bool:
         """Whether the lockstep graph is up: the readers of the samples, a commander."""
-        wanted = self.config.values['lockstep_subscribers']
-        truth = (not self.config.values['publish_truth'] or wanted < 2
+        wanted = self.config.lockstep_subscribers
+        truth = (not self.config.publish_truth or wanted < 2
                  or self.truth.get_subscription_count() >= wanted - 1)
         return bool(self.states.get_subscription_count() >= wanted and truth
                     and self.answers.get_publisher_count())
@@ -311,14 +311,14 @@ class SimJointNode(Node):
 
     def _apply(self, new: SimJointConfig) -> None:
         x = self.sim.x.copy()
-        if new.values['rate'] != self.config.values['rate'] and self.t0 is not None:
+        if new.rate != self.config.rate and self.t0 is not None:
             self.t0, self.k = self.stamp(self.k - 1), 1  # restart the count at the last stamp
             if not self.lockstep:  # lockstep's timer only polls: it runs at its own period
                 self.timer.cancel()
                 self.destroy_timer(self.timer)
                 self.timer = self.create_timer(new.dt, quiet_at_stop(self, self._on_timer))
-        if new.values['faults'] != self.config.values['faults']:
-            self.faults = FaultInjector(parse_faults(new.values['faults']))
+        if new.faults != self.config.faults:
+            self.faults = FaultInjector(parse_faults(new.faults))
         self.config = new
         self.sim = make_simulator(new)
         self.sim.x = x

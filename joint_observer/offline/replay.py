@@ -35,6 +35,7 @@ from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.pipeline import ObserverPipeline, split_ns, stamp_ns
+from joint_observer.core.state import POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 COMMANDS = 'std_msgs/msg/Float64MultiArray'
@@ -109,7 +110,7 @@ def replay(bag: str | Path, config: ObserverConfig, *, topic: str | None = None,
 def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
             command_topic: str, progress: Callable[[int, int], None] | None) -> ReplayResult:
     topic = find_topic(bag, JOINT_STATE, preferred=topic)
-    use_commands = config.values['input_source'] == 'effort_commands'
+    use_commands = config.input_source == 'effort_commands'
     wanted = [topic]
     if use_commands:
         wanted.append(find_topic(bag, COMMANDS, preferred=command_topic))
@@ -140,8 +141,8 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
         topic=topic, joints=config.joints,
         log_times=np.array(log_times, dtype=np.int64),
         stamps=np.fromiter((e.stamp for e in estimates), dtype=np.int64, count=len(estimates)),
-        position=np.ascontiguousarray(states[:, :, 0]),
-        velocity=np.ascontiguousarray(states[:, :, 1]),
+        position=np.ascontiguousarray(states[:, :, POSITION]),
+        velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
         effort=np.array([e.effort for e in estimates]).reshape(-1, N),
         read=len(inputs), drops=pipeline.drops, resets=pipeline.resets, report=report)
 
@@ -309,7 +310,7 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
     estimated = Series(result.stamps, result.position, result.velocity, result.effort)
     try:
         ev = evaluate(replace(data, estimated=estimated), sigma=config.encoder_noise,
-                      Ts=1.0 / config.values['rate'], transient=transient)
+                      Ts=1.0 / config.rate, transient=transient)
     except EvaluationError as exc:
         return f'no figures against ground truth: {exc}'
     return format_evaluation(ev)

@@ -242,8 +242,9 @@ def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # no
         value = values[param.name]
         if not param.kind.endswith('_array') or param.name in SHARED:
             continue
-        if param.name in PAIRED and len(value) == 2 * n:
-            values[param.name] = [v for i in where for v in value[2 * i:2 * i + 2]]
+        width = node_config.layout.n  # a gain or estimate holds one value per state
+        if param.name in PAIRED and len(value) == width * n:
+            values[param.name] = [v for i in where for v in value[width * i:width * (i + 1)]]
         elif param.name not in PAIRED and len(value) == n:
             values[param.name] = [value[i] for i in where]
     return config.parse(node, values)
@@ -265,7 +266,7 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
                                      strict=True))
     truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
     std = loop_noise_std(sim, observer, controller)
-    dt_ns = round(NS_PER_S / sim.values['rate'])
+    dt_ns = round(NS_PER_S / sim.rate)
     it0 = int(np.searchsorted(truth.stamp, start))
     ie0 = int(np.searchsorted(estimates.stamp, start))
     steps = (int(truth.stamp[-1]) - start) // dt_ns + 1
@@ -385,7 +386,7 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
         cause = ('no command after the first estimate reached the recorder '
                  '(effort_commands_stamped is empty: is the controller running?)')
     elif share > MAX_WATCHDOG_SHARE:
-        cause = _watchdog_cause(sources, sent, configs[2].values['estimate_timeout'], lag)
+        cause = _watchdog_cause(sources, sent, configs[2].estimate_timeout, lag)
     elif start is None:
         cause = 'no law command answered a sample the bag holds with its truth and estimate'
     elif band.worst is not None:
@@ -424,7 +425,7 @@ def _reference(commands: _Joined, law: NDArray[np.bool_], start: int, dt_ns: int
     slot[k] = np.arange(len(k))
     slot = np.maximum.accumulate(slot)
     x_ref[slot >= 0] = ref[slot[slot >= 0]]
-    if not controller.values['feedforward']:
+    if not controller.feedforward:
         return x_ref, None
     where = {int(s): i for i, s in enumerate(estimates.stamp.tolist())}
     stamps, efforts = commands.stamp[law][keep], commands.effort[law][keep]
