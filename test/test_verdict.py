@@ -52,6 +52,9 @@ def test_lockstep_demo_prints_the_lessons_lab_lines_from_its_bag(tmp_path: Path)
     assert expected[0] == 't=0.000  q= 0.500  q_hat= 0.003'  # the lesson's first line
     result, verdict = _demo(tmp_path, '--lockstep', '--duration', '4.002')
     assert result.returncode == 0, result.stdout + result.stderr
+    # it runs to 4003 samples of simulated time, however long the wall clock takes
+    assert '\nlockstep: 4003 samples on /clock, params ' in result.stdout
+    assert 'estimates after' not in result.stdout  # (the line of a run cut short)
     lines = result.stdout.splitlines()
     heading = "the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):"
     at = lines.index(heading)
@@ -66,6 +69,7 @@ def test_lockstep_demo_prints_the_lessons_lab_lines_from_its_bag(tmp_path: Path)
 def test_the_demo_loop_closes_and_says_so(tmp_path: Path) -> None:
     result, verdict = _demo(tmp_path, '--duration', '4')
     assert result.returncode == 0, result.stdout + result.stderr
+    assert 'lockstep' not in result.stdout  # a free-running loop, for 4 s of wall time
     assert result.stdout.splitlines()[-4] == 'loop closed'
     assert verdict['closed'] is True
     assert verdict['cause'] is None

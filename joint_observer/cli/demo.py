@@ -231,11 +231,11 @@ def run(args: argparse.Namespace) -> int:
     run_params = params
     if args.lockstep:
         run_params = write_lockstep_params(params, folder / 'params.yaml', subscribers=2)
+        target = round(args.duration * sim.rate) + 1
+        print(f'lockstep: {target} samples on /clock, params {run_params}')
     else:  # the recorder sees the run from its first sample
         run_params = write_params(params, folder / 'params.yaml',
                                   {'sim_joint': {'start_subscribers': 1}})
-        target = round(args.duration * sim.rate) + 1
-        print(f'lockstep: {target} samples on /clock, params {run_params}')
     nodes = NODES if args.separate else ('loop',)
     with stop_on_signal() as stop, Graph(run_params, log_dir=logs, nodes=nodes) as graph:
         where = 'a process each' if args.separate else 'one process (loop)'
