@@ -332,3 +332,22 @@ def test_the_mean_square_over_a_window_spreads_as_the_autocovariance_says():
         assert abs(np.std(squares) / spread - 1.0) < 0.15, (np.std(squares), spread)
         # a window's samples are not independent: the white-noise spread is far too small
         assert spread > 3.0 * np.sqrt(2.0 * r[0] ** 2 / n)
+
+
+def test_skipped_samples_hold_the_torque_and_the_estimate_and_the_loop_resumes():
+    """A simulator behind its clock steps through samples unpublished: the nominal loop too."""
+    sim, observer, controller = the_lesson()
+    x0, x_hat0 = sim.x0, np.zeros((1, 2))
+    skipped = np.zeros(3000, dtype=bool)
+    skipped[200:260] = True  # 60 ms unpublished
+    plain = nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=3000)
+    gap = nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=3000,
+                           skipped=skipped)
+    np.testing.assert_array_equal(gap.x[:201], plain.x[:201])  # the same loop up to the gap
+    assert np.all(gap.u[200:260] == gap.u[199])  # the torque held through it
+    assert np.all(gap.x_hat[200:260] == gap.x_hat[199])  # no estimate while unpublished
+    assert np.abs(gap.x[260:, 0, 0] - plain.x[260:, 0, 0]).max() > 1e-4  # a different loop
+    assert abs(gap.x[-1, 0, 0]) < abs(x0[0, 0]) / 5  # that still converges
+    with pytest.raises(ModelError, match='skipped must have shape'):
+        nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=600,
+                         skipped=skipped[:10])

@@ -125,8 +125,8 @@ def _series(value: ArrayLike | None, name: str, shape: tuple[int, ...]) -> Array
 def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
                      controller: ControllerConfig, *, x0: ArrayLike, x_hat0: ArrayLike,
                      steps: int, delay: int = 0, x_ref: ArrayLike | None = None,
-                     u_ff: ArrayLike | None = None, u0: ArrayLike | None = None
-                     ) -> NominalResponse:
+                     u_ff: ArrayLike | None = None, u0: ArrayLike | None = None,
+                     skipped: ArrayLike | None = None) -> NominalResponse:
     """Run the noise-free closed loop for ``steps`` samples at the sim's dt.
 
     The plant is :func:`make_simulator` of ``sim`` with encoder noise, process noise and
@@ -152,6 +152,10 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
         u_ff: feedforward torque per sample (T, N), N m; zero if None.
         u0: torque (N,), N m, the plant applies before the first command arrives (the
             first d samples); zero if None.
+        skipped: (T,) bool, the samples a simulator behind its clock stepped through
+            without publishing them: the plant steps under the torque it holds, the
+            observer takes no measurement (its next update spans the gap) and the law
+            sends nothing; x_hat there is the last estimate. None: every sample published.
 
     Returns:
         The trajectories: core.lab's ``run_lab(sigma=0, steps=T - 1)`` for the lesson's
@@ -175,6 +179,10 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
     feedforward = _series(u_ff, 'u_ff', (T, N))
     u_start = _series(u0, 'u0', (N,))
     held = np.zeros(N) if u_start is None else u_start
+    gone = np.zeros(T, dtype=bool) if skipped is None else np.asarray(skipped, dtype=bool)
+    if gone.shape != (T,):
+        msg = f'skipped must have shape ({T},), one flag per sample; found {gone.shape}'
+        raise ModelError(msg)
 
     quiet = np.zeros(N)
     plant = make_simulator(replace(sim, encoder_noise=quiet, process_noise=quiet,
@@ -190,9 +198,14 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
     x, x_hat, u = np.empty((T, N, 2)), np.empty((T, N, 2)), np.empty((T, N))
     commands: deque[Array] = deque()
     applied = held  # the torque over the interval that ends at the sample
+    last = estimate_start
     for k in range(T):
         stamp = k * dt_ns
         x[k] = plant.x
+        if gone[k]:  # not published: nothing measured or sent, the torque held
+            plant.step(applied)
+            x_hat[k], u[k] = last, applied
+            continue
         y = plant.measure()  # y[k] = q[k]
         estimate = estimator.update(stamp, y, applied)  # x_hat[k]
         commands.append(law.compute(stamp, stamp, estimate.state,
@@ -201,6 +214,7 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
         applied = commands.popleft() if len(commands) > d else held  # u[k - d]
         plant.step(applied)
         x_hat[k], u[k] = estimate.state, applied
+        last = estimate.state
     return NominalResponse(np.arange(T, dtype=np.float64) * sim.dt, x, x_hat, u)
 
 

@@ -86,6 +86,10 @@ LOCKSTEP_START = 1.0
 LOCKSTEP_POLL = 0.05
 #: s (wall) without the command answering the newest sample before lockstep says so
 LOCKSTEP_STALL = 2.0
+#: s the lockstep graph must have been seen connected before sample 0: a match this side
+#: sees may not be complete on the reader's side yet, and a reader matched late misses
+#: sample 0 (a volatile topic resends nothing)
+LOCKSTEP_SETTLE = 0.25
 EMPTY = np.zeros(0)
 
 
@@ -121,6 +125,7 @@ class SimJointNode(Node):
                                            qos_overriding_options=OVERRIDABLE)
         self.lockstep = bool(self.config.lockstep)
         self.answered = False  # lockstep: has any command answered a sample yet?
+        self._connected_since: float | None = None  # lockstep: the graph seen connected
         self._last_sent: list[tuple[object, bytes]] = []
         if self.lockstep:
             self.clock = self.create_publisher(Clock, '/clock', 10,
@@ -275,7 +280,11 @@ class SimJointNode(Node):
                                    f'{LOCKSTEP_START:g} s')
         if self.k == 0:
             self.clock.publish(encode_clock(*split_ns(self.t0)))
-            if self._connected():
+            if not self._connected():
+                self._connected_since = None
+            elif self._connected_since is None:
+                self._connected_since = time.monotonic()
+            elif time.monotonic() - self._connected_since >= LOCKSTEP_SETTLE:
                 self.get_logger().info('lockstep: graph connected, sample 0 taken')
                 self.waiting_since = time.monotonic()
                 self._sample(self.command)

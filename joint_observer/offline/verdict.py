@@ -10,9 +10,10 @@ A recorded run (its bag and its params file) is judged on two things:
    command answered (the recorded true state x and estimate x_hat there), the core
    simulates the loop without noise (:func:`joint_observer.core.loop.nominal_response`:
    the same K, observer, discretization and dt, the reference the controller used, the
-   delay the design adds). q_true must stay within ``band = N_SIGMA sigma_q + the largest
-   change a delay of up to D samples makes to the nominal response``, with sigma_q the
-   steady-state std of q of the noisy 4x4 loop (the discrete Lyapunov equation,
+   delay the design adds, and the samples a simulator behind its clock skipped, skipped
+   there too with the torque held). q_true must stay within ``band = N_SIGMA sigma_q +
+   the largest change a delay of up to D samples makes to the nominal response``, with
+   sigma_q the steady-state std of q of the noisy 4x4 loop (the discrete Lyapunov equation,
    :func:`joint_observer.core.loop.loop_noise_std`). D is :data:`FREE_RUNNING_DELAY` for
    the free-running graph (a command answers sample k before sample k+1 is taken, or
    before the one after) and 0 in lockstep, where the plant applies the command of sample k
@@ -274,8 +275,15 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
                              controller)
     x0 = np.stack([truth.position[it0], truth.velocity[it0]], axis=1)
     x_hat0 = np.stack([estimates.position[ie0], estimates.velocity[ie0]], axis=1)
+    # a sample no topic holds was skipped by a simulator behind its clock (or, rarely, lost
+    # by the recorder on every topic): the nominal loop skips it too, its torque held
+    published = np.concatenate([series[t].stamp for t in (TRUTH, SAMPLES, ESTIMATES)])
+    k_published = (published[published >= start] - start) // dt_ns
+    skipped = np.ones(steps, dtype=bool)
+    skipped[k_published[k_published < steps]] = False
     runs = [nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=steps,
-                             delay=d, x_ref=x_ref, u_ff=u_ff) for d in range(delay + 1)]
+                             delay=d, x_ref=x_ref, u_ff=u_ff, skipped=skipped)
+            for d in range(delay + 1)]
     q0 = runs[0].x[:, :, 0]
     envelope = np.max([np.abs(r.x[:, :, 0] - q0) for r in runs], axis=0)
     width = N_SIGMA * std[None, :] + envelope
