@@ -1,8 +1,12 @@
 """Property tests (hypothesis) of the core: nothing non-finite gets out, nothing crashes or hangs.
 
 - Estimators built from random observer parameters (through the core config, as the nodes
-  build them), fed random periodic dt patterns, positions and efforts: every estimate is
-  finite unless a JointObserverError was raised first; a refused config names the parameter.
+  build them), fed random periodic dt patterns, positions and efforts: a refused config
+  names the parameter; the first sample (after a reset too) is never refused; a later
+  refusal is one of the estimator's documented guards, of its class, with its message,
+  where the guard's condition (computed here from the config, :class:`Guards`) holds, and
+  a step beyond an euler stability limit must be refused; every other estimate, state
+  and covariance, is finite. After a refusal the estimator is reset, as the pipeline does.
 - The message adapter (``MessageReader`` and ``ObserverPipeline.process``) fed
   JointState-like SimpleNamespace messages of random contents (names, lengths,
   NaN/inf/huge values, stamps): never raises, never hands the estimator a non-finite or
@@ -19,24 +23,29 @@ from __future__ import annotations
 
 import math
 import os
+import re
+from collections.abc import Callable
 from datetime import timedelta
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, reject, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from joint_observer.core.config import make_estimator, parse_observer
-from joint_observer.core.errors import ConfigError, JointObserverError
-from joint_observer.core.estimators import NS_PER_S, EstimatorError
+from joint_observer.core.design import white_acceleration_noise
+from joint_observer.core.errors import ConfigError, JointObserverError, ModelError
+from joint_observer.core.estimators import GROWTH_LIMIT, EstimatorError, dt_key
+from joint_observer.core.model import discretize_process_noise
 from joint_observer.core.pipeline import (
     DROP_REASONS,
     RESET_REASONS,
     MessageReader,
     ObserverPipeline,
 )
+from joint_observer.core.units import NS_PER_S
 
 # numpy's overflow warnings are what these tests are about: the outcome is asserted instead
 pytestmark = pytest.mark.filterwarnings('ignore::RuntimeWarning')
@@ -86,11 +95,13 @@ def observer_params(draw: Any) -> dict[str, Any]:
 
 
 def _max_dt_ns(raw: dict[str, Any]) -> int:
-    """Largest dt the stream uses: the timeout, or the nominal period for an euler Luenberger.
+    """Largest dt a stream mostly uses: the timeout, or the nominal period for an euler Luenberger.
 
     An euler observer stable at its nominal period is stable at every shorter one (the
     eigenvalues 1 + dt lambda move towards 1 inside the unit disc); above it, it need not
-    be: see :func:`test_euler_luenberger_beyond_its_nominal_period_does_not_blow_up`.
+    be, and must then refuse the step (:class:`Guards`, and
+    :func:`test_euler_luenberger_beyond_its_nominal_period_is_refused`): some streams go up
+    to the timeout to check that.
     """
     timeout_ns = int(raw['timeout'] * NS_PER_S)
     if raw['estimator'] == 'luenberger' and raw['discretization'] == 'euler':
@@ -102,7 +113,8 @@ def _max_dt_ns(raw: dict[str, Any]) -> int:
 def streams(draw: Any, raw: dict[str, Any]) -> tuple[list[int], list[Any], list[Any]]:
     """A periodic stream: dt pattern (ns), positions (rad or None) and efforts (N m), cycled."""
     n = len(raw['joints'])
-    dts = draw(st.lists(st.integers(1, _max_dt_ns(raw)), min_size=1, max_size=6))
+    longest = _max_dt_ns(raw) if draw(st.booleans()) else int(raw['timeout'] * NS_PER_S)
+    dts = draw(st.lists(st.integers(1, longest), min_size=1, max_size=6))
     position = st.lists(_floats(-MAX_POSITION, MAX_POSITION), min_size=n, max_size=n)
     positions = draw(st.lists(position | st.none() if draw(st.booleans()) else position,
                               min_size=1, max_size=12))
@@ -111,45 +123,143 @@ def streams(draw: Any, raw: dict[str, Any]) -> tuple[list[int], list[Any], list[
     return dts, positions, efforts
 
 
-def _known_predict_only_bug(raw: dict[str, Any], positions: list[Any]) -> bool:
-    """A Kalman filter with predict-only steps can diverge.
+#: a dt within this (relative) of a guard's boundary may be refused or not: rounding decides
+BOUNDARY_RTOL = 1e-9
+#: process noise this small against the encoder's (Qd[0, 0] / R over the dt) puts the
+#: steady-state filter's poles within ~1e-6 of the unit circle (on it at Qd = 0): the DARE
+#: has no stabilizing solution, or none that scipy finds (failures seen up to 5e-18)
+NEGLIGIBLE_NOISE = 1e-12
+#: an encoder variance R (rad^2) this small is below scipy's DARE's absolute tolerances: it
+#: fails with Qd / R of 1e2 to 1e55 (seen up to R = 5e-41; sigma 1e-125 was drawn)
+TINY_VARIANCE = 1e-30
+#: a zoh observer whose slowest pole decays by less than this over a dt is marginal there:
+#: its F (Ackermann's formula on Ad, conditioned like 1 / dt) has a computed spectral radius
+#: within ~2e-8 of the exact exp(p dt), which can then round to 1 (e.g. poles -1, -1/64 at
+#: dt = 101 ns, radius 1 - 1.6e-9, refused as unstable)
+ZOH_RESOLUTION = 1e-6
 
-    Steady state: see :func:`test_steady_state_kalman_with_predict_only_steps_stays_finite`.
-    Propagated P: predicting only through an unstable euler model (dt > 2 / damping) grows
-    P and x without bound, as it must. Drop this filter once the first is fixed.
+
+class Guards:
+    """The refusals an estimator documents, each with its condition computed from the config.
+
+    - kalman, euler (core.estimators._check_euler_limit): a dt with damping dt > 2, beyond
+      which the euler model of the stable joint diverges. Such a step must be refused,
+      predict-only or not: it is the refusal instead of the divergence.
+    - kalman, steady state (core.design.steady_state_kalman): no stabilizing DARE, at the
+      first step after a reset that has a measurement (the only step that solves one: later
+      ones fall back to the propagated P), where the process noise is negligible against
+      the encoder's or the encoder variance is tiny (NEGLIGIBLE_NOISE, TINY_VARIANCE).
+    - luenberger (Luenberger._discretization_in_use): a dt at which the error dynamics F(dt)
+      have spectral radius >= 1, eigenvalues 1 + dt p (euler: beyond its limit, must be
+      refused) or exp(p dt) (zoh: only where the slowest pole p decays by less than
+      ZOH_RESOLUTION over dt, to rounding).
+    - luenberger (Luenberger._guard): an error amplified more than GROWTH_LIMIT times, where
+      a product F(dt_k) ... F(dt_j) of the steps since the reset exceeds GROWTH_LIMIT.
+
+    finite_difference documents none: it must take every step of a fuzz stream.
     """
-    return raw['estimator'] == 'kalman' and any(p is None for p in positions)
 
+    def __init__(self, config: Any, estimator: Any) -> None:
+        v = config.values
+        self.estimator = estimator
+        self.kind, self.discretization = v['estimator'], v['discretization']
+        self.steady_state = bool(v['kalman_steady_state'])
+        self.config = config
+        self.A = np.stack([m.A for m in config.models])
+        self.damping = float(np.max(config.damping))
+        if self.kind == 'luenberger':  # continuous observer poles eig(A - L C), C = [1, 0]
+            self.poles = np.linalg.eigvals(self.A - config.L[:, :, None] * np.eye(1, 2)[None])
+        self._matrices: dict[int, Any] = {}  # F per dt key (ns)
+        self._required: dict[int, str | None] = {}  # per dt (ns)
+        self._degenerate: dict[float, bool] = {}  # per dt (s)
 
-def _known_qd_overflow_bug(raw: dict[str, Any], dts: list[int]) -> bool:
-    """The propagated-P Kalman filter takes a NaN Qd (Van Loan overflow) at a long dt.
+    @staticmethod
+    def dt(dt_ns: int) -> float:
+        """The dt (s) the estimators discretize at for a step of dt_ns."""
+        return dt_key(dt_ns) / NS_PER_S
 
-    See :func:`test_kalman_with_propagated_covariance_of_a_stiff_joint_stays_finite`; drop
-    this filter once that bug is fixed.
-    """
-    return (raw['estimator'] == 'kalman' and not raw['kalman_steady_state']
-            and max(raw['damping']) * max(dts) / NS_PER_S > 300.0)
+    def observer_radius(self, dt: float) -> float:
+        """Spectral radius of the Luenberger error dynamics at dt, from its continuous poles."""
+        if self.discretization == 'euler':
+            return float(np.abs(1.0 + dt * self.poles).max())
+        return float(np.exp(self.poles.real.max() * dt))
 
+    def required(self, dt_ns: int) -> str | None:
+        """The message (regex) of the refusal a step of dt_ns must give; None: it need not."""
+        if dt_ns not in self._required:
+            self._required[dt_ns] = self._required_at(dt_ns)
+        return self._required[dt_ns]
 
-def _known_euler_kalman_bug(raw: dict[str, Any], dts: list[int]) -> bool:
-    """A propagated-P euler Kalman filter overflows where its euler model is unstable.
+    def _required_at(self, dt_ns: int) -> str | None:
+        dt, shown = self.dt(dt_ns), re.escape(f'{self.dt(dt_ns):g}')
+        if (self.kind == 'kalman' and self.discretization == 'euler'
+                and self.damping * dt > 2.0 * (1.0 + BOUNDARY_RTOL)):
+            return rf'^the euler model of joint group \d+ is unstable at dt = {shown} s'
+        if (self.kind == 'luenberger' and self.discretization == 'euler'
+                and self.observer_radius(dt) > 1.0 + BOUNDARY_RTOL):
+            return rf'^the euler observer is unstable at dt = {shown} s: spectral radius'
+        return None
 
-    See :func:`test_euler_kalman_beyond_the_euler_limit_stays_finite`; drop this filter
-    once that bug is fixed.
-    """
-    return (raw['estimator'] == 'kalman' and raw['discretization'] == 'euler'
-            and not raw['kalman_steady_state']
-            and max(raw['damping']) * max(dts) / NS_PER_S > 2.0)
+    def accepted(self, error: Exception, dts: list[int], measured: bool) -> str | None:
+        """The guard that refused the last of ``dts`` (the steps since the reset), or None.
 
+        The error must be of the guard's own class, with its message, and the guard's
+        condition must hold.
+        """
+        dt, shown = self.dt(dts[-1]), re.escape(f'{self.dt(dts[-1]):g}')
+        guards: tuple[tuple[str, type, str, Callable[[re.Match[str]], bool]], ...] = (
+            ('the euler limit of the Kalman model', EstimatorError,
+             rf'^the euler model of joint group \d+ is unstable at dt = {shown} s',
+             lambda _: (self.kind == 'kalman' and self.discretization == 'euler'
+                        and self.damping * dt > 2.0 * (1.0 - BOUNDARY_RTOL))),
+            ('no stabilizing DARE (negligible noise)', ModelError,
+             (r'^kalman: the Riccati (equation has no stabilizing solution|solution at dt = '
+              rf'{shown} s is not stabilizing)'),
+             lambda _: (self.kind == 'kalman' and self.steady_state and len(dts) == 1
+                        and measured and self._degenerate_dare(dt))),
+            ('the observer unstable at this dt', EstimatorError,
+             (rf'^the {self.discretization} observer is unstable at dt = {shown} s: spectral '
+              'radius'),
+             lambda _: (self.kind == 'luenberger'
+                        and self.observer_radius(dt) >= 1.0 - (
+                            BOUNDARY_RTOL if self.discretization == 'euler'
+                            else ZOH_RESOLUTION))),
+            ("the observer's error growth", EstimatorError,
+             (rf'^the {self.discretization} observer may have amplified its error '
+              r'(?P<growth>\S+)x since its last reset under this sequence of dts'),
+             # the figure has 3 significant digits: 100.002 is '100x'
+             lambda match: (self.kind == 'luenberger' and float(match['growth']) >= GROWTH_LIMIT
+                            and self._amplified(dts))),
+        )
+        for name, kind, pattern, holds in guards:
+            match = re.search(pattern, str(error))
+            if type(error) is kind and match and holds(match):
+                return name
+        return None
 
-def _known_switching_bug(raw: dict[str, Any], dts: list[int]) -> bool:
-    """A fast zoh Luenberger observer fed alternating short and long dts can diverge.
+    def _degenerate_dare(self, dt: float) -> bool:
+        """Whether some joint's Qd[0, 0] over dt is negligible against its R, or R is tiny."""
+        if dt not in self._degenerate:
+            R = self.config.measurement_variance
+            Qd = [discretize_process_noise(A, white_acceleration_noise(q), dt)[0, 0]
+                  for A, q in zip(self.A, self.config.process_noise, strict=True)]
+            self._degenerate[dt] = bool(np.any(np.asarray(Qd) / R < NEGLIGIBLE_NOISE)
+                                        or np.any(R < TINY_VARIANCE))
+        return self._degenerate[dt]
 
-    See :func:`test_zoh_luenberger_with_fast_poles_under_dt_jitter_stays_finite`; drop this
-    filter once that bug is fixed.
-    """
-    return (raw['estimator'] == 'luenberger' and raw['discretization'] == 'zoh'
-            and len(set(dts)) > 1)
+    def _amplified(self, dts: list[int]) -> bool:
+        """Whether some product F(dt_k) ... F(dt_j), j <= k the last, passes GROWTH_LIMIT."""
+        product = None
+        for dt_ns in reversed(dts):
+            key = dt_key(dt_ns)
+            if key not in self._matrices:
+                self._matrices[key] = self.estimator.error_matrix(key / NS_PER_S)
+            F = self._matrices[key]
+            product = F if product is None else product @ F
+            norm = np.sqrt(np.einsum('nab,nab->n', product, product)).max()
+            if norm > GROWTH_LIMIT * (1.0 - BOUNDARY_RTOL):  # Frobenius, as the guard's
+                return True
+        return False
 
 
 def _parse_or_refuse(raw: dict[str, Any]) -> Any:
@@ -162,33 +272,66 @@ def _parse_or_refuse(raw: dict[str, Any]) -> Any:
     return None
 
 
+def _start(estimator: Any, stamp: int, position: Any, raw: dict[str, Any]) -> None:
+    """The first sample (after a reset too) initializes: it is never refused."""
+    try:
+        estimate = estimator.update(stamp, position, None)
+    except JointObserverError as error:
+        pytest.fail(f'the first sample {position} was refused: {error!r}; config {raw}')
+    assert estimate.state[:, 0].tolist() == list(position), estimate.state.tolist()
+    assert not np.any(estimate.state[:, 1:]), estimate.state.tolist()
+
+
+def _where(k: int, since_reset: list[int], position: Any, raw: dict[str, Any],
+           dts: list[int]) -> str:
+    return (f'step {k} (dt {since_reset[-1]} ns, step {len(since_reset)} since the start, '
+            f'position {position}) of config {raw}, dts {dts}')
+
+
 def _run_estimator(raw: dict[str, Any], data: Any, steps: int) -> None:
+    """Run a stream; a refusal must be a documented guard's, and resets as the pipeline does."""
     config = _parse_or_refuse(raw)
     if config is None:
         return
     estimator = make_estimator(config)
+    guards = Guards(config, estimator)
     dts, positions, efforts = data.draw(streams(raw))
     first = next((p for p in positions if p is not None), [0.0] * config.n_joints)
     stamp = 1_700_000_000 * NS_PER_S
-    try:
-        estimate = estimator.update(stamp, first, None)
-        for k in range(steps):
-            stamp += dts[k % len(dts)]
-            estimate = estimator.update(stamp, positions[k % len(positions)],
-                                        efforts[k % len(efforts)])
-            finite = np.all(np.isfinite(estimate.state)) and (
-                estimate.covariance is None or np.all(np.isfinite(estimate.covariance)))
-            known = (_known_switching_bug(raw, dts) or _known_qd_overflow_bug(raw, dts)
-                     or _known_euler_kalman_bug(raw, dts)
-                     or _known_predict_only_bug(raw, positions))
-            if not finite and known:
-                reject()
-            assert np.all(np.isfinite(estimate.state)), (
-                f'non-finite estimate at step {k} without an error: {estimate.state.tolist()}')
-            if estimate.covariance is not None:
-                assert np.all(np.isfinite(estimate.covariance)), f'non-finite P at step {k}'
-    except JointObserverError:
-        return  # refused with the package's own error before anything non-finite came out
+    _start(estimator, stamp, first, raw)
+    since_reset: list[int] = []  # the dts (ns) of the steps since the (re)start
+    for k in range(steps):
+        dt_ns = dts[k % len(dts)]
+        stamp += dt_ns
+        since_reset.append(dt_ns)
+        position = positions[k % len(positions)]
+        required = guards.required(dt_ns)
+        refusal: JointObserverError | None = None
+        try:
+            estimate = estimator.update(stamp, position, efforts[k % len(efforts)])
+        except JointObserverError as error:
+            refusal = error
+        if refusal is not None:
+            guard = guards.accepted(refusal, since_reset, position is not None)
+            assert guard is not None, (
+                f'refused where no documented guard applies: {refusal!r} at '
+                f'{_where(k, since_reset, position, raw, dts)}')
+            assert required is None or re.search(required, str(refusal)), (
+                f'refused as {guard}, not with {required!r}: {refusal!r} at '
+                f'{_where(k, since_reset, position, raw, dts)}')
+            estimator.reset()  # as the pipeline does: the sample starts it again
+            _start(estimator, stamp, first if position is None else position, raw)
+            since_reset = []
+            continue
+        assert required is None, (
+            f'not refused (expected {required!r}) at {_where(k, since_reset, position, raw, dts)}')
+        assert np.all(np.isfinite(estimate.state)), (
+            f'non-finite estimate without an error: {estimate.state.tolist()} at '
+            f'{_where(k, since_reset, position, raw, dts)}')
+        if estimate.covariance is not None:
+            assert np.all(np.isfinite(estimate.covariance)), (
+                f'non-finite P without an error: {estimate.covariance.tolist()} at '
+                f'{_where(k, since_reset, position, raw, dts)}')
 
 
 @SHORT
@@ -402,19 +545,20 @@ def test_pipeline_survives_an_estimator_that_cannot_step_this_dt(damping):
     assert set(pipeline.drops) <= {'non_finite_estimate'}
 
 
-def test_euler_luenberger_beyond_its_nominal_period_does_not_blow_up():
+@pytest.mark.parametrize('dt_ns', [2_500_000, 3_000_000])
+def test_euler_luenberger_beyond_its_nominal_period_is_refused(dt_ns):
+    # stable at 1 kHz (eigenvalues 1 + dt p = 0, -0.1), not at 400 Hz (-1.5, -1.75) nor when
+    # two samples in three are dropped (-2, -2.3): the step is refused before x moves
     config = parse_observer({'joints': ['j'], 'estimator': 'luenberger',
                              'discretization': 'euler', 'observer_poles': [-1000.0, -1100.0]})
-    estimator = make_estimator(config)  # stable at 1 kHz: spectral radius ~0.1
-    stamp = BASE
-    estimator.update(stamp, [0.1])
-    try:
-        for _ in range(100):  # a 400 Hz stream, or two samples in three dropped
-            stamp += 2_500_000
-            estimate = estimator.update(stamp, [0.1])
-            assert np.all(np.abs(estimate.state) < 1e3), estimate.state.tolist()
-    except JointObserverError:
-        pass
+    estimator = make_estimator(config)
+    estimator.update(BASE, [0.1])
+    radius = 1100.0 * dt_ns / NS_PER_S - 1.0
+    with pytest.raises(EstimatorError, match=(
+            rf'^the euler observer is unstable at dt = {dt_ns / NS_PER_S:g} s: spectral radius '
+            rf'{radius:.6f} >= 1')):
+        estimator.update(BASE + dt_ns, [0.1])
+    assert estimator.x.tolist() == [[0.1, 0.0]]
 
 
 def test_unstable_zoh_observer_is_refused_with_a_config_error():
@@ -423,19 +567,22 @@ def test_unstable_zoh_observer_is_refused_with_a_config_error():
                         'observer_gain': [-1e6, 1.0]})
 
 
-def test_kalman_of_a_stiffly_damped_joint_at_a_long_dt_stays_finite():
+@pytest.mark.parametrize('steady_state', [True, False])
+def test_kalman_of_a_stiffly_damped_joint_at_a_long_dt_stays_finite(steady_state):
+    # zoh has no dt limit and the noise is not negligible: no step may be refused
     config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'zoh',
-                             'damping': [939.0], 'encoder_noise': [1.0], 'process_noise': [1.0]})
+                             'damping': [939.0], 'encoder_noise': [1.0], 'process_noise': [1.0],
+                             'kalman_steady_state': steady_state})
     estimator = make_estimator(config)  # e.g. a 10 Hz joint_states: dt within the 0.1 s timeout
     stamp = BASE
     estimator.update(stamp, [0.0])
-    try:
-        for _ in range(60):
-            stamp += 99_999_913
-            estimate = estimator.update(stamp, [0.0], [1.0])
-            assert np.all(np.abs(estimate.state) < 1e3), estimate.state.tolist()
-    except JointObserverError:
-        pass
+    for _ in range(60):
+        stamp += 99_999_913
+        estimate = estimator.update(stamp, [0.0], [1.0])
+        assert np.all(np.abs(estimate.state) < 1e3), estimate.state.tolist()
+        assert np.all(np.isfinite(estimate.covariance)), estimate.covariance.tolist()
+    # the velocity forgets itself within a step (exp(-d dt) = exp(-94)): the model's b u / d
+    assert estimate.velocity[0] == pytest.approx(1.0 / 939.0, rel=1e-3)
 
 
 def test_steady_state_kalman_with_predict_only_steps_stays_finite():
@@ -514,14 +661,38 @@ def test_kalman_with_propagated_covariance_of_a_stiff_joint_stays_finite():
     assert estimate.covariance[0, 1, 1] > 0.0
 
 
-def test_euler_kalman_beyond_the_euler_limit_is_refused():
+@pytest.mark.parametrize('steady_state', [True, False])
+@pytest.mark.parametrize('position', [[0.0], None])
+def test_euler_kalman_beyond_the_euler_limit_is_refused(position, steady_state):
     # found by the long fuzz: at dt > 2 / damping the euler model of the stable joint is
-    # unstable (Ad[1, 1] = 1 - d dt = -72.5 here) and x overflowed in 143 steps
+    # unstable (Ad[1, 1] = 1 - d dt = -72.5 here) and x overflowed in 143 steps; a
+    # predict-only step through it diverges too, as it must: it is refused the same way
     config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'euler',
                              'damping': [735.0], 'encoder_noise': [1.0], 'process_noise': [296.0],
-                             'kalman_steady_state': False, 'rate': 1.0, 'timeout': 2.0})
+                             'kalman_steady_state': steady_state, 'rate': 1.0, 'timeout': 2.0})
     estimator = make_estimator(config)
     estimator.update(BASE, [0.0])
     estimator.update(BASE + 1_000_000, [0.0], [1.0])  # 1 ms < 2 / 735 s: stable
-    with pytest.raises(EstimatorError, match=r'euler model .* unstable at dt = 0\.1 s'):
-        estimator.update(BASE + 101_000_000, [0.0], [1.0])
+    before = estimator.x.copy(), estimator.P.copy()
+    with pytest.raises(EstimatorError, match=(
+            r'^the euler model of joint group 0 is unstable at dt = 0\.1 s: .* '
+            r'\|1 \+ lambda dt\| = 72\.5 > 1 \(dt must be < 2 / \|lambda\| = 0\.00272109 s\)')):
+        estimator.update(BASE + 101_000_000, position, [1.0])
+    assert np.array_equal(estimator.x, before[0])
+    assert np.array_equal(estimator.P, before[1])
+
+
+@pytest.mark.xfail(strict=True, raises=EstimatorError, reason=(
+    'package bug: the growth guard (Frobenius norm of the product of F, in mixed rad and '
+    'rad/s units) passes GROWTH_LIMIT on a regular stream at the rate the config accepted, '
+    'though F^k decays; the Luenberger docstring says a regular stream never trips it'))
+def test_luenberger_accepted_at_its_rate_takes_a_regular_stream_at_that_rate():
+    # poles at -300 1/s at 1 kHz: |F|_F = 67.2, |F^2|_F = 99.5, |F^3|_F = 111 > 100, the
+    # third step refused (in the pipeline every fourth sample a reset; with the guard off,
+    # the estimate is 0.5 rad/s exactly)
+    config = parse_observer({'joints': ['j'], 'estimator': 'luenberger', 'damping': [0.0],
+                             'observer_poles': [-300.0, -300.0]})
+    estimator = make_estimator(config)
+    for k in range(2000):  # a ramp at 0.5 rad/s, sampled at the nominal 1 kHz
+        estimate = estimator.update(BASE + k * 1_000_000, [0.5e-3 * k])
+    assert estimate.velocity[0] == pytest.approx(0.5, rel=1e-6)
