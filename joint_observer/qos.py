@@ -46,6 +46,12 @@ def is_sensor_topic(topic: str) -> bool:
     return topic.rstrip('/').rsplit('/', 1)[-1].startswith('joint_states')
 
 
+#: messages a lockstep graph's publishers keep, and a reliable recorder's subscriptions
+#: queue: a recorder that falls behind a loop running at several kHz is resent what it
+#: missed, and holds it, rather than losing it
+LOCKSTEP_DEPTH = 10_000
+
+
 def for_topic(topic: str, depth: int, *, reliable: bool = False) -> Profile:
     """Sensor data for a sensor-rate ``topic``, reliable otherwise; a history of ``depth``.
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from joint_observer.core.errors import JointObserverError
+from joint_observer.qos import LOCKSTEP_DEPTH
 
 if TYPE_CHECKING:
     from types import TracebackType
@@ -45,9 +46,7 @@ NODES: tuple[str, ...] = ('sim_joint', 'observer', 'controller')
 #: simulator steps on the commands and publishes /clock; the others follow that clock and
 #: take every message reliably (one lost would stop the loop). The QoS override names hold
 #: the topics' full names: the graph in the root namespace.
-#: The publishers keep LOCKSTEP_DEPTH messages, so a reliable recorder that falls behind a
-#: loop running at several kHz is resent what it missed rather than losing it.
-LOCKSTEP_DEPTH = 10_000
+#: The publishers keep qos.LOCKSTEP_DEPTH messages, for a reliable recorder that falls behind.
 LOCKSTEP_PARAMETERS: dict[str, dict[str, Any]] = {
     'sim_joint': {'lockstep': True,
                   **{f'qos_overrides./{t}.publisher.depth': LOCKSTEP_DEPTH

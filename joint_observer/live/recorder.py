@@ -90,10 +90,12 @@ class RecordError(JointObserverError):
 def subscription_qos(topic: str, *, reliable: bool = False) -> QoSProfile:
     """Best-effort sensor-data QoS for ``joint_states*``, reliable otherwise; history DEPTH.
 
-    ``reliable``: reliable for every topic (a lockstep graph, whose publishers are reliable
-    and keep enough history to resend what a busy recorder missed).
+    ``reliable``: reliable for every topic with a history of ``qos.LOCKSTEP_DEPTH`` (a
+    lockstep graph, whose publishers are reliable and keep as much to resend what a busy
+    recorder missed: a queue of DEPTH overflowed at several kHz on a loaded machine).
     """
-    return qos_profile(qos.for_topic(topic, DEPTH, reliable=reliable))
+    depth = qos.LOCKSTEP_DEPTH if reliable else DEPTH
+    return qos_profile(qos.for_topic(topic, depth, reliable=reliable))
 
 
 def check_type(msgtype: str) -> type:
