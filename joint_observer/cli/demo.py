@@ -32,11 +32,13 @@ from joint_observer.live.launcher import Graph, GraphError
 
 if TYPE_CHECKING:
     import threading
+    from collections.abc import Callable
 
     from joint_observer.live.recorder import Recorder, RosSession
 
 HELP = 'run the three nodes on a private ROS domain, record a bag, print the figures and plot'
 ESTIMATES = '/joint_states_estimated'
+TRUTH = '/joint_states_true'
 #: topics that must flow before the clock starts (/diagnostics comes once a second)
 FLOWING = ('/joint_states', '/joint_states_true', ESTIMATES, '/effort_commands')
 
@@ -45,6 +47,8 @@ FLOWING = ('/joint_states', '/joint_states_true', ESTIMATES, '/effort_commands')
 LAB_LINES = 5
 #: seconds of wall time a lockstep run may take per simulated second, beyond the start-up
 LOCKSTEP_WALL_PER_S = 30.0
+#: samples a lockstep run records beyond its target
+LOCKSTEP_EXTRA = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,6 +131,22 @@ class Progress:
             self.stream.flush()
 
 
+def _until(args: argparse.Namespace, start: float, target: int | None,
+           held: Callable[[], int]) -> tuple[float, Callable[[], bool]]:
+    """The wall-clock end of the recording, and when it is done (its duration, lockstep's target).
+
+    Lockstep: each topic has its own queue, and on a loaded machine the truth may come
+    hundreds of samples after the estimates (what is queued when the graph stops is lost),
+    so it is done once ``held()`` (samples with both in the bag) reaches the target and
+    LOCKSTEP_EXTRA more (the repeats of sample 0 count too).
+    """
+    if target is None:
+        end = start + args.duration
+        return end, lambda: time.monotonic() >= end
+    end = start + LOCKSTEP_WALL_PER_S * args.duration + args.startup_timeout
+    return end, lambda: held() >= target + LOCKSTEP_EXTRA or time.monotonic() >= end
+
+
 def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argparse.Namespace,
             stop: threading.Event, target: int | None) -> dict[str, float]:
     """Wait for estimates, then record for the duration (or ``target`` estimates, lockstep).
@@ -138,6 +158,9 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
 
     def estimates() -> int:
         return recorder.counts.get(ESTIMATES, 0)
+
+    def held() -> int:  # lockstep: samples whose estimate and truth both reached the bag
+        return min(estimates(), recorder.counts.get(TRUTH, 0))
 
     def interrupted() -> bool:
         return stop.is_set()
@@ -158,12 +181,7 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
     pids = {name: process.pid for name, process in graph.processes.items()}
     cpu0 = {name: process_cpu(pid) for name, pid in pids.items()}
     own0 = time.process_time()
-    if target is None:
-        end = start + args.duration
-        done = lambda: time.monotonic() >= end  # noqa: E731 - one line each
-    else:
-        end = start + LOCKSTEP_WALL_PER_S * args.duration + args.startup_timeout
-        done = lambda: estimates() >= target or time.monotonic() >= end  # noqa: E731
+    end, done = _until(args, start, target, held)
     while not done() and not interrupted():
         graph.check()
         recorder.record_for(min(0.05, max(0.0, end - time.monotonic())), stop)
@@ -177,7 +195,7 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
     progress.done()
     if interrupted():
         print(f'interrupted after {elapsed:.1f} s: stopping and evaluating what was recorded')
-    elif target is not None and estimates() < target:
+    elif target is not None and held() < target:
         print(f'lockstep: {estimates()} of {target} estimates after {elapsed:.1f} s: stopped')
     return cpu
 
