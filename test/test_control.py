@@ -84,7 +84,15 @@ def test_non_finite_estimate_reference_or_feedforward_gives_zero_torque(x_hat, x
     with np.errstate(over='ignore', invalid='ignore'):
         command = law(lo=-10.0, hi=10.0).compute(0, 0, x_hat, x_ref, u_ff)
     assert command.status == 'non_finite'
+    assert command.age == 0.0  # the estimate's age is reported with the reason
     np.testing.assert_array_equal(command.effort, [0.0, 0.0])
+
+
+@pytest.mark.parametrize(('age_ns', 'status'), [(20 * 10 ** 9, 'ok'), (20 * 10 ** 9 + 1, 'stale'),
+                                                (-20 * 10 ** 9 - 1, 'stale')])
+def test_watchdog_is_exact_to_the_nanosecond_at_a_long_timeout(age_ns, status):
+    now = 30 * 10 ** 9
+    assert law(timeout=20.0).compute(now, now - age_ns, [[1.0, 0.0], [1.0, 0.0]]).status == status
 
 
 @pytest.mark.parametrize(('stamp', 'x_hat'), [(None, [[0.0, 0.0], [0.0, 0.0]]), (0, None)])
@@ -115,6 +123,12 @@ def test_state_feedback_refuses_bad_limits_and_timeouts(kwargs, match):
     options = {'effort_min': -1.0, 'effort_max': 1.0, 'timeout': 0.1} | kwargs
     with pytest.raises(ModelError, match=match):
         StateFeedback(K2, **options)
+
+
+def test_equal_limits_hold_the_effort_there():
+    command = law(lo=[0.5, -2.0], hi=[0.5, -2.0]).compute(0, 0, [[10.0, 0.0], [-10.0, 0.0]])
+    assert command.status == 'ok'
+    np.testing.assert_array_equal(command.effort, [0.5, -2.0])
 
 
 def test_infinite_limits_mean_no_limit():
@@ -167,6 +181,12 @@ def test_feedforward_inverts_the_joint_model(t):
     # q'' = -d q' + b u  =>  u_ff = (q_ref'' + d q_ref') / b
     np.testing.assert_allclose(u_ff, (acc + damping * x_ref[:, 1]) / gain, rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(-damping * x_ref[:, 1] + gain * u_ff, acc, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(('damping', 'gain'), [(np.array([0.5]), None), (None, np.array([2.0]))])
+def test_feedforward_needs_both_damping_and_gain(damping, gain):
+    _, u_ff = Reference('sine', np.zeros(1), np.ones(1), frequency=1.0).at(0.1, damping, gain)
+    np.testing.assert_array_equal(u_ff, [0.0])
 
 
 def test_step_feedforward_is_zero_off_the_step():

@@ -160,6 +160,14 @@ def test_continuous_poles_refuses_discrete_poles_outside_the_open_disc(z):
         continuous_poles(z, 1e-3)
 
 
+def test_continuous_poles_keeps_a_slow_oscillation_and_maps_a_negative_real_z():
+    poles = np.array([-5.0 + 0.5j, -5.0 - 0.5j])  # an imaginary part below 1 rad/s stays
+    np.testing.assert_allclose(continuous_poles(np.exp(poles * 1e-3), 1e-3), poles, rtol=1e-9)
+    # z = -0.5 (a real list) is 0.5 exp(i pi): s = ln 0.5 + i pi at dt = 1 s
+    np.testing.assert_allclose(continuous_poles([-0.5], 1.0), [np.log(0.5) + 1j * np.pi],
+                               rtol=1e-15)
+
+
 # -- process noise intensity ------------------------------------------------------------------
 @pytest.mark.parametrize(('q', 'n'), [(0.0, 2), (2.5, 2), (7.0, 3)])
 def test_white_acceleration_noise_drives_the_last_state(q, n):
@@ -245,6 +253,26 @@ def test_steady_state_kalman_refuses_bad_noise(Qd, R, match):
         steady_state_kalman(d, Qd, R)
 
 
+@pytest.mark.parametrize(('damping', 'R', 'match'), [
+    # a free mass without process noise: P = 0 solves the DARE, its error dynamics are Ad
+    (0.0, 1e-4, r'at dt = 0\.001 s is not stabilizing \(error spectral radius 1\); the model'),
+    (0.5, 1e-4, r'is not stabilizing \(error spectral radius 1\)'),  # Ad's eigenvalue 1
+    (0.5, 3e-318, r'is not stabilizing \(error spectral radius nan\)'),  # a denormal R: NaN
+])
+def test_steady_state_kalman_refuses_a_riccati_solution_that_does_not_stabilize(damping, R,
+                                                                                match):
+    d = discretize(joint_model(damping, 1.0), 1e-3)
+    with np.errstate(all='ignore'), pytest.raises(ModelError, match=match):
+        steady_state_kalman(d, np.zeros((2, 2)), [[R]])
+
+
+def test_steady_state_kalman_turns_a_riccati_failure_into_a_model_error():
+    d = discretize(joint_model(0.5, 1.0), 1e-3)
+    with pytest.raises(ModelError, match='kalman: the Riccati equation has no stabilizing '
+                       'solution: The associated symplectic pencil'):
+        steady_state_kalman(d, np.diag([0.0, -1.0]), [[1e-4]])
+
+
 def test_steady_state_kalman_refuses_an_unobservable_model():
     d = DiscreteModel(np.eye(2), np.zeros((2, 1)), np.array([[0.0, 1.0]]), 1e-3)
     with pytest.raises(ModelError, match=r'kalman: \(A, C\) is not observable'):
@@ -293,6 +321,15 @@ def test_lqr_refuses_an_unstabilizable_pair():
 def test_lqr_refuses_weights_of_the_wrong_shape():
     with pytest.raises(ModelError, match=r'Incompatible dimensions of lqr R; expected \(1, 1\)'):
         lqr([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], np.eye(2), np.eye(2))
+
+
+@pytest.mark.parametrize(('B', 'Q', 'match'), [
+    ([[0.0], [1.0], [0.0]], np.eye(2), r'Incompatible dimensions of B; expected \(2, .any.\)'),
+    ([[0.0], [1.0]], np.eye(3), r'Incompatible dimensions of lqr Q; expected \(2, 2\)'),
+])
+def test_lqr_refuses_an_input_matrix_or_weight_of_the_wrong_size_by_name(B, Q, match):
+    with pytest.raises(ModelError, match=match):
+        lqr([[0.0, 1.0], [0.0, 0.0]], B, Q, [[1.0]])
 
 
 def test_design_accepts_a_linear_model_three_states():

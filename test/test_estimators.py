@@ -744,3 +744,334 @@ def test_steady_state_kalman_switches_back_at_the_first_step_within_1e_6():
             break
     assert switched is not None, 'never back at the steady state'
     assert switched - 300 >= SETTLE_STEPS - 1
+
+
+# -- what mutation testing found unpinned (scripts/mutate.sh) ---------------------------------
+def _fast_observer(poles):
+    """A Luenberger observer of the lesson joint with repeated fast poles."""
+    return Luenberger([LESSON], observer_gain(LESSON.A, LESSON.C, poles))
+
+
+def _innovations(est, stamps, positions, efforts):
+    """Step by step: the innovation of every sample, NaN where the estimator gives none."""
+    out = []
+    for s, p, u in zip(stamps, positions, efforts, strict=True):
+        innovation = est.update(int(s), p, u).innovation
+        out.append(np.full(est.n_joints, np.nan) if innovation is None else innovation)
+    return np.array(out)
+
+
+@pytest.mark.parametrize('variant', ALL_VARIANTS.values(), ids=ALL_VARIANTS.keys())
+def test_every_estimate_carries_its_stamp_and_effort_and_the_innovation_y_minus_c_x_pred(
+        variant):
+    kwargs = dict(variant)
+    kind = kwargs.pop('kind')
+    est = make(kind, [LESSON, joint_model(1.0, 2.0)], **kwargs)
+    est.update(5 * MS, [0.1, 0.2])
+    for k, (position, effort) in enumerate([([0.11, 0.19], [1.0, -1.0]), (None, [0.5, 0.25]),
+                                            ([0.13, 0.18], [-2.0, 3.0])]):
+        stamp = (6 + k) * MS
+        x_before = est.x.copy()
+        estimate = est.update(stamp, position, effort)
+        assert estimate.stamp == stamp
+        np.testing.assert_array_equal(estimate.effort, effort)
+        if kind == 'kalman' and position is not None:  # y - C x-, x- = Ad x + Bd u
+            Ad, Bd = est._cache.get(MS)[:2]
+            predicted = np.einsum('nc,nc->n', Ad[:, 0], x_before) + Bd[:, 0, 0] * effort
+            np.testing.assert_allclose(estimate.innovation, np.subtract(position, predicted),
+                                       rtol=1e-12)
+        if position is None or kind == 'finite_difference':
+            assert estimate.innovation is None
+
+
+@pytest.mark.parametrize('variant', ALL_VARIANTS.values(), ids=ALL_VARIANTS.keys())
+@pytest.mark.parametrize('constant_dt', [True, False])
+def test_batch_innovations_equal_step_by_step(variant, constant_dt):
+    stamps, positions, efforts = _stream(300, 2, seed=21)
+    if not constant_dt:
+        stamps = stamps + np.cumsum(np.random.default_rng(22).integers(0, 3, size=300) * MS // 2)
+    kwargs = dict(variant)
+    kind = kwargs.pop('kind')
+    models = [LESSON, joint_model(1.0, 2.0)]
+    expected = _innovations(make(kind, models, **kwargs), stamps, positions, efforts)
+    out = make(kind, models, **kwargs).batch(stamps, positions, efforts)
+    if kind == 'finite_difference':
+        assert out.innovation is None
+    else:
+        np.testing.assert_allclose(out.innovation, expected, rtol=1e-9, atol=1e-12)
+        assert np.isfinite(out.innovation[1:]).all()
+
+
+@pytest.mark.parametrize('variant', ALL_VARIANTS.values(), ids=ALL_VARIANTS.keys())
+def test_batch_of_one_or_no_sample_and_of_one_dimensional_arrays(variant):
+    kwargs = dict(variant)
+    kind = kwargs.pop('kind')
+    stamps, positions, efforts = _stream(40, 1, seed=23)
+    expected = _run(make(kind, **kwargs), stamps, positions, efforts)
+    est = make(kind, **kwargs)
+    empty = est.batch(np.zeros(0, dtype=np.int64), np.zeros((0, 1)))
+    assert empty.state.shape == (0, 1, 2)
+    assert not est.initialized
+    first = est.batch(stamps[:1], positions[:1], efforts[:1])  # initializes, nothing else
+    np.testing.assert_array_equal(first.state, expected[:1])
+    second = est.batch(stamps[1:2], positions[1:2], efforts[1:2])  # a single step
+    np.testing.assert_allclose(second.state, expected[1:2], rtol=1e-12, atol=1e-12)
+    # one joint: positions and efforts of shape (T,) are (T, 1)
+    rest = est.batch(stamps[2:], positions[2:, 0], efforts[2:, 0])
+    np.testing.assert_allclose(rest.state, expected[2:], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_batch_refuses_a_repeated_stamp_as_update_does(kind):
+    est = make(kind)
+    est.update(5 * MS, [0.0])
+    with pytest.raises(EstimatorError, match='stamp must increase'):
+        est.batch([5 * MS, 5 * MS, 5 * MS], np.zeros((3, 1)))
+
+
+def test_finite_difference_predict_only_after_a_batch_extrapolates_its_last_velocity():
+    stamps, positions, _ = _stream(50, 2, seed=24)
+    stepped, batched = make('finite_difference', [LESSON] * 2), make('finite_difference',
+                                                                     [LESSON] * 2)
+    _run(stepped, stamps, positions, np.zeros((50, 2)))
+    batched.batch(stamps, positions)
+    after = [est.update(int(stamps[-1]) + 2 * MS, None).state for est in (stepped, batched)]
+    np.testing.assert_allclose(after[1], after[0], rtol=1e-12)
+    np.testing.assert_allclose(after[0][:, 0], positions[-1] + 2e-3 * after[0][:, 1], rtol=1e-12)
+
+
+@pytest.mark.parametrize(('kind', 'steady_state', 'most_steps'), [
+    ('luenberger', True, 0), ('kalman', True, 0), ('finite_difference', True, 0),
+    ('kalman', False, 1000),  # stepped until P settles to the bit (~500 steps), then scanned
+])
+def test_constant_dt_batch_is_not_stepped_sample_by_sample(monkeypatch, kind, steady_state,
+                                                          most_steps):
+    # the vectorized path the batch docstring promises (bench/batch.py: 20-100x faster)
+    est = make(kind, steady_state=steady_state)
+    steps = []
+    original = est._step
+    monkeypatch.setattr(est, '_step', lambda *args: steps.append(1) or original(*args))
+    stamps, positions, efforts = _stream(3000, 1, seed=25)
+    est.batch(stamps, positions, efforts)
+    assert len(steps) <= most_steps
+
+
+def test_kalman_is_the_steady_state_filter_by_default():
+    assert Kalman([LESSON], white_acceleration_noise(1.0), 1e-4).steady_state
+    assert not make('kalman', steady_state=False).steady_state
+
+
+@pytest.mark.parametrize('steady_state', [True, False])
+def test_euler_kalman_steps_with_one_plus_dt_a(steady_state):
+    dt = 0.02
+    est = make('kalman', [LESSON, joint_model(2.0, 3.0)], discretization='euler',
+               steady_state=steady_state)
+    for i, (model, discrete) in enumerate(zip([LESSON, joint_model(2.0, 3.0)],
+                                              est.discrete_models(dt), strict=True)):
+        np.testing.assert_allclose(discrete.Ad, np.eye(2) + dt * model.A, rtol=1e-15)
+        np.testing.assert_allclose(discrete.Bd, dt * model.B, rtol=1e-15)
+        np.testing.assert_array_equal(discrete.C, est.C[i])
+        assert discrete.dt == dt
+    est.update(0, [0.0, 0.0])
+    x = est.update(round(dt * NS_PER_S), None, [1.0, 1.0]).state  # predict only: Ad x + Bd u
+    np.testing.assert_allclose(x, [[0.0, dt * 1.0], [0.0, dt * 3.0]], rtol=1e-15)
+
+
+def test_euler_kalman_refuses_a_dt_beyond_two_over_the_damping_and_only_then():
+    stiff = joint_model(50.0, 1.0)  # -50 maps to 1 - 50 dt: |.| > 1 beyond dt = 40 ms
+    ok = Kalman([stiff], white_acceleration_noise(1.0), 1e-4, discretization='euler')
+    ok.update(0, [0.0])
+    ok.update(39 * MS, [0.0])
+    refused = Kalman([stiff], white_acceleration_noise(1.0), 1e-4, discretization='euler')
+    refused.update(0, [0.0])
+    with pytest.raises(EstimatorError, match=r'unstable at dt = 0\.041 s: .* map to \|1 \+ '
+                       r'lambda dt\| = 1\.05 > 1 \(dt must be < 2 / \|lambda\| = 0\.04 s\)'):
+        refused.update(41 * MS, [0.0])
+    # an unstable joint's own eigenvalue is not the discretization's fault
+    unstable = LinearModel(A=[[0.0, 1.0], [0.0, 0.5]], B=[[0.0], [1.0]], C=[[1.0, 0.0]])
+    est = Kalman([unstable], white_acceleration_noise(1.0), 1e-4, discretization='euler')
+    est.update(0, [0.0])
+    assert np.isfinite(est.update(30 * MS, [0.0]).state).all()
+
+
+def test_euler_luenberger_refuses_a_dt_with_spectral_radius_just_above_one():
+    # eig(A - L C) = -50, -60: euler maps -60 to 1 - 60 dt, outside the disc beyond 33.3 ms
+    gain = observer_gain(LESSON.A, LESSON.C, [-50.0, -60.0])
+    ok = Luenberger([LESSON], gain, discretization='euler')
+    ok.update(0, [0.0])
+    ok.update(33 * MS, [0.0])
+    refused = Luenberger([LESSON], gain, discretization='euler')
+    refused.update(0, [0.0])
+    with pytest.raises(EstimatorError, match=r'euler observer is unstable at dt = 0\.034 s: '
+                       r'spectral radius 1\.040000 >= 1'):
+        refused.update(34 * MS, [0.0])
+
+
+def test_luenberger_refuses_a_gain_that_leaves_an_eigenvalue_at_zero():
+    # A - L C = [[-1, 1], [0.5, -0.5]]: eigenvalues -1.5 and exactly 0, a marginal observer
+    with pytest.raises(ModelError, match=r'is unstable: eig\(A - L C\) = \[-1\.5, 0\.0\]'):
+        Luenberger([LESSON], [[1.0], [-0.5]])
+
+
+def test_luenberger_guard_refuses_the_first_step_that_would_pass_growth_limit():
+    # repeated poles at -200: at 1 ms the bound |F^k| rises to 73 and falls back to 1 at
+    # k = 37, where it restarts (M = I); then dts alternating 1 ms / 50 ms grow it 33x, 44x,
+    # 29x, 57x, 37x, 73x, 48x, 93x, 61x, and the next step, 119x, is refused
+    est = _fast_observer([-200.0, -200.0])
+    stamp = 5 * NS_PER_S
+    est.update(stamp, [0.0])
+    for k in range(1, 38):
+        stamp += MS
+        est.update(stamp, [0.0])
+        assert np.array_equal(est._growth[0], np.eye(2)) == (k == 37), k
+    for k in range(9):
+        stamp += (MS, 50 * MS)[k % 2]
+        est.update(stamp, [0.0])
+    with pytest.raises(EstimatorError, match=r'amplified its error (\d+)x .*\(now 0\.05 s\); '
+                       r'more than 100x is refused') as refusal:
+        est.update(stamp + 50 * MS, [0.0])
+    amplified = float(refusal.value.args[0].split('amplified its error ')[1].split('x')[0])
+    assert 100 < amplified < 130
+
+
+def test_luenberger_refuses_a_regular_stream_whose_one_step_amplifies_more_than_the_limit():
+    # poles at -2000 at 1 kHz: |F| = 747, so the guard trips at once, batch or update
+    stamps, positions, _ = _stream(50, 1, seed=26)
+    stepped = _fast_observer([-2000.0, -2000.0])
+    stepped.update(int(stamps[0]), positions[0])
+    with pytest.raises(EstimatorError, match='amplified its error 747x'):
+        stepped.update(int(stamps[1]), positions[1])
+    with pytest.raises(EstimatorError, match='amplified its error 747x'):
+        _fast_observer([-2000.0, -2000.0]).batch(stamps, positions)
+
+
+def test_luenberger_batch_at_a_rate_where_f_powers_decay_slowly_equals_step_by_step():
+    # at 100 kHz |F^k| (Frobenius, sqrt(2) at F = I) stays above 1 for more than 10 000
+    # powers: the peak is taken as infinite, and the batch is stepped with the guard
+    stamps, positions, efforts = _stream(200, 1, seed=27, dt_ns=10_000)
+    expected = _run(make('luenberger'), stamps, positions, efforts)
+    np.testing.assert_allclose(make('luenberger').batch(stamps, positions, efforts).state,
+                               expected, rtol=1e-12, atol=1e-12)
+
+
+def test_steady_state_kalman_takes_the_fixed_gain_again_after_exactly_settle_steps():
+    # at 50 us (stamps exact), one step 1 ns longer: P is within 1e-6 of the DARE's again
+    # at once, so it is the run of SETTLE_STEPS steps at one dt that decides
+    est = make('kalman', q=2.0, R=1e-4)
+    stamp = 5 * NS_PER_S
+    est.update(stamp, [0.0])
+    for _ in range(50):
+        stamp += 50_000
+        est.update(stamp, [0.0])
+    stamp += 50_001
+    est.update(stamp, [0.0])
+    assert est._settled is None
+    for k in range(1, SETTLE_STEPS + 1):
+        stamp += 50_000
+        est.update(stamp, [0.0])
+        assert (est._settled is not None) == (k == SETTLE_STEPS), k
+
+
+def test_steady_state_kalman_covariance_is_the_dare_one_at_every_regular_step():
+    est = make('kalman', q=2.0)
+    _, P_ss = est.steady_state_design(MS / NS_PER_S)
+    stamps, positions, efforts = _stream(40, 1, seed=29)
+    est.update(int(stamps[0]), positions[0])
+    for k in range(1, 40):
+        np.testing.assert_array_equal(
+            est.update(int(stamps[k]), positions[k], efforts[k]).covariance, P_ss)
+
+
+def test_kalman_after_a_batch_and_a_predict_only_step_settles_when_the_update_loop_does():
+    # the batch counts its samples as steps at its dt: back at the fixed gain at the first
+    # step within 1e-6 of the DARE's P (80 steps after the predict-only one), as stepping
+    stamps, positions, efforts = _stream(1500, 1, seed=30)
+    stepped, batched = make('kalman', q=2.0), make('kalman', q=2.0)
+    _run(stepped, stamps[:1000], positions[:1000], efforts[:1000])
+    batched.batch(stamps[:1000], positions[:1000], efforts[:1000])
+    settled_at = []
+    for est in (stepped, batched):
+        est.update(int(stamps[1000]), None, efforts[1000])
+        k = 1001
+        while est._settled is None and k < 1500:
+            est.update(int(stamps[k]), positions[k], efforts[k])
+            k += 1
+        settled_at.append(k)
+    assert settled_at[0] == settled_at[1] < 1200
+
+
+def test_steady_state_kalman_of_two_joints_settles_when_the_slower_one_alone_would():
+    # each joint within 1e-6 of its own steady state, relative to its own P: a joint with a
+    # small P (q = 0.01, R = 1e-6, P ~ 2e-4) that settles slowly neither is hidden by nor
+    # waits for one with a P 3e5 times larger (q = 1e4, R = 1e-2) that settles fast
+    def settled_after(q, R):
+        est = Kalman([LESSON] * len(q), np.stack([white_acceleration_noise(v) for v in q]), R)
+        stamp = 5 * NS_PER_S
+        est.update(stamp, np.zeros(len(q)))
+        for _ in range(300):
+            stamp += MS
+            est.update(stamp, np.zeros(len(q)))
+        stamp += 5 * MS  # one irregular step
+        est.update(stamp, np.zeros(len(q)))
+        for k in range(1, 1000):
+            stamp += MS
+            est.update(stamp, np.zeros(len(q)))
+            if est._settled is not None:
+                return k
+        return None
+
+    slow, fast = settled_after([1e-2], [1e-6]), settled_after([1e4], [1e-2])
+    assert fast < slow
+    assert settled_after([1e-2, 1e4], [1e-6, 1e-2]) == slow
+
+
+def test_steady_state_kalman_batch_that_settles_midway_equals_step_by_step():
+    # a predict-only step leaves the steady state; the batch steps until P is back within
+    # 1e-6 of the DARE's, then scans the rest with the fixed gain
+    stamps, positions, efforts = _stream(3000, 2, seed=28)
+    models = [LESSON, joint_model(1.0, 2.0)]
+    stepped, batched = make('kalman', models, q=2.0), make('kalman', models, q=2.0)
+    for est in (stepped, batched):
+        est.update(int(stamps[0]), positions[0])
+        est.update(int(stamps[1]), None, efforts[1])
+    expected = _run(stepped, stamps[2:], positions[2:], efforts[2:])
+    out = batched.batch(stamps[2:], positions[2:], efforts[2:])
+    assert batched._settled == MS  # it did settle within the batch
+    np.testing.assert_allclose(out.state, expected, rtol=1e-9, atol=1e-12)
+
+
+def test_dt_key_is_an_integer_number_of_nanoseconds():
+    assert type(dt_key(1_000_137)) is int
+    assert type(dt_key(50_001)) is int
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_a_step_of_one_nanosecond_is_a_step(kind):
+    est = make(kind)
+    est.update(5 * MS, [0.0])
+    assert est.update(5 * MS + 1, [0.0]).stamp == 5 * MS + 1
+
+
+@pytest.mark.parametrize('steady_state', [True, False])
+def test_kalman_from_a_config_takes_its_steady_state_and_initial_velocity_std(steady_state):
+    from joint_observer.core import config, registry
+
+    observer = config.parse_observer({'estimator': 'kalman', 'encoder_noise': [0.01],
+                                      'kalman_steady_state': steady_state,
+                                      'initial_velocity_std': 3.0})
+    est = registry.make_estimator(observer)
+    assert isinstance(est, Kalman)
+    assert est.steady_state is steady_state
+    assert est.initial_velocity_std == 3.0
+
+
+def test_luenberger_config_is_checked_at_its_own_rate():
+    # euler, eig(A - L C) = -50, -60: stable at 40 Hz (|1 - 60 / 40| = 0.5), not at 20 Hz
+    from joint_observer.core import config
+    from joint_observer.core.errors import ConfigError
+
+    values = {'estimator': 'luenberger', 'discretization': 'euler',
+              'observer_poles': [-50.0, -60.0], 'timeout': 0.2}
+    assert config.parse_observer(values | {'rate': 40.0}).rate == 40.0
+    with pytest.raises(ConfigError, match=r'unstable at 20 Hz: spectral radius 2\.000000 >= 1'):
+        config.parse_observer(values | {'rate': 20.0})

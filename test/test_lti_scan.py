@@ -23,7 +23,8 @@ def _loop(M, N, Z, x0):
 
 
 @pytest.mark.parametrize('M', SYSTEMS.values(), ids=SYSTEMS.keys())
-@pytest.mark.parametrize('T', [1, 5, 31, 32, 33, 129, 1000, 4097, 5000])
+# 9000 samples: 282 blocks of 32, more than two of the lane transposes' 128-block chunks
+@pytest.mark.parametrize('T', [1, 5, 31, 32, 33, 129, 1000, 4097, 5000, 9000])
 def test_lti_scan_equals_the_loop_at_every_length_around_the_blocks(M, T):
     rng = np.random.default_rng(T)
     n = M.shape[0]

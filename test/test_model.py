@@ -16,6 +16,7 @@ from joint_observer.core.design import observer_gain, place
 from joint_observer.core.errors import ModelError
 from joint_observer.core.model import (
     LinearModel,
+    as_matrix,
     closed_loop_matrix,
     controllability_matrix,
     discretize,
@@ -110,6 +111,13 @@ def test_joint_model_refuses_bad_physical_parameters(damping, gain, match):
 def test_linear_model_refuses_malformed_matrices(A, B, C, match):
     with pytest.raises(ModelError, match=match):
         LinearModel(A, B, C)
+
+
+def test_a_scalar_or_a_row_is_a_matrix():
+    np.testing.assert_array_equal(as_matrix(5.0, 'R', (1, 1)), [[5.0]])
+    np.testing.assert_array_equal(as_matrix([1.0, 0.0], 'C', (None, 2)), [[1.0, 0.0]])
+    model = LinearModel([[0.0, 1.0], [0.0, -0.5]], [[0.0], [1.0]], [1.0, 0.0])
+    assert model.C.shape == (1, 2)
 
 
 def test_linear_model_dimensions():
@@ -241,6 +249,32 @@ def test_van_loan_equals_the_numerical_integral(seed, dt):
     np.testing.assert_allclose(Qd, integral, rtol=1e-9, atol=1e-15)
     np.testing.assert_array_equal(Qd, Qd.T)
     assert np.all(np.linalg.eigvalsh(Qd) > -1e-15)
+
+
+def _joint_process_noise(d, q, dt):
+    """Closed-form Qd of white acceleration noise q on the joint x' = [[0, 1], [0, -d]] x."""
+    e1, e2 = np.exp(-d * dt), np.exp(-2 * d * dt)
+    vv = q * (1 - e2) / (2 * d)
+    pv = q / d * ((1 - e1) / d - (1 - e2) / (2 * d))
+    pp = q / d ** 2 * (dt - 2 * (1 - e1) / d + (1 - e2) / (2 * d))
+    return np.array([[pp, pv], [pv, vv]])
+
+
+@pytest.mark.parametrize(('damping', 'dt'), [(566.0, 0.67), (50.0, 0.1), (566.0, 0.01)])
+def test_process_noise_of_a_stiff_joint_at_a_long_dt_is_the_closed_form(damping, dt):
+    # |A| dt up to 380: Van Loan's block holds exp(+380), so it is taken over dt / 2^9 and
+    # doubled back (taken at once, Qd would be off by 1e148)
+    Qd = discretize_process_noise(joint_model(damping, 1.0).A, np.diag([0.0, 2.0]), dt)
+    np.testing.assert_allclose(Qd, _joint_process_noise(damping, 2.0, dt), rtol=1e-9, atol=0)
+
+
+def test_process_noise_of_a_model_unstable_over_dt_is_refused():
+    unstable = np.array([[0.0, 1.0], [0.0, 800.0]])
+    with (np.errstate(over='ignore', invalid='ignore'),
+          pytest.raises(ModelError, match=r'^the process noise of the model does not '
+                        r'discretize at dt = 1 s: Qd is not finite \(a model unstable over '
+                        r'this dt\)$')):
+        discretize_process_noise(unstable, np.diag([0.0, 1.0]), 1.0)
 
 
 def test_process_noise_refuses_bad_dt():
