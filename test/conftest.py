@@ -73,8 +73,11 @@ _UNEXPECTED_SKIPS: list[str] = []
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
-    """Under :data:`STRICT_SKIPS`, keep every skip that is not the ``slow`` one."""
-    if not report.skipped or os.environ.get(STRICT_SKIPS) != '1':
+    """Under :data:`STRICT_SKIPS`, keep every skip that is not the ``slow`` one.
+
+    An expected failure (a strict xfail pinning a known bug) ran: it is not a skip.
+    """
+    if not report.skipped or os.environ.get(STRICT_SKIPS) != '1' or hasattr(report, 'wasxfail'):
         return
     reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
     if not reason.removeprefix('Skipped: ').startswith(SLOW_REASON):

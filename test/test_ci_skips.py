@@ -56,3 +56,16 @@ def test_a_strict_session_passes_with_only_slow_skips(tmp_path: Path) -> None:
 def test_without_strict_skips_a_skip_is_a_skip(tmp_path: Path) -> None:
     result = _session(tmp_path, TESTS + LOST, strict=False)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_a_strict_session_passes_with_an_expected_failure(tmp_path: Path) -> None:
+    # a strict xfail pins a known bug: it ran (and a fixed bug would fail it), not a skip
+    xfail = """
+
+@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason='a known bug')
+def test_known_bug():
+    1 / 0
+"""
+    result = _session(tmp_path, TESTS + xfail, strict=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert '1 passed, 1 skipped, 1 xfailed' in result.stdout
