@@ -267,15 +267,22 @@ def test_vector_of_joints_equals_each_joint_alone(kind, discretization, steady_s
         np.testing.assert_allclose(together[:, i], alone[:, 0], rtol=1e-12, atol=1e-12)
 
 
+def _batch_case(variant, constant_dt, n, seed):
+    """(kind, kwargs, two joint models, a stream of n samples, jittered unless constant_dt)."""
+    stamps, positions, efforts = _stream(n, 2, seed=seed)
+    if not constant_dt:
+        jitter = np.random.default_rng(seed + 1).integers(0, 3, size=n) * MS // 2
+        stamps = stamps + np.cumsum(jitter)
+    kwargs = dict(variant)
+    kind = kwargs.pop('kind')
+    return kind, kwargs, [LESSON, joint_model(1.0, 2.0)], (stamps, positions, efforts)
+
+
 @pytest.mark.parametrize('variant', ALL_VARIANTS.values(), ids=ALL_VARIANTS.keys())
 @pytest.mark.parametrize('constant_dt', [True, False])
 def test_batch_equals_step_by_step(variant, constant_dt):
-    stamps, positions, efforts = _stream(400, 2, seed=5)
-    if not constant_dt:
-        stamps = stamps + np.cumsum(np.random.default_rng(6).integers(0, 3, size=400) * MS // 2)
-    kwargs = dict(variant)
-    kind = kwargs.pop('kind')
-    models = [LESSON, joint_model(1.0, 2.0)]
+    kind, kwargs, models, (stamps, positions, efforts) = _batch_case(variant, constant_dt,
+                                                                     400, seed=5)
     stepped = _run(make(kind, models, **kwargs), stamps, positions, efforts)
     batched = make(kind, models, **kwargs)
     out = batched.batch(stamps, positions, efforts)
@@ -787,12 +794,8 @@ def test_every_estimate_carries_its_stamp_and_effort_and_the_innovation_y_minus_
 @pytest.mark.parametrize('variant', ALL_VARIANTS.values(), ids=ALL_VARIANTS.keys())
 @pytest.mark.parametrize('constant_dt', [True, False])
 def test_batch_innovations_equal_step_by_step(variant, constant_dt):
-    stamps, positions, efforts = _stream(300, 2, seed=21)
-    if not constant_dt:
-        stamps = stamps + np.cumsum(np.random.default_rng(22).integers(0, 3, size=300) * MS // 2)
-    kwargs = dict(variant)
-    kind = kwargs.pop('kind')
-    models = [LESSON, joint_model(1.0, 2.0)]
+    kind, kwargs, models, (stamps, positions, efforts) = _batch_case(variant, constant_dt,
+                                                                     300, seed=21)
     expected = _innovations(make(kind, models, **kwargs), stamps, positions, efforts)
     out = make(kind, models, **kwargs).batch(stamps, positions, efforts)
     if kind == 'finite_difference':
