@@ -78,7 +78,8 @@ def theory(sigma: np.ndarray, q: float) -> dict[str, np.ndarray]:
     joint (N^2 Riccati solutions), which at 60 joints takes seconds.
     """
     joints = [analyze(parse_observer({
-        'joints': ['joint1'], 'estimator': 'luenberger', 'discretization': 'zoh',
+        'joints': ['joint1'], 'model': 'damped_joint', 'estimator': 'luenberger',
+        'discretization': 'zoh',
         'rate': 1.0 / DT, 'encoder_noise': [float(s)], 'process_noise': [float(q)],
         'observer_gain': list(L_LESSON)}))[0] for s in sigma]
     return {'kalman': np.array([j.kalman_velocity_std for j in joints]),

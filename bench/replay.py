@@ -75,6 +75,7 @@ def time_pipeline(bag: Path, config: ObserverConfig) -> float:
 def bench(samples: int, n_joints: int, repeats: int, estimator: str) -> None:
     """Figures for one bag size and joint count."""
     config = parse_observer({'joints': [f'joint{i + 1}' for i in range(n_joints)],
+                             'model': 'damped_joint', 'input_source': 'joint_states',
                              'estimator': estimator})
     with tempfile.TemporaryDirectory(prefix='jo-bench-') as tmp:
         bag = Path(tmp) / 'bag'

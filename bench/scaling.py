@@ -46,6 +46,7 @@ def messages(n_joints: int, count: int) -> list[Any]:
 def config(n_joints: int, estimator: str) -> ObserverConfig:
     """An observer config for ``n_joints`` joints (the lesson's joint) and ``estimator``."""
     return parse_observer({'joints': [f'joint{i + 1}' for i in range(n_joints)],
+                           'model': 'damped_joint', 'input_source': 'joint_states',
                            'estimator': estimator})
 
 

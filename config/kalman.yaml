@@ -9,6 +9,7 @@
 /**/sim_joint:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
     rate: 1000.0                 # Hz
     damping: [0.5]               # 1/s
     gain: [1.0]                  # rad/s^2 per N m
@@ -25,6 +26,7 @@
 /**/observer:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
     estimator: kalman
     rate: 1000.0                 # Hz
     damping: [0.5]

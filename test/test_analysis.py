@@ -22,7 +22,7 @@ FEEDBACK_POLES = [-3.0, -4.0]
 
 
 def observer(**values):
-    return config.parse_observer(JOINTS | {'estimator': 'luenberger',
+    return config.parse_observer(JOINTS | {'model': 'damped_joint', 'estimator': 'luenberger',
                                            'observer_poles': OBSERVER_POLES,
                                            'encoder_noise': [0.006, 0.004],
                                            'process_noise': [0.05, 0.02]} | values)

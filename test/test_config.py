@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +28,9 @@ def refusal(node, raw):
     with pytest.raises(ConfigError) as info:
         cfg.parse(node, raw)
     return str(info.value)
+
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def assert_names(message, name, value, allowed):
@@ -83,8 +87,8 @@ def test_gain_matrix_of_the_wrong_length_is_refused(node, raw, name, why):
 
 
 @pytest.mark.parametrize(('node', 'name', 'value'), [
-    ('observer', 'damping', [0.1, 0.2]),
-    ('observer', 'gain', [1.0, 1.0, 1.0, 1.0]),
+    ('sim_joint', 'damping', [0.1, 0.2]),
+    ('sim_joint', 'gain', [1.0, 1.0, 1.0, 1.0]),
     ('observer', 'encoder_noise', [0.01, 0.01]),
     ('observer', 'process_noise', [1.0, 2.0]),
     ('observer', 'counts_per_revolution', [0, 0]),
@@ -103,7 +107,8 @@ def test_per_joint_array_of_the_wrong_length_is_refused(node, name, value):
 
 
 def test_per_joint_arrays_broadcast_or_go_per_joint():
-    config = cfg.parse('observer', {'joints': ['a', 'b'], 'damping': [0.1, 0.2], 'gain': [3.0],
+    config = cfg.parse('observer', {'joints': ['a', 'b'], 'model': 'damped_joint',
+                                    'damping': [0.1, 0.2], 'gain': [3.0],
                                     'observer_gain': [5.0, 6.0, 7.0, 8.0]})
     np.testing.assert_array_equal(config.damping, [0.1, 0.2])
     np.testing.assert_array_equal(config.gain, [3.0, 3.0])
@@ -172,8 +177,31 @@ def test_bad_poles_are_refused(node, name, poles, why):
     assert why in message
 
 
+@pytest.mark.parametrize(('name', 'value'), [('damping', [0.1]), ('gain', [2.0, 3.0])])
+def test_a_parameter_of_another_model_is_refused_where_it_would_do_nothing(name, value):
+    message = refusal('observer', {'joints': ['a', 'b'], name: value})
+    assert_names(message, name, value, 'a list of numbers')
+    assert "model 'white_acceleration' has no " + name in message
+    assert 'set model: damped_joint' in message
+    config = cfg.parse('observer', {'joints': ['a', 'b'], 'model': 'damped_joint', name: value})
+    assert config.model.name == 'damped_joint'
+
+
+def test_the_observer_is_model_free_by_default_and_the_lessons_configs_name_their_model():
+    config = cfg.parse('observer', {})
+    assert config.model.name == 'white_acceleration'
+    assert config.input_source == 'none'
+    np.testing.assert_array_equal(config.models[0].B, [[0.0], [0.0]])
+    assert cfg.parse('sim_joint', {}).model.name == 'damped_joint'  # the simulated plant
+    for path in sorted((ROOT / 'config').rglob('*.yaml')):
+        for node in ('sim_joint', 'observer'):
+            assert cfg.load(path, node).model.name == 'damped_joint', (path, node)
+        assert cfg.load(path, 'observer').input_source != 'none', path
+
+
 def test_placed_poles_give_the_closed_form_gains():
-    observer = cfg.parse('observer', {'observer_poles': [-2.0, -4.0], 'damping': [0.5]})
+    observer = cfg.parse('observer', {'model': 'damped_joint', 'observer_poles': [-2.0, -4.0],
+                                      'damping': [0.5]})
     # s^2 + (l1 + d) s + (l1 d + l2) = s^2 + 6 s + 8
     np.testing.assert_allclose(observer.L, [[5.5, 8.0 - 5.5 * 0.5]], rtol=1e-12)
     controller = cfg.parse('controller', {'feedback_poles': [-2.0, -4.0], 'gain': [2.0]})

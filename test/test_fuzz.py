@@ -60,6 +60,9 @@ LONG = settings(max_examples=LONG_EXAMPLES, deadline=timedelta(seconds=60),
 MAX_POSITION = 1e4  # rad: the observer's default max_position
 MAX_EFFORT = 1e6  # N m: the efforts fed to the estimators directly (the pipeline has no bound)
 
+#: one joint of the lesson's damped model (its damping is what these cases vary)
+ONE_JOINT = {'joints': ['j'], 'model': 'damped_joint'}
+
 
 # -- estimators from random configurations -------------------------------------------------------
 def _floats(low: float, high: float) -> st.SearchStrategy[float]:
@@ -73,6 +76,7 @@ def observer_params(draw: Any) -> dict[str, Any]:
     estimator = draw(st.sampled_from(['kalman', 'luenberger', 'finite_difference']))
     raw: dict[str, Any] = {
         'joints': [f'j{i}' for i in range(n)],
+        'model': 'damped_joint',
         'estimator': estimator,
         'discretization': draw(st.sampled_from(['zoh', 'euler'])),
         'rate': draw(st.sampled_from([1.0, 100.0, 1000.0, 100000.0]) | _floats(1.0, 1e5)),
@@ -380,6 +384,7 @@ def messages(draw: Any) -> SimpleNamespace:
 def pipeline_params(draw: Any) -> dict[str, Any]:
     return {
         'joints': list(JOINTS),
+        'model': 'damped_joint',
         'damping': draw(st.sampled_from([[0.5], [0.0], [1e3], [1e6]])),  # stiff: no Kalman gain
         'estimator': draw(st.sampled_from(['kalman', 'luenberger', 'finite_difference'])),
         'discretization': draw(st.sampled_from(['zoh', 'euler'])),
@@ -484,7 +489,7 @@ def _msg(stamp: int, position: list[float], effort: list[float] | None = None) -
 
 def _ramp_pipeline(**params: Any) -> tuple[ObserverPipeline, int]:
     """A pipeline that has tracked q = 0.5 t for 1 s at 1 kHz; returns it and the next index."""
-    pipeline = ObserverPipeline(parse_observer({'joints': ['j'], 'damping': [0.0], **params}))
+    pipeline = ObserverPipeline(parse_observer(ONE_JOINT | {'damping': [0.0], **params}))
     for k in range(1000):
         pipeline.process(_msg(BASE + k * 1_000_000, [0.5e-3 * k]))
     return pipeline, 1000
@@ -535,7 +540,7 @@ def test_pipeline_survives_an_estimator_that_cannot_step_this_dt(damping):
     With a stiffly damped joint the DARE (or Qd) fails for a 50 ms gap in the samples:
     estimator.update raises ModelError, which escaped process() into the node's callback.
     """
-    pipeline = ObserverPipeline(parse_observer({'joints': ['j'], 'damping': [damping],
+    pipeline = ObserverPipeline(parse_observer(ONE_JOINT | {'damping': [damping],
                                                 'discretization': 'zoh'}))
     t = BASE
     for step_ms in (0, 1, 1, 50, 100, 1, 1, 1):
@@ -549,7 +554,7 @@ def test_pipeline_survives_an_estimator_that_cannot_step_this_dt(damping):
 def test_euler_luenberger_beyond_its_nominal_period_is_refused(dt_ns):
     # stable at 1 kHz (eigenvalues 1 + dt p = 0, -0.1), not at 400 Hz (-1.5, -1.75) nor when
     # two samples in three are dropped (-2, -2.3): the step is refused before x moves
-    config = parse_observer({'joints': ['j'], 'estimator': 'luenberger',
+    config = parse_observer(ONE_JOINT | {'estimator': 'luenberger',
                              'discretization': 'euler', 'observer_poles': [-1000.0, -1100.0]})
     estimator = make_estimator(config)
     estimator.update(BASE, [0.1])
@@ -563,14 +568,14 @@ def test_euler_luenberger_beyond_its_nominal_period_is_refused(dt_ns):
 
 def test_unstable_zoh_observer_is_refused_with_a_config_error():
     with pytest.raises(ConfigError, match="parameter 'observer_gain'"):
-        parse_observer({'joints': ['j'], 'estimator': 'luenberger', 'discretization': 'zoh',
+        parse_observer(ONE_JOINT | {'estimator': 'luenberger', 'discretization': 'zoh',
                         'observer_gain': [-1e6, 1.0]})
 
 
 @pytest.mark.parametrize('steady_state', [True, False])
 def test_kalman_of_a_stiffly_damped_joint_at_a_long_dt_stays_finite(steady_state):
     # zoh has no dt limit and the noise is not negligible: no step may be refused
-    config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'zoh',
+    config = parse_observer(ONE_JOINT | {'estimator': 'kalman', 'discretization': 'zoh',
                              'damping': [939.0], 'encoder_noise': [1.0], 'process_noise': [1.0],
                              'kalman_steady_state': steady_state})
     estimator = make_estimator(config)  # e.g. a 10 Hz joint_states: dt within the 0.1 s timeout
@@ -588,7 +593,7 @@ def test_kalman_of_a_stiffly_damped_joint_at_a_long_dt_stays_finite(steady_state
 def test_steady_state_kalman_with_predict_only_steps_stays_finite():
     # found by the long fuzz: the fixed gains of two dts, switched, grew the error 1.26x a
     # step; the filter now propagates P across irregular steps (core/estimators.py Kalman)
-    config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'zoh',
+    config = parse_observer(ONE_JOINT | {'estimator': 'kalman', 'discretization': 'zoh',
                              'damping': [0.0], 'encoder_noise': [0.0],
                              'process_noise': [87295.0], 'counts_per_revolution': [2 ** 20]})
     estimator = make_estimator(config)
@@ -600,7 +605,7 @@ def test_steady_state_kalman_with_predict_only_steps_stays_finite():
         assert np.all(np.abs(estimate.state) < 1e6), estimate.state.tolist()
 
 
-JITTER = {'joints': ['j'], 'estimator': 'luenberger', 'discretization': 'zoh',
+JITTER = ONE_JOINT | {'estimator': 'luenberger', 'discretization': 'zoh',
           'damping': [0.0], 'observer_poles': [-200.0, -200.0]}
 
 
@@ -650,7 +655,7 @@ def test_pipeline_resets_a_growing_luenberger_and_publishes_nothing_large():
 def test_kalman_with_propagated_covariance_of_a_stiff_joint_stays_finite():
     # found by the long fuzz: Van Loan's expm overflowed to a NaN Qd (566 1/s at 0.67 s);
     # discretize_process_noise now scales and squares
-    config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'zoh',
+    config = parse_observer(ONE_JOINT | {'estimator': 'kalman', 'discretization': 'zoh',
                              'damping': [566.0], 'encoder_noise': [1.0], 'process_noise': [105.0],
                              'kalman_steady_state': False, 'rate': 1.0, 'timeout': 2.0})
     estimator = make_estimator(config)
@@ -667,7 +672,7 @@ def test_euler_kalman_beyond_the_euler_limit_is_refused(position, steady_state):
     # found by the long fuzz: at dt > 2 / damping the euler model of the stable joint is
     # unstable (Ad[1, 1] = 1 - d dt = -72.5 here) and x overflowed in 143 steps; a
     # predict-only step through it diverges too, as it must: it is refused the same way
-    config = parse_observer({'joints': ['j'], 'estimator': 'kalman', 'discretization': 'euler',
+    config = parse_observer(ONE_JOINT | {'estimator': 'kalman', 'discretization': 'euler',
                              'damping': [735.0], 'encoder_noise': [1.0], 'process_noise': [296.0],
                              'kalman_steady_state': steady_state, 'rate': 1.0, 'timeout': 2.0})
     estimator = make_estimator(config)
@@ -690,7 +695,7 @@ def test_luenberger_accepted_at_its_rate_takes_a_regular_stream_at_that_rate():
     # poles at -300 1/s at 1 kHz: |F|_F = 67.2, |F^2|_F = 99.5, |F^3|_F = 111 > 100, the
     # third step refused (in the pipeline every fourth sample a reset; with the guard off,
     # the estimate is 0.5 rad/s exactly)
-    config = parse_observer({'joints': ['j'], 'estimator': 'luenberger', 'damping': [0.0],
+    config = parse_observer(ONE_JOINT | {'estimator': 'luenberger', 'damping': [0.0],
                              'observer_poles': [-300.0, -300.0]})
     estimator = make_estimator(config)
     for k in range(2000):  # a ramp at 0.5 rad/s, sampled at the nominal 1 kHz

@@ -38,7 +38,7 @@ def joint_state(stamp, names=JOINTS, position=(0.1, -0.2), velocity=(), effort=(
 
 def observer_config(**overrides):
     raw = {'joints': JOINTS, 'estimator': 'luenberger', 'timeout': 0.1, 'max_position': 100.0,
-           'max_future': 0.5, 'input_source': 'joint_states'} | overrides
+           'max_future': 0.5, 'input_source': 'joint_states', 'model': 'damped_joint'} | overrides
     return cfg.parse_observer(raw)
 
 

@@ -4,6 +4,7 @@
 /**/sim_joint:
   ros__parameters:
     joints: [shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3, flange]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
     rate: 1000.0
     damping: [2.0, 2.5, 1.5, 1.0, 0.8, 0.6, 0.5]
     gain: [0.5, 0.4, 0.8, 2.0, 2.5, 3.0, 4.0]
@@ -15,6 +16,8 @@
 /**/observer:
   ros__parameters:
     joints: [flange, wrist_3, wrist_2, wrist_1, elbow, shoulder_lift, shoulder_pan]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
+    input_source: joint_states   # the torque the joint reports
     estimator: kalman
     rate: 1000.0
     damping: [0.5, 0.6, 0.8, 1.0, 1.5, 2.5, 2.0]

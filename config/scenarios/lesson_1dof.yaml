@@ -3,6 +3,7 @@
 /**/sim_joint:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
     rate: 1000.0
     damping: [0.5]
     gain: [1.0]
@@ -14,6 +15,8 @@
 /**/observer:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
+    input_source: joint_states   # the torque the joint reports
     estimator: luenberger
     rate: 1000.0
     damping: [0.5]

@@ -2,6 +2,7 @@
 /**/sim_joint:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
     rate: 1000.0
     damping: [0.5]
     gain: [1.0]
@@ -12,6 +13,8 @@
 /**/observer:
   ros__parameters:
     joints: [joint1]
+    model: damped_joint          # the lesson's joint q'' = -d q' + b u
+    input_source: joint_states   # the torque the joint reports
     estimator: kalman
     rate: 1000.0
     damping: [0.5]

@@ -75,8 +75,13 @@ def _joints(default: tuple[str, ...] = ('joint1',)) -> Param:
                  'every per-joint array and of effort_commands', read_only=True)
 
 
-#: the parameters of the joints' model and of its discretization
-_MODEL = (*registry.DEFAULT_MODEL.params, DISCRETIZATION)
+def _model(default: type[JointModel]) -> tuple[Param, ...]:
+    """The ``model`` parameter, the parameters every model declares, the discretization."""
+    return (Param('model', 'string', default.name, "the joints' model: white_acceleration "
+                  "(q'' = w: any joint, no input) or damped_joint (the lesson's "
+                  "q'' = -d q' + b u, with damping and gain)", choices=tuple(registry.MODELS),
+                  read_only=True),
+            *registry.model_params(), DISCRETIZATION)
 #: the encoder's noise and resolution, and the model's process noise
 _NOISE = (ENCODER_NOISE, COUNTS_PER_REVOLUTION, PROCESS_NOISE)
 
@@ -84,7 +89,7 @@ _NOISE = (ENCODER_NOISE, COUNTS_PER_REVOLUTION, PROCESS_NOISE)
 SIM_JOINT: tuple[Param, ...] = (
     _joints(),
     Param('rate', 'double', 1000.0, 'integration and encoder sample rate', 'Hz', 1.0, 100000.0),
-    *_MODEL,
+    *_model(registry.PLANT_MODEL),
     *_NOISE,
     Param('initial_position', 'double_array', [0.5], 'initial joint position', 'rad', -1e4, 1e4),
     Param('initial_velocity', 'double_array', [0.0], 'initial joint velocity', 'rad/s', -1e4, 1e4),
@@ -112,13 +117,17 @@ OBSERVER: tuple[Param, ...] = (
           choices=registry.ESTIMATOR_CHOICES),
     Param('rate', 'double', 1000.0, "nominal encoder rate, at which the observer's "
           'stability is checked', 'Hz', 1.0, 100000.0),
-    *_MODEL,
+    *_model(registry.OBSERVER_MODEL),
     *_NOISE,
     Param('output_matrix', 'double_array', [1.0, 0.0], 'C of y = C x: what the sensor measures '
           '(an encoder: [1, 0])', '', -1e9, 1e9),
     *registry.estimator_params(),
-    Param('input_source', 'string', 'joint_states', 'where the torque for the prediction comes '
-          'from', choices=('joint_states', 'effort_commands', 'none')),
+    Param('input_source', 'string', 'none', 'where the torque for the prediction comes '
+          'from (a model with an input: damped_joint)',
+          choices=('none', 'joint_states', 'effort_commands')),
+    Param('joints_by_index', 'bool', False, 'read joint i of joints from entry i of every '
+          'message, whatever its name list says (a driver that publishes no names); joints '
+          'then only names the outputs', read_only=True),
     Param('timeout', 'double', 0.1, 'a gap in the samples longer than this resets the estimate',
           's', 1e-6, 3600.0),
     Param('max_effort', 'double', 1e6, 'efforts beyond +-this are rejected (input_source '
@@ -139,7 +148,7 @@ CONTROLLER: tuple[Param, ...] = (
           'every joint or per joint', 'N m/rad, N m s/rad', -1e9, 1e9),
     Param('feedback_poles', 'double_array', [], 'if set: closed-loop poles (real, 1/s) placed '
           'instead of feedback_gain', '1/s', -1e9, 1e9),
-    *registry.DEFAULT_MODEL.params,
+    *registry.PLANT_MODEL.params,
     Param('effort_min', 'double_array', [-10.0], 'lower torque limit', 'N m', -1e9, 1e9),
     Param('effort_max', 'double_array', [10.0], 'upper torque limit', 'N m', -1e9, 1e9),
     Param('rate', 'double', 1000.0, 'expected estimate rate', 'Hz', 1.0, 100000.0),
@@ -174,6 +183,21 @@ def _check_joints(schema: tuple[Param, ...], joints: list[str]) -> tuple[str, ..
     return tuple(joints)
 
 
+def _check_model_params(schema: tuple[Param, ...], values: Mapping[str, Any],
+                        model: type[JointModel]) -> None:
+    """Refuse a parameter of another model set away from its default: it would do nothing."""
+    own = {p.name for p in model.params}
+    for param in registry.model_params():
+        if param.name in own or not any(p.name == param.name for p in schema):
+            continue
+        if values[param.name] != coerce(param, param.default):
+            owners = [m.name for m in registry.MODELS.values()
+                      if any(p.name == param.name for p in m.params)]
+            raise refuse(param, values[param.name],
+                         f'model {model.name!r} has no {param.name}; set model: '
+                         f'{" or ".join(owners)} to use it')
+
+
 # -- typed configs --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class JointModelConfig:
@@ -187,8 +211,9 @@ class JointModelConfig:
     joints: tuple[str, ...]
     damping: Array
     gain: Array
-    #: the model of every joint (:data:`registry.DEFAULT_MODEL` unless a parser is given one)
-    model: type[JointModel] = field(default=registry.DEFAULT_MODEL, kw_only=True, repr=False)
+    #: the model of every joint: the node's ``model`` parameter (the controller's:
+    #: :data:`registry.PLANT_MODEL`), or the class a parser is given
+    model: type[JointModel] = field(default=registry.PLANT_MODEL, kw_only=True, repr=False)
 
     @property
     def n_joints(self) -> int:
@@ -242,6 +267,7 @@ class ObserverConfig(JointModelConfig):
     process_noise: Array
     counts_per_revolution: Array
     input_source: str
+    joints_by_index: bool
     timeout: float  # s
     max_effort: float  # N m
     max_position: float  # rad
@@ -280,10 +306,14 @@ class ControllerConfig(JointModelConfig):
     feedforward: bool
 
 
-def _base(schema: tuple[Param, ...], raw: Mapping[str, Any], model: type[JointModel]
+def _base(schema: tuple[Param, ...], raw: Mapping[str, Any], model: type[JointModel] | None
           ) -> dict[str, Any]:
     values = check_values(schema, raw)
     joints = _check_joints(schema, values['joints'])
+    if model is None:
+        model = (registry.model_class(values['model']) if 'model' in values
+                 else registry.PLANT_MODEL)
+        _check_model_params(schema, values, model)
     n = len(joints)
     return {'values': values, 'joints': joints,
             'damping': per_joint(schema, values, 'damping', n),
@@ -291,7 +321,7 @@ def _base(schema: tuple[Param, ...], raw: Mapping[str, Any], model: type[JointMo
 
 
 def parse_sim_joint(raw: Mapping[str, Any], *,
-                    model: type[JointModel] = registry.DEFAULT_MODEL) -> SimJointConfig:
+                    model: type[JointModel] | None = None) -> SimJointConfig:
     """Validate sim_joint parameters."""
     base = _base(SIM_JOINT, raw, model)
     v, n = base['values'], len(base['joints'])
@@ -312,7 +342,7 @@ def parse_sim_joint(raw: Mapping[str, Any], *,
 
 
 def parse_observer(raw: Mapping[str, Any], *,
-                   model: type[JointModel] = registry.DEFAULT_MODEL) -> ObserverConfig:
+                   model: type[JointModel] | None = None) -> ObserverConfig:
     """Validate observer parameters, including the observer's stability at the nominal rate.
 
     Each registered estimator reads its own parameters (``Estimator.settings``); the
@@ -321,6 +351,7 @@ def parse_observer(raw: Mapping[str, Any], *,
     base = _base(OBSERVER, raw, model)
     v, n = base['values'], len(base['joints'])
     models = JointModelConfig(**base).models
+    model = base['model']
     _check_output_matrix(v, models, model.layout)
     settings = {name: cls.settings(v, models) for name, cls in registry.ESTIMATORS.items()}
     x_hat0 = (per_joint_gain(OBSERVER, v, 'initial_estimate', n, width=model.layout.n)
@@ -332,7 +363,8 @@ def parse_observer(raw: Mapping[str, Any], *,
                             process_noise=per_joint(OBSERVER, v, 'process_noise', n),
                             counts_per_revolution=per_joint(OBSERVER, v,
                                                             'counts_per_revolution', n),
-                            input_source=v['input_source'], timeout=v['timeout'],
+                            input_source=v['input_source'],
+                            joints_by_index=v['joints_by_index'], timeout=v['timeout'],
                             max_effort=v['max_effort'], max_position=v['max_position'],
                             max_future=v['max_future'],
                             diagnostics_period=v['diagnostics_period'])
@@ -363,11 +395,11 @@ def _check_output_matrix(v: Mapping[str, Any], models: tuple[LinearModel, ...],
 
 
 def parse_controller(raw: Mapping[str, Any], *,
-                     model: type[JointModel] = registry.DEFAULT_MODEL) -> ControllerConfig:
+                     model: type[JointModel] | None = None) -> ControllerConfig:
     """Validate controller parameters: gains, limits, watchdog against the estimate rate."""
     base = _base(CONTROLLER, raw, model)
     v, n = base['values'], len(base['joints'])
-    K = per_joint_gain(CONTROLLER, v, 'feedback_gain', n, width=model.layout.n)
+    K = per_joint_gain(CONTROLLER, v, 'feedback_gain', n, width=base['model'].layout.n)
     if v['feedback_poles']:
         try:
             K = place_each(JointModelConfig(**base).models, v['feedback_poles'], observer=False)
@@ -398,8 +430,12 @@ PARSERS = {'sim_joint': parse_sim_joint, 'observer': parse_observer,
 
 
 def parse(node: str, raw: Mapping[str, Any], *,
-          model: type[JointModel] = registry.DEFAULT_MODEL) -> JointModelConfig:
-    """Validate the raw parameters of ``node`` ('sim_joint', 'observer' or 'controller')."""
+          model: type[JointModel] | None = None) -> JointModelConfig:
+    """Validate the raw parameters of ``node`` ('sim_joint', 'observer' or 'controller').
+
+    The joints' model is the node's ``model`` parameter (the controller's is
+    :data:`registry.PLANT_MODEL`); ``model`` gives a class instead, one not registered.
+    """
     if node not in PARSERS:
         msg = f'unknown node {node!r}; expected one of {", ".join(PARSERS)}'
         raise ConfigError(msg)

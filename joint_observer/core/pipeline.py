@@ -119,10 +119,18 @@ class Sample:
 class JointIndex:
     """Where each configured joint sits in a message's name list, cached per name list."""
 
-    def __init__(self, joints: tuple[str, ...]) -> None:
-        """Index for ``joints`` (the observer's order)."""
+    def __init__(self, joints: tuple[str, ...], *, by_index: bool = False) -> None:
+        """Index for ``joints`` (the observer's order); ``by_index``: entry i is joint i."""
         self.joints = joints
+        self.by_index = by_index
+        self._identity = np.arange(len(joints), dtype=np.intp)
         self._cache: dict[tuple[str, ...], NDArray[np.intp] | str] = {}
+
+    def names(self, names: Sequence[str], n_values: int) -> tuple[str, ...]:
+        """A message's name list; by index, n_values unnamed entries if it names none."""
+        if self.by_index and not names:
+            return ('',) * n_values
+        return tuple(names)
 
     def lookup(self, names: tuple[str, ...]) -> NDArray[np.intp] | str:
         """Indices into ``names`` for each joint, or the drop reason for this name list."""
@@ -134,6 +142,8 @@ class JointIndex:
         return hit
 
     def _build(self, names: tuple[str, ...]) -> NDArray[np.intp] | str:
+        if self.by_index:
+            return self._identity if len(names) == len(self.joints) else 'length_mismatch'
         if not names:
             return 'empty'
         if len(set(names)) != len(names):
@@ -155,13 +165,16 @@ class MessageReader:
     """Turns JointState-like messages into :class:`Sample` or a drop reason."""
 
     def __init__(self, joints: tuple[str, ...], *, max_position: float,
-                 max_future: float, use_effort: bool, max_effort: float = np.inf) -> None:
+                 max_future: float, use_effort: bool, max_effort: float = np.inf,
+                 by_index: bool = False) -> None:
         """Read ``joints``, in this order, from JointState-like messages.
 
+        ``by_index``: joint i is entry i of every message, whatever its names (a driver that
+        publishes an empty name list; a message must then carry exactly len(joints) values).
         Positions beyond ``max_position`` (rad), efforts beyond ``max_effort`` (N m) and
         stamps ahead of the receiver's clock by more than ``max_future`` (s) are refused.
         """
-        self.index = JointIndex(joints)
+        self.index = JointIndex(joints, by_index=by_index)
         # at most the largest float: with an infinite bound, |inf| <= bound would let inf in
         self.max_effort = min(max_effort, LARGEST)
         self.max_position = min(max_position, LARGEST)
@@ -170,8 +183,8 @@ class MessageReader:
 
     def read(self, msg: JointStateLike, now: int | None = None) -> Sample | str:  # noqa: PLR0911 - a return per drop reason
         """Return the sample in the configured joint order, or why it cannot be used."""
-        names = tuple(msg.name)
         position = _values(msg.position)
+        names = self.index.names(msg.name, len(position))
         n = len(names)
         if position.shape != (n,):
             return 'empty' if n == 0 else 'length_mismatch'
@@ -252,7 +265,8 @@ class ObserverPipeline:
         self.reader = MessageReader(config.joints, max_position=config.max_position,
                                     max_effort=config.max_effort,
                                     max_future=config.max_future,
-                                    use_effort=self.input_source == 'joint_states')
+                                    use_effort=self.input_source == 'joint_states',
+                                    by_index=config.joints_by_index)
         old: Estimator | None = getattr(self, 'estimator', None)
         self.estimator = make_estimator(config)
         # the nominal period and its first multiples (dropped samples) discretized now: a

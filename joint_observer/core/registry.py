@@ -29,8 +29,11 @@ T = TypeVar('T')
 
 #: the models, by name
 MODELS: dict[str, type[JointModel]] = {cls.name: cls for cls in (DampedJoint, WhiteAcceleration)}
-#: the model the nodes' configs build (a parser takes another as its ``model``)
-DEFAULT_MODEL: type[JointModel] = DampedJoint
+#: the model sim_joint simulates and the controller designs its law for: the lesson's joint
+PLANT_MODEL: type[JointModel] = DampedJoint
+#: the observer's default model: any robot's joint, of unknown dynamics and no input (the
+#: lesson's configs name theirs)
+OBSERVER_MODEL: type[JointModel] = WhiteAcceleration
 
 #: the estimators, by name, in the lesson's order (the naive baseline first): the order of
 #: their parameters in the observer's schema
@@ -39,6 +42,15 @@ ESTIMATORS: dict[str, type[Estimator]] = {
 #: the observer's ``estimator`` choices: the most capable first, as its default
 ESTIMATOR_CHOICES: tuple[str, ...] = tuple(reversed(ESTIMATORS))
 DEFAULT_ESTIMATOR: str = Kalman.name
+
+
+def model_params() -> tuple[Param, ...]:
+    """The parameters the models declare, each once, model by model."""
+    params: dict[str, Param] = {}
+    for cls in MODELS.values():
+        for p in cls.params:
+            params.setdefault(p.name, p)
+    return tuple(params.values())
 
 
 def estimator_params() -> tuple[Param, ...]:

@@ -14,10 +14,10 @@ from joint_observer.core.state import POSITION_VELOCITY, StateLayout
 if TYPE_CHECKING:
     from joint_observer.core.config import JointModelConfig
 
-DAMPING = Param('damping', 'double_array', [0.5], 'viscous damping d of each joint', '1/s',
-                0.0, 1e6)
-GAIN = Param('gain', 'double_array', [1.0], 'input gain b: acceleration per unit torque',
-             'rad/s^2 per N m', 1e-9, 1e9)
+DAMPING = Param('damping', 'double_array', [0.5], 'viscous damping d of each joint (model '
+                'damped_joint)', '1/s', 0.0, 1e6)
+GAIN = Param('gain', 'double_array', [1.0], 'input gain b: acceleration per unit torque (model '
+             'damped_joint)', 'rad/s^2 per N m', 1e-9, 1e9)
 
 
 class DampedJoint(JointModel):
