@@ -31,6 +31,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- compiles the identification's filter loop (optional at run time: Python fallback) -->
+  <exec_depend>python3-numba</exec_depend>
 
   <!-- Bag libraries: on PyPI only, so the rosdep keys are the pip ones
        (ros/rosdistro rosdep/python.yaml). -->

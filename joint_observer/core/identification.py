@@ -1,0 +1,638 @@
+"""Noise identification of an encoder-read joint from its own recording.
+
+The kinematic white-acceleration model of one joint, sampled at the recorded stamps
+``t[k]`` (dt[k] = t[k+1] - t[k], s, jittered)::
+
+    x = [q, q']                x[k+1] = Ad x[k] + w[k],   y[k] = q[k] + v[k]
+    Ad = [[1, dt], [0, 1]]     Qd = q [[dt^3/3, dt^2/2], [dt^2/2, dt]],   R = sigma^2
+
+with q the acceleration noise intensity ((rad/s^2)^2 s) and sigma the encoder noise (rad).
+Both are found by maximizing the exact innovations likelihood of the Kalman filter of that
+model over the actual dts. sigma^2 is concentrated out: with ``R = 1`` and ``Q`` scaled
+by ``r = q / sigma^2`` the filter's innovations e[k] and variances s[k] give
+``sigma^2 = mean(e^2 / s)``, and ``-2 log L = N log(sigma^2) + sum(log s) + const`` is
+searched over log r alone, from the moment (ALS) estimate on.
+
+Where effort u (N m) is recorded, damping d (1/s) and gain b (rad/s^2 per N m) of
+``q'' = -d q' + b u + w`` are fitted by least squares on windowed integrals of positions
+(:func:`identify_dynamics`). Every figure is finite: what cannot be identified is None,
+with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+import scipy.stats
+from numpy.typing import ArrayLike, NDArray
+
+from joint_observer.core.compiled import njit
+from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.errors import JointObserverError
+from joint_observer.core.model import discretize, discretize_process_noise
+from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.units import NS_PER_S
+
+Array = NDArray[np.float64]
+
+#: fewer samples than this are not identified
+MIN_SAMPLES = 20
+#: a joint with fewer distinct positions than this is still
+MIN_DISTINCT = 5
+#: a joint moves when its positions span more than this many sigma
+MOVE_SPAN_SIGMAS = 20.0
+#: separable: the standard error of log sigma is at most ln(1.2) / 3 (sigma within 20 %
+#: at three standard errors) and that of log q at most ln(1.5) / 3 (q within a factor 1.5)
+MAX_SE_LOG_SIGMA = math.log(1.2) / 3.0
+MAX_SE_LOG_Q = math.log(1.5) / 3.0
+#: the search range of rho = q T^3 / sigma^2 (T the median dt): process over encoder noise
+RHO_BOUNDS = (1e-14, 1e14)
+#: a rise of -ln L below this is a plateau to the search (0.02 in deviance)
+FLAT = 0.01
+#: the lags of the innovation autocorrelation reported
+WHITENESS_LAGS = 20
+#: the NIS is checked over this many consecutive windows
+NIS_WINDOWS = 10
+#: 95 % two-sided normal quantile
+Z95 = 1.959963984540054
+#: the lattice test: > 99 % of the positions within 1e-6 D of offset + n D
+LATTICE_FRACTION = 0.99
+LATTICE_TOLERANCE = 1e-6
+#: effort explains the acceleration when the windowed fit has at least this R^2
+MIN_DYNAMICS_R2 = 0.5
+
+
+class IdentificationError(JointObserverError):
+    """The arrays handed to the identification do not fit together (shape, dtype)."""
+
+
+@dataclass(frozen=True)
+class Whiteness:
+    """How white the tuned filter's normalized innovations nu = e / sqrt(sigma^2 s) are.
+
+    Attributes:
+        autocorrelation: sum(nu[k] nu[k+j]) / sum(nu^2) for lags j = 1..K.
+        band: 1.96 / sqrt(N): 95 % of the lags of a white sequence fall within +-band.
+        outside: fraction of the K lags outside +-band (about 0.05 when white).
+        nis_mean: mean(nu^2); 1 at the likelihood's optimum by construction.
+        nis_band: the 95 % band of mean(nu^2) for N samples, chi2(N) / N.
+        nis_windows_outside: fraction of NIS_WINDOWS consecutive windows whose mean NIS
+            falls outside their own chi-square band (noise that changes over the run).
+
+    """
+
+    autocorrelation: tuple[float, ...]
+    band: float
+    outside: float
+    nis_mean: float
+    nis_band: tuple[float, float]
+    nis_windows_outside: float
+
+
+@dataclass(frozen=True)
+class JointTuning:
+    """The identified noise (and, with effort, dynamics) of one joint.
+
+    Attributes:
+        name: the joint.
+        samples: finite, strictly increasing samples used.
+        dropped: samples left out (non-finite position, stamp not after the previous one).
+        rate: median sample rate (Hz), 0 with fewer than 2 samples.
+        moves: the positions take MIN_DISTINCT values or more and span > 20 sigma.
+        sigma: encoder noise (rad); for a quantized encoder the effective
+            sqrt(sigma_0^2 + D^2 / 12).
+        quantization: the encoder's step D (rad), None when the positions are on no lattice.
+        sigma_beyond_quantization: sqrt(max(sigma^2 - D^2 / 12, 0)) (rad), None unquantized.
+        q: white-acceleration intensity ((rad/s^2)^2 s).
+        se_log_q, se_log_sigma: standard errors of ln q and ln sigma from the observed
+            information (the likelihood's Hessian); None where it is singular.
+        separable: the data pins sigma within 20 % and q within a factor 1.5 at 3 standard
+            errors (see MAX_SE_LOG_SIGMA); when False, ``note`` says which bound holds.
+        note: one line on what was found or why not ('' when all is well).
+        damping, gain: d (1/s) and b (rad/s^2 per N m), None with ``dynamics_note``.
+        se_damping, se_gain: their standard errors, same units.
+        dynamics_r2: R^2 of the windowed fit, None where none was made.
+        dynamics_note: why d and b are None, or the window of the fit.
+        predicted_velocity_std: sqrt(P[1, 1]) of the steady-state Kalman filter at the
+            median dt with these q and sigma (rad/s), None where they are not identified.
+        whiteness: the tuned filter's innovations, None without innovations.
+
+    """
+
+    name: str
+    samples: int
+    dropped: int
+    rate: float
+    moves: bool
+    sigma: float
+    quantization: float | None
+    sigma_beyond_quantization: float | None
+    q: float
+    se_log_q: float | None
+    se_log_sigma: float | None
+    separable: bool
+    note: str
+    damping: float | None
+    gain: float | None
+    se_damping: float | None
+    se_gain: float | None
+    dynamics_r2: float | None
+    dynamics_note: str
+    predicted_velocity_std: float | None
+    whiteness: Whiteness | None
+
+
+# -- the filter -----------------------------------------------------------------------------
+@njit
+def kinematic_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
+                   ) -> tuple[Array, Array, Array, Array]:
+    """Run the white-acceleration Kalman filter over y[0..n-1] from the state before it.
+
+    ``x0 = [q, q']`` (rad, rad/s) and ``P0 = [P00, P01, P11]`` are the filtered state and
+    covariance at the sample before y[0]; ``dt[k]`` (s) is the step that ends at y[k]. ``q``
+    ((rad/s^2)^2 s) and ``R`` (rad^2) may be scaled together: the innovations do not change
+    and the variances scale with them.
+
+    Returns:
+        e (n,): innovations y - C x- (rad); s (n,): their variances C P- C' + R (rad^2);
+        v (n,): filtered velocities (rad/s); pvv (n,): their variances P[1, 1] ((rad/s)^2).
+
+    """
+    n = y.shape[0]
+    e = np.empty(n)
+    s = np.empty(n)
+    v = np.empty(n)
+    pvv = np.empty(n)
+    pos, vel = x0[0], x0[1]
+    p00, p01, p11 = P0[0], P0[1], P0[2]
+    for k in range(n):
+        h = dt[k]
+        qh = q * h
+        pos = pos + h * vel  # x- = Ad x
+        m00 = p00 + h * (2.0 * p01 + h * p11) + qh * h * h / 3.0  # P- = Ad P Ad' + Qd
+        m01 = p01 + h * p11 + 0.5 * qh * h
+        m11 = p11 + qh
+        S = m00 + R  # S = C P- C' + R
+        innovation = y[k] - pos
+        g0 = m00 / S  # G = P- C' / S
+        g1 = m01 / S
+        pos = pos + g0 * innovation  # x = x- + G e
+        vel = vel + g1 * innovation
+        p00 = m00 * R / S  # P = (I - G C) P- (I - G C)' + G R G', written out
+        p01 = m01 * R / S
+        p11 = m11 - m01 * g1
+        e[k] = innovation
+        s[k] = S
+        v[k] = vel
+        pvv[k] = p11
+    return e, s, v, pvv
+
+
+def diffuse_start(dt0: float, y0: float, y1: float, q: float, R: float
+                  ) -> tuple[Array, Array]:
+    """The state at y1 and its covariance given only y0 and y1 (no prior on the state).
+
+    ``p1 = y1``, ``v1 = (y1 - y0) / dt0``; the errors are ``(-v[1], (v[0] - v[1] - c) / dt0)``
+    with ``c = C Ad^-1 w`` of variance ``q dt0^3 / 3``: ``P00 = R``, ``P01 = R / dt0``,
+    ``P11 = (2 R + q dt0^3 / 3) / dt0^2``. The innovations after it then give the exact
+    likelihood of y[2:] given y[0], y[1].
+    """
+    x = np.array([y1, (y1 - y0) / dt0])
+    P = np.array([R, R / dt0, (2.0 * R + q * dt0 ** 3 / 3.0) / dt0 ** 2])
+    return x, P
+
+
+def filter_pass(dt: Array, y: Array, q: float, R: float) -> tuple[Array, Array, Array, Array]:
+    """:func:`kinematic_scan` over y[2:] from the :func:`diffuse_start` at y[0], y[1]."""
+    x, P = diffuse_start(float(dt[0]), float(y[0]), float(y[1]), q, R)
+    return kinematic_scan(dt[1:], y[2:], x, P, q, R)
+
+
+# -- the likelihood ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Stream:
+    """One joint's usable samples: t (s, from the first), dt (s), y (rad), T (median dt)."""
+
+    t: Array
+    dt: Array
+    y: Array
+    T: float
+
+
+class _Profile:
+    """The concentrated likelihood of a stream as a function of u = ln(r T^3)."""
+
+    def __init__(self, stream: _Stream) -> None:
+        self.stream = stream
+        self.N = len(stream.y) - 2
+        self._memo: dict[float, tuple[float, float]] = {}
+
+    def sums(self, u: float) -> tuple[float, float]:
+        """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r."""
+        if u not in self._memo:
+            r = math.exp(u) / self.stream.T ** 3
+            e, s, _, _ = filter_pass(self.stream.dt, self.stream.y, r, 1.0)
+            self._memo[u] = (float(np.sum(np.log(s))), float(np.sum(e * e / s)))
+        return self._memo[u]
+
+    def objective(self, u: float) -> float:
+        """-ln L at u with sigma^2 = M / N, up to a constant: (N ln(M / N) + L) / 2."""
+        L, M = self.sums(u)
+        return 0.5 * (self.N * math.log(max(M, 1e-300) / self.N) + L)
+
+    def estimates(self, u: float) -> tuple[float, float]:
+        """(q, sigma^2) at u: sigma^2 = M / N, q = r sigma^2."""
+        sigma2 = max(self.sums(u)[1], 1e-300) / self.N
+        return math.exp(u) / self.stream.T ** 3 * sigma2, sigma2
+
+
+def moment_estimate(stream: _Stream) -> tuple[float, float]:
+    """(q, sigma^2) by least squares on the autocovariances of second differences (ALS).
+
+    With the jittered dts, the second difference of mean velocities
+    ``a[k] = (y[k+1] - y[k]) / dt[k] - (y[k] - y[k-1]) / dt[k-1]`` has
+    ``E a[k]^2 = q (dt[k-1] + dt[k]) / 3 + sigma^2 (1/dt[k]^2 + (1/dt[k] + 1/dt[k-1])^2
+    + 1/dt[k-1]^2)``, ``E a[k] a[k+1] = q dt[k] / 6 - sigma^2 (...)``,
+    ``E a[k] a[k+2] = sigma^2 / (dt[k] dt[k+1])``; at a uniform T these are
+    ``c0 = 2/3 q T^3 + 6 sigma^2``, ``c1 = 1/6 q T^3 - 4 sigma^2``, ``c2 = sigma^2`` (times
+    1 / T^2), Odelson, Rajamani, Rawlings 2006. The three sums are fitted with q, sigma^2 >= 0.
+    """
+    dt, y = stream.dt, stream.y
+    a = np.diff(np.diff(y) / dt)
+    inv = 1.0 / dt
+    h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
+    i0, i1 = inv[:-1], inv[1:]
+    rows = [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
+            [np.sum(h1[:-1]) / 6.0,
+             -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
+            [0.0, np.sum(i1[:-2] * i1[1:-1])]]
+    moments = [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
+    X, b = np.array(rows), np.array(moments)
+    scale = np.abs(X).max(axis=0)
+    solution, _ = scipy.optimize.nnls(X / scale, b)
+    q, sigma2 = solution / scale
+    return float(q), float(sigma2)
+
+
+def _search(profile: _Profile, u0: float) -> float:
+    """The u that minimizes the profile: half decades around u0, widened, then Brent.
+
+    The grid spans u0 +- 2 decades and grows by a decade at an end while that end is the
+    least or within FLAT of it (a plateau: the likelihood cannot tell sigma, or q, from 0
+    there), up to RHO_BOUNDS; Brent then refines between the neighbours of the least.
+    """
+    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    step = 0.5 * math.log(10.0)
+    grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-4, 5)})
+    values = [profile.objective(u) for u in grid]
+    while True:
+        least = min(values)
+        if grid[0] > lo and values[0] - least < FLAT:
+            grid.insert(0, max(grid[0] - 2 * step, lo))
+            values.insert(0, profile.objective(grid[0]))
+        elif grid[-1] < hi and values[-1] - least < FLAT:
+            grid.append(min(grid[-1] + 2 * step, hi))
+            values.append(profile.objective(grid[-1]))
+        else:
+            break
+    best = int(np.argmin(values))
+    a, b = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
+    result = scipy.optimize.minimize_scalar(profile.objective, bounds=(a, b), method='bounded',
+                                            options={'xatol': 1e-5})
+    u = float(result.x)
+    return u if profile.objective(u) <= values[best] else grid[best]
+
+
+def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float | None]:
+    """(se ln q, se ln sigma) from the Hessian of -ln L in (a = ln r, b = ln sigma^2).
+
+    ``-ln L = (N b + L(a) + e^-b M(a)) / 2`` has ``f_bb = N / 2`` and ``f_ab = -N beta / 2``
+    at ``b = ln(M / N)``, with ``beta = (ln M)'`` the slope of ln sigma^2 along the profile;
+    the profile's curvature is ``kappa = f_aa - f_ab^2 / f_bb``. Inverting the Hessian::
+
+        var a = 1 / kappa,   cov(a, b) = beta / kappa,   var b = 2 / N + beta^2 / kappa
+        var ln q = (1 + beta)^2 / kappa + 2 / N,   var ln sigma = var b / 4
+
+    kappa and beta by central differences over a step that grows (0.05 to 3.2 in ln r)
+    until the profile rises measurably, so a flat profile gives a large error, not none.
+    """
+    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    N = profile.N
+    h = 0.05
+    while True:
+        c = min(max(u, lo + h), hi - h)
+        fm, f0, fp = (profile.objective(c + k * h) for k in (-1, 0, 1))
+        if fm + fp - 2 * f0 > 1e-4 or h >= 3.2:  # a rise of 1e-4 in -ln L, well above rounding
+            break
+        h *= 4.0
+    kappa = (fm + fp - 2 * f0) / h ** 2
+    beta = (math.log(profile.sums(c + h)[1]) - math.log(profile.sums(c - h)[1])) / (2 * h)
+    if not (math.isfinite(kappa) and math.isfinite(beta)) or kappa <= 0:
+        return None, None
+    var_q = (1.0 + beta) ** 2 / kappa + 2.0 / N
+    var_sigma = (2.0 / N + beta ** 2 / kappa) / 4.0
+    return math.sqrt(var_q), math.sqrt(var_sigma)
+
+
+def _deviance_bound(profile: _Profile, u: float, end: float) -> float:
+    """The u between u and end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if never."""
+    f0 = profile.objective(u)
+
+    def excess(x: float) -> float:
+        return 2.0 * (profile.objective(x) - f0) - scipy.stats.chi2.ppf(0.95, 1)
+
+    if end == u or excess(end) <= 0:
+        return end
+    return float(scipy.optimize.brentq(excess, u, end, xtol=1e-3))
+
+
+# -- the pieces of the report -------------------------------------------------------------
+def quantization_step(position: ArrayLike) -> float | None:
+    """The encoder step D (rad) if the positions sit on ``offset + n D``, else None.
+
+    D comes from the smallest nonzero steps between samples (their mean within 50 % of the
+    least), refined by least squares on the counts; the lattice holds when more than 99 % of
+    the positions are within 1e-6 D of it.
+    """
+    y = np.asarray(position, dtype=np.float64)
+    y = y[np.isfinite(y)]
+    steps = np.abs(np.diff(y))
+    steps = steps[steps > 0]
+    if len(steps) == 0:
+        return None
+    least = steps.min()
+    D = float(np.mean(steps[steps < 1.5 * least]))
+    for _ in range(2):  # counts from D, D from the counts
+        counts = np.round((y - y[0]) / D)
+        if not np.any(counts):
+            return None
+        D = float(np.sum(counts * (y - y[0])) / np.sum(counts * counts))
+    off = (y - y[0]) / D
+    on = np.abs(off - np.round(off)) <= LATTICE_TOLERANCE
+    return D if np.mean(on) > LATTICE_FRACTION else None
+
+
+def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
+    """The autocorrelation and NIS figures of normalized innovations nu (see Whiteness)."""
+    v = np.asarray(nu, dtype=np.float64)
+    N = len(v)
+    energy = float(np.dot(v, v))
+    K = min(lags, N - 1)
+    acf = tuple(float(np.dot(v[:-j], v[j:]) / energy) if energy > 0 else 0.0
+                for j in range(1, K + 1))
+    band = Z95 / math.sqrt(N)
+    outside = float(np.mean(np.abs(acf) > band)) if K > 0 else 0.0
+    chi2 = scipy.stats.chi2
+    nis_band = (float(chi2.ppf(0.025, N) / N), float(chi2.ppf(0.975, N) / N))
+    windows = np.array_split(v * v, min(NIS_WINDOWS, N))
+    misses = [not (chi2.ppf(0.025, len(w)) <= np.sum(w) <= chi2.ppf(0.975, len(w)))
+              for w in windows]
+    return Whiteness(autocorrelation=acf, band=band, outside=outside,
+                     nis_mean=energy / N, nis_band=nis_band,
+                     nis_windows_outside=float(np.mean(misses)))
+
+
+def predicted_velocity_std(q: float, sigma: float, dt: float) -> float:
+    """sqrt(P[1, 1]) (rad/s) of the steady-state Kalman filter at dt (s) with q and sigma.
+
+    The core's white-acceleration model, zoh, Van Loan Qd and the DARE
+    (:func:`~joint_observer.core.design.steady_state_kalman`); q in (rad/s^2)^2 s, sigma
+    in rad, both > 0.
+    """
+    model = WhiteAcceleration()
+    Qd = discretize_process_noise(model.A, white_acceleration_noise(q), dt)
+    design = steady_state_kalman(discretize(model, dt), Qd, [[sigma ** 2]])
+    return math.sqrt(max(float(design.P[1, 1]), 0.0))
+
+
+def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: float) -> Array:
+    """Normalized innovations e / sqrt(S) (dimensionless) of the kinematic filter.
+
+    The filter with q ((rad/s^2)^2 s) and sigma (rad) over the usable samples of the stream,
+    from the diffuse start at its first two: one per sample from the third on. White with
+    unit variance when q and sigma are the joint's.
+    """
+    stream, _ = _usable(stamps_ns, position)
+    if len(stream.y) < 3 or not (q >= 0 and sigma > 0):
+        return np.zeros(0)
+    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2)
+    return np.asarray(e / np.sqrt(s), dtype=np.float64)
+
+
+# -- damping and gain ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Dynamics:
+    """d (1/s), b (rad/s^2 per N m), their standard errors, the fit's R^2 and half window (s)."""
+
+    damping: float
+    gain: float
+    se_damping: float
+    se_gain: float
+    r2: float
+    window: float
+
+
+def _window_fit(t: Array, y: Array, u: Array, m: int) -> Dynamics | None:
+    """Least squares of d and b over non-overlapping windows [t0, t1, t2] of m + m samples.
+
+    For the tent phi (0 at t0 and t2, 1 at t1, linear between) integrating
+    ``q'' = -d q' + b u + w`` against phi gives, with only positions and effort::
+
+        (q2 - q1) / W2 - (q1 - q0) / W1 = -d (mean_{t1..t2} q - mean_{t0..t1} q)
+                                          + b int(phi u dt) + int(phi w dt)
+
+    (W1, W2 the half windows): mean velocities from position differences, the velocity
+    term from position means. The effort is held over the interval that ends at its stamp.
+    """
+    Iq = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])  # int q dt
+    h = np.diff(t)
+    mid = 0.5 * (t[1:] + t[:-1])
+    Iu = np.concatenate([[0.0], np.cumsum(u[1:] * h)])  # int u dt
+    Ium = np.concatenate([[0.0], np.cumsum(u[1:] * h * mid)])  # int u s ds
+    i0 = np.arange(0, len(t) - 2 * m, 2 * m)
+    if len(i0) < 10:
+        return None
+    i1, i2 = i0 + m, i0 + 2 * m
+    t0, t1, t2 = t[i0], t[i1], t[i2]
+    W1, W2 = t1 - t0, t2 - t1
+    lhs = (y[i2] - y[i1]) / W2 - (y[i1] - y[i0]) / W1
+    mean_diff = (Iq[i2] - Iq[i1]) / W2 - (Iq[i1] - Iq[i0]) / W1
+    rise = ((Ium[i1] - Ium[i0]) - t0 * (Iu[i1] - Iu[i0])) / W1  # int (s - t0) / W1 u ds
+    fall = (t2 * (Iu[i2] - Iu[i1]) - (Ium[i2] - Ium[i1])) / W2  # int (t2 - s) / W2 u ds
+    X = np.column_stack([-mean_diff, rise + fall])
+    coef, _, rank, _ = np.linalg.lstsq(X, lhs, rcond=None)
+    if rank < 2:
+        return None
+    residual = lhs - X @ coef
+    dof = len(lhs) - 2
+    cov = float(residual @ residual) / dof * np.linalg.inv(X.T @ X)
+    total = float(np.sum((lhs - lhs.mean()) ** 2))
+    r2 = 1.0 - float(residual @ residual) / total if total > 0 else 0.0
+    return Dynamics(damping=float(coef[0]), gain=float(coef[1]),
+                    se_damping=math.sqrt(max(cov[0, 0], 0.0)),
+                    se_gain=math.sqrt(max(cov[1, 1], 0.0)), r2=r2,
+                    window=float(np.median(W1)))
+
+
+def identify_dynamics(t: ArrayLike, position: ArrayLike, effort: ArrayLike
+                      ) -> tuple[Dynamics | None, str]:
+    """Damping d and gain b of ``q'' = -d q' + b u + w`` from t (s), positions (rad), effort (N m).
+
+    The tent-window least squares of :func:`_window_fit` at half windows from 4 samples to
+    an eighth of the run, geometrically spaced; the one with the least relative standard
+    error of b is kept. Positions, not filtered velocities, carry the velocity term: a
+    causal filter's velocity lags the effort and a smoother's is shrunk by its model, both
+    bias b, while the position means are unbiased and their noise falls as the window grows.
+    Returns (None, reason) when effort does not explain the acceleration (R^2 < 0.5).
+    """
+    tt = np.asarray(t, dtype=np.float64)
+    y = np.asarray(position, dtype=np.float64)
+    u = np.asarray(effort, dtype=np.float64)
+    sizes = np.unique(np.round(np.geomspace(4, max(len(tt) // 8, 4), 10)).astype(int))
+    fits = [fit for m in sizes if (fit := _window_fit(tt, y, u, int(m))) is not None]
+    if not fits:
+        return None, f'too few samples for a windowed fit: {len(tt)}'
+    best = min(fits, key=lambda f: f.se_gain / abs(f.gain) if f.gain else math.inf)
+    if best.r2 < MIN_DYNAMICS_R2:
+        return None, f'effort does not explain the acceleration: R^2 = {best.r2:.2f}'
+    return best, f'windowed fit, half window {best.window:.3g} s, R^2 = {best.r2:.3f}'
+
+
+# -- the whole joint -------------------------------------------------------------------------
+def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None
+            ) -> tuple[_Stream, Array | None]:
+    """The finite samples in stamp order, each stamp after the previous one."""
+    stamps = np.asarray(stamps_ns)
+    y = np.asarray(position, dtype=np.float64)
+    if stamps.ndim != 1 or y.shape != stamps.shape:
+        msg = (f'stamps_ns and position must be 1-D of one length; found shapes '
+               f'{stamps.shape} and {y.shape}')
+        raise IdentificationError(msg)
+    if stamps.size and not np.issubdtype(stamps.dtype, np.integer):
+        msg = f'stamps_ns must be integer nanoseconds; found dtype {stamps.dtype}'
+        raise IdentificationError(msg)
+    u = None if effort is None else np.asarray(effort, dtype=np.float64)
+    if u is not None and u.shape != y.shape:
+        msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
+        raise IdentificationError(msg)
+    stamps = stamps.astype(np.int64)
+    order = np.argsort(stamps, kind='stable')
+    keep = np.isfinite(y[order]) & (np.isfinite(u[order]) if u is not None else True)
+    order = order[keep]
+    order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
+    t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
+    dt = np.diff(t)
+    T = float(np.median(dt)) if len(dt) else 0.0
+    return _Stream(t=t, dt=dt, y=y[order], T=T), (None if u is None else u[order])
+
+
+def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: str
+           ) -> JointTuning:
+    """The report of a joint whose noise cannot be identified: spread only, no q."""
+    y = stream.y
+    spread = float(np.std(y)) if len(y) > 1 else 0.0
+    sigma = math.sqrt(spread ** 2 + D ** 2 / 12.0) if D is not None else spread
+    return JointTuning(
+        name=name, samples=len(y), dropped=dropped,
+        rate=1.0 / stream.T if stream.T > 0 else 0.0, moves=False, sigma=sigma,
+        quantization=D, sigma_beyond_quantization=None if D is None else spread,
+        q=0.0, se_log_q=None, se_log_sigma=None, separable=False, note=reason,
+        damping=None, gain=None, se_damping=None, se_gain=None, dynamics_r2=None,
+        dynamics_note='the joint does not move enough', predicted_velocity_std=None,
+        whiteness=None)
+
+
+def _separability_note(profile: _Profile, u: float, se_q: float | None,
+                       se_sigma: float | None) -> tuple[bool, str]:
+    """(separable, note): which of q and sigma the data cannot pin, and the bound instead."""
+    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    sigma_lost = se_sigma is None or se_sigma > MAX_SE_LOG_SIGMA
+    q_lost = se_q is None or se_q > MAX_SE_LOG_Q
+    notes = []
+    if sigma_lost:
+        sigma_up = math.sqrt(profile.estimates(_deviance_bound(profile, u, lo))[1])
+        se = 'inf' if se_sigma is None else f'{se_sigma:.2g}'
+        notes.append(f'sigma is not identifiable (se of ln sigma {se}): the encoder noise is '
+                     f'hidden under the acceleration noise; sigma < {sigma_up:.3g} rad (95 %)')
+    if q_lost:
+        q_up = profile.estimates(_deviance_bound(profile, u, hi))[0]
+        se = 'inf' if se_q is None else f'{se_q:.2g}'
+        notes.append(f'q is not identifiable (se of ln q {se}): the acceleration noise is '
+                     f'hidden under the encoder noise; q < {q_up:.3g} (rad/s^2)^2 s (95 %)')
+    if sigma_lost and not q_lost:
+        notes.append('q is identified')
+    if q_lost and not sigma_lost:
+        notes.append('sigma is identified')
+    return not notes, '; '.join(notes)
+
+
+def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
+                   *, name: str = '') -> JointTuning:
+    """Identify sigma (rad), q ((rad/s^2)^2 s) and, with effort (N m), d and b of one joint.
+
+    ``stamps_ns`` (T,) integer ns, ``position`` (T,) rad, ``effort`` (T,) N m or None;
+    non-finite samples and repeated stamps are left out. A joint with fewer than
+    MIN_SAMPLES samples or MIN_DISTINCT positions gets a report of its spread only.
+
+    Raises:
+        IdentificationError: the arrays are not 1-D of one length, or the stamps not integers.
+
+    """
+    total = int(np.asarray(position).size)
+    stream, u = _usable(stamps_ns, position, effort)
+    dropped = total - len(stream.y)
+    D = quantization_step(stream.y) if len(stream.y) > 1 else None
+    distinct = len(np.unique(stream.y))
+    if len(stream.y) < MIN_SAMPLES:
+        return _still(name, stream, dropped, D,
+                      f'too few samples: {len(stream.y)} (need at least {MIN_SAMPLES})')
+    if distinct < MIN_DISTINCT:
+        return _still(name, stream, dropped, D,
+                      f'the joint does not move: {distinct} distinct position(s) in '
+                      f'{len(stream.y)} samples')
+    profile = _Profile(stream)
+    q0, sigma2_0 = moment_estimate(stream)
+    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    rho0 = q0 * stream.T ** 3 / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
+    u_best = _search(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
+    q, sigma2 = profile.estimates(u_best)
+    sigma = math.sqrt(sigma2)
+    se_q, se_sigma = _standard_errors(profile, u_best)
+    separable, note = _separability_note(profile, u_best, se_q, se_sigma)
+    moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
+    nu = innovations_of(stream, q, sigma)
+    dynamics, dynamics_note = (None, 'no effort in the bag') if u is None else (
+        identify_dynamics(stream.t, stream.y, u) if moves
+        else (None, 'the joint does not move enough'))
+    return JointTuning(
+        name=name, samples=len(stream.y), dropped=dropped, rate=1.0 / stream.T, moves=moves,
+        sigma=sigma, quantization=D,
+        sigma_beyond_quantization=(None if D is None
+                                   else math.sqrt(max(sigma2 - D ** 2 / 12.0, 0.0))),
+        q=q, se_log_q=se_q, se_log_sigma=se_sigma, separable=separable, note=note,
+        damping=None if dynamics is None else dynamics.damping,
+        gain=None if dynamics is None else dynamics.gain,
+        se_damping=None if dynamics is None else dynamics.se_damping,
+        se_gain=None if dynamics is None else dynamics.se_gain,
+        dynamics_r2=None if dynamics is None else dynamics.r2, dynamics_note=dynamics_note,
+        predicted_velocity_std=_velocity_std(q, sigma, stream.T),
+        whiteness=whiteness(nu) if len(nu) > 1 else None)
+
+
+def innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
+    """Normalized innovations of the kinematic filter over a usable stream."""
+    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2)
+    return np.asarray(e / np.sqrt(s), dtype=np.float64)
+
+
+def _velocity_std(q: float, sigma: float, dt: float) -> float | None:
+    """predicted_velocity_std, None where the DARE has no solution (q or sigma 0)."""
+    if not (q > 0 and sigma > 0 and dt > 0):
+        return None
+    try:
+        return predicted_velocity_std(q, sigma, dt)
+    except (ValueError, ArithmeticError):
+        return None
