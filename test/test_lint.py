@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-RUFF_TARGETS = ('joint_observer', 'test', 'bench')
+RUFF_TARGETS = ('joint_observer', 'test', 'bench', 'scripts')
 
 
 def _run_tool(module: str, *args: str) -> subprocess.CompletedProcess[str]:
