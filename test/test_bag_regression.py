@@ -57,8 +57,11 @@ from joint_observer.core.pipeline import JointIndex, ObserverPipeline, stamp_ns
 from joint_observer.offline.replay import replay
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-BAGS = sorted(p.parent for p in (REPO_ROOT / 'bags').glob('*/metadata.yaml'))
 SCENARIOS = REPO_ROOT / 'config' / 'scenarios'
+# the recorded scenario bags; the real-robot bags of scripts/make_robot_bags.py have no
+# scenario and are checked in test_robot_bags.py
+BAGS = sorted(p.parent for p in (REPO_ROOT / 'bags').glob('*/metadata.yaml')
+              if (SCENARIOS / f'{p.parent.name}.yaml').exists())
 ESTIMATES = '/joint_states_estimated'
 COMMANDS = '/effort_commands'
 TICK = 1_000_000  # ns, the clock the bags were recorded on
