@@ -77,7 +77,7 @@ def stamps(bag: Path, topic: str) -> np.ndarray:
 
 
 def by_name(bag: Path, topic: str, field: str, names: list[str]) -> np.ndarray:
-    """(samples, joints) of a JointState field, columns in ``names`` order whatever the message's."""
+    """(samples, joints) of a JointState field, in ``names`` order whatever the message's."""
     rows = []
     for m in messages(bag, topic):
         values = dict(zip(m.msg.name, getattr(m.msg, field), strict=True))
