@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     'record': 'record',
     'record-scenario': 'record_scenario',
     'replay': 'replay',
+    'tune': 'tune',
     'play': 'play',
     'plot': 'plot',
     'info': 'info',

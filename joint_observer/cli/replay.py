@@ -12,9 +12,12 @@ HELP = ('replay a rosbag2 bag (MCAP or sqlite3) through the observer, '
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """BAG, --config, --topic, -o, --force."""
     parser.add_argument('bag', help='rosbag2 bag directory or .mcap/.db3 file')
-    parser.add_argument('--config', help="params YAML with an observer section (default: the "
-                        "package's config/default.yaml)")
-    parser.add_argument('--topic', help='the JointState topic (default: joint_states)')
+    parser.add_argument('--config', help='params YAML with an observer section (default: none, '
+                        'model-free: the kinematic model with the noise identified from the '
+                        'bag, as joint-observer tune finds it)')
+    parser.add_argument('--topic', help='the JointState topic (default: with --config the one '
+                        'named joint_states; without, the JointState topic with the most '
+                        'messages, not *_true, *_estimated or *_filled)')
     parser.add_argument('-o', '--output', help='output bag directory, or a .csv file')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
 
@@ -32,15 +35,24 @@ def run(args: argparse.Namespace) -> int:
         write_bag,
         write_csv,
     )
-    from joint_observer.resources import default_config
 
     out = Path(args.output) if args.output else None
     if out is not None and out.exists() and not args.force:
         print(f'joint-observer replay: error: {out} exists already, not overwriting (use --force)',
               file=sys.stderr)
         return 2
-    cfg = config.load(args.config or default_config(), 'observer')
-    result = replay(args.bag, cfg, topic=args.topic, progress=print_progress)  # type: ignore[arg-type]
+    topic = args.topic
+    if args.config:
+        cfg = config.load(args.config, 'observer')
+    else:
+        from joint_observer.offline.streams import read_joint_stream
+        from joint_observer.offline.tuning import model_free_config, summary
+
+        stream = read_joint_stream(args.bag, topic)
+        cfg, tunings = model_free_config(stream)
+        topic = stream.topic
+        print(summary(stream, tunings, cfg))  # type: ignore[arg-type]
+    result = replay(args.bag, cfg, topic=topic, progress=print_progress)  # type: ignore[arg-type]
     if sys.stderr.isatty():
         print(file=sys.stderr)
     if not result.report.complete:

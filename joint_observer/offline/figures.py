@@ -126,7 +126,7 @@ class _SeriesBuilder:
         self.rows: list[tuple[int, Array, Array, Array]] = []
 
     def add_joint_state(self, msg: JointStateLike) -> None:
-        idx = self.index.lookup(tuple(msg.name))
+        idx = self.index.lookup(self.index.names(msg.name, len(msg.position)))
         if isinstance(idx, str):
             return
         n = len(self.index.joints)
@@ -150,14 +150,24 @@ class _SeriesBuilder:
         return Series(stamp, *fields)
 
 
-def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = None) -> RunData:
+def run_topics(topic: str = TOPICS['measured']) -> dict[str, str]:
+    """The contract topics of a run measured on ``topic``: its ``_true`` and ``_estimated``."""
+    base = topic.lstrip('/')
+    return {'measured': base, 'true': f'{base}_true', 'estimated': f'{base}_estimated',
+            'commands': TOPICS['commands']}
+
+
+def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = None, *,
+             topic: str = TOPICS['measured'], by_index: bool = False) -> RunData:
     """Arrays of a run from bag messages (objects with ``topic``, ``log_time``, ``msg``).
 
     Joints are matched by name (default: those of the first estimate, else of the first
-    measurement); topics are the contract ones, relative or absolute.
+    measurement), or ``by_index``; topics are the contract ones of ``topic``
+    (:func:`run_topics`), relative or absolute.
     """
-    by_topic: dict[str, list[BagMessageLike]] = {key: [] for key in TOPICS}
-    names = {f'/{t}': key for key, t in TOPICS.items()} | {t: key for key, t in TOPICS.items()}
+    topics = run_topics(topic)
+    by_topic: dict[str, list[BagMessageLike]] = {key: [] for key in topics}
+    names = {f'/{t}': key for key, t in topics.items()} | {t: key for key, t in topics.items()}
     for m in messages:
         key = names.get(m.topic)
         if key is not None:
@@ -168,7 +178,7 @@ def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = 
             msg = 'no joint_states_estimated or joint_states message: nothing to evaluate'
             raise EvaluationError(msg)
         joints = tuple(first[0].msg.name)  # type: ignore[attr-defined]
-    index = JointIndex(tuple(joints))
+    index = JointIndex(tuple(joints), by_index=by_index)
     series = {}
     for key, items in by_topic.items():
         builder = _SeriesBuilder(index)
@@ -181,14 +191,19 @@ def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = 
     return RunData(tuple(joints), **series)
 
 
-def load_run(bag: str | Path, joints: Iterable[str] | None = None) -> RunData:
-    """Arrays of the run recorded in a bag: the contract topics it has.
+def load_run(bag: str | Path, joints: Iterable[str] | None = None, *,
+             topic: str = TOPICS['measured'], by_index: bool = False) -> RunData:
+    """Arrays of the run recorded in a bag: the contract topics of ``topic`` it has.
 
-    A truncated bag gives its messages up to the last complete one.
+    Only those topics are read (another topic's type need not be known). A truncated bag
+    gives its messages up to the last complete one.
     """
-    from joint_observer.bags import read_messages_tolerant
+    from joint_observer.bags import read_messages_tolerant, readable_topics
 
-    return run_data(read_messages_tolerant(bag)[0], joints)
+    wanted = set(run_topics(topic).values())
+    present = [t for t in readable_topics(bag) if t.lstrip('/') in wanted]
+    messages = read_messages_tolerant(bag, present)[0] if present else []
+    return run_data(messages, joints, topic=topic, by_index=by_index)
 
 
 # -- figures --------------------------------------------------------------------------------------
@@ -219,6 +234,7 @@ class Evaluation:
     drops: int                 # of those, without an estimate
     sigma: Array = field(repr=False)
     Ts: float = 0.0
+    controlled: bool = True    # the run has effort commands: its regulation is a figure
 
 
 def rms(x: Array) -> float:
@@ -324,7 +340,7 @@ def evaluate(data: RunData, *, sigma: Iterable[float] | float, Ts: float,
 
     return Evaluation(figures, transient, (rel(int(stamps[0])), rel(int(stamps[-1]))),
                       len(stamps), (rel(reg_from), rel(end)), rate, len(covered), drops,
-                      sig.copy(), Ts)
+                      sig.copy(), Ts, controlled=len(data.commands) > 0)
 
 
 def evaluate_config(data: RunData, params_file: str | Path, *, transient: float = 1.0
@@ -354,20 +370,28 @@ ROWS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+def _times(ratio: float) -> str:
+    """A ratio as '12x', or '1.3x' below 10."""
+    return f'{ratio:.0f}x' if ratio >= 10 else f'{ratio:.1f}x'
+
+
 def format_evaluation(ev: Evaluation) -> str:
     """The figures as a small table, one column per joint, with the window they cover."""
     lo, hi = ev.window
     reg_lo, reg_hi = ev.regulation_window
+    regulation = (f'; regulation over {reg_lo:.2f} .. {reg_hi:.2f} s' if ev.controlled
+                  else '; no effort commands: no regulation figure')
     lines = [(f'figures over t = {lo:.2f} .. {hi:.2f} s after the first estimate '
-              f'({ev.samples} samples; the first {ev.transient:g} s left out as transient; '
-              f'regulation over {reg_lo:.2f} .. {reg_hi:.2f} s)')]
-    label = max(len(f'{r[0]} ({r[1]})') for r in ROWS)
+              f'({ev.samples} samples; the first {ev.transient:g} s left out as '
+              f'transient{regulation})')]
+    rows = ROWS if ev.controlled else tuple(r for r in ROWS if r[2] != 'regulation_rms')
+    label = max(len(f'{r[0]} ({r[1]})') for r in rows)
     width = max(10, *(len(j.name) for j in ev.joints))
     lines.append(' ' * label + ''.join(f'  {j.name:>{width}}' for j in ev.joints))
-    for title, unit, attr in ROWS:
+    for title, unit, attr in rows:
         cells = ''.join(f'  {getattr(j, attr):>{width}.4f}' for j in ev.joints)
         lines.append(f'{f"{title} ({unit})":<{label}}{cells}')
-    ratio = ', '.join(f'{j.name} {j.fd_velocity_rmse / j.velocity_rmse:.0f}x'
+    ratio = ', '.join(f'{j.name} {_times(j.fd_velocity_rmse / j.velocity_rmse)}'
                       for j in ev.joints if j.velocity_rmse > 0)
     lines.append(f'finite differences / estimate velocity RMSE: {ratio}')
     lines.append(f'estimate rate {ev.estimate_rate:.1f} Hz (expected {1.0 / ev.Ts:g} Hz); '

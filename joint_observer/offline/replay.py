@@ -119,7 +119,8 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
     if not inputs:
         msg = f'{bag}: topic {topic} has no complete message ({report})'
         raise BagError(msg)
-    _check_joints(inputs, config.joints, topic)
+    if not config.joints_by_index:
+        _check_joints(inputs, config.joints, topic)
     pipeline = ObserverPipeline(config)
     log_times: list[int] = []
     estimates: list[Estimate] = []
@@ -304,12 +305,13 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
         load_run,
     )
 
-    data = load_run(bag, result.joints)
+    data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
     if len(data.true) < 2:
         return ''
     estimated = Series(result.stamps, result.position, result.velocity, result.effort)
     try:
-        ev = evaluate(replace(data, estimated=estimated), sigma=config.encoder_noise,
+        ev = evaluate(replace(data, estimated=estimated),
+                      sigma=np.sqrt(config.measurement_variance),
                       Ts=1.0 / config.rate, transient=transient)
     except EvaluationError as exc:
         return f'no figures against ground truth: {exc}'

@@ -1,0 +1,121 @@
+"""The observer's parameters for a robot, identified from its own bag.
+
+:func:`tune_stream` identifies each joint of a :class:`~joint_observer.offline.streams.JointStream`
+(:func:`joint_observer.core.identification.identify_joint`: encoder noise sigma, quantization
+step D, process noise q, and d, b where the bag has effort); :func:`observer_parameters`
+turns that into the observer's raw parameters: the kinematic model (white acceleration, no
+input), a Kalman filter, the stream's median rate and a gap timeout of
+:data:`TIMEOUT_PERIODS` periods. ``joint-observer replay BAG`` with no ``--config`` runs
+them; ``joint-observer tune BAG -o params.yaml`` writes them.
+
+A joint whose noise cannot be identified (it does not move, too few samples) gets the
+median q of the joints that could be, or the schema's default, and its positions' spread
+as sigma (at least :data:`SIGMA_FLOOR`): the Kalman filter needs sigma > 0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer
+from joint_observer.core.identification import JointTuning, identify_joint
+from joint_observer.core.schema import by_name
+from joint_observer.core.units import NS_PER_S
+from joint_observer.offline.streams import JointStream, increasing
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+#: a gap of this many median periods resets the estimate (at least the schema's timeout)
+TIMEOUT_PERIODS = 10
+#: sigma (rad) of a joint whose spread is zero and whose encoder is on no lattice
+SIGMA_FLOOR = 1e-6
+#: the relative distance of 2 pi / D from an integer below which D is counts_per_revolution
+COUNTS_RTOL = 1e-6
+#: positions are refused beyond this many times the largest one in the bag (a wheel's grows)
+POSITION_MARGIN = 10.0
+
+
+def tune_stream(stream: JointStream) -> tuple[JointTuning, ...]:
+    """Identify every joint of ``stream``, from its own samples (in stamp order)."""
+    return tuple(
+        identify_joint(stream.stamps, stream.position[:, j],
+                       None if stream.effort is None else stream.effort[:, j], name=name)
+        for j, name in enumerate(stream.joints))
+
+
+def median_period(stream: JointStream) -> float:
+    """The median period (s) between successive samples of ``stream``; 0 with fewer than 2."""
+    stamps = stream.stamps[increasing(stream)]
+    return float(np.median(np.diff(stamps))) / NS_PER_S if len(stamps) > 1 else 0.0
+
+
+def counts_per_revolution(step: float | None) -> int:
+    """2 pi / D when that is an integer (within COUNTS_RTOL), else 0 (no such encoder)."""
+    if step is None or step <= 0:
+        return 0
+    counts = 2.0 * math.pi / step
+    return round(counts) if abs(counts - round(counts)) <= COUNTS_RTOL * counts else 0
+
+
+def _noise(tuning: JointTuning, default_q: float) -> tuple[float, int, float]:
+    """(encoder_noise rad, counts_per_revolution, process_noise) of one joint."""
+    counts = counts_per_revolution(tuning.quantization)
+    sigma = tuning.sigma
+    if counts and tuning.sigma_beyond_quantization is not None:
+        sigma = tuning.sigma_beyond_quantization  # the observer adds D^2 / 12 itself
+    elif not sigma > 0:
+        sigma = SIGMA_FLOOR
+    q = tuning.q if tuning.q > 0 and math.isfinite(tuning.q) else default_q
+    return float(sigma), counts, float(q)
+
+
+def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> dict[str, Any]:
+    """The raw observer parameters of ``stream`` with the noise of ``tunings``."""
+    identified = [t.q for t in tunings if t.q > 0 and math.isfinite(t.q)]
+    default_q = float(np.median(identified)) if identified else by_name(
+        OBSERVER, 'process_noise').default[0]
+    noise = [_noise(t, default_q) for t in tunings]
+    period = median_period(stream)
+    rate = min(max(1.0 / period, 1.0), 1e5) if period > 0 else by_name(OBSERVER, 'rate').default
+    timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
+    finite = stream.position[np.isfinite(stream.position)]
+    peak = float(np.abs(finite).max()) if finite.size else 0.0
+    return {
+        'joints': list(stream.joints),
+        'joints_by_index': stream.by_index,
+        'model': 'white_acceleration',
+        'estimator': 'kalman',
+        'input_source': 'none',
+        'rate': float(rate),
+        'timeout': float(timeout),
+        'encoder_noise': [n[0] for n in noise],
+        'counts_per_revolution': [n[1] for n in noise],
+        'process_noise': [n[2] for n in noise],
+        'max_position': max(by_name(OBSERVER, 'max_position').default, POSITION_MARGIN * peak),
+    }
+
+
+def model_free_config(stream: JointStream) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
+    """The observer config of ``stream`` tuned from its own samples, and the tunings."""
+    tunings = tune_stream(stream)
+    return parse_observer(observer_parameters(stream, tunings)), tunings
+
+
+def summary(stream: JointStream, tunings: Sequence[JointTuning], config: ObserverConfig) -> str:
+    """What a model-free replay runs: the stream's joints and each joint's identified noise."""
+    how = 'by index (the stream names no joint)' if stream.by_index else 'by name'
+    lines = [(f'no --config: model-free Kalman filter (white acceleration, no input) at '
+              f'{config.rate:.4g} Hz, gap timeout {config.timeout:.3g} s, noise identified '
+              f'from {stream.topic} ({stream.rows} of {stream.messages} messages; joints {how})')]
+    lines += [f'  not estimated: {stream_count} messages with the joints {", ".join(names)}'
+              for names, stream_count in stream.other_name_sets]
+    for t, sigma, q in zip(tunings, config.encoder_noise, config.process_noise, strict=True):
+        step = f', quantization {t.quantization:.3g} rad' if t.quantization else ''
+        note = f' ({t.note})' if t.note else ''
+        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} (rad/s^2)^2 s'
+                     f'{"" if sigma == t.sigma or step else f", sigma used {sigma:.3g}"}{note}')
+    return '\n'.join(lines)
