@@ -144,12 +144,14 @@ def _decode(
     out: list[BagMessage],
 ) -> tuple[Status, str]:
     """Deserialize the scanned messages of the wanted topics into ``out``, up to a bad one."""
-    definitions = {
+    used = {c.schema_id for c in scan.channels.values() if wanted(c.topic)}
+    definitions = {  # only the wanted topics' types: another topic's need not parse
         schema.name: MessageDefinition(
             _FORMATS.get(schema.encoding, MessageDefinitionFormat.NONE),
             schema.data.decode('utf-8', errors='replace'),
         )
-        for schema in scan.schemas.values()
+        for schema_id, schema in scan.schemas.items()
+        if schema_id in used
     }
     decoder = Decoder(str(source.path), definitions)
     for message in scan.messages:
