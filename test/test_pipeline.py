@@ -392,3 +392,19 @@ def test_initial_estimate_starts_the_first_sample_only(estimator):
 def test_initial_estimate_of_the_wrong_length_is_refused():
     with pytest.raises(cfg.ConfigError, match=r"parameter 'initial_estimate'.*give 2 values"):
         observer_config(initial_estimate=[0.0, 0.0, 0.0])
+
+
+def test_joints_by_index_reads_a_stream_without_names_and_refuses_another_length():
+    pipeline = ObserverPipeline(observer_config(joints_by_index=True))
+    for k in range(5):  # no names: entry i is joint i
+        estimate = pipeline.process(joint_state(T0 + k * MS, names=()))
+        assert estimate is not None
+    np.testing.assert_allclose(estimate.position, [0.1, -0.2], atol=1e-9)
+    swapped = joint_state(T0 + 5 * MS, names=('elbow', 'shoulder'), position=(0.1, -0.2))
+    assert pipeline.process(swapped) is not None  # by index, whatever the names say
+    np.testing.assert_allclose(pipeline.estimator.x[:, 0], [0.1, -0.2], atol=1e-6)
+    assert pipeline.process(joint_state(T0 + 6 * MS, names=(), position=(0.1,))) is None
+    assert pipeline.drops == {'length_mismatch': 1}
+    named = ObserverPipeline(observer_config())
+    assert named.process(joint_state(T0, names=())) is None
+    assert named.drops == {'empty': 1}
