@@ -48,7 +48,8 @@ TIMEOUT = 15.0  # s for any single thing to happen on a loaded machine
 WINDOW = 20  # good samples compared before and after each bad one
 TRAJECTORY = Trajectory(q0=(0.3, -0.2), v0=(1.0, -0.5), effort=(0.2, 0.0))
 OBSERVER = {
-    'joints': list(JOINTS), 'estimator': 'kalman', 'discretization': 'zoh',
+    'joints': list(JOINTS), 'model': 'damped_joint', 'estimator': 'kalman',
+    'discretization': 'zoh',
     'damping': [0.5], 'gain': [1.0], 'encoder_noise': [0.01], 'process_noise': [1.0],
     'input_source': 'joint_states', 'timeout': 0.1, 'max_future': 1.0,
     'diagnostics_period': 0.02,
