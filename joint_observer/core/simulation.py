@@ -133,3 +133,62 @@ def _psd_sqrt(M: Array) -> Array:
     """A factor F with F F' = M for a positive semi-definite M."""
     w, V = np.linalg.eigh(0.5 * (M + M.T))
     return np.asarray(V * np.sqrt(np.clip(w, 0.0, None)))
+
+
+# -- recorded-like streams: one joint at jittered stamps, for the identification ------------
+def jittered_stamps(rate: float, seconds: float, rng: np.random.Generator, *,
+                    jitter: float = 0.2) -> NDArray[np.int64]:
+    """Stamps (ns) from 0 for ``seconds`` at ``rate`` (Hz): dt = T (1 + U(-jitter, jitter))."""
+    if not (rate > 0 and seconds > 0 and 0 <= jitter < 1):
+        msg = (f'jittered_stamps needs rate > 0 (Hz), seconds > 0 and 0 <= jitter < 1; found '
+               f'rate {rate!r}, seconds {seconds!r}, jitter {jitter!r}')
+        raise ModelError(msg)
+    n = max(round(seconds * rate), 1)
+    dt = (1.0 + rng.uniform(-jitter, jitter, n - 1)) / rate
+    dt_ns = np.maximum(np.round(dt * 1e9).astype(np.int64), 1)
+    return np.concatenate([[0], np.cumsum(dt_ns)]).astype(np.int64)
+
+
+def white_acceleration_path(stamps_ns: NDArray[np.int64], q: float, rng: np.random.Generator,
+                            *, velocity0: float = 0.0) -> tuple[Array, Array]:
+    """True (position rad, velocity rad/s) of ``q'' = w`` at the stamps, exactly discretized.
+
+    Over each dt: ``w_v = sqrt(q dt) z1`` and ``w_p = dt / 2 w_v + sqrt(q dt^3 / 12) z2``,
+    which has the covariance ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` of the exact Qd; the
+    path starts at position 0, velocity ``velocity0``.
+    """
+    dt = np.diff(stamps_ns) / 1e9
+    z = rng.standard_normal((2, len(dt)))
+    w_v = np.sqrt(q * dt) * z[0]
+    w_p = 0.5 * dt * w_v + np.sqrt(q * dt ** 3 / 12.0) * z[1]
+    velocity = np.concatenate([[velocity0], velocity0 + np.cumsum(w_v)])
+    position = np.concatenate([[0.0], np.cumsum(dt * velocity[:-1] + w_p)])
+    return position, velocity
+
+
+def damped_joint_path(stamps_ns: NDArray[np.int64], damping: float, gain: float,
+                      effort: Array, q: float, rng: np.random.Generator
+                      ) -> tuple[Array, Array]:
+    """True (position, velocity) of ``q'' = -d q' + b u + w`` at the stamps, from rest at 0.
+
+    ``effort[k]`` (N m) is held over the interval that ends at stamp k; each step is the
+    exact zoh of the joint, the process noise drawn from the Van Loan Qd at that dt.
+    """
+    model = LinearModel(A=np.array([[0.0, 1.0], [0.0, -damping]]),
+                        B=np.array([[0.0], [gain]]), C=np.array([[1.0, 0.0]]))
+    Q = np.diag([0.0, q])
+    x = np.zeros(2)
+    states = np.empty((len(stamps_ns), 2))
+    states[0] = x
+    cache: dict[int, tuple[Array, Array, Array]] = {}
+    z = rng.standard_normal((len(stamps_ns), 2))
+    for k in range(1, len(stamps_ns)):
+        dt_ns = int(stamps_ns[k] - stamps_ns[k - 1])
+        if dt_ns not in cache:
+            d = discretize(model, dt_ns / 1e9)
+            cache[dt_ns] = (d.Ad, d.Bd[:, 0], _psd_sqrt(discretize_process_noise(
+                model.A, Q, dt_ns / 1e9)))
+        Ad, Bd, F = cache[dt_ns]
+        x = Ad @ x + Bd * effort[k] + F @ z[k]
+        states[k] = x
+    return states[:, POSITION], states[:, VELOCITY]
