@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import REPO_ROOT, figure, header, machine, parser
+from _common import REPO_ROOT, best_time, figure, header, machine, parser
 
 from joint_observer.core import compiled
 from joint_observer.core.identification import JointTuning, filter_pass, identify_joint
@@ -57,6 +57,16 @@ def run_case(sigma: float, q: float, rate: float, seed: int, seconds: float
     return tuning, ratio, elapsed
 
 
+def identify_time() -> float:
+    """Best wall time (s) of identify_joint on 60 s at 1 kHz (sigma 1e-3 rad, q 10)."""
+    rng = np.random.default_rng(99)
+    stamps = jittered_stamps(1000.0, 60.0, rng)
+    p, _ = white_acceleration_path(stamps, 10.0, rng)
+    y = p + 1e-3 * rng.standard_normal(len(p))
+    identify_joint(stamps[:100], y[:100])  # compiles (or loads) the loop outside the clock
+    return best_time(lambda: identify_joint(stamps, y), repeats=3)
+
+
 def _se(value: float | None) -> str:
     return 'inf' if value is None else f'{value:.3g}'
 
@@ -89,12 +99,32 @@ def main() -> None:
     figure('tune accuracy: not separable', sum(r[0][9] == 'no' for r in rows))
     figure('tune accuracy: worst RMSE ratio', max(ratios), '', 'tuned / true parameters')
     figure('tune accuracy: compiled loop', int(compiled.COMPILED), '', '1: numba, 0: Python')
+    speed = identify_time()
+    figure('identify_joint 60 s at 1 kHz', speed, 's',
+           f'best of 3, {"numba" if compiled.COMPILED else "Python loop (NUMBA_DISABLE_JIT=1)"}')
     if args.markdown:
-        write_markdown(args.markdown, columns, rows, seconds, seeds)
+        write_markdown(args.markdown, columns, rows, seconds, seeds, speed)
+
+
+def summary(rows: list[tuple[tuple[str, ...], str]]) -> list[str]:
+    """Markdown: seeds called separable per case, rate and q down, sigma across."""
+    sigmas = list(dict.fromkeys(row[0] for row, _ in rows))
+    cells: dict[tuple[str, str, str], list[bool]] = {}
+    for row, _ in rows:
+        cells.setdefault((row[2], row[1], row[0]), []).append(row[9] == 'yes')
+    keys = list(dict.fromkeys((row[2], row[1]) for row, _ in rows))
+    lines = ['## Separable seeds per case', '',
+             '| rate Hz | q | ' + ' | '.join(f'sigma {s}' for s in sigmas) + ' |',
+             '|' + '---|' * (len(sigmas) + 2)]
+    for rate, q in keys:
+        marks = [cells.get((rate, q, s), []) for s in sigmas]
+        lines.append(f'| {rate} | {q} | ' + ' | '.join(f'{sum(m)}/{len(m)}' for m in marks)
+                     + ' |')
+    return [*lines, '']
 
 
 def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[str, ...], str]],
-                   seconds: float, seeds: int) -> None:
+                   seconds: float, seeds: int, speed: float) -> None:
     """The table as markdown, headed by the command and the machine."""
     command = ' '.join(['python', *sys.argv])
     notes = [note for _, note in rows if note]
@@ -112,9 +142,15 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[
         "over the one with the true (q, sigma). separable: identify_joint's own verdict "
         '(sigma within 20 % and q within a factor 1.5 at three of its standard errors).'),
         '',
+        *summary(rows),
+        '## Every case',
+        '',
         '| ' + ' | '.join(columns) + ' |',
         '|' + '---|' * len(columns),
         *('| ' + ' | '.join(row) + ' |' for row, _ in rows),
+        '',
+        (f'One identify_joint on 60 s at 1 kHz: {speed:.3g} s (best of 3, '
+        f'{"numba" if compiled.COMPILED else "Python loop"}).'),
         '',
         '## Notes of the cases not separable',
         '',

@@ -35,6 +35,7 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'replay': ([], ['replay / read N=1'], False),
     'batch': ([], ['kalman N=1 batch', 'lti_scan alone'], False),
     'jitter': ([], ['kalman steady state, jitter +-20 us', 'luenberger, jitter +-100 us'], False),
+    'tune_accuracy': ([], ['tune accuracy: cases', 'identify_joint 60 s at 1 kHz'], False),
 }
 TIMEOUT = 240.0
 

@@ -17,6 +17,7 @@ import pytest
 
 from joint_observer.core import identification as ident
 from joint_observer.core.design import white_acceleration_noise
+from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import Kalman
 from joint_observer.core.model import discretize, discretize_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -300,3 +301,39 @@ def test_effort_unrelated_to_the_motion_is_reported_with_its_r2():
     tuning = ident.identify_joint(stamps, y, effort)
     assert tuning.gain is None
     assert tuning.dynamics_note.startswith('effort does not explain the acceleration: R^2 = ')
+
+
+# -- the report (offline layer) -------------------------------------------------------------
+def test_observer_params_take_the_counts_and_leave_the_quantization_to_the_observer():
+    from joint_observer.offline.tune_report import observer_params
+
+    stamps, y, _ = stream(1e-5, 10.0, 1000.0, 3, seconds=10.0, velocity0=2.0)
+    quantized = ident.identify_joint(stamps, quantize(y, np.array([4096])), name='a')
+    stamps, y, _ = stream(1e-3, 10.0, 500.0, 0, seconds=10.0)
+    plain = ident.identify_joint(stamps, y, name='b')
+    params = observer_params([plain, quantized], ['a', 'b'])['observer']['ros__parameters']
+    assert params['joints'] == ['a', 'b']
+    assert params['counts_per_revolution'] == [4096, 0]
+    assert params['encoder_noise'] == [quantized.sigma_beyond_quantization, plain.sigma]
+    assert params['process_noise'] == [quantized.q, plain.q]
+    assert params['rate'] == pytest.approx(750.0, rel=0.01)  # the median of 1000 and 500 Hz
+    assert (params['model'], params['estimator'], params['input_source']) == (
+        'white_acceleration', 'kalman', 'none')
+    with pytest.raises(JointObserverError, match=r"no tuning for joint\(s\) \['c'\]"):
+        observer_params([plain], ['b', 'c'])
+
+
+def test_the_report_has_a_block_per_joint_and_a_figure(tmp_path):
+    from joint_observer.offline.tune_report import format_report, plot_report
+
+    stamps, y, _ = stream(1e-3, 10.0, 500.0, 0, seconds=10.0)
+    moving = ident.identify_joint(stamps, y, name='elbow')
+    still = ident.identify_joint(stamps, np.zeros(len(stamps)), name='wrist')
+    text = format_report([moving, still])
+    assert text.startswith('joint elbow')
+    assert '\njoint wrist' in text
+    assert 'the joint does not move' in text
+    assert 'no effort in the bag' in text
+    nu = {'elbow': ident.innovations(stamps, y, moving.q, moving.sigma)}
+    path = plot_report([moving, still], nu, tmp_path / 'tune.png')
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
