@@ -15,8 +15,8 @@ searched over log r alone, from the moment (ALS) estimate on.
 
 Where effort u (N m) is recorded, damping d (1/s) and gain b (rad/s^2 per N m) of
 ``q'' = -d q' + b u + w`` are fitted by least squares on windowed integrals of positions
-(:func:`identify_dynamics`). Every figure is finite: what cannot be identified is None,
-with the reason.
+(:func:`joint_observer.core.dynamics_fit.identify_dynamics`). Every figure is finite:
+what cannot be identified is None, with the reason.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
 from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.dynamics_fit import identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.model import discretize, discretize_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -61,8 +62,6 @@ Z95 = 1.959963984540054
 #: the lattice test: > 99 % of the positions within 1e-6 D of offset + n D
 LATTICE_FRACTION = 0.99
 LATTICE_TOLERANCE = 1e-6
-#: effort explains the acceleration when the windowed fit has at least this R^2
-MIN_DYNAMICS_R2 = 0.5
 
 
 class IdentificationError(JointObserverError):
@@ -422,85 +421,6 @@ def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: floa
     return np.asarray(e / np.sqrt(s), dtype=np.float64)
 
 
-# -- damping and gain ----------------------------------------------------------------------
-@dataclass(frozen=True)
-class Dynamics:
-    """d (1/s), b (rad/s^2 per N m), their standard errors, the fit's R^2 and half window (s)."""
-
-    damping: float
-    gain: float
-    se_damping: float
-    se_gain: float
-    r2: float
-    window: float
-
-
-def _window_fit(t: Array, y: Array, u: Array, m: int) -> Dynamics | None:
-    """Least squares of d and b over non-overlapping windows [t0, t1, t2] of m + m samples.
-
-    For the tent phi (0 at t0 and t2, 1 at t1, linear between) integrating
-    ``q'' = -d q' + b u + w`` against phi gives, with only positions and effort::
-
-        (q2 - q1) / W2 - (q1 - q0) / W1 = -d (mean_{t1..t2} q - mean_{t0..t1} q)
-                                          + b int(phi u dt) + int(phi w dt)
-
-    (W1, W2 the half windows): mean velocities from position differences, the velocity
-    term from position means. The effort is held over the interval that ends at its stamp.
-    """
-    Iq = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])  # int q dt
-    h = np.diff(t)
-    mid = 0.5 * (t[1:] + t[:-1])
-    Iu = np.concatenate([[0.0], np.cumsum(u[1:] * h)])  # int u dt
-    Ium = np.concatenate([[0.0], np.cumsum(u[1:] * h * mid)])  # int u s ds
-    i0 = np.arange(0, len(t) - 2 * m, 2 * m)
-    if len(i0) < 10:
-        return None
-    i1, i2 = i0 + m, i0 + 2 * m
-    t0, t1, t2 = t[i0], t[i1], t[i2]
-    W1, W2 = t1 - t0, t2 - t1
-    lhs = (y[i2] - y[i1]) / W2 - (y[i1] - y[i0]) / W1
-    mean_diff = (Iq[i2] - Iq[i1]) / W2 - (Iq[i1] - Iq[i0]) / W1
-    rise = ((Ium[i1] - Ium[i0]) - t0 * (Iu[i1] - Iu[i0])) / W1  # int (s - t0) / W1 u ds
-    fall = (t2 * (Iu[i2] - Iu[i1]) - (Ium[i2] - Ium[i1])) / W2  # int (t2 - s) / W2 u ds
-    X = np.column_stack([-mean_diff, rise + fall])
-    coef, _, rank, _ = np.linalg.lstsq(X, lhs, rcond=None)
-    if rank < 2:
-        return None
-    residual = lhs - X @ coef
-    dof = len(lhs) - 2
-    cov = float(residual @ residual) / dof * np.linalg.inv(X.T @ X)
-    total = float(np.sum((lhs - lhs.mean()) ** 2))
-    r2 = 1.0 - float(residual @ residual) / total if total > 0 else 0.0
-    return Dynamics(damping=float(coef[0]), gain=float(coef[1]),
-                    se_damping=math.sqrt(max(cov[0, 0], 0.0)),
-                    se_gain=math.sqrt(max(cov[1, 1], 0.0)), r2=r2,
-                    window=float(np.median(W1)))
-
-
-def identify_dynamics(t: ArrayLike, position: ArrayLike, effort: ArrayLike
-                      ) -> tuple[Dynamics | None, str]:
-    """Damping d and gain b of ``q'' = -d q' + b u + w`` from t (s), positions (rad), effort (N m).
-
-    The tent-window least squares of :func:`_window_fit` at half windows from 4 samples to
-    an eighth of the run, geometrically spaced; the one with the least relative standard
-    error of b is kept. Positions, not filtered velocities, carry the velocity term: a
-    causal filter's velocity lags the effort and a smoother's is shrunk by its model, both
-    bias b, while the position means are unbiased and their noise falls as the window grows.
-    Returns (None, reason) when effort does not explain the acceleration (R^2 < 0.5).
-    """
-    tt = np.asarray(t, dtype=np.float64)
-    y = np.asarray(position, dtype=np.float64)
-    u = np.asarray(effort, dtype=np.float64)
-    sizes = np.unique(np.round(np.geomspace(4, max(len(tt) // 8, 4), 10)).astype(int))
-    fits = [fit for m in sizes if (fit := _window_fit(tt, y, u, int(m))) is not None]
-    if not fits:
-        return None, f'too few samples for a windowed fit: {len(tt)}'
-    best = min(fits, key=lambda f: f.se_gain / abs(f.gain) if f.gain else math.inf)
-    if best.r2 < MIN_DYNAMICS_R2:
-        return None, f'effort does not explain the acceleration: R^2 = {best.r2:.2f}'
-    return best, f'windowed fit, half window {best.window:.3g} s, R^2 = {best.r2:.3f}'
-
-
 # -- the whole joint -------------------------------------------------------------------------
 def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None
             ) -> tuple[_Stream, Array | None]:
@@ -603,7 +523,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     se_q, se_sigma = _standard_errors(profile, u_best)
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
-    nu = innovations_of(stream, q, sigma)
+    nu = _innovations_of(stream, q, sigma)
     dynamics, dynamics_note = (None, 'no effort in the bag') if u is None else (
         identify_dynamics(stream.t, stream.y, u) if moves
         else (None, 'the joint does not move enough'))
@@ -622,7 +542,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
         whiteness=whiteness(nu) if len(nu) > 1 else None)
 
 
-def innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
+def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
     """Normalized innovations of the kinematic filter over a usable stream."""
     e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2)
     return np.asarray(e / np.sqrt(s), dtype=np.float64)
