@@ -1,14 +1,16 @@
-"""The report of ``joint-observer tune``: a table, a PNG of the innovations, observer params.
+"""What ``joint-observer tune`` reports: a table per joint, a PNG, and the params file.
 
-Takes the :class:`~joint_observer.core.identification.JointTuning` of each joint (and their
-normalized innovations, :func:`~joint_observer.core.identification.innovations`), never a
-bag: reading the bag is the CLI's.
+The table gives, per joint, the identified encoder noise sigma (and the quantization step D
+where the positions sit on a lattice), the process noise q with its standard error, d and b
+where the bag has effort, the velocity std the tuned Kalman filter predicts against finite
+differences' sqrt(2) sigma / T, and whether the tuned filter's normalized innovations are
+white: their autocorrelation at lags 1..K against +-1.96 / sqrt(N), and their mean square
+(NIS) against its chi-square band. The PNG draws the same per joint.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,158 +19,117 @@ import matplotlib as mpl
 mpl.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy.stats
-
-from joint_observer.core.errors import JointObserverError
+import yaml
 
 if TYPE_CHECKING:
-    from numpy.typing import ArrayLike
+    from collections.abc import Sequence
+
+    from numpy.typing import NDArray
 
     from joint_observer.core.identification import JointTuning
 
-#: 2 pi / D within this of an integer: the encoder has that many counts per revolution
-COUNTS_TOLERANCE = 1e-6
-#: windows of the running NIS in the figure
-NIS_WINDOWS = 50
+#: at most this fraction of the lags outside the 95 % band counts as white (0.05 expected)
+WHITE_OUTSIDE = 0.10
 
 
-def _num(value: float | None, unit: str = '', fmt: str = '.4g') -> str:
-    return '-' if value is None else f'{value:{fmt}}{(" " + unit) if unit else ""}'
-
-
-def _relative(value: float | None, se_log: float | None) -> str:
-    """'1.2e-03 (+-3.1 %)': a value with its standard error of ln as a percentage."""
-    if value is None:
-        return '-'
-    return f'{value:.4g}' + ('' if se_log is None else f' (+-{100 * se_log:.2g} %)')
-
-
-def _nis_verdict(t: JointTuning) -> str:
+def white(t: JointTuning) -> str:
+    """'white', 'not white' or 'no innovations', from the autocorrelation and the NIS."""
     w = t.whiteness
     if w is None:
-        return '-'
-    inside = w.nis_band[0] <= w.nis_mean <= w.nis_band[1]
-    return (f'{w.nis_mean:.3f} {"in" if inside else "OUTSIDE"} [{w.nis_band[0]:.3f}, '
-            f'{w.nis_band[1]:.3f}]; windows outside their band: '
-            f'{100 * w.nis_windows_outside:.0f} %')
+        return 'no innovations'
+    lo, hi = w.nis_band
+    ok = w.outside <= WHITE_OUTSIDE and lo <= w.nis_mean <= hi
+    return 'white' if ok else 'not white'
 
 
-def format_report(tunings: Sequence[JointTuning]) -> str:
-    """A block of lines per joint: noise, quantization, q, (d, b), velocity std, whiteness."""
-    lines: list[str] = []
+def _fd_std(t: JointTuning) -> float:
+    """Finite differences' velocity noise std sqrt(2) sigma / T (rad/s)."""
+    return math.sqrt(2.0) * t.sigma * t.rate
+
+
+def _joint_lines(t: JointTuning) -> list[str]:
+    step = '' if t.quantization is None else (
+        f' (quantization D {t.quantization:.3g} rad: sqrt(sigma_0^2 + D^2/12); sigma_0 '
+        f'{t.sigma_beyond_quantization:.3g} rad)')
+    se_q = '' if t.se_log_q is None else f' (se of ln q {t.se_log_q:.2g})'
+    lines = [f'{t.name}: {t.samples} samples at {t.rate:.4g} Hz'
+             + (f', {t.dropped} left out (non-finite or stamp not increasing)' if t.dropped
+                else ''),
+             f'  sigma {t.sigma:.3g} rad{step}',
+             f'  q {t.q:.3g} (rad/s^2)^2 s{se_q}']
+    if t.damping is not None and t.gain is not None:
+        lines.append(f'  d {t.damping:.3g} 1/s (se {t.se_damping:.2g}), b {t.gain:.3g} '
+                     f'rad/s^2 per N m (se {t.se_gain:.2g}): {t.dynamics_note}')
+    else:
+        lines.append(f'  d, b: not identified: {t.dynamics_note}')
+    if t.predicted_velocity_std is not None:
+        lines.append(f'  predicted velocity std {t.predicted_velocity_std:.3g} rad/s '
+                     f'(finite differences {_fd_std(t):.3g} rad/s, '
+                     f'{_fd_std(t) / t.predicted_velocity_std:.1f}x)')
+    w = t.whiteness
+    if w is not None:
+        lines.append(f'  innovations {white(t)}: {100 * w.outside:.0f} % of lags '
+                     f'1..{len(w.autocorrelation)} outside +-{w.band:.3g}, NIS mean '
+                     f'{w.nis_mean:.3f} in [{w.nis_band[0]:.3f}, {w.nis_band[1]:.3f}], '
+                     f'{100 * w.nis_windows_outside:.0f} % of windows outside their band')
+    if t.note:
+        lines.append(f'  note: {t.note}')
+    return lines
+
+
+def format_report(topic: str, tunings: Sequence[JointTuning]) -> str:
+    """The report of a tuning, one block per joint."""
+    lines = [f'tuned from {topic}: kinematic model (white acceleration, no input), Kalman filter']
     for t in tunings:
-        w = t.whiteness
-        rows = [
-            ('samples', (f'{t.samples} ({t.dropped} left out), {t.rate:.6g} Hz median, '
-                        f'{"moves" if t.moves else "still"}')),
-            ('encoder noise sigma', _relative(t.sigma, t.se_log_sigma) + ' rad'
-             + (' (effective, with quantization)' if t.quantization is not None else '')),
-            ('quantization D', '-' if t.quantization is None else
-             f'{t.quantization:.6g} rad (2 pi / D = {2 * math.pi / t.quantization:.6g}), '
-             f'sigma beyond it {_num(t.sigma_beyond_quantization, "rad")}'),
-            ('process noise q', _relative(t.q, t.se_log_q) + ' (rad/s^2)^2 s'),
-            ('separable', 'yes' if t.separable else 'no'),
-            ('damping d', _num(t.damping, '1/s') + (
-                '' if t.se_damping is None else f' +- {t.se_damping:.2g}')),
-            ('gain b', _num(t.gain, 'rad/s^2 per N m') + (
-                '' if t.se_gain is None else f' +- {t.se_gain:.2g}')),
-            ('dynamics', t.dynamics_note),
-            ('predicted velocity std', _num(t.predicted_velocity_std, 'rad/s')),
-            ('innovation whiteness', '-' if w is None else
-             f'{100 * w.outside:.0f} % of lags 1..{len(w.autocorrelation)} outside '
-             f'+-{w.band:.3g} (5 % when white)'),
-            ('NIS mean', _nis_verdict(t)),
-        ]
-        if t.note:
-            rows.append(('note', t.note))
-        lines.append(f'joint {t.name or "?"}')
-        lines.extend(f'  {label:<24} {text}' for label, text in rows)
+        lines += _joint_lines(t)
     return '\n'.join(lines)
 
 
-def observer_params(tunings: Sequence[JointTuning], joints: Sequence[str]) -> dict[str, Any]:
-    """The ``observer: {ros__parameters: {...}}`` mapping of a Kalman filter on these joints.
-
-    White-acceleration model, no input. A joint whose step D makes 2 pi / D an integer
-    (within 1e-6) gets ``counts_per_revolution = round(2 pi / D)`` and ``encoder_noise =
-    sigma_beyond_quantization``: the observer adds D^2 / 12 itself. ``rate`` is the median
-    of the joints' median rates (Hz).
-
-    Raises:
-        JointObserverError: a joint of ``joints`` has no tuning.
-
-    """
-    by_name = {t.name: t for t in tunings}
-    missing = [name for name in joints if name not in by_name]
-    if missing:
-        msg = f'observer_params: no tuning for joint(s) {missing}; tuned: {sorted(by_name)}'
-        raise JointObserverError(msg)
-    noise, process, counts = [], [], []
-    for name in joints:
-        t = by_name[name]
-        cpr = _counts(t.quantization)
-        counts.append(cpr)
-        beyond = t.sigma_beyond_quantization if t.sigma_beyond_quantization is not None else 0.0
-        noise.append(float(beyond if cpr else t.sigma))
-        process.append(float(t.q))
-    rates = [by_name[name].rate for name in joints if by_name[name].rate > 0]
-    return {'observer': {'ros__parameters': {
-        'model': 'white_acceleration',
-        'estimator': 'kalman',
-        'input_source': 'none',
-        'joints': list(joints),
-        'rate': float(np.median(rates)) if rates else 1000.0,
-        'encoder_noise': noise,
-        'process_noise': process,
-        'counts_per_revolution': counts,
-    }}}
-
-
-def _counts(D: float | None) -> int:
-    """round(2 pi / D) when that is an integer within COUNTS_TOLERANCE, else 0."""
-    if D is None or D <= 0:
-        return 0
-    per_revolution = 2 * math.pi / D
-    return round(per_revolution) if abs(per_revolution - round(per_revolution)) <= (
-        COUNTS_TOLERANCE) else 0
-
-
-def plot_report(tunings: Sequence[JointTuning], innovations_by_joint: Mapping[str, ArrayLike],
-                path: str | Path) -> Path:
-    """Write a PNG: per joint, the innovations' autocorrelation and their running NIS.
-
-    Left: the normalized autocorrelation at lags 1..K with the +-1.96 / sqrt(N) band of a
-    white sequence. Right: the mean NIS over NIS_WINDOWS consecutive windows against the
-    95 % chi-square band of a window (chi2(n) / n), and the mean of them all at 1.
-    """
-    path = Path(path)
-    rows = max(len(tunings), 1)
-    fig, axes = plt.subplots(rows, 2, figsize=(11, 2.8 * rows), dpi=100, squeeze=False)
-    for (ax_acf, ax_nis), t in zip(axes, tunings, strict=False):
-        nu = np.asarray(innovations_by_joint.get(t.name, []), dtype=np.float64)
-        label = t.name or '?'
-        if t.whiteness is not None:
-            lags = np.arange(1, len(t.whiteness.autocorrelation) + 1)
-            ax_acf.bar(lags, t.whiteness.autocorrelation, color='tab:blue', width=0.6)
-            for sign in (-1, 1):
-                ax_acf.axhline(sign * t.whiteness.band, color='tab:red', ls='--', lw=1)
-        ax_acf.set_title(f'{label}: innovation autocorrelation', fontsize='small')
-        ax_acf.set_xlabel('lag (samples)')
-        if len(nu) >= NIS_WINDOWS:
-            windows = np.array_split(nu * nu, NIS_WINDOWS)
-            n = min(len(w) for w in windows)
-            centres = np.cumsum([len(w) for w in windows]) - 0.5 * len(windows[0])
-            ax_nis.plot(centres, [w.mean() for w in windows], '.-', color='tab:blue', lw=1)
-            lo, hi = (scipy.stats.chi2.ppf(p, n) / n for p in (0.025, 0.975))
-            ax_nis.axhspan(lo, hi, color='tab:green', alpha=0.2, label='95 % band of a window')
-            ax_nis.axhline(1.0, color='k', lw=0.8)
-            ax_nis.legend(loc='upper right', fontsize='small')
-        ax_nis.set_title(f'{label}: running NIS ({NIS_WINDOWS} windows)', fontsize='small')
-        ax_nis.set_xlabel('sample')
-        for ax in (ax_acf, ax_nis):
-            ax.grid(visible=True, alpha=0.3)
+def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np.float64]],
+                path: str | Path) -> None:
+    """Per joint: the innovations' autocorrelation with its band, and their running NIS."""
+    n = max(len(tunings), 1)
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.4 * n + 0.6), squeeze=False)
+    for row, (t, nu) in enumerate(zip(tunings, innovations, strict=True)):
+        acf, nis = axes[row]
+        w = t.whiteness
+        if w is None or not len(nu):
+            acf.text(0.5, 0.5, f'{t.name}: {t.note or "no innovations"}', ha='center',
+                     transform=acf.transAxes)
+            nis.axis('off')
+            continue
+        lags = np.arange(1, len(w.autocorrelation) + 1)
+        acf.bar(lags, w.autocorrelation, color='tab:blue', width=0.8)
+        acf.axhline(w.band, color='tab:red', ls='--', lw=1)
+        acf.axhline(-w.band, color='tab:red', ls='--', lw=1, label='95 % band of white noise')
+        acf.set_title(f'{t.name}: innovation autocorrelation ({white(t)})', fontsize=9)
+        acf.set_xlabel('lag (samples)', fontsize=8)
+        acf.legend(fontsize=7, loc='upper right')
+        window = max(1, len(nu) // 50)
+        running = np.convolve(nu * nu, np.ones(window) / window, mode='valid')
+        nis.plot(running, color='tab:blue', lw=0.8, label=f'NIS, mean of {window} samples')
+        nis.axhline(1.0, color='k', lw=0.8)
+        lo, hi = _band(window)
+        nis.axhspan(lo, hi, color='tab:green', alpha=0.2, label='95 % chi-square band')
+        nis.set_title(f'{t.name}: sigma {t.sigma:.3g} rad, q {t.q:.3g}', fontsize=9)
+        nis.set_xlabel('sample', fontsize=8)
+        nis.legend(fontsize=7, loc='upper right')
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format='png')
+    fig.savefig(Path(path), dpi=90)
     plt.close(fig)
-    return path
+
+
+def _band(window: int) -> tuple[float, float]:
+    """The 95 % band of the mean of ``window`` squared standard normals."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(0.025, window) / window), float(chi2.ppf(0.975, window) / window)
+
+
+def params_yaml(parameters: dict[str, Any], *, source: str) -> str:
+    """A ROS 2 params file with the observer's section, which the node takes as it is."""
+    header = (f'# observer parameters tuned by `joint-observer tune` from {source}\n'
+              '#   observer --ros-args --params-file THIS_FILE\n')
+    body = yaml.safe_dump({'/**/observer': {'ros__parameters': parameters}}, sort_keys=False,
+                          default_flow_style=None)
+    return header + body
