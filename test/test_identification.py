@@ -17,7 +17,6 @@ import pytest
 
 from joint_observer.core import identification as ident
 from joint_observer.core.design import white_acceleration_noise
-from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import Kalman
 from joint_observer.core.model import discretize, discretize_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
