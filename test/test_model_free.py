@@ -228,19 +228,19 @@ def test_tune_writes_a_params_file_the_observer_takes_as_it_is(tmp_path, capsys,
     estimates: list[Any] = []
     probe.create_subscription(JointState, 'joint_states_estimated', estimates.append, 100)
     proc = _run_observer(params, ros.namespace)
-    sent = list(read_messages(ARM, ['/joint_states']))[:400]
+    sent = list(read_messages(ARM, ['/joint_states']))  # 20 s of the arm, 10 per poll
     try:
         def fed() -> bool:
             assert proc.poll() is None, proc.communicate()[0]
             if not samples.get_subscription_count():  # not matched yet: nothing is lost
                 return False
-            for m in sent[:50]:
+            for m in sent[:10]:
                 msg = JointState(name=list(m.msg.name), position=list(m.msg.position),
                                  velocity=list(m.msg.velocity), effort=list(m.msg.effort))
                 msg.header.stamp.sec = m.msg.header.stamp.sec
                 msg.header.stamp.nanosec = m.msg.header.stamp.nanosec
                 samples.publish(msg)
-            del sent[:50]
+            del sent[:10]
             return len(estimates) > 20
         wait_for(fed, 90.0, 'estimates of the tuned observer')
     finally:
