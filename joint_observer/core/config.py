@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 from joint_observer.core import registry
 from joint_observer.core.design import place_each
 from joint_observer.core.errors import ConfigError, ModelError
-from joint_observer.core.estimators.kalman import kalman_noise
+from joint_observer.core.estimators.kalman import Kalman, kalman_noise
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.faults import parse_faults
 from joint_observer.core.model import Discretization, LinearModel, require_observable
@@ -62,10 +62,11 @@ from joint_observer.core.state import POSITION, StateLayout
 
 __all__ = [
     'CONTROLLER', 'INF', 'OBSERVER', 'PARSERS', 'ROS_OWN', 'ROS_OWN_PREFIX', 'SCHEMAS',
-    'SIM_JOINT', 'ControllerConfig', 'JointModelConfig', 'Kind', 'ObserverConfig', 'Param',
-    'Scalar', 'SimJointConfig', 'check_values', 'coerce', 'kalman_noise', 'load',
-    'make_estimator', 'make_feedback', 'make_reference', 'make_simulator', 'node_params',
-    'parse', 'parse_controller', 'parse_observer', 'parse_sim_joint', 'per_joint',
+    'SIM_JOINT', 'VELOCITY_FILLER', 'ControllerConfig', 'JointModelConfig', 'Kind',
+    'ObserverConfig', 'Param', 'Scalar', 'SimJointConfig', 'VelocityFillerConfig',
+    'check_values', 'coerce', 'kalman_noise', 'load', 'make_estimator', 'make_feedback',
+    'make_reference', 'make_simulator', 'node_params', 'parse', 'parse_controller',
+    'parse_observer', 'parse_sim_joint', 'parse_velocity_filler', 'per_joint',
     'per_joint_gain', 'read_params_file', 'ros_own', 'updated',
 ]
 
@@ -166,8 +167,30 @@ CONTROLLER: tuple[Param, ...] = (
     Param('feedforward', 'bool', False, "add u_ff = (q_ref'' + d q_ref') / b"),
 )
 
+#: the joints the velocity filler's per-joint values are for; this name stands for the others
+ANY_JOINT = '*'
+#: the filler's per-joint parameters: one value, or one per entry of its ``joints``
+FILLER_PER_JOINT = tuple(p.name for p in _NOISE)
+#: the observer parameters the velocity filler takes as they are, for every name set
+_FILLER_SHARED = ('rate', 'discretization', *FILLER_PER_JOINT,
+                  *(p.name for p in Kalman.params), 'timeout', 'max_position', 'max_future',
+                  'diagnostics_period')
+
+VELOCITY_FILLER: tuple[Param, ...] = (
+    Param('joints', 'string_array', [ANY_JOINT], 'the joints the per-joint values '
+          '(encoder_noise, process_noise, counts_per_revolution) are for, in their order; '
+          f'{ANY_JOINT!r} stands for every joint not listed (and those of messages without '
+          'names); velocity is filled for every joint of each message whatever this lists',
+          read_only=True),
+    *(by_name(OBSERVER, name) for name in _FILLER_SHARED),
+    Param('keep_reported_velocity', 'bool', False, 'keep the finite velocities the message '
+          'reports and fill only the missing or non-finite ones; false fills every joint '
+          'from the estimate'),
+)
+
 SCHEMAS: dict[str, tuple[Param, ...]] = {
-    'sim_joint': SIM_JOINT, 'observer': OBSERVER, 'controller': CONTROLLER}
+    'sim_joint': SIM_JOINT, 'observer': OBSERVER, 'controller': CONTROLLER,
+    'velocity_filler': VELOCITY_FILLER}
 
 
 # -- joints ---------------------------------------------------------------------------------------
@@ -306,6 +329,37 @@ class ControllerConfig(JointModelConfig):
     feedforward: bool
 
 
+@dataclass(frozen=True, kw_only=True)
+class VelocityFillerConfig(JointModelConfig):
+    """Validated velocity_filler parameters (see :data:`VELOCITY_FILLER`).
+
+    ``joints`` are the joints the per-joint values are for (:data:`ANY_JOINT` for the
+    others); the model is white acceleration (no damping, no gain, no input), estimated by
+    the Kalman filter. :meth:`observer` is the observer config of one set of joints.
+    """
+
+    keep_reported_velocity: bool
+    diagnostics_period: float  # s
+    timeout: float  # s
+
+    def observer(self, joints: tuple[str, ...], *, by_index: bool = False) -> ObserverConfig:
+        """The observer config estimating ``joints`` (entry i of each message, ``by_index``).
+
+        Each joint takes its own per-joint values if ``joints`` of this config lists it,
+        else those of :data:`ANY_JOINT` (an unnamed joint: those of :data:`ANY_JOINT`).
+        """
+        listed = self.joints
+        fallback = listed.index(ANY_JOINT) if ANY_JOINT in listed else 0
+        where = [fallback if by_index or j not in listed else listed.index(j) for j in joints]
+        raw = {name: self.values[name] for name in _FILLER_SHARED}
+        for name in FILLER_PER_JOINT:
+            values = self.values[name]
+            raw[name] = values if len(values) == 1 else [values[i] for i in where]
+        raw.update(joints=list(joints), estimator=Kalman.name, input_source='none',
+                   model=self.model.name, joints_by_index=by_index)
+        return parse_observer(raw)
+
+
 def _base(schema: tuple[Param, ...], raw: Mapping[str, Any], model: type[JointModel] | None
           ) -> dict[str, Any]:
     values = check_values(schema, raw)
@@ -425,13 +479,42 @@ def parse_controller(raw: Mapping[str, Any], *,
                             feedforward=v['feedforward'])
 
 
+def parse_velocity_filler(raw: Mapping[str, Any], *,
+                          model: type[JointModel] | None = None) -> VelocityFillerConfig:
+    """Validate velocity_filler parameters, as the observer of its listed joints would.
+
+    The per-joint arrays hold one value or one per entry of ``joints``; with one per
+    entry, ``joints`` must list :data:`ANY_JOINT`, whose values every other joint takes.
+    """
+    if model is not None and model is not registry.OBSERVER_MODEL:
+        msg = (f'the velocity filler is model-free ({registry.OBSERVER_MODEL.name}), '
+               f'not {model.name}')
+        raise ConfigError(msg)
+    values = check_values(VELOCITY_FILLER, raw)
+    joints = _check_joints(VELOCITY_FILLER, values['joints'])
+    for name in FILLER_PER_JOINT:
+        per_joint(VELOCITY_FILLER, values, name, len(joints))  # 1 value, or 1 per joint
+        if len(values[name]) > 1 and ANY_JOINT not in joints:
+            raise refuse(by_name(VELOCITY_FILLER, 'joints'), values['joints'],
+                         f'{name} gives a value per joint: list {ANY_JOINT!r} too, for '
+                         'the joints not named')
+    empty = np.zeros(0)
+    config = VelocityFillerConfig(values=values, joints=joints, damping=empty, gain=empty,
+                                  model=registry.OBSERVER_MODEL,
+                                  keep_reported_velocity=values['keep_reported_velocity'],
+                                  diagnostics_period=values['diagnostics_period'],
+                                  timeout=values['timeout'])
+    config.observer(joints)  # refuses what the observer of these joints would
+    return config
+
+
 PARSERS = {'sim_joint': parse_sim_joint, 'observer': parse_observer,
-           'controller': parse_controller}
+           'controller': parse_controller, 'velocity_filler': parse_velocity_filler}
 
 
 def parse(node: str, raw: Mapping[str, Any], *,
           model: type[JointModel] | None = None) -> JointModelConfig:
-    """Validate the raw parameters of ``node`` ('sim_joint', 'observer' or 'controller').
+    """Validate the raw parameters of ``node`` (a key of :data:`PARSERS`).
 
     The joints' model is the node's ``model`` parameter (the controller's is
     :data:`registry.PLANT_MODEL`); ``model`` gives a class instead, one not registered.
