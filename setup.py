@@ -45,6 +45,7 @@ setup(
             'observer = joint_observer.nodes.observer:main',
             'controller = joint_observer.nodes.controller:main',
             'loop = joint_observer.nodes.loop:main',
+            'velocity_filler = joint_observer.nodes.velocity_filler:main',
             'joint-observer = joint_observer.cli:main',
         ],
     },

@@ -7,9 +7,9 @@ reads and writes those bytes with ``struct`` and ``numpy`` only, so it also serv
 tools that have no ROS install.
 
 Covered: ``sensor_msgs/JointState`` (:func:`decode_joint_state`,
-:class:`JointStateEncoder`), ``std_msgs/Float64MultiArray``
-(:func:`decode_float64_multi_array`, :class:`Float64MultiArrayEncoder`) and
-``rosgraph_msgs/Clock`` (:func:`encode_clock`).
+:class:`JointStateEncoder`, and :func:`replace_velocity` of a decoded one),
+``std_msgs/Float64MultiArray`` (:func:`decode_float64_multi_array`,
+:class:`Float64MultiArrayEncoder`) and ``rosgraph_msgs/Clock`` (:func:`encode_clock`).
 
 The format is plain CDR (XCDR1) as Fast DDS writes ROS 2 messages: a 4-byte encapsulation
 header (``00 00`` big-endian or ``00 01`` little-endian, then two option bytes, ignored),
@@ -69,6 +69,7 @@ _U32: Final = (struct.Struct('>I').unpack_from, struct.Struct('<I').unpack_from)
 _STAMP_LENGTH: Final = (struct.Struct('>iII').unpack_from, struct.Struct('<iII').unpack_from)
 _F8: Final = (np.dtype('>f8'), np.dtype('<f8'))
 
+_PACK_U32: Final = (struct.Struct('>I').pack, struct.Struct('<I').pack)
 _PACK_STAMP: Final = struct.Struct('<iI').pack_into
 _CLOCK: Final = struct.Struct('<4siI')
 
@@ -248,7 +249,8 @@ def _frame_and_names(data: bytes, kind: int) -> tuple[str, tuple[str, ...], int]
     return frame_id, tuple(names), pos
 
 
-def _decode_joint_state(data: bytes) -> JointStateView:
+def _decode_joint_state(data: bytes) -> tuple[JointStateView, int]:
+    """The message and the offset of its velocity count."""
     kind = data[1]
     sec, nanosec, _ = _STAMP_LENGTH[kind](data, 4)
     cached_kind, prefix, frame_id, names = _names_cache[0]
@@ -256,13 +258,13 @@ def _decode_joint_state(data: bytes) -> JointStateView:
     if cached_kind != kind or data[12:pos] != prefix:
         frame_id, names, pos = _frame_and_names(data, kind)
         _names_cache[0] = (kind, data[12:pos], frame_id, names)
-    position, pos = _floats(data, pos, kind)
-    velocity, pos = _floats(data, pos, kind)
+    position, velocity_at = _floats(data, pos, kind)
+    velocity, pos = _floats(data, velocity_at, kind)
     effort, _ = _floats(data, pos, kind)
     if not kind:
         position, velocity, effort = _native(position), _native(velocity), _native(effort)
     return JointStateView(Header(Time(sec, nanosec), frame_id), names, position, velocity,
-                          effort)
+                          effort), velocity_at
 
 
 def decode_joint_state(data: Buffer) -> JointStateView:
@@ -271,11 +273,43 @@ def decode_joint_state(data: Buffer) -> JointStateView:
     Raises:
         CdrError: the bytes are no JointState; ``reason`` says why.
     """
+    return decode_joint_state_at(data)[1]
+
+
+def decode_joint_state_at(data: Buffer) -> tuple[bytes, JointStateView, int]:
+    """:func:`decode_joint_state`, with the bytes decoded and where its velocity starts.
+
+    Returns ``(data as bytes, message, offset of the velocity count)``, what
+    :func:`replace_velocity` takes.
+
+    Raises:
+        CdrError: the bytes are no JointState; ``reason`` says why.
+    """
     data = _as_bytes(data)
     try:
-        return _decode_joint_state(data)
+        msg, velocity_at = _decode_joint_state(data)
     except struct.error:  # a fixed-size field past the end
         raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
+    return data, msg, velocity_at
+
+
+def replace_velocity(data: bytes, velocity_at: int, velocity: Values, effort: Values) -> bytes:
+    """A JointState's CDR bytes with another velocity; every other field bit for bit.
+
+    ``data``, ``velocity_at`` and the message's ``effort`` are what
+    :func:`decode_joint_state_at` gave. The bytes before ``velocity_at`` (header, names,
+    position, and their padding) are kept as they are; the velocity (any length) and the
+    effort after it are written in the message's byte order, the effort's values bit for
+    bit, aligned anew. Bytes after the message are not kept.
+    """
+    kind = data[1]
+    out = bytearray(data[:velocity_at])
+    for values in (velocity, effort):
+        out += _PACK_U32[kind](len(values))
+        if len(values):
+            out += bytes(-(len(out) - 4) % 8)
+            out += np.asarray(values, dtype=_F8[kind]).tobytes()
+    return bytes(out)
 
 
 def _skip_layout(data: bytes, kind: int) -> int:

@@ -61,10 +61,12 @@ def test_missing_input_is_one_line_exit_2(args: list[str]) -> None:
 
 
 def test_readme_parameter_tables_are_the_schema() -> None:
-    from joint_observer.cli.params import markdown
+    from joint_observer.cli.params import NODES, markdown
+    from joint_observer.core.config import SCHEMAS
 
+    assert set(NODES) == set(SCHEMAS), 'every node schema has its README table'
     readme = (REPO / 'README.md').read_text(encoding='utf-8')
-    for node in ('sim_joint', 'observer', 'controller'):
+    for node in NODES:
         assert markdown(node) in readme, f'README table of {node} is stale: joint-observer params'
 
 

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-HELP = 'list the parameters of sim_joint, observer and controller (Markdown tables)'
+HELP = ('list the parameters of sim_joint, observer, controller and velocity_filler '
+        '(Markdown tables)')
+#: the nodes with a parameter schema, in the README's order
+NODES = ('sim_joint', 'observer', 'controller', 'velocity_filler')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Optional node names."""
-    parser.add_argument('nodes', nargs='*', choices=['sim_joint', 'observer', 'controller', []],
-                        help='nodes to list (default: all three)')
+    parser.add_argument('nodes', nargs='*', choices=[*NODES, []],
+                        help='nodes to list (default: all)')
 
 
 def markdown(node: str) -> str:
@@ -28,6 +31,6 @@ def markdown(node: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Print the tables."""
-    nodes = args.nodes or ['sim_joint', 'observer', 'controller']
+    nodes = args.nodes or list(NODES)
     print('\n\n'.join(markdown(n) for n in nodes))
     return 0

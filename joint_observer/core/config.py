@@ -493,7 +493,9 @@ def parse_velocity_filler(raw: Mapping[str, Any], *,
     values = check_values(VELOCITY_FILLER, raw)
     joints = _check_joints(VELOCITY_FILLER, values['joints'])
     for name in FILLER_PER_JOINT:
-        per_joint(VELOCITY_FILLER, values, name, len(joints))  # 1 value, or 1 per joint
+        if len(values[name]) not in (1, len(joints)):
+            raise refuse(by_name(VELOCITY_FILLER, name), values[name],
+                         f'give 1 value (every joint), or 1 per entry of joints {list(joints)}')
         if len(values[name]) > 1 and ANY_JOINT not in joints:
             raise refuse(by_name(VELOCITY_FILLER, 'joints'), values['joints'],
                          f'{name} gives a value per joint: list {ANY_JOINT!r} too, for '

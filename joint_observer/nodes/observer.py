@@ -35,19 +35,17 @@ from __future__ import annotations
 
 import math
 import sys
-from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from joint_observer import qos
-from joint_observer.cdr import REASONS as CDR_REASONS
 from joint_observer.cdr import (
     CdrError,
     Float64MultiArrayEncoder,
@@ -57,15 +55,10 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import (
-    DROP_REASONS,
-    RESET_REASONS,
-    JointStateLike,
-    ObserverPipeline,
-    covariance_rows,
-)
+from joint_observer.core.pipeline import JointStateLike, ObserverPipeline, covariance_rows
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
+from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
@@ -103,10 +96,8 @@ class ObserverNode(Node):
         self.names = list(self.config.joints)
         self.command: np.ndarray | None = None
         self.throttle = Throttle()
-        self.received = 0  # messages in the current diagnostics period
         self._clock = self.get_clock()
-        self.period_start = self._clock.now().nanoseconds
-        self.drops_at_period_start = 0
+        self.period = diagnostics.Period(self._clock.now().nanoseconds)
         self.estimates = self.create_publisher(JointState, 'joint_states_estimated', 10,
                                                qos_overriding_options=OVERRIDABLE)
         self.covariance = self.create_publisher(
@@ -148,7 +139,7 @@ class ObserverNode(Node):
                 self.get_logger().warn(f'effort command not decoded ({exc.reason}): {exc}')
 
     def _on_joint_state(self, data: bytes) -> None:
-        self.received += 1
+        self.period.received += 1
         try:
             msg = decode_joint_state(data)
         except CdrError as exc:
@@ -213,43 +204,21 @@ class ObserverNode(Node):
         return response
 
     def _publish_diagnostics(self) -> None:
-        now = self.get_clock().now().nanoseconds
-        elapsed = max(now - self.period_start, 1) / NS_PER_S
+        now = self._clock.now().nanoseconds
         drops = self.pipeline.drops
-        new_drops = self._faults(drops) - self.drops_at_period_start
+        elapsed, rate, new_faults = self.period.take(now, drops)
         age = self.pipeline.age(now)
-        status = DiagnosticStatus(name=f'{self.get_name()}: estimator',
-                                  hardware_id=','.join(self.names))
-        if age > self.config.timeout:
-            status.level = DiagnosticStatus.ERROR
-            status.message = ('no usable sample yet' if math.isinf(age)
-                              else f'no usable sample for {age:.3f} s')
-        elif new_drops:
-            status.level = DiagnosticStatus.WARN
-            status.message = f'{new_drops} samples dropped in the last {elapsed:.2f} s'
-        else:
-            status.level, status.message = DiagnosticStatus.OK, 'estimating'
+        status = diagnostics.status(f'{self.get_name()}: estimator', ','.join(self.names),
+                                    age=age, timeout=self.config.timeout,
+                                    new_faults=new_faults, elapsed=elapsed)
         values = {'estimator': self.config.estimator,
-                  'input rate (Hz)': f'{self.received / elapsed:.1f}',
-                  'used': str(self.pipeline.used), 'dropped': str(drops.total())}
-        values.update({f'dropped {r}': str(drops[r]) for r in (*DROP_REASONS, *CDR_REASONS)})
-        values.update({f'resets {r}': str(self.pipeline.resets[r]) for r in RESET_REASONS})
+                  **diagnostics.counts(rate, self.pipeline.used, drops, self.pipeline.resets)}
         _, mean, rms = self.pipeline.innovations.take()
         for name, m, r in zip(self.names, mean, rms, strict=True):
             values[f'innovation mean {name} (rad)'] = f'{m:.6g}'
             values[f'innovation rms {name} (rad)'] = f'{r:.6g}'
-        values['time since last sample (s)'] = 'inf' if math.isinf(age) else f'{age:.3f}'
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics.publish(array)
-        self.received, self.period_start = 0, now
-        self.drops_at_period_start = self._faults(drops)
-
-    @staticmethod
-    def _faults(drops: Counter[str]) -> int:
-        """Dropped samples that are faults: all but the messages with only other joints."""
-        return drops.total() - drops['other_joints']
+        values['time since last sample (s)'] = diagnostics.age_value(age)
+        diagnostics.publish(self.diagnostics, self._clock, status, values)
 
     # -- runtime changes -------------------------------------------------------------------
     def _apply(self, new: ObserverConfig) -> None:

@@ -1,0 +1,84 @@
+"""The ``/diagnostics`` status of a node that estimates from a sample stream.
+
+The observer and the velocity filler publish one ``DiagnosticStatus`` every
+``diagnostics_period``: ERROR when no usable sample came for longer than ``timeout`` (or
+ever), WARN when samples were dropped in the period (messages with only other joints are no
+fault), else OK; the values hold the input rate, the used, dropped and reset counts by
+reason, and the time since the last usable sample (s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock
+from rclpy.publisher import Publisher
+
+from joint_observer.cdr import REASONS as CDR_REASONS
+from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS
+from joint_observer.core.units import NS_PER_S
+
+
+def faults(drops: Counter[str]) -> int:
+    """Dropped samples that are faults: all but the messages with only other joints."""
+    return drops.total() - drops['other_joints']
+
+
+class Period:
+    """One diagnostics period: samples received in it, and the faults counted before it."""
+
+    def __init__(self, now: int) -> None:
+        """A period starting at ``now`` (ns)."""
+        self.received = 0
+        self.start = now
+        self.faults_at_start = 0
+
+    def take(self, now: int, drops: Counter[str]) -> tuple[float, float, int]:
+        """End the period at ``now`` (ns); (its length (s), input rate (Hz), new faults)."""
+        elapsed = max(now - self.start, 1) / NS_PER_S
+        rate = self.received / elapsed
+        total = faults(drops)
+        new = total - self.faults_at_start
+        self.received, self.start, self.faults_at_start = 0, now, total
+        return elapsed, rate, new
+
+
+def status(name: str, hardware_id: str, *, age: float, timeout: float, new_faults: int,
+           elapsed: float) -> DiagnosticStatus:
+    """The status's level and message from the sample age (s) and the period's faults."""
+    out = DiagnosticStatus(name=name, hardware_id=hardware_id)
+    if age > timeout:
+        out.level = DiagnosticStatus.ERROR
+        out.message = ('no usable sample yet' if math.isinf(age)
+                       else f'no usable sample for {age:.3f} s')
+    elif new_faults:
+        out.level = DiagnosticStatus.WARN
+        out.message = f'{new_faults} samples dropped in the last {elapsed:.2f} s'
+    else:
+        out.level, out.message = DiagnosticStatus.OK, 'estimating'
+    return out
+
+
+def counts(rate: float, used: int, drops: Counter[str], resets: Counter[str]) -> dict[str, str]:
+    """The input rate (Hz), the used samples, the drops and the resets by reason."""
+    values = {'input rate (Hz)': f'{rate:.1f}', 'used': str(used),
+              'dropped': str(drops.total())}
+    values.update({f'dropped {r}': str(drops[r]) for r in (*DROP_REASONS, *CDR_REASONS)})
+    values.update({f'resets {r}': str(resets[r]) for r in RESET_REASONS})
+    return values
+
+
+def age_value(age: float) -> str:
+    """The time since the last usable sample (s) as a value."""
+    return 'inf' if math.isinf(age) else f'{age:.3f}'
+
+
+def publish(publisher: Publisher, clock: Clock, diagnostic: DiagnosticStatus,
+            values: dict[str, str]) -> None:
+    """Publish ``diagnostic`` with ``values``, stamped now."""
+    diagnostic.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    array = DiagnosticArray(status=[diagnostic])
+    array.header.stamp = clock.now().to_msg()
+    publisher.publish(array)

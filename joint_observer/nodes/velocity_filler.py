@@ -1,0 +1,133 @@
+"""velocity_filler: any robot's joint_states republished with velocity from the estimate.
+
+Subscribes ``joint_states`` (``sensor_msgs/JointState``, the observer's sensor-data QoS with a
+queue of 1 s at ``rate``) and publishes ``joint_states_filled`` (reliable, depth 10): the
+same message with ``velocity`` = the estimate qdot_hat (rad/s) of every joint, one entry per
+``name``, in its order. Every other field (header, names, position, effort) is the input's,
+bit for bit: the bytes are decoded by :mod:`joint_observer.cdr` and re-encoded from the
+velocity on (:func:`~joint_observer.cdr.replace_velocity`). The joints are learned from the
+messages, a Kalman filter per set of names (:mod:`joint_observer.core.filler`); a message
+without names is estimated by index. With ``keep_reported_velocity`` the finite velocities
+the robot reports are kept and only the missing or non-finite ones filled.
+
+A message the filler cannot estimate (NaN or out-of-range position, wrong lengths, repeated
+names, a stamp not after the last one, bytes that do not decode) is dropped, not passed on:
+a velocity it did not estimate would be NaN or stale, and no NaN goes on a topic this node
+publishes; a consumer that needs every message subscribes ``joint_states`` too. Drops are
+counted by reason in ``/diagnostics`` (every ``diagnostics_period``, status
+``<node name>: velocity filler``, as the observer's) and logged at most once a second.
+
+It refuses to start (one line on stderr, exit code 2) when ``joint_states_filled`` resolves to
+the same topic as ``joint_states``: it would republish its own output. Service ``~/reset``
+(``std_srvs/Trigger``) forgets every estimate.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import cast
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
+from joint_observer.core.config import VelocityFillerConfig
+from joint_observer.core.errors import ConfigError
+from joint_observer.core.filler import VelocityFiller
+from joint_observer.nodes import diagnostics
+from joint_observer.nodes.observer import encoder_qos
+from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
+
+INPUT, OUTPUT = 'joint_states', 'joint_states_filled'
+
+
+class VelocityFillerNode(Node):
+    """joint_states in, joint_states_filled (+ /diagnostics) out."""
+
+    def __init__(self, **kwargs: object) -> None:
+        """Declare the parameters, refuse a loop, wire topics, service and timer."""
+        super().__init__('velocity_filler', **kwargs)  # type: ignore[arg-type]
+        self.config = cast('VelocityFillerConfig', declare(self, 'velocity_filler'))
+        source, target = self.resolve_topic_name(INPUT), self.resolve_topic_name(OUTPUT)
+        if source == target:
+            msg = (f'{OUTPUT} and {INPUT} both resolve to {source}: the filler would '
+                   f'republish its own output; remap one (-r {OUTPUT}:=...)')
+            raise ConfigError(msg)
+        self.filler = VelocityFiller(self.config)
+        self.throttle = Throttle()
+        self._clock = self.get_clock()
+        self.period = diagnostics.Period(self._clock.now().nanoseconds)
+        self.filled = self.create_publisher(JointState, OUTPUT, 10,
+                                            qos_overriding_options=OVERRIDABLE)
+        self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.samples = self.create_subscription(
+            JointState, INPUT, quiet_at_stop(self, self._on_joint_state),
+            encoder_qos(self.config.values['rate']), raw=True,
+            qos_overriding_options=OVERRIDABLE)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.diagnostics_timer = self.create_timer(
+            self.config.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
+        watch(self, 'velocity_filler', lambda: self.config, self._apply)
+
+    def _on_joint_state(self, data: bytes) -> None:
+        self.period.received += 1
+        try:
+            data, msg, velocity_at = decode_joint_state_at(data)
+        except CdrError as exc:
+            self.filler.count_drop(exc.reason)
+            self._log_drop(f'{exc.reason}: {exc}')
+            return
+        velocity = self.filler.fill(msg, self._clock.now().nanoseconds)
+        if velocity is None:
+            self._log_drop(str(self.filler.last_event))
+            return
+        self.filled.publish(replace_velocity(data, velocity_at, velocity, msg.effort))
+
+    def _log_drop(self, event: str) -> None:
+        if self.throttle('drop'):
+            self.get_logger().warn(f'message {event}; dropped so far: '
+                                   f'{dict(self.filler.drops)}')
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        self.filler.reset()
+        response.success = True
+        response.message = 'estimates reset: the next message of each joint set starts them'
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        now = self._clock.now().nanoseconds
+        drops = self.filler.drops
+        elapsed, rate, new_faults = self.period.take(now, drops)
+        age = self.filler.age(now)
+        joints = sorted({j for p in self.filler.pipelines.values() for j in p.joints})
+        status = diagnostics.status(f'{self.get_name()}: velocity filler', ','.join(joints),
+                                    age=age, timeout=self.config.timeout,
+                                    new_faults=new_faults, elapsed=elapsed)
+        values = {'name sets': str(len(self.filler.pipelines)),
+                  **diagnostics.counts(rate, self.filler.used, drops, self.filler.resets),
+                  'time since last sample (s)': diagnostics.age_value(age)}
+        diagnostics.publish(self.diagnostics, self._clock, status, values)
+
+    def _apply(self, new: VelocityFillerConfig) -> None:
+        period = self.config.diagnostics_period
+        self.config = new
+        self.filler.configure(new)
+        if new.diagnostics_period != period:
+            self.destroy_timer(self.diagnostics_timer)
+            self.diagnostics_timer = self.create_timer(
+                new.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
+        self.get_logger().info('parameters changed')
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the velocity filler node; ``--help`` lists its parameters."""
+    return run(VelocityFillerNode, 'velocity_filler', __doc__.splitlines()[0], argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
