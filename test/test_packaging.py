@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = 'joint_observer'
-NODES = ('sim_joint', 'observer', 'controller')
+NODES = ('sim_joint', 'observer', 'controller', 'velocity_filler')
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 #: top-level import name -> rosdep key that provides it
