@@ -23,7 +23,9 @@ from pathlib import Path
 import pytest
 
 PACKAGE = 'joint_observer'
-NODES = ('sim_joint', 'observer', 'controller', 'velocity_filler')
+NODES = ('sim_joint', 'observer', 'controller')
+#: the executables colcon builds from this checkout (the pip check reads the venv's install)
+EXECUTABLES = (*NODES, 'loop', 'velocity_filler')
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 #: top-level import name -> rosdep key that provides it
@@ -166,7 +168,7 @@ def test_colcon_installs_node_executables_in_lib(colcon_install: Path) -> None:
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(
         [str(_site_packages(colcon_install)), env.get('PYTHONPATH', '')])
-    for node in NODES:
+    for node in EXECUTABLES:
         exe = colcon_install / 'lib' / PACKAGE / node
         assert exe.is_file(), f'{exe} missing: setup.cfg install_scripts / entry point {node}'
         assert os.access(exe, os.X_OK), f'{exe} is not executable'
