@@ -108,8 +108,9 @@ def bad_messages(last):
     }
 
 
-#: needs an estimator that refuses a step: see the test after the next one
-MESSAGE_REASONS = tuple(r for r in DROP_REASONS if r != 'estimator_error')
+#: estimator_error needs an estimator that refuses a step (see the test after the next
+#: one); outlier a gate, and it still gives an estimate (test_outliers.py)
+MESSAGE_REASONS = tuple(r for r in DROP_REASONS if r not in ('estimator_error', 'outlier'))
 
 
 def test_every_drop_reason_has_a_message_built_for_it():

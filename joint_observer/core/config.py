@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 from joint_observer.core import registry
 from joint_observer.core.design import place_each
 from joint_observer.core.errors import ConfigError, ModelError
+from joint_observer.core.estimators import gate
 from joint_observer.core.estimators.kalman import kalman_noise
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.faults import parse_faults
@@ -93,7 +94,7 @@ SIM_JOINT: tuple[Param, ...] = (
           's', 1e-6, 3600.0),
     Param('publish_truth', 'bool', True, 'publish joint_states_true (ground truth)'),
     Param('faults', 'string_array', [], 'faults to inject, KIND@T[+ARG] (see core.faults): '
-          'dropout, nan, inf, duplicate, reorder, jump'),
+          'dropout, nan, inf, duplicate, reorder, jump, spike, step'),
     Param('start_subscribers', 'integer', 0, 'the first sample waits (the joint at rest) until '
           'joint_states_true has this many subscribers: a recorder that must see the run from '
           'its start; 0 starts at once', '', 0, 1000, read_only=True),
@@ -124,6 +125,7 @@ OBSERVER: tuple[Param, ...] = (
     Param('max_effort', 'double', 1e6, 'efforts beyond +-this are rejected (input_source '
           'joint_states or effort_commands)', 'N m', 0.0, 1e308),
     Param('max_position', 'double', 1e4, 'positions beyond +-this are rejected', 'rad', 0.0, 1e12),
+    *gate.PARAMS,
     Param('max_future', 'double', 1.0, 'stamps ahead of the node clock by more than this are '
           'rejected', 's', 0.0, 1e9),
     Param('diagnostics_period', 'double', 1.0, 'period of /diagnostics', 's', 0.01, 3600.0),
@@ -339,6 +341,7 @@ def parse_observer(raw: Mapping[str, Any], *,
     if config.timeout < 1.0 / config.rate:  # every sample would be a gap and reset the estimate
         raise refuse(by_name(OBSERVER, 'timeout'), config.timeout,
                      f'shorter than the sample period 1 / rate = {1.0 / config.rate:g} s')
+    gate.check_gate(v[gate.OUTLIER_THRESHOLD.name])
     registry.estimator_class(config.estimator).check(config)
     return config
 

@@ -8,7 +8,13 @@ A fault is written ``KIND@T`` or ``KIND@T+ARG`` with T the time (s) since the fi
 - ``reorder@T``: the sample at T is held back and published after the next one
   (a stamp older than the last);
 - ``jump@T+S``: from T on every stamp is shifted by S seconds (a jump in time; S < 0
-  jumps back).
+  jumps back);
+- ``spike@T+A``: the sample at T reads A rad more on every joint (an encoder glitch: an
+  outlier for the observer's gate);
+- ``step@T+A``: from T on every reading is A rad more on every joint (a real jump in
+  position, as after re-homing: the gate must let it through after its run limit).
+
+ARG is in seconds for dropout and jump, in rad for spike and step; those four need one.
 """
 
 from __future__ import annotations
@@ -22,13 +28,15 @@ from numpy.typing import NDArray
 from joint_observer.core.errors import ConfigError
 
 Array = NDArray[np.float64]
-KINDS = ('dropout', 'nan', 'inf', 'duplicate', 'reorder', 'jump')
+KINDS = ('dropout', 'nan', 'inf', 'duplicate', 'reorder', 'jump', 'spike', 'step')
+#: the kinds that need ARG: seconds for dropout and jump, rad for spike and step
+WITH_ARG = ('dropout', 'jump', 'spike', 'step')
 _SPEC = re.compile(r'^(?P<kind>[a-z]+)@(?P<at>[0-9.eE+-]+?)(?:\+(?P<arg>-?[0-9.eE+-]+))?$')
 
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault: kind, start time (s since the first sample) and argument (s)."""
+    """One fault: kind, start time (s since the first sample) and argument (s or rad)."""
 
     kind: str
     at: float
@@ -45,12 +53,12 @@ def parse_faults(specs: list[str] | tuple[str, ...]) -> tuple[Fault, ...]:
             arg = float(m['arg']) if m['arg'] else 0.0  # type: ignore[index]
         except (TypeError, ValueError):
             kind, at, arg = '', -1.0, 0.0
-        needs_arg = kind in ('dropout', 'jump')
+        needs_arg = kind in WITH_ARG
         bad_arg = (needs_arg and arg == 0) or (kind == 'dropout' and arg < 0)
         if kind not in KINDS or at < 0 or bad_arg:
             msg = (f"parameter 'faults': {spec!r} is not allowed; expected KIND@T or KIND@T+ARG "
                    f'with KIND one of {", ".join(KINDS)}, T >= 0 (s); '
-                   'dropout and jump need ARG (s)')
+                   'dropout and jump need ARG (s), spike and step ARG (rad)')
             raise ConfigError(msg)
         faults.append(Fault(kind, at, arg))
     return tuple(faults)
@@ -67,9 +75,14 @@ class FaultInjector:
 
     def apply(self, t: float, stamp: int, position: Array) -> list[tuple[int, Array]]:
         """Return the (stamp ns, position) pairs to publish for the sample at t (s)."""
-        for f in self.faults:
+        for i, f in enumerate(self.faults):
             if f.kind == 'jump' and t >= f.at:
                 stamp += round(f.arg * 1e9)
+            elif f.kind == 'step' and t >= f.at:
+                position = position + f.arg
+            elif f.kind == 'spike' and t >= f.at and i not in self._done:
+                self._done.add(i)
+                position = position + f.arg
         out: list[tuple[int, Array]] = [(stamp, position)]
         for i, f in enumerate(self.faults):
             if f.kind == 'dropout' and f.at <= t < f.at + f.arg:

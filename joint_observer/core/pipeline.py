@@ -4,7 +4,9 @@
 (``header.stamp.sec``, ``header.stamp.nanosec``, ``name``, ``position``, ``velocity``,
 ``effort``: an rclpy message or a rosbags one alike), matches the configured joints by
 name, refuses what it cannot use with a counted reason, handles gaps and jumps in time,
-and steps the estimator. The observer node and ``joint-observer replay`` both call
+and steps the estimator (whose outlier gate may reject single joints' readings: counted as
+``outlier``, see :mod:`joint_observer.core.estimators.gate`). The observer node and
+``joint-observer replay`` both call
 :meth:`ObserverPipeline.process`, so a replayed bag gives the floats the node published.
 """
 
@@ -34,11 +36,12 @@ DROP_REASONS: tuple[str, ...] = (
     'other_joints', 'missing_joint', 'non_finite', 'out_of_range', 'non_finite_effort',
     'effort_out_of_range',
     'zero_stamp', 'stamp_in_future', 'stamp_not_increasing', 'non_finite_estimate',
-    'estimator_error',
+    'estimator_error', 'outlier',
 )
-#: why the estimate was reset (the sample that follows initializes it)
+#: why the estimate was reset (the sample that follows initializes it; ``outlier_run``: the
+#: joints whose run of outliers was too long are re-initialized from that very sample)
 RESET_REASONS: tuple[str, ...] = ('gap', 'time_jump_backward', 'request', 'non_finite_estimate',
-                                  'estimator_error')
+                                  'estimator_error', 'outlier_run')
 #: multiples of the nominal sample period whose discretization is computed at configure
 PREPARED_PERIODS = 4
 #: the field after the covariance entries in each joint's covariance row
@@ -237,6 +240,8 @@ class ObserverPipeline:
         self.used = 0
         self.drops: Counter[str] = Counter()
         self.resets: Counter[str] = Counter()
+        #: readings the outlier gate rejected, per joint (joints order)
+        self.outliers = np.zeros(len(config.joints), dtype=np.int64)
         self.last_stamp: int | None = None
         self.jump_stamp: int | None = None  # a dropped stamp from before last_stamp - timeout
         self.last_event: str | None = None
@@ -307,6 +312,9 @@ class ObserverPipeline:
                 ) -> Estimate | None:
         """Return the estimate for one JointState-like message, or None if it was dropped.
 
+        A sample the outlier gate rejected (drop reason ``outlier``) still returns its
+        estimate: the rejected joints predicted only, the other joints fused.
+
         Args:
             msg: the measurement.
             now: the receiver's clock (ns), for the stamp-in-the-future check; None skips it.
@@ -345,10 +353,33 @@ class ObserverPipeline:
             self.reset('non_finite_estimate')
             return None
         self.last_stamp, self.jump_stamp = sample.stamp, None
-        self.used += 1
+        if estimate.rejected is None and estimate.reinitialized is None:
+            self.used += 1
+        else:
+            self._count_gate(estimate)
         if estimate.innovation is not None:
             self.innovations.add(estimate.innovation)
         return estimate
+
+    def _count_gate(self, estimate: Estimate) -> None:
+        """Count what the outlier gate did: a sample with a rejected reading is an outlier.
+
+        Its estimate is still returned: the prediction for the rejected joints, the others
+        fused. A re-initialized joint counts a reset ``outlier_run``; its sample is used.
+        """
+        if estimate.reinitialized is not None:
+            self.resets['outlier_run'] += 1
+            names = self._names(estimate.reinitialized)
+            self.last_event = f'reset (outlier_run: {names} re-initialized from the reading)'
+        if estimate.rejected is None:
+            self.used += 1
+            return
+        self.outliers += estimate.rejected
+        self.drops['outlier'] += 1
+        self.last_event = f'dropped (outlier: {self._names(estimate.rejected)} predicted only)'
+
+    def _names(self, mask: NDArray[np.bool_]) -> str:
+        return ', '.join(j for j, m in zip(self.config.joints, mask, strict=True) if m)
 
     def _take_first_estimate(self) -> None:
         """Start the estimator at ``initial_estimate`` (once, before the very first sample)."""

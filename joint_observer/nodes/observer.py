@@ -19,7 +19,10 @@ Publishes (reliable, depth 10):
   innovation (rad)]``; layout dim 0 ``joints`` (N), dim 1 the four labels.
 - ``/diagnostics`` every ``diagnostics_period``: one status ``<node name>: estimator``,
   hardware_id = the joints; ERROR when no usable sample came for longer than ``timeout``
-  (or ever), WARN when samples were dropped in the period, else OK.
+  (or ever), WARN when samples were dropped in the period (outliers included), else OK.
+  Besides the counts by reason, ``outliers <joint>``: the readings of each joint the
+  outlier gate rejected. A sample with an outlier is still estimated (its joint
+  predicted only) and published.
 
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
@@ -166,10 +169,14 @@ class ObserverNode(Node):
         samples here directly (:mod:`joint_observer.nodes.loop`).
         """
         resets = self.pipeline.resets.total()
+        outliers = self.pipeline.drops['outlier']
         estimate = self.pipeline.process(msg, self._clock.now().nanoseconds, self.command)
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
             self.get_logger().warn(f'estimate {self.pipeline.last_event}; resets so far: '
                                    f'{dict(self.pipeline.resets)}')
+        if self.pipeline.drops['outlier'] != outliers and self.throttle('drop'):
+            self.get_logger().warn(f'sample {self.pipeline.last_event}; dropped so far: '
+                                   f'{dict(self.pipeline.drops)}')
         if estimate is None:
             # another publisher's joints on the same topic (a gripper, a base) are no fault
             if self.pipeline.last_event != 'dropped (other_joints)' and self.throttle('drop'):
@@ -235,9 +242,10 @@ class ObserverNode(Node):
         values.update({f'dropped {r}': str(drops[r]) for r in (*DROP_REASONS, *CDR_REASONS)})
         values.update({f'resets {r}': str(self.pipeline.resets[r]) for r in RESET_REASONS})
         _, mean, rms = self.pipeline.innovations.take()
-        for name, m, r in zip(self.names, mean, rms, strict=True):
+        for name, m, r, o in zip(self.names, mean, rms, self.pipeline.outliers, strict=True):
             values[f'innovation mean {name} (rad)'] = f'{m:.6g}'
             values[f'innovation rms {name} (rad)'] = f'{r:.6g}'
+            values[f'outliers {name}'] = str(o)
         values['time since last sample (s)'] = 'inf' if math.isinf(age) else f'{age:.3f}'
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         array = DiagnosticArray(status=[status])

@@ -12,7 +12,8 @@ rad; effort = the torque applied during the interval that ended at this sample, 
 with ``publish_truth``, ``joint_states_true`` (true position, rad, and velocity, rad/s) with
 the same stamp. ``faults`` (``KIND@T[+ARG]``, :mod:`joint_observer.core.faults`) corrupt the
 ``joint_states`` stream (drop-outs, NaN/inf readings, duplicated or reordered samples, jumps
-in the stamps) t seconds after the first sample; ``joint_states_true`` is never corrupted.
+in the stamps, position spikes and steps) t seconds after the first sample;
+``joint_states_true`` is never corrupted.
 
 Stamps: sample k carries ``t0 + round(k * 1e9 / rate)`` ns, t0 being the node clock when
 the first sample is taken (with ``use_sim_time``, the first ``/clock`` received). The

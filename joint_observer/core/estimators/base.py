@@ -30,6 +30,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.errors import ModelError
+from joint_observer.core.estimators.gate import OutlierGate
 from joint_observer.core.model import (
     DISCRETIZATIONS,
     DiscreteModel,
@@ -77,7 +78,12 @@ class Estimate:
         state: x_hat (N, n); column 0 is position (rad), column 1 velocity (rad/s).
         effort: the input used for the prediction (N,), N m.
         covariance: P (N, n, n) where the estimator has one, else None.
-        innovation: y - C x_pred (N,), rad, where the estimator has one, else None.
+        innovation: y - C x_pred (N,), rad, where the estimator has one, else None; also
+            for a reading the outlier gate rejected.
+        rejected: (N,) bool, the joints whose reading the outlier gate rejected (predicted
+            only); None if none.
+        reinitialized: (N,) bool, the joints re-initialized from their reading after a run
+            of rejections (:mod:`.gate`); None if none.
 
     """
 
@@ -86,6 +92,8 @@ class Estimate:
     effort: Array
     covariance: Array | None = None
     innovation: Array | None = None
+    rejected: NDArray[np.bool_] | None = None
+    reinitialized: NDArray[np.bool_] | None = None
 
     @property
     def position(self) -> Array:
@@ -225,6 +233,8 @@ class Estimator:
         # joints with the same matrices share their discretization: computed once per group
         self._unique, self._inverse = _distinct_joints(self._joint_definition())
         self._cache = _DtCache(self._discretization_in_use, cache_size)
+        #: the outlier gate (off here; the estimators with an innovation variance take one)
+        self.gate = OutlierGate(self.n_joints)
         self.reset()
 
     # -- construction from a config ----------------------------------------------------------
@@ -260,6 +270,7 @@ class Estimator:
         self.x: Array | None = None
         self.stamp: int | None = None
         self._last_position: Array | None = None
+        self.gate.reset()
 
     @property
     def initialized(self) -> bool:
@@ -291,6 +302,10 @@ class Estimator:
     def _initial_state(self, position: Array) -> Array:
         if self._x0 is not None:
             return self._x0.copy()
+        return self._state_from_reading(position)
+
+    def _state_from_reading(self, position: Array) -> Array:
+        """x = [y, 0, ...] (N, n) from a reading (N,) rad."""
         x = np.zeros((self.n_joints, self.n_states))
         x[:, POSITION] = position
         return x
@@ -413,8 +428,8 @@ class Estimator:
 
     @property
     def _batch_fast_path(self) -> bool:
-        """Whether batch hands a fixed-dt stream to ``_batch_fixed``."""
-        return self.time_invariant
+        """Whether batch hands a fixed-dt stream to ``_batch_fixed`` (not through a gate)."""
+        return self.time_invariant and not self.gate.on
 
     def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
         """States (T, N, n) and innovations for T samples at a fixed dt, from the current state."""

@@ -21,6 +21,7 @@ from joint_observer.core.estimators.base import (
     _mv,
     stack_models,
 )
+from joint_observer.core.estimators.gate import GateSettings, OutlierGate
 from joint_observer.core.estimators.scan import lti_scan_joints
 from joint_observer.core.model import (
     DiscreteModel,
@@ -47,7 +48,8 @@ KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady
                             'propagated across irregular ones until it settles again); false '
                             'always propagates the covariance (Joseph form)')
 INITIAL_VELOCITY_STD = Param('initial_velocity_std', 'double', 1.0, 'velocity uncertainty at '
-                             'initialization', 'rad/s', 1e-9, 1e9)
+                             "initialization (kalman, and the luenberger outlier gate's)",
+                             'rad/s', 1e-9, 1e9)
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,15 @@ class Kalman(Estimator):
     fixed gains of different dts can be unstable, and the propagated covariance cannot: the
     Kalman filter is stable for any sequence of dts; with a real driver's jittered stamps,
     no DARE is solved per new dt either. ``steady_state=False`` always propagates P.
+
+    The outlier gate (``gate``, :mod:`.gate`) judges each joint's innovation against its
+    ``S = C P- C' + R`` (the steady state's at its dt while the filter is there). A rejected
+    joint is predicted only (``G = 0`` for it: ``x = x-``, ``P = P-``, so its S widens while
+    the run lasts); the other joints are fused with their own gains, exactly as without the
+    reading, which leaves the steady state for an exact step or a few. A joint re-initialized
+    after a run too long restarts at ``x = [y, 0]``, ``P = P0`` alone. Through a gate the
+    first step after a reset propagates P0 instead of taking the steady state at once: an S
+    that assumed a converged estimate would reject a joint that moves at the reset.
     """
 
     name: ClassVar[str] = 'kalman'
@@ -115,12 +126,16 @@ class Kalman(Estimator):
         Q, R = kalman_noise(config)
         return cls(config.models, Q, R, steady_state=settings.steady_state,
                    initial_velocity_std=settings.initial_velocity_std,
-                   discretization=config.discretization)
+                   discretization=config.discretization, gate=GateSettings.of(config))
 
     def __init__(self, models: Sequence[LinearModel], Q: ArrayLike, R: ArrayLike, *,
                  steady_state: bool = True, initial_velocity_std: float = 1.0,
-                 discretization: Discretization = 'zoh', cache_size: int = 256) -> None:
-        """Build with continuous Q ((n, n) or (N, n, n)) and R (rad^2, scalar or (N,))."""
+                 discretization: Discretization = 'zoh', cache_size: int = 256,
+                 gate: GateSettings | None = None) -> None:
+        """Build with continuous Q ((n, n) or (N, n, n)) and R (rad^2, scalar or (N,)).
+
+        ``gate``: the outlier gate (:mod:`.gate`) on ``S = C P- C' + R``; off if None.
+        """
         A, _, _ = stack_models(models)
         N, n = A.shape[0], A.shape[1]
         Qc = np.array(Q, dtype=np.float64)
@@ -148,6 +163,7 @@ class Kalman(Estimator):
         self._identity = np.eye(n)[None]  # built once, not per update
         self.initial_velocity_std = float(initial_velocity_std)
         super().__init__(models, discretization=discretization, cache_size=cache_size)
+        self.gate = OutlierGate(N, gate)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
@@ -171,10 +187,15 @@ class Kalman(Estimator):
             _check_euler_limit(self.A[self._unique], dt)
         return Ad, Bd, Qd
 
-    def _design_at(self, dt: float) -> tuple[Array, Array]:
-        """The DARE's gain (N, n, 1) and filtered P (N, n, n) at dt (s)."""
+    def _design_at(self, dt: float) -> tuple[Array, Array, Array]:
+        """The DARE's gain (N, n, 1), filtered P (N, n, n) and innovation variance S (N,) at dt.
+
+        ``S = C P- C' + R`` with ``P- = Ad P Ad' + Qd`` (rad^2), for the outlier gate.
+        """
         Ad, Bd, Qd = self._cache.get(round(dt * NS_PER_S))
-        return self._steady_state(Ad, Bd, Qd, dt)
+        G, P = self._steady_state(Ad, Bd, Qd, dt)
+        S = (Ad @ P @ Ad.swapaxes(1, 2) + Qd)[:, POSITION, POSITION] + self.R
+        return G, P, S
 
     def prepare(self, dts_ns: Iterable[int]) -> None:
         """Cache the matrices, and for the steady-state filter the DARE, for these dt (ns)."""
@@ -207,8 +228,9 @@ class Kalman(Estimator):
 
     @property
     def _batch_fast_path(self) -> bool:
-        """Both filters: the time-varying one becomes a fixed recursion (see _batch_converging)."""
-        return True
+        """Both filters (the time-varying one becomes a fixed recursion, see _batch_converging),
+        but not through a gate: its verdicts are per sample."""
+        return not self.gate.on
 
     def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
         if self.x is None or self.P is None:  # batch() initializes both first
@@ -222,7 +244,7 @@ class Kalman(Estimator):
 
     def _scan_steady_state(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
         Ad, Bd = self._cache.get(dt_ns)[:2]
-        G, P = self._designs.get(dt_ns)
+        G, P = self._designs.get(dt_ns)[:2]
         X, innovation = self._scan_fixed_gain(Ad, Bd, G, Y, U)
         self.P = P.copy()
         self._last_dt, self._run = dt_ns, self._run + len(Y)
@@ -278,13 +300,15 @@ class Kalman(Estimator):
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
-        if self._P0 is not None:
-            self.P = self._P0.copy()
-        else:
-            self.P = np.zeros((self.n_joints, self.n_states, self.n_states))
-            self.P[:, POSITION, POSITION] = self.R
-            self.P[:, VELOCITY, VELOCITY] = self.initial_velocity_std ** 2
+        self.P = self._P0.copy() if self._P0 is not None else self._initial_covariance()
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
+
+    def _initial_covariance(self) -> Array:
+        """P0 (N, n, n) after a reset: diag(R, initial_velocity_std^2, 0, ...)."""
+        P = np.zeros((self.n_joints, self.n_states, self.n_states))
+        P[:, POSITION, POSITION] = self.R
+        P[:, VELOCITY, VELOCITY] = self.initial_velocity_std ** 2
+        return P
 
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
         if self.x is None or self.P is None:  # update() initializes both first
@@ -292,15 +316,20 @@ class Kalman(Estimator):
             raise RuntimeError(msg)
         Ad, Bd, Qd = self._cache.get(dt_ns)
         self._run = self._run + 1 if dt_ns == self._last_dt else 1
-        first = self._last_dt is None
+        # through a gate, the first step after a reset propagates P0: S must be honest
+        first = self._last_dt is None and not self.gate.on
         self._last_dt = dt_ns
         x_pred = _mv(Ad, self.x) + Bd[:, :, 0] * u[:, None]  # x- = Ad x + Bd u
+        verdict = None
         if self.steady_state and y is not None and (first or self._settled == dt_ns):
-            G3, P = self._designs.get(dt_ns)
-            self._settled = dt_ns
+            G3, P, S_ss = self._designs.get(dt_ns)
             innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
-            self.x, self.P = x_pred + G3[:, :, 0] * innovation[:, None], P
-            return Estimate(stamp, self.x.copy(), u, P.copy(), innovation)
+            if self.gate.on:
+                verdict = self.gate.judge(innovation, S_ss)
+            if verdict is None or verdict.clean:
+                self._settled = dt_ns
+                self.x, self.P = x_pred + G3[:, :, 0] * innovation[:, None], P
+                return Estimate(stamp, self.x.copy(), u, P.copy(), innovation)
         self._settled = None
         P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # P- = Ad P Ad' + Qd
         if y is None:
@@ -310,14 +339,25 @@ class Kalman(Estimator):
         PCt = P_pred[:, :, POSITION]  # P- C'
         S = PCt[:, POSITION] + self.R  # S = C P- C' + R
         G = PCt / S[:, None]  # G = P- C' S^-1
+        if self.gate.on and verdict is None:
+            verdict = self.gate.judge(innovation, S)  # d^2 = nu^2 / S
+        if verdict is not None and verdict.rejected is not None:
+            G[verdict.rejected] = 0.0  # predict only: x = x-, and Joseph with G = 0 gives P-
         I_GC = self._identity - G[:, :, None] * self.C  # I - G C
         GRGt = (G[:, :, None] * G[:, None, :]) * self.R[:, None, None]
         P = I_GC @ P_pred @ I_GC.swapaxes(1, 2) + GRGt  # Joseph form
         x = x_pred + G * innovation[:, None]  # x = x- + G (y - C x-)
+        if verdict is not None and verdict.reinitialized is not None:
+            again = verdict.reinitialized  # x = [y, 0, ...], P = P0, as at a reset
+            x[again] = self._state_from_reading(y)[again]
+            P[again] = self._initial_covariance()[again]
         self.x, self.P = x, P
         if self.steady_state and self._run >= SETTLE_STEPS:
             self._settle(dt_ns)
-        return Estimate(stamp, x.copy(), u, self.P.copy(), innovation)
+        if verdict is None or verdict.clean:
+            return Estimate(stamp, x.copy(), u, self.P.copy(), innovation)
+        return Estimate(stamp, x.copy(), u, self.P.copy(), innovation, verdict.rejected,
+                        verdict.reinitialized)
 
     def _settle(self, dt_ns: int) -> None:
         """Return to the steady state at dt_ns if P is within SETTLE_RTOL of it."""

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.design import ackermann, place_each
 from joint_observer.core.errors import ModelError
@@ -22,16 +22,19 @@ from joint_observer.core.estimators.base import (
     _mv,
     stack_models,
 )
+from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD, GateSettings, OutlierGate
+from joint_observer.core.estimators.kalman import INITIAL_VELOCITY_STD, kalman_noise
 from joint_observer.core.estimators.scan import lti_scan_joints
 from joint_observer.core.model import (
     Discretization,
     LinearModel,
+    discretize_process_noise,
     require_observable,
     spectral_radius,
 )
 from joint_observer.core.models.base import shared_layout
 from joint_observer.core.schema import Param, per_joint_gain, refuse
-from joint_observer.core.state import POSITION
+from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
@@ -80,6 +83,22 @@ class Luenberger(Estimator):
     before the estimate grows: the error never exceeds GROWTH_LIMIT times the error at the
     last reset. At one dt F^k decays, so a regular stream, at any rate, never trips it.
     (Frobenius norms, which bound the 2-norm from above.)
+
+    The outlier gate (``gate``, :mod:`.gate`) judges ``y[k] - C x_hat[k]`` against the
+    innovation variance this observer has under the configured noise (continuous
+    ``process_noise`` Q, encoder variance R), from its error covariance propagated step by
+    step at the actual dts::
+
+        Sigma[k] = F Sigma[k-1] F' + Ld R Ld' + Qd     (y[k-1] fused)
+        Sigma[k] = Ad Sigma[k-1] Ad' + Qd              (y[k-1] rejected: predicted only)
+        S[k] = C Sigma[k] C' + R,   Sigma = diag(R, initial_velocity_std^2, 0, ...) at a reset
+
+    so the gate is as wide as the observer's transient after a reset, and widens along a
+    run of rejections; at one dt Sigma tends to the steady state ``joint-observer analyze``
+    predicts. A reading only enters the estimate at the next step, so a rejected one
+    changes nothing at its own stamp: the observer holds ``C x_hat[k]`` in its place, whose
+    correction at the next step is zero (``F x + Ld C x = Ad x``, the prediction). The
+    growth guard counts F for such a step as for any other.
     """
 
     name: ClassVar[str] = 'luenberger'
@@ -107,7 +126,12 @@ class Luenberger(Estimator):
 
     @classmethod
     def check(cls, config: ObserverConfig) -> None:
-        """Refuse an L whose discrete error dynamics at the nominal rate do not decay."""
+        """Refuse an L whose discrete error dynamics at the nominal rate do not decay, and a
+        gate without encoder noise to judge by."""
+        threshold = config.values[OUTLIER_THRESHOLD.name]
+        if threshold > 0 and np.any(config.measurement_variance <= 0):
+            raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
+                         'the encoder noise: it needs encoder_noise > 0 or a quantized encoder')
         param = OBSERVER_POLES if config.values[OBSERVER_POLES.name] else OBSERVER_GAIN
         given = config.values[param.name]
         try:
@@ -123,13 +147,28 @@ class Luenberger(Estimator):
 
     @classmethod
     def from_config(cls, config: ObserverConfig) -> Luenberger:
-        """The observer with the gain of ``config`` (observer_gain or observer_poles)."""
-        return cls(config.models, cls.settings_of(config).L[:, :, None],
-                   discretization=config.discretization)
+        """The observer with the gain of ``config`` (observer_gain or observer_poles).
+
+        With the outlier gate on, also the noise it judges by: Q from the models'
+        process_noise, R from the encoders, initial_velocity_std.
+        """
+        gate = GateSettings.of(config)
+        L = cls.settings_of(config).L[:, :, None]
+        if not gate.threshold:
+            return cls(config.models, L, discretization=config.discretization)
+        Q, R = kalman_noise(config)
+        return cls(config.models, L, discretization=config.discretization, gate=gate, Q=Q,
+                   R=R, initial_velocity_std=config.values[INITIAL_VELOCITY_STD.name])
 
     def __init__(self, models: Sequence[LinearModel], L: ArrayLike, *,
-                 discretization: Discretization = 'zoh', cache_size: int = 256) -> None:
-        """Build with the continuous observer gain ``L``, (n, 1) for all joints or (N, n, 1)."""
+                 discretization: Discretization = 'zoh', cache_size: int = 256,
+                 gate: GateSettings | None = None, Q: ArrayLike | None = None,
+                 R: ArrayLike | None = None, initial_velocity_std: float = 1.0) -> None:
+        """Build with the continuous observer gain ``L``, (n, 1) for all joints or (N, n, 1).
+
+        With a ``gate`` that is on, the noise it is judged against: continuous Q ((n, n)
+        or (N, n, n)), R (rad^2, scalar or (N,), > 0) and the velocity std at a reset (rad/s).
+        """
         A, _, C = stack_models(models)
         N, n = A.shape[0], A.shape[1]
         gain = np.array(L, dtype=np.float64)
@@ -148,13 +187,36 @@ class Luenberger(Estimator):
                 raise ModelError(msg)
         self.L = gain
         self._eye = np.eye(A.shape[1])
+        self._Sigma0: Array | None = None
+        if gate is not None and gate.threshold > 0:
+            self.Q, self.R, self._Sigma0 = _gate_noise(N, n, Q, R, initial_velocity_std)
         super().__init__(models, discretization=discretization, cache_size=cache_size)
         self._peaks = _DtCache(self._peak_at, cache_size)  # the largest |F^k| over k, per dt
+        self._noise = _DtCache(self._noise_at, cache_size)  # the gate's (Ad, Ld R Ld' + Qd, Qd)
+        self.gate = OutlierGate(N, gate)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state; the error bound restarts."""
         super().reset(x0, P0)
         self._growth = np.broadcast_to(self._eye, self.A.shape).copy()
+        self._Sigma: Array | None = None  # the gate's error covariance of x_hat
+        self._fused: NDArray[np.bool_] | None = None  # will the held reading correct x_hat?
+
+    def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
+        est = super()._initialize(stamp, y, u)
+        if self._Sigma0 is not None:
+            self._Sigma = self._Sigma0.copy()
+            # from the reading, x_hat = [y, 0]: y - C x_hat = 0 corrects nothing next step
+            self._fused = np.full(self.n_joints, self._x0 is not None)
+        return est
+
+    def _noise_at(self, dt: float) -> tuple[Array, ...]:
+        """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt (s)."""
+        F, _, Gy = self._cache.get(round(dt * NS_PER_S))
+        Qd = np.stack([discretize_process_noise(self.A[i], self.Q[i], dt)
+                       for i in self._unique])[self._inverse]
+        LRLt = (Gy @ Gy.swapaxes(1, 2)) * self.R[:, None, None]
+        return F + Gy @ self.C, LRLt + Qd, Qd
 
     def _guard(self, F: Array, dt_ns: int) -> Array:
         """The growth product after a step with F, refused if it passes GROWTH_LIMIT."""
@@ -251,6 +313,8 @@ class Luenberger(Estimator):
         # x_hat[k] = F x_hat[k-1] + Gu u + Gy y[k-1]
         x = _mv(F, self.x) + Gu[:, :, 0] * u[:, None] + Gy[:, :, 0] * self._last_position[:, None]
         innovation = None
+        if self.gate.on:
+            return self._gated_step(stamp, dt_ns, F, x, y, u)
         if y is None:  # no new measurement: keep the last one held
             pass
         else:
@@ -258,3 +322,64 @@ class Luenberger(Estimator):
             self._last_position = y
         self.x = x
         return Estimate(stamp, x.copy(), u, None, innovation)
+
+    def _gated_step(self, stamp: int, dt_ns: int, F: Array, x: Array, y: Array | None,
+                    u: Array) -> Estimate:
+        """The step through the outlier gate: x_hat[k] (N, n) is computed, y[k] is judged."""
+        assert self._Sigma is not None and self._fused is not None  # noqa: S101 - initialized
+        Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
+        Sigma = F @ self._Sigma @ F.swapaxes(1, 2) + LRLt_Qd  # F Sigma F' + Ld R Ld' + Qd
+        if not self._fused.all():  # joints whose last reading was not used: Ad Sigma Ad' + Qd
+            off = ~self._fused
+            Sigma[off] = Ad[off] @ self._Sigma[off] @ Ad[off].swapaxes(1, 2) + Qd[off]
+        self._Sigma, self.x = Sigma, x
+        if y is None:  # no new measurement: keep the last one held
+            return Estimate(stamp, x.copy(), u, None, None)
+        innovation = y - x[:, POSITION]  # y - C x_hat with C = [1, 0, ...]
+        verdict = self.gate.judge(innovation, Sigma[:, POSITION, POSITION] + self.R)
+        if verdict.clean:
+            self._fused[:] = True
+            self._last_position = y
+            return Estimate(stamp, x.copy(), u, None, innovation)
+        held = y.copy()
+        self._fused[:] = True
+        if verdict.rejected is not None:  # hold the prediction C x_hat: no correction
+            held[verdict.rejected] = x[verdict.rejected, POSITION]
+            self._fused[verdict.rejected] = False
+        if verdict.reinitialized is not None:  # x_hat = [y, 0], as at a reset
+            again = verdict.reinitialized
+            assert self._Sigma0 is not None  # noqa: S101 - the gate is on
+            x[again] = self._state_from_reading(y)[again]
+            Sigma[again] = self._Sigma0[again]
+            self._growth[again] = self._eye
+            self._fused[again] = False
+        self._last_position = held
+        return Estimate(stamp, x.copy(), u, None, innovation, verdict.rejected,
+                        verdict.reinitialized)
+
+
+def _gate_noise(N: int, n: int, Q: ArrayLike | None, R: ArrayLike | None,
+                initial_velocity_std: float) -> tuple[Array, Array, Array]:
+    """Q (N, n, n), R (N,) and Sigma0 (N, n, n) of the gate, checked."""
+    if Q is None or R is None:
+        msg = 'a Luenberger observer with an outlier gate needs the noise Q and R it judges by'
+        raise ModelError(msg)
+    Qc = np.array(Q, dtype=np.float64)
+    if Qc.shape == (n, n):
+        Qc = np.broadcast_to(Qc, (N, n, n)).copy()
+    if Qc.shape != (N, n, n) or not np.all(np.isfinite(Qc)):
+        msg = (f'Incompatible dimensions of Q; expected ({n}, {n}) or ({N}, {n}, {n}) '
+               f'but found {Qc.shape}')
+        raise ModelError(msg)
+    Rv = np.broadcast_to(np.asarray(R, dtype=np.float64), (N,)).copy()
+    if not np.all(np.isfinite(Rv)) or np.any(Rv <= 0):
+        msg = ('the outlier gate measures innovations against the encoder noise: R (rad^2) '
+               f'must be finite and > 0; found {Rv.tolist()}')
+        raise ModelError(msg)
+    if not np.isfinite(initial_velocity_std) or initial_velocity_std <= 0:
+        msg = f'initial_velocity_std must be finite and > 0 (rad/s); found {initial_velocity_std!r}'
+        raise ModelError(msg)
+    Sigma0 = np.zeros((N, n, n))
+    Sigma0[:, POSITION, POSITION] = Rv
+    Sigma0[:, VELOCITY, VELOCITY] = initial_velocity_std ** 2
+    return Qc, Rv, Sigma0
