@@ -42,6 +42,7 @@
     input_source: joint_states
     timeout: 0.1                 # s
     diagnostics_period: 1.0      # s
+    outlier_threshold: 0.0       # the outlier gate off: every reading is fused
 
 /**/controller:
   ros__parameters:

@@ -21,6 +21,7 @@
     gain: [4.0, 3.0, 2.5, 2.0, 0.8, 0.4, 0.5]
     encoder_noise: [0.01, 0.008, 0.005, 0.005, 0.003, 0.002, 0.002]
     process_noise: [4.0, 4.0, 2.0, 2.0, 1.0, 0.5, 0.5]
+    outlier_threshold: 0.0
 /**/controller:
   ros__parameters:
     joints: [shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3, flange]

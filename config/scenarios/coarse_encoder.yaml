@@ -21,6 +21,7 @@
     encoder_noise: [0.0]
     counts_per_revolution: [1024]
     process_noise: [1.0]
+    outlier_threshold: 0.0
 /**/controller:
   ros__parameters:
     joints: [joint1]

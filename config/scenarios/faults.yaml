@@ -22,6 +22,7 @@
     encoder_noise: [0.01]
     process_noise: [1.0]
     max_future: 10.0
+    outlier_threshold: 0.0
 /**/controller:
   ros__parameters:
     joints: [joint1]

@@ -20,6 +20,7 @@
     gain: [1.0]
     encoder_noise: [0.01]
     observer_gain: [5.0, 6.0]
+    outlier_threshold: 0.0
 /**/controller:
   ros__parameters:
     joints: [joint1]

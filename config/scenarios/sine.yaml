@@ -19,6 +19,7 @@
     gain: [1.0]
     encoder_noise: [0.005]
     process_noise: [1.0]
+    outlier_threshold: 0.0
 /**/controller:
   ros__parameters:
     joints: [joint1]

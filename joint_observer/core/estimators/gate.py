@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from joint_observer.core.errors import ModelError
 from joint_observer.core.schema import Param, refuse
 
 if TYPE_CHECKING:
@@ -95,10 +96,10 @@ class OutlierGate:
         settings = settings or GateSettings()
         if not np.isfinite(settings.threshold) or settings.threshold < 0:
             msg = f'outlier threshold must be finite and >= 0; found {settings.threshold!r}'
-            raise ValueError(msg)
+            raise ModelError(msg)
         if settings.run_limit < 1:
             msg = f'outlier run limit must be >= 1 (samples); found {settings.run_limit!r}'
-            raise ValueError(msg)
+            raise ModelError(msg)
         self.settings = settings
         self.on = settings.threshold > 0
         self._limit2 = settings.threshold ** 2
