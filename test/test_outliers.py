@@ -221,8 +221,7 @@ def test_a_normal_stream_is_rejected_as_often_as_the_chi_square_tail_predicts(
     n = len(stamps) - 1  # the first sample initializes
     p = math.erfc(threshold / math.sqrt(2.0))  # P(|nu| > 3 sqrt(S)) for nu ~ N(0, S): 2.7e-3
     spread = math.sqrt(n * p * (1.0 - p))  # binomial std: 10.4 of 108 expected
-    print(f'{rejected} rejected, {n * p:.1f} +- {spread:.1f} expected')
-    assert abs(rejected - n * p) <= 4.0 * spread, (rejected, n * p)
+    assert abs(rejected - n * p) <= 4.0 * spread, f'{rejected} rejected, {n * p:.1f} expected'
 
 
 # -- parameters ---------------------------------------------------------------------------------
@@ -232,12 +231,12 @@ def test_a_normal_stream_is_rejected_as_often_as_the_chi_square_tail_predicts(
     ({'outlier_threshold': math.nan}, r"'outlier_threshold': nan is not allowed \(not finite"),
     ({'outlier_threshold': 'high'}, r"'outlier_threshold': 'high' is not allowed"),
     ({'outlier_threshold': 2e6}, r"'outlier_threshold': 2000000.0 is not allowed"),
-    ({'outlier_run_limit': 0}, r"'outlier_run_limit': 0 is not allowed \(out of range\); "
-                               r'expected an integer in \[1, 1e\+06\] \(samples\)'),
+    ({'outlier_run_limit': 0}, (r"'outlier_run_limit': 0 is not allowed \(out of range\); "
+                                r'expected an integer in \[1, 1e\+06\] \(samples\)')),
     ({'outlier_run_limit': 2.5}, r"'outlier_run_limit': 2.5 is not allowed"),
     ({'estimator': 'luenberger', 'encoder_noise': [0.0]},
-     r"'outlier_threshold': 5.0 is not allowed \(the gate measures innovations against the "
-     r'encoder noise'),
+     (r"'outlier_threshold': 5.0 is not allowed \(the gate measures innovations against the "
+      r'encoder noise')),
 ])
 def test_bad_gate_parameters_are_refused_by_name(overrides, match):
     overrides = dict(overrides)
@@ -305,5 +304,5 @@ def test_a_spike_reads_more_once_and_a_step_from_then_on():
 
 @pytest.mark.parametrize('spec', ['spike@1', 'step@1', 'spike@1+0', 'step@-1+0.5'])
 def test_spike_and_step_need_a_height(spec):
-    with pytest.raises(ConfigError, match="parameter 'faults'.*spike and step ARG \\(rad\\)"):
+    with pytest.raises(ConfigError, match=r"parameter 'faults'.*spike and step ARG \(rad\)"):
         parse_faults([spec])

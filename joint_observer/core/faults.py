@@ -73,8 +73,8 @@ class FaultInjector:
         self._done: set[int] = set()
         self._held: tuple[int, Array] | None = None
 
-    def apply(self, t: float, stamp: int, position: Array) -> list[tuple[int, Array]]:
-        """Return the (stamp ns, position) pairs to publish for the sample at t (s)."""
+    def _shifted(self, t: float, stamp: int, position: Array) -> tuple[int, Array]:
+        """The stamp (ns) and position (rad) of the sample at t (s) after jumps, steps, spikes."""
         for i, f in enumerate(self.faults):
             if f.kind == 'jump' and t >= f.at:
                 stamp += round(f.arg * 1e9)
@@ -83,7 +83,11 @@ class FaultInjector:
             elif f.kind == 'spike' and t >= f.at and i not in self._done:
                 self._done.add(i)
                 position = position + f.arg
-        out: list[tuple[int, Array]] = [(stamp, position)]
+        return stamp, position
+
+    def apply(self, t: float, stamp: int, position: Array) -> list[tuple[int, Array]]:
+        """Return the (stamp ns, position) pairs to publish for the sample at t (s)."""
+        out: list[tuple[int, Array]] = [self._shifted(t, stamp, position)]
         for i, f in enumerate(self.faults):
             if f.kind == 'dropout' and f.at <= t < f.at + f.arg:
                 out = []

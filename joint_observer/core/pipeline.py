@@ -353,20 +353,22 @@ class ObserverPipeline:
             self.reset('non_finite_estimate')
             return None
         self.last_stamp, self.jump_stamp = sample.stamp, None
-        if estimate.rejected is None and estimate.reinitialized is None:
-            self.used += 1
-        else:
-            self._count_gate(estimate)
+        self._count_used(estimate)
         if estimate.innovation is not None:
             self.innovations.add(estimate.innovation)
         return estimate
 
-    def _count_gate(self, estimate: Estimate) -> None:
-        """Count what the outlier gate did: a sample with a rejected reading is an outlier.
+    def _count_used(self, estimate: Estimate) -> None:
+        """Count a sample the estimator took: used, or an outlier the gate rejected.
 
-        Its estimate is still returned: the prediction for the rejected joints, the others
-        fused. A re-initialized joint counts a reset ``outlier_run``; its sample is used.
+        A sample with a rejected reading counts as dropped (``outlier``), yet its estimate
+        is returned: the prediction for the rejected joints, the others fused. A joint
+        re-initialized after a run of outliers counts a reset ``outlier_run``; its sample is
+        used.
         """
+        if estimate.rejected is None and estimate.reinitialized is None:
+            self.used += 1
+            return
         if estimate.reinitialized is not None:
             self.resets['outlier_run'] += 1
             names = self._names(estimate.reinitialized)

@@ -305,7 +305,7 @@ class Estimator:
         return self._state_from_reading(position)
 
     def _state_from_reading(self, position: Array) -> Array:
-        """x = [y, 0, ...] (N, n) from a reading (N,) rad."""
+        """The state [y, 0, ...] (N, n) from a reading y (N,) rad."""
         x = np.zeros((self.n_joints, self.n_states))
         x[:, POSITION] = position
         return x

@@ -21,7 +21,7 @@ from joint_observer.core.estimators.base import (
     _mv,
     stack_models,
 )
-from joint_observer.core.estimators.gate import GateSettings, OutlierGate
+from joint_observer.core.estimators.gate import GateSettings, OutlierGate, Verdict
 from joint_observer.core.estimators.scan import lti_scan_joints
 from joint_observer.core.model import (
     DiscreteModel,
@@ -228,8 +228,10 @@ class Kalman(Estimator):
 
     @property
     def _batch_fast_path(self) -> bool:
-        """Both filters (the time-varying one becomes a fixed recursion, see _batch_converging),
-        but not through a gate: its verdicts are per sample."""
+        """Both filters, but not through a gate (its verdicts are per sample).
+
+        The time-varying filter becomes a fixed recursion (see _batch_converging).
+        """
         return not self.gate.on
 
     def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
@@ -335,6 +337,14 @@ class Kalman(Estimator):
         if y is None:
             self.x, self.P = x_pred, P_pred
             return Estimate(stamp, x_pred.copy(), u, P_pred.copy(), None)
+        return self._exact_update(stamp, dt_ns, x_pred, P_pred, y, u, verdict)
+
+    def _exact_update(self, stamp: int, dt_ns: int, x_pred: Array, P_pred: Array, y: Array,
+                      u: Array, verdict: Verdict | None) -> Estimate:
+        """The measurement update with the gain of P-, through the gate if it is on.
+
+        ``verdict`` is the gate's on this sample if the steady state has judged it already.
+        """
         innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
         PCt = P_pred[:, :, POSITION]  # P- C'
         S = PCt[:, POSITION] + self.R  # S = C P- C' + R

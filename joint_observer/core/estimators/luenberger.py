@@ -126,8 +126,10 @@ class Luenberger(Estimator):
 
     @classmethod
     def check(cls, config: ObserverConfig) -> None:
-        """Refuse an L whose discrete error dynamics at the nominal rate do not decay, and a
-        gate without encoder noise to judge by."""
+        """Refuse an unstable L at the nominal rate, and a gate without encoder noise.
+
+        L is refused when its discrete error dynamics at ``rate`` do not decay.
+        """
         threshold = config.values[OUTLIER_THRESHOLD.name]
         if threshold > 0 and np.any(config.measurement_variance <= 0):
             raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
@@ -326,7 +328,8 @@ class Luenberger(Estimator):
     def _gated_step(self, stamp: int, dt_ns: int, F: Array, x: Array, y: Array | None,
                     u: Array) -> Estimate:
         """The step through the outlier gate: x_hat[k] (N, n) is computed, y[k] is judged."""
-        assert self._Sigma is not None and self._fused is not None  # noqa: S101 - initialized
+        assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
+        assert self._fused is not None  # noqa: S101
         Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
         Sigma = F @ self._Sigma @ F.swapaxes(1, 2) + LRLt_Qd  # F Sigma F' + Ld R Ld' + Qd
         if not self._fused.all():  # joints whose last reading was not used: Ad Sigma Ad' + Qd
@@ -377,7 +380,8 @@ def _gate_noise(N: int, n: int, Q: ArrayLike | None, R: ArrayLike | None,
                f'must be finite and > 0; found {Rv.tolist()}')
         raise ModelError(msg)
     if not np.isfinite(initial_velocity_std) or initial_velocity_std <= 0:
-        msg = f'initial_velocity_std must be finite and > 0 (rad/s); found {initial_velocity_std!r}'
+        msg = ('initial_velocity_std must be finite and > 0 (rad/s); '
+               f'found {initial_velocity_std!r}')
         raise ModelError(msg)
     Sigma0 = np.zeros((N, n, n))
     Sigma0[:, POSITION, POSITION] = Rv
