@@ -91,12 +91,13 @@ def relay_main(namespace: str, executor: str | None = None) -> None:
 
 
 def start_system(namespace: str, estimator: str = 'kalman', blas_threads: int | None = None,
-                 executor: str | None = None) -> subprocess.Popen[bytes]:
+                 executor: str | None = None, params: tuple[str, ...] = ()
+                 ) -> subprocess.Popen[bytes]:
     """Start the relay or the observer node (by namespace) in a process of its own.
 
     ``blas_threads`` sets OPENBLAS_NUM_THREADS for it (None: as this process has it, else
     the node's own default of 1); ``executor`` sets JOINT_OBSERVER_EXECUTOR (None: as this
-    process has it).
+    process has it); ``params`` (``NAME:=VALUE``) are more parameters of the observer.
     """
     env = dict(os.environ)
     if blas_threads is not None:
@@ -108,7 +109,8 @@ def start_system(namespace: str, estimator: str = 'kalman', blas_threads: int | 
     else:
         cmd = [sys.executable, '-m', 'joint_observer.nodes.observer', '--ros-args',
                '-r', f'__ns:={namespace}', '-p', 'joints:=[joint1]',
-               '-p', f'estimator:={estimator}', '--log-level', 'error']
+               '-p', f'estimator:={estimator}',
+               *(arg for p in params for arg in ('-p', p)), '--log-level', 'error']
     return subprocess.Popen(cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.DEVNULL)  # noqa: S603
 
 

@@ -194,6 +194,8 @@ def main() -> None:
     p.add_argument('--latency-only', action='store_true',
                    help='latency and CPU per message only, no throughput search')
     p.add_argument('--estimator', default='kalman')
+    p.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                   help='another observer parameter (repeatable), e.g. outlier_threshold:=5.0')
     p.add_argument('--executors', default='single,events',
                    help='comma-separated executors of the nodes: single, events '
                         '(default: both)')
@@ -213,11 +215,13 @@ def main() -> None:
     header('online: sustained encoder rate, observer node against a bare relay; latency')
     blas = args.blas_threads or os.environ.get('OPENBLAS_NUM_THREADS', 'unset (the nodes set 1)')
     print(f'ROS_DOMAIN_ID {domain}, localhost discovery; bursts of {seconds:g} s, '
-          f'{attempts} attempt(s) per rate; observer estimator {args.estimator}; '
+          f'{attempts} attempt(s) per rate; observer estimator {args.estimator} '
+          f'{" ".join(args.param)}; '
           f'executors {", ".join(executors)}; OPENBLAS_NUM_THREADS of the nodes: {blas}')
     systems = systems_of(executors)
     labels = {ns: label for ns, (label, _) in systems.items()}
-    processes = {ns: start_system(ns, args.estimator, args.blas_threads, executor)
+    processes = {ns: start_system(ns, args.estimator, args.blas_threads, executor,
+                                  tuple(args.param))
                  for ns, (_, executor) in systems.items()}
     namespaces = list(systems)
     publisher = receiver = None

@@ -35,6 +35,8 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'replay': ([], ['replay / read N=1'], False),
     'batch': ([], ['kalman N=1 batch', 'lti_scan alone'], False),
     'jitter': ([], ['kalman steady state, jitter +-20 us', 'luenberger, jitter +-100 us'], False),
+    'gate': ([], ['kalman steady state, 1 joint(s), gate on', 'luenberger, 7 joint(s), gate on'],
+             False),
 }
 TIMEOUT = 240.0
 

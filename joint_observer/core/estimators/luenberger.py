@@ -42,6 +42,9 @@ if TYPE_CHECKING:
 
 #: how far a Luenberger observer may amplify its error under switching dts (see the class)
 GROWTH_LIMIT = 100.0
+#: the outlier gate's error covariance counts as settled at a dt once a step moves it by no
+#: more than this, relative to its largest entry
+SIGMA_RTOL = 1e-12
 
 OBSERVER_GAIN = Param('observer_gain', 'double_array', [5.0, 6.0], 'Luenberger gain L = '
                       '[l1, l2] of the continuous observer, for every joint or per joint',
@@ -203,6 +206,8 @@ class Luenberger(Estimator):
         self._growth = np.broadcast_to(self._eye, self.A.shape).copy()
         self._Sigma: Array | None = None  # the gate's error covariance of x_hat
         self._fused: NDArray[np.bool_] | None = None  # will the held reading correct x_hat?
+        self._settled: tuple[int, Array] | None = None  # (dt ns, S) once Sigma stops moving
+        self._sigma_dt: int | None = None  # the dt (ns) of the last propagation
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
@@ -211,6 +216,30 @@ class Luenberger(Estimator):
             # from the reading, x_hat = [y, 0]: y - C x_hat = 0 corrects nothing next step
             self._fused = np.full(self.n_joints, self._x0 is not None)
         return est
+
+    def _innovation_variance(self, dt_ns: int, F: Array) -> Array:
+        """S (N,) rad^2 of this step's innovation, Sigma propagated to it (see the class).
+
+        At one dt with every reading fused, Sigma converges; once a step changes it by no
+        more than 1e-12 of its size, S is kept until the dt changes or a reading is rejected.
+        """
+        if self._settled is not None and self._settled[0] == dt_ns:
+            return self._settled[1]
+        assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
+        assert self._fused is not None  # noqa: S101
+        Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
+        Sigma = F @ self._Sigma @ F.swapaxes(1, 2) + LRLt_Qd  # F Sigma F' + Ld R Ld' + Qd
+        fused = bool(self._fused.all())
+        if not fused:  # joints whose last reading was not used: Ad Sigma Ad' + Qd
+            off = ~self._fused
+            Sigma[off] = Ad[off] @ self._Sigma[off] @ Ad[off].swapaxes(1, 2) + Qd[off]
+            self._fused[:] = True  # this step's verdict marks the ones it rejects
+        S: Array = Sigma[:, POSITION, POSITION] + self.R
+        still = fused and self._sigma_dt == dt_ns and (
+            np.abs(Sigma - self._Sigma).max() <= SIGMA_RTOL * np.abs(Sigma).max())
+        self._Sigma, self._sigma_dt = Sigma, dt_ns
+        self._settled = (dt_ns, S) if still else None
+        return S
 
     def _noise_at(self, dt: float) -> tuple[Array, ...]:
         """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt (s)."""
@@ -328,24 +357,19 @@ class Luenberger(Estimator):
     def _gated_step(self, stamp: int, dt_ns: int, F: Array, x: Array, y: Array | None,
                     u: Array) -> Estimate:
         """The step through the outlier gate: x_hat[k] (N, n) is computed, y[k] is judged."""
-        assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
-        assert self._fused is not None  # noqa: S101
-        Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
-        Sigma = F @ self._Sigma @ F.swapaxes(1, 2) + LRLt_Qd  # F Sigma F' + Ld R Ld' + Qd
-        if not self._fused.all():  # joints whose last reading was not used: Ad Sigma Ad' + Qd
-            off = ~self._fused
-            Sigma[off] = Ad[off] @ self._Sigma[off] @ Ad[off].swapaxes(1, 2) + Qd[off]
-        self._Sigma, self.x = Sigma, x
+        self.x = x
+        S = self._innovation_variance(dt_ns, F)
         if y is None:  # no new measurement: keep the last one held
             return Estimate(stamp, x.copy(), u, None, None)
         innovation = y - x[:, POSITION]  # y - C x_hat with C = [1, 0, ...]
-        verdict = self.gate.judge(innovation, Sigma[:, POSITION, POSITION] + self.R)
+        verdict = self.gate.judge(innovation, S)
         if verdict.clean:
-            self._fused[:] = True
             self._last_position = y
             return Estimate(stamp, x.copy(), u, None, innovation)
+        assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
+        assert self._fused is not None  # noqa: S101
+        Sigma, self._settled = self._Sigma, None
         held = y.copy()
-        self._fused[:] = True
         if verdict.rejected is not None:  # hold the prediction C x_hat: no correction
             held[verdict.rejected] = x[verdict.rejected, POSITION]
             self._fused[verdict.rejected] = False
