@@ -5,8 +5,8 @@ on the grid, a noisy sine read with the observer's encoder noise, so the gate ju
 innovations and rejects nothing but the odd chi-square tail), the first messages left out
 as the warm-up (through the gate, the steady-state Kalman filter propagates P from P0 until
 it settles, about 1 s; the Luenberger observer its error covariance, about 5 s with the
-lesson's slow poles, and the quick mode's warm-up is shorter); best of a few runs, each variant with ``outlier_threshold`` 0 and 5 in the same
-process, the ratio on against off.
+lesson's slow poles, and the quick mode's warm-up is shorter); best of a few runs, each
+variant with ``outlier_threshold`` 0 and 5 in the same process, the ratio on against off.
 """
 
 from __future__ import annotations
