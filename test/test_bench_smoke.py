@@ -37,6 +37,7 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'jitter': ([], ['kalman steady state, jitter +-20 us', 'luenberger, jitter +-100 us'], False),
     'gate': ([], ['kalman steady state, 1 joint(s), gate on', 'luenberger, 7 joint(s), gate on'],
              False),
+    'tune_accuracy': ([], ['tune accuracy: cases', 'identify_joint 60 s at 1 kHz'], False),
 }
 TIMEOUT = 240.0
 
