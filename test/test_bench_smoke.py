@@ -34,7 +34,10 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'scaling': ([], ['pipeline kalman N=128', 'node callback kalman N=128'], True),
     'replay': ([], ['replay / read N=1'], False),
     'batch': ([], ['kalman N=1 batch', 'lti_scan alone'], False),
+    'filler': ([], ['filler / observer, 14 joints 1000 Hz', 'filler via rclpy / filler'], True),
     'jitter': ([], ['kalman steady state, jitter +-20 us', 'luenberger, jitter +-100 us'], False),
+    'gate': ([], ['kalman steady state, 1 joint(s), gate on', 'luenberger, 7 joint(s), gate on'],
+             False),
     'tune_accuracy': ([], ['tune accuracy: cases', 'identify_joint 60 s at 1 kHz'], False),
 }
 TIMEOUT = 240.0
