@@ -24,10 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Identify, print the report, draw it, write the params."""
+    from joint_observer.core.config import parse_observer
     from joint_observer.core.identification import innovations
     from joint_observer.offline.streams import read_joint_stream
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
-    from joint_observer.offline.tuning import model_free_config, observer_parameters
+    from joint_observer.offline.tuning import observer_parameters, tune_stream
 
     out = Path(args.output) if args.output else None
     if out is not None and out.exists() and not args.force:
@@ -35,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     stream = read_joint_stream(args.bag, args.topic)
-    config, tunings = model_free_config(stream)
+    tunings = tune_stream(stream)
+    params = observer_parameters(stream, tunings)
+    config = parse_observer(params)  # what the observer would refuse, refused here
     print(format_report(stream.topic, tunings))
     if not any(t.moves for t in tunings):
         print(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
@@ -47,7 +50,6 @@ def run(args: argparse.Namespace) -> int:
     plot_report(tunings, nus, png)
     print(f'report drawn in {png}')
     if out is not None:
-        params = observer_parameters(stream, tunings)
         out.write_text(params_yaml(params, source=str(args.bag)), encoding='utf-8')
         print(f'observer parameters written to {out} (rate {config.rate:.4g} Hz, '
               f'{len(config.joints)} joints)')

@@ -150,10 +150,3 @@ def _optional(rows: list[BagMessage], order: list[list[int]], field: str, n: int
         return None
     return _field(rows, order, field, n)
 
-
-def increasing(stream: JointStream) -> NDArray[np.bool_]:
-    """Rows whose stamp is later than every stamp before them (the samples in time order)."""
-    if not stream.rows:
-        return np.zeros(0, dtype=bool)
-    before = np.maximum.accumulate(np.concatenate([[np.iinfo(np.int64).min], stream.stamps[:-1]]))
-    return stream.stamps > before

@@ -23,8 +23,7 @@ import numpy as np
 from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer
 from joint_observer.core.identification import JointTuning, identify_joint
 from joint_observer.core.schema import by_name
-from joint_observer.core.units import NS_PER_S
-from joint_observer.offline.streams import JointStream, increasing
+from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -45,12 +44,6 @@ def tune_stream(stream: JointStream) -> tuple[JointTuning, ...]:
         identify_joint(stream.stamps, stream.position[:, j],
                        None if stream.effort is None else stream.effort[:, j], name=name)
         for j, name in enumerate(stream.joints))
-
-
-def median_period(stream: JointStream) -> float:
-    """The median period (s) between successive samples of ``stream``; 0 with fewer than 2."""
-    stamps = stream.stamps[increasing(stream)]
-    return float(np.median(np.diff(stamps))) / NS_PER_S if len(stamps) > 1 else 0.0
 
 
 def counts_per_revolution(step: float | None) -> int:
@@ -79,8 +72,9 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     default_q = float(np.median(identified)) if identified else by_name(
         OBSERVER, 'process_noise').default[0]
     noise = [_noise(t, default_q) for t in tunings]
-    period = median_period(stream)
-    rate = min(max(1.0 / period, 1.0), 1e5) if period > 0 else by_name(OBSERVER, 'rate').default
+    rates = [t.rate for t in tunings if t.rate > 0]  # each joint's median sample rate
+    rate = min(max(float(np.median(rates)), 1.0), 1e5) if rates else by_name(
+        OBSERVER, 'rate').default
     timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
     finite = stream.position[np.isfinite(stream.position)]
     peak = float(np.abs(finite).max()) if finite.size else 0.0
@@ -113,9 +107,8 @@ def summary(stream: JointStream, tunings: Sequence[JointTuning], config: Observe
               f'from {stream.topic} ({stream.rows} of {stream.messages} messages; joints {how})')]
     lines += [f'  not estimated: {stream_count} messages with the joints {", ".join(names)}'
               for names, stream_count in stream.other_name_sets]
-    for t, sigma, q in zip(tunings, config.encoder_noise, config.process_noise, strict=True):
+    for t, q in zip(tunings, config.process_noise, strict=True):
         step = f', quantization {t.quantization:.3g} rad' if t.quantization else ''
         note = f' ({t.note})' if t.note else ''
-        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} (rad/s^2)^2 s'
-                     f'{"" if sigma == t.sigma or step else f", sigma used {sigma:.3g}"}{note}')
+        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} (rad/s^2)^2 s{note}')
     return '\n'.join(lines)
