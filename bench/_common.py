@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT) not in sys.path:  # run from a checkout without an install
@@ -79,6 +79,25 @@ def best_time(fn: Callable[[], object], repeats: int = 5) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def pipeline_cost(make: Callable[[], Any], msgs: list[Any], warmup: int, repeats: int
+                  ) -> tuple[float, Any]:
+    """Best seconds per message of a fresh ``make()`` pipeline over msgs[warmup:].
+
+    Each repeat builds the pipeline, feeds it the warm-up messages untimed, then times the
+    rest; returns the best and the last repeat's pipeline (for its drop counts).
+    """
+    best, pipeline = float('inf'), None
+    for _ in range(repeats):
+        pipeline = make()
+        for m in msgs[:warmup]:
+            pipeline.process(m)
+        t0 = time.perf_counter()
+        for m in msgs[warmup:]:
+            pipeline.process(m)
+        best = min(best, (time.perf_counter() - t0) / (len(msgs) - warmup))
+    return best, pipeline
 
 
 def private_ros_graph() -> str:

@@ -11,12 +11,11 @@ variant with ``outlier_threshold`` 0 and 5 in the same process, the ratio on aga
 
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from _common import figure, header, parser
+from _common import figure, header, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
 from joint_observer.core.pipeline import ObserverPipeline
@@ -43,19 +42,11 @@ def messages(count: int, joints: list[str], seed: int = 0) -> list[Any]:
 
 def cost(params: dict[str, Any], msgs: list[Any], warmup: int, repeats: int) -> tuple[float, int]:
     """Best seconds per message of the pipeline over msgs[warmup:]; outliers counted."""
-    best, outliers = float('inf'), 0
     joints = list(msgs[0].name)
-    for _ in range(repeats):
-        pipeline = ObserverPipeline(parse_observer({
-            'joints': joints, 'encoder_noise': [SIGMA], 'input_source': 'none', **params}))
-        for m in msgs[:warmup]:
-            pipeline.process(m)
-        t0 = time.perf_counter()
-        for m in msgs[warmup:]:
-            pipeline.process(m)
-        best = min(best, (time.perf_counter() - t0) / (len(msgs) - warmup))
-        outliers = pipeline.drops['outlier']
-    return best, outliers
+    best, pipeline = pipeline_cost(lambda: ObserverPipeline(parse_observer({
+        'joints': joints, 'encoder_noise': [SIGMA], 'input_source': 'none', **params})),
+        msgs, warmup, repeats)
+    return best, pipeline.drops['outlier']
 
 
 def main() -> None:

@@ -15,12 +15,11 @@ what every estimator did before the rounding), in the same process.
 
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from _common import figure, header, parser
+from _common import figure, header, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
 from joint_observer.core.pipeline import ObserverPipeline
@@ -49,20 +48,16 @@ def messages(count: int, jitter_us: int, seed: int = 0) -> list[Any]:
 def cost(params: dict[str, Any], msgs: list[Any], warmup: int, repeats: int, *,
          exact: bool = False) -> float:
     """Best seconds per message of the pipeline over msgs[warmup:], after the warm-up."""
-    best = float('inf')
-    for _ in range(repeats):
+    def make() -> ObserverPipeline:
         pipeline = ObserverPipeline(parse_observer({'joints': ['joint1'], **params}))
         if exact:  # every dt to the nanosecond: a discretization per new dt
             pipeline.estimator._dt_key = lambda dt_ns: dt_ns  # type: ignore[method-assign] # noqa: SLF001
-        for m in msgs[:warmup]:
-            pipeline.process(m)
-        t0 = time.perf_counter()
-        for m in msgs[warmup:]:
-            pipeline.process(m)
-        best = min(best, (time.perf_counter() - t0) / (len(msgs) - warmup))
-        if pipeline.used != len(msgs):
-            msg = f'{params}: {len(msgs) - pipeline.used} messages dropped: {pipeline.drops}'
-            raise RuntimeError(msg)
+        return pipeline
+
+    best, pipeline = pipeline_cost(make, msgs, warmup, repeats)
+    if pipeline.used != len(msgs):
+        msg = f'{params}: {len(msgs) - pipeline.used} messages dropped: {pipeline.drops}'
+        raise RuntimeError(msg)
     return best
 
 
