@@ -261,9 +261,8 @@ def damped_stream(seed, *, damping=2.0, gain=5.0, sigma=1e-3, still=False):
     stamps = jittered_stamps(500.0, 30.0, rng)
     hold = 25  # a new random torque every 25 samples (50 ms)
     effort = np.repeat(rng.standard_normal(len(stamps) // hold + 1), hold)[:len(stamps)]
-    position, _ = damped_joint_path(stamps, damping, 0.0 if still else gain, effort, 0.01, rng)
-    if still:
-        position = np.zeros(len(stamps))
+    position = (np.zeros(len(stamps)) if still
+                else damped_joint_path(stamps, damping, gain, effort, 0.01, rng)[0])
     return stamps, position + sigma * rng.standard_normal(len(stamps)), effort
 
 

@@ -30,10 +30,9 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.dynamics_fit import identify_dynamics
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.model import discretize, discretize_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.units import NS_PER_S
 
@@ -51,6 +50,8 @@ MAX_SE_LOG_SIGMA = math.log(1.2) / 3.0
 MAX_SE_LOG_Q = math.log(1.5) / 3.0
 #: the search range of rho = q T^3 / sigma^2 (T the median dt): process over encoder noise
 RHO_BOUNDS = (1e-14, 1e14)
+#: RHO_BOUNDS in ln r, the variable the likelihood is searched over
+LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
 #: a rise of -ln L below this is a plateau to the search (0.02 in deviance)
 FLAT = 0.01
 #: the lags of the innovation autocorrelation reported
@@ -283,7 +284,7 @@ def _search(profile: _Profile, u0: float) -> float:
     least or within FLAT of it (a plateau: the likelihood cannot tell sigma, or q, from 0
     there), up to RHO_BOUNDS; Brent then refines between the neighbours of the least.
     """
-    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    lo, hi = LOG_RHO_BOUNDS
     step = 0.5 * math.log(10.0)
     grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-4, 5)})
     values = [profile.objective(u) for u in grid]
@@ -318,7 +319,7 @@ def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float |
     kappa and beta by central differences over a step that grows (0.05 to 3.2 in ln r)
     until the profile rises measurably, so a flat profile gives a large error, not none.
     """
-    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    lo, hi = LOG_RHO_BOUNDS
     N = profile.N
     h = 0.05
     while True:
@@ -384,14 +385,20 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
                 for j in range(1, K + 1))
     band = Z95 / math.sqrt(N)
     outside = float(np.mean(np.abs(acf) > band)) if K > 0 else 0.0
-    chi2 = scipy.stats.chi2
-    nis_band = (float(chi2.ppf(0.025, N) / N), float(chi2.ppf(0.975, N) / N))
     windows = np.array_split(v * v, min(NIS_WINDOWS, N))
-    misses = [not (chi2.ppf(0.025, len(w)) <= np.sum(w) <= chi2.ppf(0.975, len(w)))
-              for w in windows]
+    misses = []
+    for w in windows:
+        low, high = nis_band(len(w))
+        misses.append(not low <= np.mean(w) <= high)
     return Whiteness(autocorrelation=acf, band=band, outside=outside,
-                     nis_mean=energy / N, nis_band=nis_band,
+                     nis_mean=energy / N, nis_band=nis_band(N),
                      nis_windows_outside=float(np.mean(misses)))
+
+
+def nis_band(n: int) -> tuple[float, float]:
+    """The 95 % band of the mean of n squared standard normals: chi2(n) / n quantiles."""
+    chi2 = scipy.stats.chi2
+    return float(chi2.ppf(0.025, n) / n), float(chi2.ppf(0.975, n) / n)
 
 
 def predicted_velocity_std(q: float, sigma: float, dt: float) -> float:
@@ -402,8 +409,8 @@ def predicted_velocity_std(q: float, sigma: float, dt: float) -> float:
     in rad, both > 0.
     """
     model = WhiteAcceleration()
-    Qd = discretize_process_noise(model.A, white_acceleration_noise(q), dt)
-    design = steady_state_kalman(discretize(model, dt), Qd, [[sigma ** 2]])
+    design = steady_state_kalman(model.discretize(dt), model.discrete_process_noise(q, dt),
+                                 [[sigma ** 2]])
     return math.sqrt(max(float(design.P[1, 1]), 0.0))
 
 
@@ -417,8 +424,7 @@ def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: floa
     stream, _ = _usable(stamps_ns, position)
     if len(stream.y) < 3 or not (q >= 0 and sigma > 0):
         return np.zeros(0)
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2)
-    return np.asarray(e / np.sqrt(s), dtype=np.float64)
+    return _innovations_of(stream, q, sigma)
 
 
 # -- the whole joint -------------------------------------------------------------------------
@@ -468,7 +474,7 @@ def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: st
 def _separability_note(profile: _Profile, u: float, se_q: float | None,
                        se_sigma: float | None) -> tuple[bool, str]:
     """(separable, note): which of q and sigma the data cannot pin, and the bound instead."""
-    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    lo, hi = LOG_RHO_BOUNDS
     sigma_lost = se_sigma is None or se_sigma > MAX_SE_LOG_SIGMA
     q_lost = se_q is None or se_q > MAX_SE_LOG_Q
     notes = []
@@ -515,7 +521,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
                       f'{len(stream.y)} samples')
     profile = _Profile(stream)
     q0, sigma2_0 = moment_estimate(stream)
-    lo, hi = (math.log(b) for b in RHO_BOUNDS)
+    lo, hi = LOG_RHO_BOUNDS
     rho0 = q0 * stream.T ** 3 / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
     u_best = _search(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
     q, sigma2 = profile.estimates(u_best)

@@ -26,6 +26,7 @@ from joint_observer.core.model import (
     as_matrix,
     discretize,
     discretize_process_noise,
+    joint_model,
 )
 from joint_observer.core.models.base import continuous_process_noise
 from joint_observer.core.state import POSITION, VELOCITY
@@ -174,21 +175,15 @@ def damped_joint_path(stamps_ns: NDArray[np.int64], damping: float, gain: float,
     ``effort[k]`` (N m) is held over the interval that ends at stamp k; each step is the
     exact zoh of the joint, the process noise drawn from the Van Loan Qd at that dt.
     """
-    model = LinearModel(A=np.array([[0.0, 1.0], [0.0, -damping]]),
-                        B=np.array([[0.0], [gain]]), C=np.array([[1.0, 0.0]]))
-    Q = np.diag([0.0, q])
+    model = joint_model(damping, gain)
     x = np.zeros(2)
     states = np.empty((len(stamps_ns), 2))
     states[0] = x
-    cache: dict[int, tuple[Array, Array, Array]] = {}
     z = rng.standard_normal((len(stamps_ns), 2))
-    for k in range(1, len(stamps_ns)):
-        dt_ns = int(stamps_ns[k] - stamps_ns[k - 1])
-        if dt_ns not in cache:
-            d = discretize(model, dt_ns / 1e9)
-            cache[dt_ns] = (d.Ad, d.Bd[:, 0], _psd_sqrt(discretize_process_noise(
-                model.A, Q, dt_ns / 1e9)))
-        Ad, Bd, F = cache[dt_ns]
-        x = Ad @ x + Bd * effort[k] + F @ z[k]
+    for k in range(1, len(stamps_ns)):  # jittered: (nearly) every dt is new
+        dt = int(stamps_ns[k] - stamps_ns[k - 1]) / 1e9
+        d = discretize(model, dt)
+        F = _psd_sqrt(discretize_process_noise(model.A, continuous_process_noise(model, q), dt))
+        x = d.Ad @ x + d.Bd[:, 0] * effort[k] + F @ z[k]
         states[k] = x
     return states[:, POSITION], states[:, VELOCITY]

@@ -21,6 +21,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import yaml
 
+from joint_observer.core.identification import nis_band
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
@@ -109,7 +111,7 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
         running = np.convolve(nu * nu, np.ones(window) / window, mode='valid')
         nis.plot(running, color='tab:blue', lw=0.8, label=f'NIS, mean of {window} samples')
         nis.axhline(1.0, color='k', lw=0.8)
-        lo, hi = _band(window)
+        lo, hi = nis_band(window)
         nis.axhspan(lo, hi, color='tab:green', alpha=0.2, label='95 % chi-square band')
         nis.set_title(f'{t.name}: sigma {t.sigma:.3g} rad, q {t.q:.3g}', fontsize=9)
         nis.set_xlabel('sample', fontsize=8)
@@ -117,13 +119,6 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
     fig.tight_layout()
     fig.savefig(Path(path), dpi=90)
     plt.close(fig)
-
-
-def _band(window: int) -> tuple[float, float]:
-    """The 95 % band of the mean of ``window`` squared standard normals."""
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(0.025, window) / window), float(chi2.ppf(0.975, window) / window)
 
 
 def params_yaml(parameters: dict[str, Any], *, source: str) -> str:
