@@ -27,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from joint_observer.core import config
+    from joint_observer.core.config import ObserverConfig
     from joint_observer.offline.replay import (
         compare_recorded,
         format_comparison,
@@ -41,18 +42,20 @@ def run(args: argparse.Namespace) -> int:
         print(f'joint-observer replay: error: {out} exists already, not overwriting (use --force)',
               file=sys.stderr)
         return 2
-    topic = args.topic
+    topic, read = args.topic, None
+    cfg: ObserverConfig
     if args.config:
-        cfg = config.load(args.config, 'observer')
+        cfg = config.load(args.config, 'observer')  # type: ignore[assignment]
     else:
-        from joint_observer.offline.streams import read_joint_stream
+        from joint_observer.offline.streams import joint_stream, read_joint_states
         from joint_observer.offline.tuning import model_free_config, summary
 
-        stream = read_joint_stream(args.bag, topic)
+        topic, messages, report = read_joint_states(args.bag, topic)
+        read = (messages, report)  # read once: the tuning and the replay take the same
+        stream = joint_stream(topic, messages, report)
         cfg, tunings = model_free_config(stream)
-        topic = stream.topic
-        print(summary(stream, tunings, cfg))  # type: ignore[arg-type]
-    result = replay(args.bag, cfg, topic=topic, progress=print_progress)  # type: ignore[arg-type]
+        print(summary(stream, tunings, cfg))
+    result = replay(args.bag, cfg, topic=topic, progress=print_progress, read=read)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     if not result.report.complete:

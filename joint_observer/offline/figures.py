@@ -115,7 +115,8 @@ class RunData:
 
 
 # -- from messages --------------------------------------------------------------------------------
-def _field(values: Readings, idx: NDArray[np.intp], n: int) -> Array:
+def joint_values(values: Readings, idx: NDArray[np.intp], n: int) -> Array:
+    """A JointState field in joint order (``idx``: where each joint sits); NaN if too short."""
     a = np.asarray(values, dtype=np.float64)
     return a[idx] if a.shape[0] > int(idx.max()) else np.full(n, np.nan)
 
@@ -130,8 +131,8 @@ class _SeriesBuilder:
         if isinstance(idx, str):
             return
         n = len(self.index.joints)
-        self.rows.append((stamp_ns(msg.header.stamp), _field(msg.position, idx, n),
-                          _field(msg.velocity, idx, n), _field(msg.effort, idx, n)))
+        self.rows.append((stamp_ns(msg.header.stamp), joint_values(msg.position, idx, n),
+                          joint_values(msg.velocity, idx, n), joint_values(msg.effort, idx, n)))
 
     def add_command(self, log_time: int, msg: CommandLike) -> None:
         n = len(self.index.joints)

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.bags import (
+    BagMessage,
     BagWriter,
     ReadReport,
     find_topic,
@@ -101,20 +102,29 @@ def _cyclic_gc_paused() -> Iterator[None]:
 
 def replay(bag: str | Path, config: ObserverConfig, *, topic: str | None = None,
            command_topic: str = 'effort_commands',
-           progress: Callable[[int, int], None] | None = None) -> ReplayResult:
-    """Run the observer pipeline over a bag's JointState topic; see the module docstring."""
+           progress: Callable[[int, int], None] | None = None,
+           read: tuple[list[BagMessage], ReadReport] | None = None) -> ReplayResult:
+    """Run the observer pipeline over a bag's JointState topic; see the module docstring.
+
+    ``read``: the topic's messages and report as already read from the bag (by
+    :func:`~joint_observer.offline.streams.read_joint_stream`), not read again; not with
+    ``input_source: effort_commands``, which needs the commands too.
+    """
     with _cyclic_gc_paused():
-        return _replay(bag, config, topic=topic, command_topic=command_topic, progress=progress)
+        return _replay(bag, config, topic=topic, command_topic=command_topic,
+                       progress=progress, read=read)
 
 
 def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
-            command_topic: str, progress: Callable[[int, int], None] | None) -> ReplayResult:
+            command_topic: str, progress: Callable[[int, int], None] | None,
+            read: tuple[list[BagMessage], ReadReport] | None) -> ReplayResult:
     topic = find_topic(bag, JOINT_STATE, preferred=topic)
     use_commands = config.input_source == 'effort_commands'
     wanted = [topic]
     if use_commands:
         wanted.append(find_topic(bag, COMMANDS, preferred=command_topic))
-    messages, report = read_messages_tolerant(bag, wanted)
+    messages, report = (read if read is not None and not use_commands
+                        else read_messages_tolerant(bag, wanted))
     inputs = [m for m in messages if m.topic == topic]
     if not inputs:
         msg = f'{bag}: topic {topic} has no complete message ({report})'

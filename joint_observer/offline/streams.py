@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from joint_observer.bags import find_topic, read_messages_tolerant, readable_topics
 from joint_observer.bags.topics import describe_topics
 from joint_observer.core.errors import BagError
-from joint_observer.core.pipeline import stamp_ns
+from joint_observer.core.pipeline import JointIndex, stamp_ns
+from joint_observer.offline.figures import joint_values
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -70,7 +71,6 @@ class JointStream:
     by_index: bool
     messages: int  # JointState messages on the topic
     other_name_sets: tuple[tuple[tuple[str, ...], int], ...]  # name sets left out, with counts
-    log_times: NDArray[np.int64]  # ns
     stamps: NDArray[np.int64]  # header stamps, ns
     position: Array  # (T, N) rad
     velocity: Array | None  # (T, N) rad/s, the robot's own
@@ -83,14 +83,20 @@ class JointStream:
         return len(self.stamps)
 
 
-def read_joint_stream(bag: str | Path, topic: str | None = None) -> JointStream:
-    """Read the JointState stream of ``bag`` (see the module docstring); BagError if empty."""
+def read_joint_states(bag: str | Path, topic: str | None = None
+                      ) -> tuple[str, list[BagMessage], ReadReport]:
+    """The JointState topic of ``bag``, its messages and the read's report; BagError if none."""
     name = joint_state_topic(bag, topic)
     messages, report = read_messages_tolerant(bag, [name])
     if not messages:
         msg = f'{bag}: topic {name} has no complete message ({report})'
         raise BagError(msg)
-    return _stream(name, messages, report)
+    return name, messages, report
+
+
+def read_joint_stream(bag: str | Path, topic: str | None = None) -> JointStream:
+    """Read the JointState stream of ``bag`` (see the module docstring); BagError if empty."""
+    return joint_stream(*read_joint_states(bag, topic))
 
 
 def _name_sets(messages: list[BagMessage]) -> Counter[frozenset[str] | int]:
@@ -102,28 +108,31 @@ def _name_sets(messages: list[BagMessage]) -> Counter[frozenset[str] | int]:
     return sets
 
 
-def _stream(topic: str, messages: list[BagMessage], report: ReadReport) -> JointStream:
+def joint_stream(topic: str, messages: list[BagMessage], report: ReadReport) -> JointStream:
+    """The stream of ``topic``'s messages (read from a bag, in log-time order)."""
     sets = _name_sets(messages)
     chosen = max(sets, key=lambda s: (sets[s], s if isinstance(s, int) else len(s)))
     by_index = isinstance(chosen, int)
     if by_index:
         joints = tuple(INDEX_NAME.format(i) for i in range(int(chosen)))  # type: ignore[arg-type]
-        rows = [m for m in messages if not len(m.msg.name)  # type: ignore[attr-defined]
-                and len(m.msg.position) == len(joints)]  # type: ignore[attr-defined]
-        order: list[list[int]] = [list(range(len(joints)))] * len(rows)
     else:
-        rows = [m for m in messages
-                if frozenset(m.msg.name) == chosen  # type: ignore[attr-defined]
-                and len(m.msg.name) == len(chosen)]  # type: ignore[attr-defined]
-        joints = tuple(rows[0].msg.name)  # type: ignore[attr-defined]
-        order = [[list(m.msg.name).index(j) for j in joints] for m in rows]  # type: ignore[attr-defined]
+        first = next(m for m in messages if frozenset(m.msg.name) == chosen)  # type: ignore[attr-defined]
+        joints = tuple(first.msg.name)  # type: ignore[attr-defined]
+    index = JointIndex(joints, by_index=by_index)
+    rows, order = [], []
+    for m in messages:
+        msg: Any = m.msg
+        if (frozenset(msg.name) if len(msg.name) else len(msg.position)) != chosen:
+            continue
+        idx = index.lookup(index.names(msg.name, len(msg.position)))
+        if not isinstance(idx, str):  # (a repeated name is no set of these joints)
+            rows.append(msg)
+            order.append(idx)
     others = tuple((_describe(s), n) for s, n in sets.most_common() if s != chosen)
     return JointStream(
         topic=topic, joints=joints, by_index=by_index, messages=len(messages),
         other_name_sets=others,
-        log_times=np.array([m.log_time for m in rows], dtype=np.int64),
-        stamps=np.array([stamp_ns(m.msg.header.stamp) for m in rows],  # type: ignore[attr-defined]
-                        dtype=np.int64),
+        stamps=np.array([stamp_ns(msg.header.stamp) for msg in rows], dtype=np.int64),
         position=_field(rows, order, 'position', len(joints)),
         velocity=_optional(rows, order, 'velocity', len(joints)),
         effort=_optional(rows, order, 'effort', len(joints)), report=report)
@@ -133,20 +142,16 @@ def _describe(name_set: frozenset[str] | int) -> tuple[str, ...]:
     return (f'{name_set} unnamed',) if isinstance(name_set, int) else tuple(sorted(name_set))
 
 
-def _field(rows: list[BagMessage], order: list[list[int]], field: str, n: int) -> Array:
+def _field(rows: list[Any], order: list[NDArray[np.intp]], field: str, n: int) -> Array:
     """The field of every row in joint order; NaN where a row does not report it."""
-    out = np.full((len(rows), n), np.nan)
-    for k, (m, idx) in enumerate(zip(rows, order, strict=True)):
-        values = np.asarray(getattr(m.msg, field), dtype=np.float64)
-        if len(values) == len(idx):
-            out[k] = values[idx]
-    return out
+    return np.array([joint_values(getattr(msg, field), idx, n)
+                     for msg, idx in zip(rows, order, strict=True)]).reshape(-1, n)
 
 
-def _optional(rows: list[BagMessage], order: list[list[int]], field: str, n: int
+def _optional(rows: list[Any], order: list[NDArray[np.intp]], field: str, n: int
               ) -> Array | None:
     """:func:`_field`, or None when no row reports the field."""
-    if not any(len(getattr(m.msg, field)) for m in rows):
+    if not any(len(getattr(msg, field)) for msg in rows):
         return None
     return _field(rows, order, field, n)
 
