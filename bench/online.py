@@ -215,8 +215,8 @@ def main() -> None:
     header('online: sustained encoder rate, observer node against a bare relay; latency')
     blas = args.blas_threads or os.environ.get('OPENBLAS_NUM_THREADS', 'unset (the nodes set 1)')
     print(f'ROS_DOMAIN_ID {domain}, localhost discovery; bursts of {seconds:g} s, '
-          f'{attempts} attempt(s) per rate; observer estimator {args.estimator} '
-          f'{" ".join(args.param)}; '
+          f'{attempts} attempt(s) per rate; observer estimator '
+          f'{" ".join([args.estimator, *args.param])}; '
           f'executors {", ".join(executors)}; OPENBLAS_NUM_THREADS of the nodes: {blas}')
     systems = systems_of(executors)
     labels = {ns: label for ns, (label, _) in systems.items()}

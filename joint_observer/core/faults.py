@@ -73,15 +73,19 @@ class FaultInjector:
         self._done: set[int] = set()
         self._held: tuple[int, Array] | None = None
 
+    def _fires(self, i: int, fault: Fault, t: float) -> bool:
+        """Whether the once-only fault ``i`` fires at t (s): from its start on, the first time."""
+        fires = t >= fault.at and i not in self._done
+        if fires:
+            self._done.add(i)
+        return fires
+
     def _shifted(self, t: float, stamp: int, position: Array) -> tuple[int, Array]:
         """The stamp (ns) and position (rad) of the sample at t (s) after jumps, steps, spikes."""
         for i, f in enumerate(self.faults):
             if f.kind == 'jump' and t >= f.at:
                 stamp += round(f.arg * 1e9)
-            elif f.kind == 'step' and t >= f.at:
-                position = position + f.arg
-            elif f.kind == 'spike' and t >= f.at and i not in self._done:
-                self._done.add(i)
+            elif (f.kind == 'step' and t >= f.at) or (f.kind == 'spike' and self._fires(i, f, t)):
                 position = position + f.arg
         return stamp, position
 
@@ -91,9 +95,7 @@ class FaultInjector:
         for i, f in enumerate(self.faults):
             if f.kind == 'dropout' and f.at <= t < f.at + f.arg:
                 out = []
-            elif (f.kind in ('nan', 'inf', 'duplicate', 'reorder') and t >= f.at
-                  and i not in self._done):
-                self._done.add(i)
+            elif f.kind in ('nan', 'inf', 'duplicate', 'reorder') and self._fires(i, f, t):
                 if f.kind == 'duplicate':
                     out = out + out
                 elif f.kind == 'reorder':

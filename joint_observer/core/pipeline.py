@@ -380,9 +380,6 @@ class ObserverPipeline:
         re-initialized after a run of outliers counts a reset ``outlier_run``; its sample is
         used.
         """
-        if estimate.rejected is None and estimate.reinitialized is None:
-            self.used += 1
-            return
         if estimate.reinitialized is not None:
             self.resets['outlier_run'] += 1
             names = self._names(estimate.reinitialized)

@@ -30,13 +30,14 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.errors import ModelError
-from joint_observer.core.estimators.gate import OutlierGate
+from joint_observer.core.estimators.gate import GateSettings, OutlierGate
 from joint_observer.core.model import (
     DISCRETIZATIONS,
     DiscreteModel,
     Discretization,
     LinearModel,
     as_matrix,
+    discretize_process_noise,
 )
 from joint_observer.core.models.base import shared_layout
 from joint_observer.core.schema import Param
@@ -149,6 +150,37 @@ def stack_models(models: Sequence[LinearModel]) -> tuple[Array, Array, Array]:
             np.stack([m.C for m in models]))
 
 
+def check_noise(N: int, n: int, Q: ArrayLike, R: ArrayLike, velocity_std: float, *,
+                R_name: str = 'R (encoder noise variance, rad^2)') -> tuple[Array, Array, Array]:
+    """Continuous Q (N, n, n), R (N,) rad^2 and the covariance at a reset (N, n, n), checked.
+
+    Q is (n, n) for all joints or (N, n, n), finite and positive semi-definite; R a scalar
+    or (N,), finite and > 0 (``R_name`` names it in the error); ``velocity_std`` (rad/s)
+    finite and > 0. The covariance at a reset is ``diag(R, velocity_std^2, 0, ...)``.
+    """
+    Qc = np.array(Q, dtype=np.float64)
+    if Qc.shape == (n, n):
+        Qc = np.broadcast_to(Qc, (N, n, n)).copy()
+    if Qc.shape != (N, n, n) or not np.all(np.isfinite(Qc)):
+        msg = (f'Incompatible dimensions of Q; expected ({n}, {n}) or ({N}, {n}, {n}) '
+               f'but found {Qc.shape}')
+        raise ModelError(msg)
+    if np.any(np.linalg.eigvalsh(0.5 * (Qc + np.swapaxes(Qc, 1, 2))) < -1e-12):
+        msg = f'Q must be positive semi-definite; found {Qc.tolist()}'
+        raise ModelError(msg)
+    Rv = np.broadcast_to(np.asarray(R, dtype=np.float64), (N,)).copy()
+    if not np.all(np.isfinite(Rv)) or np.any(Rv <= 0):
+        msg = f'{R_name} must be finite and > 0; found {Rv.tolist()}'
+        raise ModelError(msg)
+    if not np.isfinite(velocity_std) or velocity_std <= 0:
+        msg = f'initial_velocity_std must be finite and > 0 (rad/s); found {velocity_std!r}'
+        raise ModelError(msg)
+    P0 = np.zeros((N, n, n))
+    P0[:, POSITION, POSITION] = Rv
+    P0[:, VELOCITY, VELOCITY] = float(velocity_std) ** 2
+    return Qc, Rv, P0
+
+
 def _mv(M: Array, v: Array) -> Array:
     """Batched matrix-vector product: (N, a, b) @ (N, b) -> (N, a)."""
     product: Array = np.einsum('nab,nb->na', M, v)
@@ -221,8 +253,12 @@ class Estimator:
     params: ClassVar[tuple[Param, ...]] = ()
 
     def __init__(self, models: Sequence[LinearModel], *, discretization: Discretization = 'zoh',
-                 cache_size: int = 256) -> None:
-        """Build for ``models`` (one per joint) discretized by ``'zoh'`` or ``'euler'``."""
+                 cache_size: int = 256, gate: GateSettings | None = None) -> None:
+        """Build for ``models`` (one per joint) discretized by ``'zoh'`` or ``'euler'``.
+
+        ``gate``: the outlier gate (:mod:`.gate`), for an estimator with an innovation
+        variance to judge by; off if None.
+        """
         if discretization not in DISCRETIZATIONS:
             msg = f'discretization must be one of {DISCRETIZATIONS}; found {discretization!r}'
             raise ModelError(msg)
@@ -233,8 +269,8 @@ class Estimator:
         # joints with the same matrices share their discretization: computed once per group
         self._unique, self._inverse = _distinct_joints(self._joint_definition())
         self._cache = _DtCache(self._discretization_in_use, cache_size)
-        #: the outlier gate (off here; the estimators with an innovation variance take one)
-        self.gate = OutlierGate(self.n_joints)
+        #: the outlier gate (:mod:`.gate`), off without settings
+        self.gate = OutlierGate(self.n_joints, gate)
         self.reset()
 
     # -- construction from a config ----------------------------------------------------------
@@ -357,6 +393,14 @@ class Estimator:
         E = _expm_blocks(top[self._unique], dt)[self._inverse]  # expm is per matrix
         n = self.n_states
         return E[:, :n, :n], E[:, :n, n:]
+
+    def _discrete_process_noise(self, Q: Array, dt: float) -> Array:
+        """Qd (N, n, n) at dt (s) of the continuous Q (N, n, n), by Van Loan once per joint group.
+
+        The groups are those of :meth:`_joint_definition`: each takes its first joint's Q.
+        """
+        return np.stack([discretize_process_noise(self.A[i], Q[i], dt)
+                         for i in self._unique])[self._inverse]
 
     def _joint_definition(self) -> list[Array]:
         """The per-joint arrays (leading axis N) that fix a joint's discretization."""

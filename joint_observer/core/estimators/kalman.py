@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from joint_observer.core.design import steady_state_kalman
-from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import (
     Array,
     Estimate,
@@ -19,19 +18,15 @@ from joint_observer.core.estimators.base import (
     EstimatorError,
     _DtCache,
     _mv,
+    check_noise,
     stack_models,
 )
-from joint_observer.core.estimators.gate import GateSettings, OutlierGate, Verdict
+from joint_observer.core.estimators.gate import CLEAN, GateSettings, Verdict
 from joint_observer.core.estimators.scan import lti_scan_joints
-from joint_observer.core.model import (
-    DiscreteModel,
-    Discretization,
-    LinearModel,
-    discretize_process_noise,
-)
+from joint_observer.core.model import DiscreteModel, Discretization, LinearModel
 from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
 from joint_observer.core.schema import Param, refuse
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
@@ -138,32 +133,14 @@ class Kalman(Estimator):
         """
         A, _, _ = stack_models(models)
         N, n = A.shape[0], A.shape[1]
-        Qc = np.array(Q, dtype=np.float64)
-        if Qc.shape == (n, n):
-            Qc = np.broadcast_to(Qc, (N, n, n)).copy()
-        if Qc.shape != (N, n, n) or not np.all(np.isfinite(Qc)):
-            msg = (f'Incompatible dimensions of Q; expected ({n}, {n}) or ({N}, {n}, {n}) '
-                   f'but found {Qc.shape}')
-            raise ModelError(msg)
-        if np.any(np.linalg.eigvalsh(0.5 * (Qc + np.swapaxes(Qc, 1, 2))) < -1e-12):
-            msg = f'Q must be positive semi-definite; found {Qc.tolist()}'
-            raise ModelError(msg)
-        Rv = np.broadcast_to(np.asarray(R, dtype=np.float64), (N,)).copy()
-        if not np.all(np.isfinite(Rv)) or np.any(Rv <= 0):
-            msg = f'R (encoder noise variance, rad^2) must be finite and > 0; found {Rv.tolist()}'
-            raise ModelError(msg)
-        if not np.isfinite(initial_velocity_std) or initial_velocity_std <= 0:
-            msg = ('initial_velocity_std must be finite and > 0 (rad/s); '
-                   f'found {initial_velocity_std!r}')
-            raise ModelError(msg)
-        self.Q, self.R = Qc, Rv
+        # P0 after a reset: diag(R, initial_velocity_std^2, 0, ...)
+        self.Q, self.R, self._P_reset = check_noise(N, n, Q, R, initial_velocity_std)
         self.steady_state = steady_state
         # the DARE's (gain, P) per dt, solved only at a dt the filter settles at
         self._designs = _DtCache(self._design_at, cache_size)
         self._identity = np.eye(n)[None]  # built once, not per update
         self.initial_velocity_std = float(initial_velocity_std)
-        super().__init__(models, discretization=discretization, cache_size=cache_size)
-        self.gate = OutlierGate(N, gate)
+        super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
@@ -176,9 +153,7 @@ class Kalman(Estimator):
     def _discretize(self, dt: float) -> tuple[Array, ...]:
         """Return (Ad, Bd, Qd) for dt (s)."""
         Ad, Bd = super()._discretize(dt)
-        Qd = np.stack([discretize_process_noise(self.A[i], self.Q[i], dt)
-                       for i in self._unique])[self._inverse]
-        return Ad, Bd, Qd
+        return Ad, Bd, self._discrete_process_noise(self.Q, dt)
 
     def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
         """(Ad, Bd, Qd) at dt (s), refusing a euler model unstable at dt for a stable joint."""
@@ -302,15 +277,8 @@ class Kalman(Estimator):
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
-        self.P = self._P0.copy() if self._P0 is not None else self._initial_covariance()
+        self.P = (self._P0 if self._P0 is not None else self._P_reset).copy()
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
-
-    def _initial_covariance(self) -> Array:
-        """P0 (N, n, n) after a reset: diag(R, initial_velocity_std^2, 0, ...)."""
-        P = np.zeros((self.n_joints, self.n_states, self.n_states))
-        P[:, POSITION, POSITION] = self.R
-        P[:, VELOCITY, VELOCITY] = self.initial_velocity_std ** 2
-        return P
 
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
         if self.x is None or self.P is None:  # update() initializes both first
@@ -349,23 +317,21 @@ class Kalman(Estimator):
         PCt = P_pred[:, :, POSITION]  # P- C'
         S = PCt[:, POSITION] + self.R  # S = C P- C' + R
         G = PCt / S[:, None]  # G = P- C' S^-1
-        if self.gate.on and verdict is None:
-            verdict = self.gate.judge(innovation, S)  # d^2 = nu^2 / S
-        if verdict is not None and verdict.rejected is not None:
+        if verdict is None:
+            verdict = self.gate.judge(innovation, S) if self.gate.on else CLEAN  # d^2 = nu^2 / S
+        if verdict.rejected is not None:
             G[verdict.rejected] = 0.0  # predict only: x = x-, and Joseph with G = 0 gives P-
         I_GC = self._identity - G[:, :, None] * self.C  # I - G C
         GRGt = (G[:, :, None] * G[:, None, :]) * self.R[:, None, None]
         P = I_GC @ P_pred @ I_GC.swapaxes(1, 2) + GRGt  # Joseph form
         x = x_pred + G * innovation[:, None]  # x = x- + G (y - C x-)
-        if verdict is not None and verdict.reinitialized is not None:
+        if verdict.reinitialized is not None:
             again = verdict.reinitialized  # x = [y, 0, ...], P = P0, as at a reset
             x[again] = self._state_from_reading(y)[again]
-            P[again] = self._initial_covariance()[again]
+            P[again] = self._P_reset[again]
         self.x, self.P = x, P
         if self.steady_state and self._run >= SETTLE_STEPS:
             self._settle(dt_ns)
-        if verdict is None or verdict.clean:
-            return Estimate(stamp, x.copy(), u, self.P.copy(), innovation)
         return Estimate(stamp, x.copy(), u, self.P.copy(), innovation, verdict.rejected,
                         verdict.reinitialized)
 

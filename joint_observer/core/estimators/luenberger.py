@@ -20,21 +20,21 @@ from joint_observer.core.estimators.base import (
     EstimatorError,
     _DtCache,
     _mv,
+    check_noise,
     stack_models,
 )
-from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD, GateSettings, OutlierGate
-from joint_observer.core.estimators.kalman import INITIAL_VELOCITY_STD, kalman_noise
+from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD, GateSettings
+from joint_observer.core.estimators.kalman import Kalman, kalman_noise
 from joint_observer.core.estimators.scan import lti_scan_joints
 from joint_observer.core.model import (
     Discretization,
     LinearModel,
-    discretize_process_noise,
     require_observable,
     spectral_radius,
 )
 from joint_observer.core.models.base import shared_layout
 from joint_observer.core.schema import Param, per_joint_gain, refuse
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
@@ -133,7 +133,7 @@ class Luenberger(Estimator):
 
         L is refused when its discrete error dynamics at ``rate`` do not decay.
         """
-        threshold = config.values[OUTLIER_THRESHOLD.name]
+        threshold = GateSettings.of(config).threshold
         if threshold > 0 and np.any(config.measurement_variance <= 0):
             raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
                          'the encoder noise: it needs encoder_noise > 0 or a quantized encoder')
@@ -162,8 +162,8 @@ class Luenberger(Estimator):
         if not gate.threshold:
             return cls(config.models, L, discretization=config.discretization)
         Q, R = kalman_noise(config)
-        return cls(config.models, L, discretization=config.discretization, gate=gate, Q=Q,
-                   R=R, initial_velocity_std=config.values[INITIAL_VELOCITY_STD.name])
+        return cls(config.models, L, discretization=config.discretization, gate=gate, Q=Q, R=R,
+                   initial_velocity_std=Kalman.settings_of(config).initial_velocity_std)
 
     def __init__(self, models: Sequence[LinearModel], L: ArrayLike, *,
                  discretization: Discretization = 'zoh', cache_size: int = 256,
@@ -194,11 +194,17 @@ class Luenberger(Estimator):
         self._eye = np.eye(A.shape[1])
         self._Sigma0: Array | None = None
         if gate is not None and gate.threshold > 0:
-            self.Q, self.R, self._Sigma0 = _gate_noise(N, n, Q, R, initial_velocity_std)
-        super().__init__(models, discretization=discretization, cache_size=cache_size)
+            if Q is None or R is None:
+                msg = ('a Luenberger observer with an outlier gate needs the noise Q and R it '
+                       'judges by')
+                raise ModelError(msg)
+            self.Q, self.R, self._Sigma0 = check_noise(
+                N, n, Q, R, initial_velocity_std,
+                R_name='the outlier gate measures innovations against the encoder noise: '
+                       'R (rad^2)')
+        super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
         self._peaks = _DtCache(self._peak_at, cache_size)  # the largest |F^k| over k, per dt
         self._noise = _DtCache(self._noise_at, cache_size)  # the gate's (Ad, Ld R Ld' + Qd, Qd)
-        self.gate = OutlierGate(N, gate)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state; the error bound restarts."""
@@ -206,7 +212,7 @@ class Luenberger(Estimator):
         self._growth = np.broadcast_to(self._eye, self.A.shape).copy()
         self._Sigma: Array | None = None  # the gate's error covariance of x_hat
         self._fused: NDArray[np.bool_] | None = None  # will the held reading correct x_hat?
-        self._settled: tuple[int, Array] | None = None  # (dt ns, S) once Sigma stops moving
+        self._settled: Array | None = None  # S once Sigma stops moving at _sigma_dt
         self._sigma_dt: int | None = None  # the dt (ns) of the last propagation
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
@@ -223,8 +229,8 @@ class Luenberger(Estimator):
         At one dt with every reading fused, Sigma converges; once a step changes it by no
         more than 1e-12 of its size, S is kept until the dt changes or a reading is rejected.
         """
-        if self._settled is not None and self._settled[0] == dt_ns:
-            return self._settled[1]
+        if self._settled is not None and self._sigma_dt == dt_ns:
+            return self._settled
         assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
         assert self._fused is not None  # noqa: S101
         Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
@@ -238,14 +244,13 @@ class Luenberger(Estimator):
         still = fused and self._sigma_dt == dt_ns and (
             np.abs(Sigma - self._Sigma).max() <= SIGMA_RTOL * np.abs(Sigma).max())
         self._Sigma, self._sigma_dt = Sigma, dt_ns
-        self._settled = (dt_ns, S) if still else None
+        self._settled = S if still else None
         return S
 
     def _noise_at(self, dt: float) -> tuple[Array, ...]:
         """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt (s)."""
         F, _, Gy = self._cache.get(round(dt * NS_PER_S))
-        Qd = np.stack([discretize_process_noise(self.A[i], self.Q[i], dt)
-                       for i in self._unique])[self._inverse]
+        Qd = self._discrete_process_noise(self.Q, dt)
         LRLt = (Gy @ Gy.swapaxes(1, 2)) * self.R[:, None, None]
         return F + Gy @ self.C, LRLt + Qd, Qd
 
@@ -343,12 +348,10 @@ class Luenberger(Estimator):
         self._growth = self._guard(F, dt_ns)
         # x_hat[k] = F x_hat[k-1] + Gu u + Gy y[k-1]
         x = _mv(F, self.x) + Gu[:, :, 0] * u[:, None] + Gy[:, :, 0] * self._last_position[:, None]
-        innovation = None
         if self.gate.on:
             return self._gated_step(stamp, dt_ns, F, x, y, u)
-        if y is None:  # no new measurement: keep the last one held
-            pass
-        else:
+        innovation = None  # no new measurement: keep the last one held
+        if y is not None:
             innovation = y - x[:, POSITION]  # y - C x_hat with C = [1, 0, ...]
             self._last_position = y
         self.x = x
@@ -384,30 +387,3 @@ class Luenberger(Estimator):
         return Estimate(stamp, x.copy(), u, None, innovation, verdict.rejected,
                         verdict.reinitialized)
 
-
-def _gate_noise(N: int, n: int, Q: ArrayLike | None, R: ArrayLike | None,
-                initial_velocity_std: float) -> tuple[Array, Array, Array]:
-    """Q (N, n, n), R (N,) and Sigma0 (N, n, n) of the gate, checked."""
-    if Q is None or R is None:
-        msg = 'a Luenberger observer with an outlier gate needs the noise Q and R it judges by'
-        raise ModelError(msg)
-    Qc = np.array(Q, dtype=np.float64)
-    if Qc.shape == (n, n):
-        Qc = np.broadcast_to(Qc, (N, n, n)).copy()
-    if Qc.shape != (N, n, n) or not np.all(np.isfinite(Qc)):
-        msg = (f'Incompatible dimensions of Q; expected ({n}, {n}) or ({N}, {n}, {n}) '
-               f'but found {Qc.shape}')
-        raise ModelError(msg)
-    Rv = np.broadcast_to(np.asarray(R, dtype=np.float64), (N,)).copy()
-    if not np.all(np.isfinite(Rv)) or np.any(Rv <= 0):
-        msg = ('the outlier gate measures innovations against the encoder noise: R (rad^2) '
-               f'must be finite and > 0; found {Rv.tolist()}')
-        raise ModelError(msg)
-    if not np.isfinite(initial_velocity_std) or initial_velocity_std <= 0:
-        msg = ('initial_velocity_std must be finite and > 0 (rad/s); '
-               f'found {initial_velocity_std!r}')
-        raise ModelError(msg)
-    Sigma0 = np.zeros((N, n, n))
-    Sigma0[:, POSITION, POSITION] = Rv
-    Sigma0[:, VELOCITY, VELOCITY] = initial_velocity_std ** 2
-    return Qc, Rv, Sigma0
