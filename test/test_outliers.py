@@ -224,6 +224,20 @@ def test_a_normal_stream_is_rejected_as_often_as_the_chi_square_tail_predicts(
     assert abs(rejected - n * p) <= 4.0 * spread, f'{rejected} rejected, {n * p:.1f} expected'
 
 
+def test_a_gated_luenberger_judges_each_joint_by_its_own_noise():
+    # two joints of one model and gain, their noise apart: each gate has its own variance
+    config = observer_config('luenberger', joints=('a', 'b'), process_noise=[Q, 100 * Q],
+                             encoder_noise=[SIGMA, 3 * SIGMA])
+    est = cfg.make_estimator(config)
+    dt = 1.0 / RATE
+    _, S, Qd = est._noise_at(dt)  # noqa: SLF001 - the gate's own noise
+    np.testing.assert_allclose(Qd[1], 100 * Qd[0], rtol=1e-9)
+    assert not np.allclose(S[0], S[1])
+    single = cfg.make_estimator(observer_config('luenberger', process_noise=[100 * Q],
+                                                encoder_noise=[3 * SIGMA]))
+    np.testing.assert_allclose(S[1], single._noise_at(dt)[1][0], rtol=1e-9)  # noqa: SLF001
+
+
 # -- parameters ---------------------------------------------------------------------------------
 @pytest.mark.parametrize(('overrides', 'match'), [
     ({'outlier_threshold': -1.0}, r"'outlier_threshold': -1.0 is not allowed \(out of range\)"),

@@ -299,7 +299,9 @@ class Luenberger(Estimator):
         return Ad - Ld @ self.C, Bd, Ld
 
     def _joint_definition(self) -> list[Array]:
-        return [*super()._joint_definition(), self.L]
+        # with the gate, a joint's noise (Q, R) sets its innovation variance too
+        noise = [self.Q, self.R[:, None]] if self._Sigma0 is not None else []
+        return [*super()._joint_definition(), self.L, *noise]
 
     def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
         """(F, Gu, Gy) at dt (s), refusing a dt at which the error would grow (euler only)."""
