@@ -72,15 +72,16 @@ def relay_main(namespace: str, executor: str | None = None) -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
+    from joint_observer import qos
     from joint_observer.core.config import parse_observer
-    from joint_observer.nodes.observer import encoder_qos
+    from joint_observer.live.rclpy_types import qos_profile
     from joint_observer.nodes.runtime import spin
 
     rclpy.init()
     node = Node('relay', namespace=namespace)
     out = node.create_publisher(JointState, RELAY_OUTPUT, 10)  # reliable, as the observer's
     node.create_subscription(JointState, INPUT, out.publish,
-                             encoder_qos(parse_observer({}).values['rate']))
+                             qos_profile(qos.encoder_qos(parse_observer({}).rate)))
     try:
         spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):

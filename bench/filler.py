@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from _common import figure, header, parser, private_ros_graph
 
 from joint_observer.cdr import JointStateEncoder
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
 BLOCK = 500  # messages per timed block
 
@@ -43,17 +48,9 @@ def messages(n: int, rate: float, count: int, seed: int = 0) -> list[bytes]:
     return out
 
 
-def cpu() -> float:
-    """CPU time of this process so far (s), user + system of all threads.
-
-    The kernel's CLOCK_PROCESS_CPUTIME_ID, in ns: psutil's cpu_times (/proc/PID/stat) counts
-    in clock ticks of 10 ms, a block's whole cost.
-    """
-    return time.process_time()
-
-
-def systems(n: int, rate: float, context: object) -> dict[str, object]:
-    """The systems under test: name -> callback taking the serialized bytes."""
+def systems(n: int, rate: float, context: object
+            ) -> tuple[dict[str, Callable[[bytes], None]], tuple[Node, ...]]:
+    """The systems under test (name -> callback taking the serialized bytes), and their nodes."""
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -78,29 +75,28 @@ def systems(n: int, rate: float, context: object) -> dict[str, object]:
             msg.velocity = velocity.tolist()
             via_rclpy.filled.publish(msg)
 
-    return {'observer': observer._on_joint_state,  # noqa: SLF001 - the subscription's callback
-            'filler': filler._on_joint_state,  # noqa: SLF001
-            'filler via rclpy messages': rclpy_path,
-            '_nodes': (observer, filler, via_rclpy)}
+    callbacks = {'observer': observer._on_joint_state,  # noqa: SLF001 - the subscription's callback
+                 'filler': filler._on_joint_state,  # noqa: SLF001
+                 'filler via rclpy messages': rclpy_path}
+    return callbacks, (observer, filler, via_rclpy)
 
 
 def measure(n: int, rate: float, blocks: int, context: object) -> dict[str, float]:
     """The best CPU per message (s) of each system over ``blocks`` blocks (+1 warm-up)."""
-    under_test = systems(n, rate, context)
-    nodes = under_test.pop('_nodes')
+    under_test, nodes = systems(n, rate, context)
     stream = messages(n, rate, BLOCK * (blocks + 1))
     best = dict.fromkeys(under_test, math.inf)
     try:
         for b in range(blocks + 1):
             block = stream[b * BLOCK:(b + 1) * BLOCK]
             for name, callback in under_test.items():
-                t0 = cpu()
+                t0 = time.process_time()  # CLOCK_PROCESS_CPUTIME_ID: ns, not psutil's 10 ms ticks
                 for data in block:
-                    callback(data)  # type: ignore[operator]
+                    callback(data)
                 if b:  # block 0 warms the caches and the discretizations up
-                    best[name] = min(best[name], (cpu() - t0) / BLOCK)
+                    best[name] = min(best[name], (time.process_time() - t0) / BLOCK)
     finally:
-        for node in nodes:  # type: ignore[attr-defined]
+        for node in nodes:
             node.destroy_node()
     return best
 

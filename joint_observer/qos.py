@@ -13,6 +13,7 @@ reliable (:func:`for_topic`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -59,3 +60,23 @@ def for_topic(topic: str, depth: int, *, reliable: bool = False) -> Profile:
     """
     base = SENSOR_DATA if is_sensor_topic(topic) and not reliable else RELIABLE
     return base.with_depth(depth)
+
+
+#: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with
+QUEUE_SECONDS = 1.0
+QUEUE_DEPTHS = (100, 10_000)  # the queue's depth is clipped to this range
+
+
+def encoder_qos(rate: float) -> Profile:
+    """Sensor-data QoS (best effort, volatile) with a queue of :data:`QUEUE_SECONDS` at ``rate``.
+
+    The ``joint_states`` subscription of the observer and the velocity filler. Every sample
+    feeds the estimator, and a sample taken late still carries its stamp, so the estimate
+    from it is exact: a stall of the node (a busy machine, a late simulator tick caught up in
+    a burst) is worth queueing rather than losing. The controller's watchdog, which judges
+    the estimates by their stamps, gives zero torque while they are late. The depth is
+    clipped to :data:`QUEUE_DEPTHS` (why 1 s and not 100 samples: docs/BENCHMARKS.md,
+    "Measurements behind the code's choices").
+    """
+    low, high = QUEUE_DEPTHS
+    return SENSOR_DATA.with_depth(min(max(math.ceil(QUEUE_SECONDS * rate), low), high))

@@ -50,11 +50,12 @@ def test_rclpy_profiles_match_rclpy_own() -> None:
 
 def test_the_observer_queues_one_second_of_samples_within_its_bounds() -> None:
     pytest.importorskip('rclpy')
-    from joint_observer.nodes.observer import encoder_qos
+    from joint_observer.live.rclpy_types import qos_profile
 
-    depths = {rate: encoder_qos(rate).depth for rate in (10.0, 100.0, 1000.0, 2500.5, 1e6)}
+    depths = {rate: qos_profile(qos.encoder_qos(rate)).depth
+              for rate in (10.0, 100.0, 1000.0, 2500.5, 1e6)}
     assert depths == {10.0: 100, 100.0: 100, 1000.0: 1000, 2500.5: 2501, 1e6: 10_000}
-    assert encoder_qos(1000.0).reliability == pytest.importorskip(
+    assert qos_profile(qos.encoder_qos(1000.0)).reliability == pytest.importorskip(
         'rclpy.qos').ReliabilityPolicy.BEST_EFFORT
 
 

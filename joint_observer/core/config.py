@@ -77,12 +77,19 @@ def _joints(default: tuple[str, ...] = ('joint1',)) -> Param:
                  'every per-joint array and of effort_commands', read_only=True)
 
 
+def _models_text() -> str:
+    """Each model of the registry: its name and its docstring's first line."""
+    texts = []
+    for cls in registry.MODELS.values():
+        line = (cls.__doc__ or '').strip().split('\n', 1)[0].rstrip('.')
+        texts.append(f'{cls.name} ({line[:1].lower()}{line[1:]})' if line else cls.name)
+    return ' or '.join(texts)
+
+
 def _model(default: type[JointModel]) -> tuple[Param, ...]:
     """The ``model`` parameter, the parameters every model declares, the discretization."""
-    return (Param('model', 'string', default.name, "the joints' model: white_acceleration "
-                  "(q'' = w: any joint, no input) or damped_joint (the lesson's "
-                  "q'' = -d q' + b u, with damping and gain)", choices=tuple(registry.MODELS),
-                  read_only=True),
+    return (Param('model', 'string', default.name, f"the joints' model: {_models_text()}",
+                  choices=tuple(registry.MODELS), read_only=True),
             *registry.model_params(), DISCRETIZATION)
 #: the encoder's noise and resolution, and the model's process noise
 _NOISE = (ENCODER_NOISE, COUNTS_PER_REVOLUTION, PROCESS_NOISE)
@@ -208,12 +215,11 @@ def _check_joints(schema: tuple[Param, ...], joints: list[str]) -> tuple[str, ..
     return tuple(joints)
 
 
-def _check_model_params(schema: tuple[Param, ...], values: Mapping[str, Any],
-                        model: type[JointModel]) -> None:
+def _check_model_params(values: Mapping[str, Any], model: type[JointModel]) -> None:
     """Refuse a parameter of another model set away from its default: it would do nothing."""
     own = {p.name for p in model.params}
     for param in registry.model_params():
-        if param.name in own or not any(p.name == param.name for p in schema):
+        if param.name in own or param.name not in values:
             continue
         if values[param.name] != coerce(param, param.default):
             owners = [m.name for m in registry.MODELS.values()
@@ -340,6 +346,7 @@ class VelocityFillerConfig(JointModelConfig):
     the Kalman filter. :meth:`observer` is the observer config of one set of joints.
     """
 
+    rate: float  # Hz, the nominal sample rate
     keep_reported_velocity: bool
     diagnostics_period: float  # s
     timeout: float  # s
@@ -369,7 +376,7 @@ def _base(schema: tuple[Param, ...], raw: Mapping[str, Any], model: type[JointMo
     if model is None:
         model = (registry.model_class(values['model']) if 'model' in values
                  else registry.PLANT_MODEL)
-        _check_model_params(schema, values, model)
+        _check_model_params(values, model)
     n = len(joints)
     return {'values': values, 'joints': joints,
             'damping': per_joint(schema, values, 'damping', n),
@@ -505,7 +512,7 @@ def parse_velocity_filler(raw: Mapping[str, Any], *,
                          'the joints not named')
     empty = np.zeros(0)
     config = VelocityFillerConfig(values=values, joints=joints, damping=empty, gain=empty,
-                                  model=registry.OBSERVER_MODEL,
+                                  model=registry.OBSERVER_MODEL, rate=values['rate'],
                                   keep_reported_velocity=values['keep_reported_velocity'],
                                   diagnostics_period=values['diagnostics_period'],
                                   timeout=values['timeout'])

@@ -38,11 +38,7 @@ from joint_observer.core.pipeline import JointStateLike, ObserverPipeline
 Array = NDArray[np.float64]
 #: name sets (with their pipelines) remembered at once
 MAX_NAME_SETS = 16
-#: name lists whose route into their pipeline is cached (a stream in changing order has many)
-MAX_ROUTES = 256
 SetKey = frozenset[str] | int  # the names of a named message, the length of a name-less one
-#: a route: the set, its pipeline and, for each of its joints, the message entry holding it
-Route = tuple[SetKey, ObserverPipeline, NDArray[np.intp]]
 
 
 class VelocityFiller:
@@ -52,7 +48,6 @@ class VelocityFiller:
         """A filler with no joints learned yet."""
         self.config = config
         self.pipelines: OrderedDict[SetKey, ObserverPipeline] = OrderedDict()
-        self._routes: dict[tuple[str, ...] | int, Route | str] = {}
         self._forgotten: Counter[str] = Counter()  # drops of forgotten pipelines, and own
         self._forgotten_used = 0
         self.last_event: str | None = None
@@ -95,21 +90,32 @@ class VelocityFiller:
         ``now`` is the receiver's clock (ns), for the stamp-in-the-future check.
         """
         names = msg.name if isinstance(msg.name, tuple) else tuple(msg.name)
-        listed = names if names else len(msg.position)
-        route = self._routes.get(listed)
-        if route is None:
-            route = self._route(names, len(msg.position))
-            if len(self._routes) < MAX_ROUTES:
-                self._routes[listed] = route
-        if isinstance(route, str):
-            self.count_drop(route)
+        n_values = len(msg.position)
+        key: SetKey
+        if names:
+            key = named = frozenset(names)
+            if len(named) != len(names):
+                self.count_drop('duplicate_name')
+                return None
+        elif n_values:
+            key = n_values
+        else:
+            self.count_drop('empty')
             return None
-        key, pipeline, where = route
-        self.pipelines.move_to_end(key)  # the least recently used set is forgotten first
+        pipeline = self.pipelines.get(key)
+        if pipeline is None:
+            pipeline = self._new_pipeline(key, names)
+        else:
+            self.pipelines.move_to_end(key)  # the least recently used set is forgotten first
         estimate = pipeline.process(msg, now)
         self.last_event = pipeline.last_event
         if estimate is None:
             return None
+        # for each joint of the pipeline, the message entry holding it: what the pipeline's
+        # reader took (its index caches it per name list)
+        idx = pipeline.reader.index
+        where = idx.lookup(idx.names(names, n_values))
+        assert not isinstance(where, str)  # noqa: S101 - the reader took this name list
         velocity = np.empty(len(where))
         velocity[where] = estimate.velocity
         if self.config.keep_reported_velocity and len(msg.velocity) == len(where):
@@ -117,30 +123,11 @@ class VelocityFiller:
             velocity = np.where(np.isfinite(reported), reported, velocity)
         return velocity
 
-    def _route(self, names: tuple[str, ...], n_values: int) -> Route | str:
-        """The pipeline of this name list's set (made if new) and where its joints sit."""
-        if not names:
-            if not n_values:
-                return 'empty'
-            key: SetKey = n_values
-        else:
-            key = frozenset(names)
-            if len(key) != len(names):
-                return 'duplicate_name'
-        pipeline = self.pipelines.get(key)
-        if pipeline is None:
-            pipeline = self._new_pipeline(key, names)
-        if not names:
-            return key, pipeline, np.arange(n_values, dtype=np.intp)
-        where = {name: i for i, name in enumerate(names)}
-        return key, pipeline, np.array([where[j] for j in pipeline.joints], dtype=np.intp)
-
     def _new_pipeline(self, key: SetKey, names: tuple[str, ...]) -> ObserverPipeline:
         if len(self.pipelines) >= MAX_NAME_SETS:
             _, old = self.pipelines.popitem(last=False)
             self._forgotten.update(old.drops)
             self._forgotten_used += old.used
-            self._routes.clear()  # some pointed to the forgotten pipeline
         if isinstance(key, int):
             joints = tuple(f'[{i}]' for i in range(key))  # names of the by-index joints
             config = self.config.observer(joints, by_index=True)

@@ -4,13 +4,14 @@ The observer and the velocity filler publish one ``DiagnosticStatus`` every
 ``diagnostics_period``: ERROR when no usable sample came for longer than ``timeout`` (or
 ever), WARN when samples were dropped in the period (messages with only other joints are no
 fault), else OK; the values hold the input rate, the used, dropped and reset counts by
-reason, and the time since the last usable sample (s).
+reason, and the time since the last usable sample (s): :func:`report`.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from typing import Protocol
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock
@@ -21,7 +22,26 @@ from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS
 from joint_observer.core.units import NS_PER_S
 
 
-def faults(drops: Counter[str]) -> int:
+class Source(Protocol):
+    """What a report reads of the node's estimator (an ObserverPipeline, a VelocityFiller)."""
+
+    @property
+    def used(self) -> int:
+        """Samples used so far."""
+
+    @property
+    def drops(self) -> Counter[str]:
+        """Samples dropped so far, by reason."""
+
+    @property
+    def resets(self) -> Counter[str]:
+        """Estimate resets so far, by reason."""
+
+    def age(self, now: int) -> float:
+        """Seconds from the last used sample's stamp to ``now`` (ns); inf before any."""
+
+
+def _faults(drops: Counter[str]) -> int:
     """Dropped samples that are faults: all but the messages with only other joints."""
     return drops.total() - drops['other_joints']
 
@@ -39,13 +59,13 @@ class Period:
         """End the period at ``now`` (ns); (its length (s), input rate (Hz), new faults)."""
         elapsed = max(now - self.start, 1) / NS_PER_S
         rate = self.received / elapsed
-        total = faults(drops)
+        total = _faults(drops)
         new = total - self.faults_at_start
         self.received, self.start, self.faults_at_start = 0, now, total
         return elapsed, rate, new
 
 
-def status(name: str, hardware_id: str, *, age: float, timeout: float, new_faults: int,
+def _status(name: str, hardware_id: str, *, age: float, timeout: float, new_faults: int,
            elapsed: float) -> DiagnosticStatus:
     """The status's level and message from the sample age (s) and the period's faults."""
     out = DiagnosticStatus(name=name, hardware_id=hardware_id)
@@ -61,7 +81,7 @@ def status(name: str, hardware_id: str, *, age: float, timeout: float, new_fault
     return out
 
 
-def counts(rate: float, used: int, drops: Counter[str], resets: Counter[str]) -> dict[str, str]:
+def _counts(rate: float, used: int, drops: Counter[str], resets: Counter[str]) -> dict[str, str]:
     """The input rate (Hz), the used samples, the drops and the resets by reason."""
     values = {'input rate (Hz)': f'{rate:.1f}', 'used': str(used),
               'dropped': str(drops.total())}
@@ -70,15 +90,34 @@ def counts(rate: float, used: int, drops: Counter[str], resets: Counter[str]) ->
     return values
 
 
-def age_value(age: float) -> str:
+def _age_value(age: float) -> str:
     """The time since the last usable sample (s) as a value."""
     return 'inf' if math.isinf(age) else f'{age:.3f}'
 
 
-def publish(publisher: Publisher, clock: Clock, diagnostic: DiagnosticStatus,
+def _publish(publisher: Publisher, clock: Clock, diagnostic: DiagnosticStatus,
             values: dict[str, str]) -> None:
     """Publish ``diagnostic`` with ``values``, stamped now."""
     diagnostic.values = [KeyValue(key=k, value=v) for k, v in values.items()]
     array = DiagnosticArray(status=[diagnostic])
     array.header.stamp = clock.now().to_msg()
     publisher.publish(array)
+
+
+def report(publisher: Publisher, clock: Clock, period: Period, source: Source, *, name: str,
+           hardware_id: str, timeout: float, head: dict[str, str],
+           tail: dict[str, str] | None = None) -> None:
+    """End ``period`` now and publish the status of ``source`` on ``publisher``.
+
+    The values, in this order: ``head``, the input rate, the used samples, the drops and the
+    resets by reason, ``tail``, the time since the last usable sample (s).
+    """
+    now = clock.now().nanoseconds
+    drops = source.drops
+    elapsed, rate, new_faults = period.take(now, drops)
+    age = source.age(now)
+    diagnostic = _status(name, hardware_id, age=age, timeout=timeout, new_faults=new_faults,
+                         elapsed=elapsed)
+    values = {**head, **_counts(rate, source.used, drops, source.resets), **(tail or {}),
+              'time since last sample (s)': _age_value(age)}
+    _publish(publisher, clock, diagnostic, values)

@@ -1,7 +1,7 @@
 """observer: joint position and velocity estimates from encoder readings.
 
 Subscribes ``joint_states`` (``sensor_msgs/JointState``, sensor-data QoS with a queue of 1 s
-of samples at ``rate``: :func:`encoder_qos`); every message goes through
+of samples at ``rate``: :func:`joint_observer.qos.encoder_qos`); every message goes through
 ``ObserverPipeline.process`` (joint_observer.core.pipeline), the code the offline replay runs,
 which matches the ``joints`` by name and counts every sample it cannot use by reason. With
 ``input_source: effort_commands`` the prediction uses the latest ``effort_commands``
@@ -36,10 +36,9 @@ decode is a counted drop (``cdr_truncated``, ``cdr_encoding``, ``cdr_malformed``
 
 from __future__ import annotations
 
-import math
 import sys
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, cast
+from typing import cast
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -63,29 +62,7 @@ from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
-from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
-
-if TYPE_CHECKING:
-    from rclpy.qos import QoSProfile
-
-#: seconds of encoder samples the input queue holds, at the ``rate`` the node starts with
-QUEUE_SECONDS = 1.0
-QUEUE_DEPTHS = (100, 10_000)  # the queue's depth is clipped to this range
-
-
-def encoder_qos(rate: float) -> QoSProfile:
-    """Sensor-data QoS (best effort, volatile) with a queue of :data:`QUEUE_SECONDS` at ``rate``.
-
-    Every sample feeds the estimator, and a sample taken late still carries its stamp, so
-    the estimate from it is exact: a stall of the node (a busy machine, a late simulator
-    tick caught up in a burst) is worth queueing rather than losing. The controller's
-    watchdog, which judges the estimates by their stamps, gives zero torque while they are
-    late. The depth is clipped to :data:`QUEUE_DEPTHS` (why 1 s and not 100 samples:
-    docs/BENCHMARKS.md, "Measurements behind the code's choices").
-    """
-    low, high = QUEUE_DEPTHS
-    depth = min(max(math.ceil(QUEUE_SECONDS * rate), low), high)
-    return qos_profile(qos.SENSOR_DATA.with_depth(depth))
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
 
 
 class ObserverNode(Node):
@@ -109,7 +86,7 @@ class ObserverNode(Node):
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.samples = self.create_subscription(
             JointState, 'joint_states', quiet_at_stop(self, self._on_joint_state),
-            encoder_qos(self.config.rate), raw=True,
+            qos_profile(qos.encoder_qos(self.config.rate)), raw=True,
             qos_overriding_options=OVERRIDABLE)
         #: called with each published estimate (the loop process's handoff to its controller)
         self.on_estimate: Callable[[Estimate], None] | None = None
@@ -160,12 +137,12 @@ class ObserverNode(Node):
         samples here directly (:mod:`joint_observer.nodes.loop`).
         """
         resets = self.pipeline.resets.total()
-        outliers = self.pipeline.drops['outlier']
         estimate = self.pipeline.process(msg, self._clock.now().nanoseconds, self.command)
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
             self.get_logger().warn(f'estimate {self.pipeline.last_event}; resets so far: '
                                    f'{dict(self.pipeline.resets)}')
-        if self.pipeline.drops['outlier'] != outliers and self.throttle('drop'):
+        # an outlier (counted as dropped) still gives its estimate: logged here
+        if estimate is not None and estimate.rejected is not None and self.throttle('drop'):
             self.get_logger().warn(f'sample {self.pipeline.last_event}; dropped so far: '
                                    f'{dict(self.pipeline.drops)}')
         if estimate is None:
@@ -211,22 +188,16 @@ class ObserverNode(Node):
         return response
 
     def _publish_diagnostics(self) -> None:
-        now = self._clock.now().nanoseconds
-        drops = self.pipeline.drops
-        elapsed, rate, new_faults = self.period.take(now, drops)
-        age = self.pipeline.age(now)
-        status = diagnostics.status(f'{self.get_name()}: estimator', ','.join(self.names),
-                                    age=age, timeout=self.config.timeout,
-                                    new_faults=new_faults, elapsed=elapsed)
-        values = {'estimator': self.config.estimator,
-                  **diagnostics.counts(rate, self.pipeline.used, drops, self.pipeline.resets)}
         _, mean, rms = self.pipeline.innovations.take()
+        tail = {}
         for name, m, r, o in zip(self.names, mean, rms, self.pipeline.outliers, strict=True):
-            values[f'innovation mean {name} (rad)'] = f'{m:.6g}'
-            values[f'innovation rms {name} (rad)'] = f'{r:.6g}'
-            values[f'outliers {name}'] = str(o)
-        values['time since last sample (s)'] = diagnostics.age_value(age)
-        diagnostics.publish(self.diagnostics, self._clock, status, values)
+            tail[f'innovation mean {name} (rad)'] = f'{m:.6g}'
+            tail[f'innovation rms {name} (rad)'] = f'{r:.6g}'
+            tail[f'outliers {name}'] = str(o)
+        diagnostics.report(self.diagnostics, self._clock, self.period, self.pipeline,
+                           name=f'{self.get_name()}: estimator', hardware_id=','.join(self.names),
+                           timeout=self.config.timeout,
+                           head={'estimator': self.config.estimator}, tail=tail)
 
     # -- runtime changes -------------------------------------------------------------------
     def _apply(self, new: ObserverConfig) -> None:
@@ -236,10 +207,8 @@ class ObserverNode(Node):
         if self.pipeline.covariance_fields != self._covariance_fields:
             self._build_messages()
         self._subscribe_commands()
-        if new.diagnostics_period != period:
-            self.destroy_timer(self.diagnostics_timer)
-            self.diagnostics_timer = self.create_timer(
-                new.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
+        self.diagnostics_timer = retime(self, self.diagnostics_timer, self._publish_diagnostics,
+                                        new.diagnostics_period, was=period)
         self.get_logger().info(f'parameters changed: estimator {new.estimator}')
 
 

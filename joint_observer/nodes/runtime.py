@@ -26,6 +26,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.task import Future
+from rclpy.timer import Timer
 from rclpy.utilities import remove_ros_args
 
 from joint_observer.core import config
@@ -99,6 +100,19 @@ def quiet_at_stop(node: Node, callback: Callable[..., None]) -> Callable[..., No
 
     guarded.__name__ = getattr(callback, '__name__', 'callback')
     return guarded
+
+
+def retime(node: Node, timer: Timer, callback: Callable[[], None], period: float, *,
+           was: float) -> Timer:
+    """``timer`` if its ``period`` (s) is the one it ``was`` created with, else its successor.
+
+    The successor calls ``callback`` every ``period`` s (:func:`quiet_at_stop`); ``timer`` is
+    destroyed. A node's diagnostics timer after a change of ``diagnostics_period``.
+    """
+    if period == was:
+        return timer
+    node.destroy_timer(timer)
+    return node.create_timer(period, quiet_at_stop(node, callback))
 
 
 class Throttle:

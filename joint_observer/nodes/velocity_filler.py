@@ -33,14 +33,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from joint_observer import qos
 from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
 from joint_observer.core.config import VelocityFillerConfig
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.filler import VelocityFiller
+from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
-from joint_observer.nodes.observer import encoder_qos
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
-from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
+from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
 
 INPUT, OUTPUT = 'joint_states', 'joint_states_filled'
 
@@ -66,7 +67,7 @@ class VelocityFillerNode(Node):
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.samples = self.create_subscription(
             JointState, INPUT, quiet_at_stop(self, self._on_joint_state),
-            encoder_qos(self.config.values['rate']), raw=True,
+            qos_profile(qos.encoder_qos(self.config.rate)), raw=True,
             qos_overriding_options=OVERRIDABLE)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics_timer = self.create_timer(
@@ -100,27 +101,18 @@ class VelocityFillerNode(Node):
         return response
 
     def _publish_diagnostics(self) -> None:
-        now = self._clock.now().nanoseconds
-        drops = self.filler.drops
-        elapsed, rate, new_faults = self.period.take(now, drops)
-        age = self.filler.age(now)
         joints = sorted({j for p in self.filler.pipelines.values() for j in p.joints})
-        status = diagnostics.status(f'{self.get_name()}: velocity filler', ','.join(joints),
-                                    age=age, timeout=self.config.timeout,
-                                    new_faults=new_faults, elapsed=elapsed)
-        values = {'name sets': str(len(self.filler.pipelines)),
-                  **diagnostics.counts(rate, self.filler.used, drops, self.filler.resets),
-                  'time since last sample (s)': diagnostics.age_value(age)}
-        diagnostics.publish(self.diagnostics, self._clock, status, values)
+        diagnostics.report(self.diagnostics, self._clock, self.period, self.filler,
+                           name=f'{self.get_name()}: velocity filler',
+                           hardware_id=','.join(joints), timeout=self.config.timeout,
+                           head={'name sets': str(len(self.filler.pipelines))})
 
     def _apply(self, new: VelocityFillerConfig) -> None:
         period = self.config.diagnostics_period
         self.config = new
         self.filler.configure(new)
-        if new.diagnostics_period != period:
-            self.destroy_timer(self.diagnostics_timer)
-            self.diagnostics_timer = self.create_timer(
-                new.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
+        self.diagnostics_timer = retime(self, self.diagnostics_timer, self._publish_diagnostics,
+                                        new.diagnostics_period, was=period)
         self.get_logger().info('parameters changed')
 
 
