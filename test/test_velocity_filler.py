@@ -30,7 +30,7 @@ from joint_observer.cdr import (
 )
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.filler import VelocityFiller
+from joint_observer.core.filler import MAX_NAME_SETS, VelocityFiller
 from joint_observer.core.pipeline import stamp_ns
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -256,6 +256,23 @@ def test_a_joint_appearing_later_is_filled_too():
     assert v.shape == (2,)
     assert np.isfinite(v).all()
     assert len(f.pipelines) == 2
+
+
+def test_counts_of_a_forgotten_name_set_stay_in_the_totals():
+    f = filler(rate=100.0)
+    t0 = 1_700_000_000 * 10 ** 9
+    for k in range(3):
+        assert f.fill(decode_joint_state(encode(['a'], t0 + k * 10 ** 7, [0.0]))) is not None
+    assert f.fill(decode_joint_state(encode(['a'], t0, [0.0]))) is None  # stamp not after
+    f.reset()
+    counts = (f.used, dict(f.drops), dict(f.resets))
+    assert counts == (3, {'stamp_not_increasing': 1}, {'request': 1})
+    for i in range(MAX_NAME_SETS):  # as many other sets: set 'a' is forgotten
+        assert f.fill(decode_joint_state(encode([f'b{i}'], t0, [0.0]))) is not None
+        assert (f.resets['request'], f.drops['stamp_not_increasing']) == (1, 1)
+    assert frozenset(['a']) not in f.pipelines
+    assert (f.used, dict(f.drops), dict(f.resets)) == (
+        3 + MAX_NAME_SETS, {'stamp_not_increasing': 1}, {'request': 1})
 
 
 def test_replace_velocity_keeps_every_other_field_bit_for_bit():

@@ -14,7 +14,8 @@ and publishers that share a topic with disjoint joints (an arm and a gripper on
 ``/joint_states``) each get their stamps checked on their own. The price: when the set
 changes (a joint appears), the joints of the new set start from their reading again
 (velocity 0 rad/s with ``initial_velocity_std``) and converge within a few samples. At most
-:data:`MAX_NAME_SETS` sets are kept; the least recently used one is forgotten.
+:data:`MAX_NAME_SETS` sets are kept; the least recently used one is forgotten, its counts
+kept in the totals.
 
 Messages without names are estimated by index (entry i is joint i), a pipeline per length.
 A message is dropped, never given a non-finite velocity, when its names repeat
@@ -41,6 +42,21 @@ MAX_NAME_SETS = 16
 SetKey = frozenset[str] | int  # the names of a named message, the length of a name-less one
 
 
+class _Counts:
+    """Used messages, drops and resets by reason: a running total of pipelines' counts."""
+
+    def __init__(self) -> None:
+        self.used = 0
+        self.drops: Counter[str] = Counter()
+        self.resets: Counter[str] = Counter()
+
+    def add(self, pipeline: ObserverPipeline) -> None:
+        """Add the counts of ``pipeline``."""
+        self.used += pipeline.used
+        self.drops.update(pipeline.drops)
+        self.resets.update(pipeline.resets)
+
+
 class VelocityFiller:
     """JointState-like messages in, the velocity of each of their joints out (rad/s)."""
 
@@ -48,23 +64,23 @@ class VelocityFiller:
         """A filler with no joints learned yet."""
         self.config = config
         self.pipelines: OrderedDict[SetKey, ObserverPipeline] = OrderedDict()
-        self._forgotten: Counter[str] = Counter()  # drops of forgotten pipelines, and own
-        self._forgotten_used = 0
+        #: the counts of the pipelines forgotten so far (and the filler's own drops)
+        self._forgotten = _Counts()
         self.last_event: str | None = None
 
     # -- counts ------------------------------------------------------------------------------
     @property
     def drops(self) -> Counter[str]:
         """Messages dropped so far, by reason."""
-        total = Counter(self._forgotten)
+        total = Counter(self._forgotten.drops)
         for pipeline in self.pipelines.values():
             total.update(pipeline.drops)
         return total
 
     @property
     def resets(self) -> Counter[str]:
-        """Estimate resets of the pipelines kept, by reason."""
-        total: Counter[str] = Counter()
+        """Estimate resets so far, by reason."""
+        total = Counter(self._forgotten.resets)
         for pipeline in self.pipelines.values():
             total.update(pipeline.resets)
         return total
@@ -72,11 +88,11 @@ class VelocityFiller:
     @property
     def used(self) -> int:
         """Messages filled so far."""
-        return self._forgotten_used + sum(p.used for p in self.pipelines.values())
+        return self._forgotten.used + sum(p.used for p in self.pipelines.values())
 
     def count_drop(self, reason: str) -> None:
         """Count a message dropped before :meth:`fill` (bytes that do not decode)."""
-        self._forgotten[reason] += 1
+        self._forgotten.drops[reason] += 1
         self.last_event = f'dropped ({reason})'
 
     def age(self, now: int) -> float:
@@ -126,8 +142,7 @@ class VelocityFiller:
     def _new_pipeline(self, key: SetKey, names: tuple[str, ...]) -> ObserverPipeline:
         if len(self.pipelines) >= MAX_NAME_SETS:
             _, old = self.pipelines.popitem(last=False)
-            self._forgotten.update(old.drops)
-            self._forgotten_used += old.used
+            self._forgotten.add(old)
         if isinstance(key, int):
             joints = tuple(f'[{i}]' for i in range(key))  # names of the by-index joints
             config = self.config.observer(joints, by_index=True)
