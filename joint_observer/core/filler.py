@@ -14,7 +14,8 @@ and publishers that share a topic with disjoint joints (an arm and a gripper on
 ``/joint_states``) each get their stamps checked on their own. The price: when the set
 changes (a joint appears), the joints of the new set start from their reading again
 (velocity 0 rad/s with ``initial_velocity_std``) and converge within a few samples. At most
-:data:`MAX_NAME_SETS` sets are kept; the least recently used one is forgotten.
+:data:`MAX_NAME_SETS` sets are kept; the least recently used one is forgotten, its counts
+kept in the totals.
 
 Messages without names are estimated by index (entry i is joint i), a pipeline per length.
 A message is dropped, never given a non-finite velocity, when its names repeat
@@ -38,11 +39,22 @@ from joint_observer.core.pipeline import JointStateLike, ObserverPipeline
 Array = NDArray[np.float64]
 #: name sets (with their pipelines) remembered at once
 MAX_NAME_SETS = 16
-#: name lists whose route into their pipeline is cached (a stream in changing order has many)
-MAX_ROUTES = 256
 SetKey = frozenset[str] | int  # the names of a named message, the length of a name-less one
-#: a route: the set, its pipeline and, for each of its joints, the message entry holding it
-Route = tuple[SetKey, ObserverPipeline, NDArray[np.intp]]
+
+
+class _Counts:
+    """Used messages, drops and resets by reason: a running total of pipelines' counts."""
+
+    def __init__(self) -> None:
+        self.used = 0
+        self.drops: Counter[str] = Counter()
+        self.resets: Counter[str] = Counter()
+
+    def add(self, pipeline: ObserverPipeline) -> None:
+        """Add the counts of ``pipeline``."""
+        self.used += pipeline.used
+        self.drops.update(pipeline.drops)
+        self.resets.update(pipeline.resets)
 
 
 class VelocityFiller:
@@ -52,24 +64,23 @@ class VelocityFiller:
         """A filler with no joints learned yet."""
         self.config = config
         self.pipelines: OrderedDict[SetKey, ObserverPipeline] = OrderedDict()
-        self._routes: dict[tuple[str, ...] | int, Route | str] = {}
-        self._forgotten: Counter[str] = Counter()  # drops of forgotten pipelines, and own
-        self._forgotten_used = 0
+        #: the counts of the pipelines forgotten so far (and the filler's own drops)
+        self._forgotten = _Counts()
         self.last_event: str | None = None
 
     # -- counts ------------------------------------------------------------------------------
     @property
     def drops(self) -> Counter[str]:
         """Messages dropped so far, by reason."""
-        total = Counter(self._forgotten)
+        total = Counter(self._forgotten.drops)
         for pipeline in self.pipelines.values():
             total.update(pipeline.drops)
         return total
 
     @property
     def resets(self) -> Counter[str]:
-        """Estimate resets of the pipelines kept, by reason."""
-        total: Counter[str] = Counter()
+        """Estimate resets so far, by reason."""
+        total = Counter(self._forgotten.resets)
         for pipeline in self.pipelines.values():
             total.update(pipeline.resets)
         return total
@@ -77,11 +88,11 @@ class VelocityFiller:
     @property
     def used(self) -> int:
         """Messages filled so far."""
-        return self._forgotten_used + sum(p.used for p in self.pipelines.values())
+        return self._forgotten.used + sum(p.used for p in self.pipelines.values())
 
     def count_drop(self, reason: str) -> None:
         """Count a message dropped before :meth:`fill` (bytes that do not decode)."""
-        self._forgotten[reason] += 1
+        self._forgotten.drops[reason] += 1
         self.last_event = f'dropped ({reason})'
 
     def age(self, now: int) -> float:
@@ -95,21 +106,32 @@ class VelocityFiller:
         ``now`` is the receiver's clock (ns), for the stamp-in-the-future check.
         """
         names = msg.name if isinstance(msg.name, tuple) else tuple(msg.name)
-        listed = names if names else len(msg.position)
-        route = self._routes.get(listed)
-        if route is None:
-            route = self._route(names, len(msg.position))
-            if len(self._routes) < MAX_ROUTES:
-                self._routes[listed] = route
-        if isinstance(route, str):
-            self.count_drop(route)
+        n_values = len(msg.position)
+        key: SetKey
+        if names:
+            key = named = frozenset(names)
+            if len(named) != len(names):
+                self.count_drop('duplicate_name')
+                return None
+        elif n_values:
+            key = n_values
+        else:
+            self.count_drop('empty')
             return None
-        key, pipeline, where = route
-        self.pipelines.move_to_end(key)  # the least recently used set is forgotten first
+        pipeline = self.pipelines.get(key)
+        if pipeline is None:
+            pipeline = self._new_pipeline(key, names)
+        else:
+            self.pipelines.move_to_end(key)  # the least recently used set is forgotten first
         estimate = pipeline.process(msg, now)
         self.last_event = pipeline.last_event
         if estimate is None:
             return None
+        # for each joint of the pipeline, the message entry holding it: what the pipeline's
+        # reader took (its index caches it per name list)
+        idx = pipeline.reader.index
+        where = idx.lookup(idx.names(names, n_values))
+        assert not isinstance(where, str)  # noqa: S101 - the reader took this name list
         velocity = np.empty(len(where))
         velocity[where] = estimate.velocity
         if self.config.keep_reported_velocity and len(msg.velocity) == len(where):
@@ -117,30 +139,10 @@ class VelocityFiller:
             velocity = np.where(np.isfinite(reported), reported, velocity)
         return velocity
 
-    def _route(self, names: tuple[str, ...], n_values: int) -> Route | str:
-        """The pipeline of this name list's set (made if new) and where its joints sit."""
-        if not names:
-            if not n_values:
-                return 'empty'
-            key: SetKey = n_values
-        else:
-            key = frozenset(names)
-            if len(key) != len(names):
-                return 'duplicate_name'
-        pipeline = self.pipelines.get(key)
-        if pipeline is None:
-            pipeline = self._new_pipeline(key, names)
-        if not names:
-            return key, pipeline, np.arange(n_values, dtype=np.intp)
-        where = {name: i for i, name in enumerate(names)}
-        return key, pipeline, np.array([where[j] for j in pipeline.joints], dtype=np.intp)
-
     def _new_pipeline(self, key: SetKey, names: tuple[str, ...]) -> ObserverPipeline:
         if len(self.pipelines) >= MAX_NAME_SETS:
             _, old = self.pipelines.popitem(last=False)
-            self._forgotten.update(old.drops)
-            self._forgotten_used += old.used
-            self._routes.clear()  # some pointed to the forgotten pipeline
+            self._forgotten.add(old)
         if isinstance(key, int):
             joints = tuple(f'[{i}]' for i in range(key))  # names of the by-index joints
             config = self.config.observer(joints, by_index=True)
