@@ -230,12 +230,12 @@ def test_a_gated_luenberger_judges_each_joint_by_its_own_noise():
                              encoder_noise=[SIGMA, 3 * SIGMA])
     est = cfg.make_estimator(config)
     dt = 1.0 / RATE
-    _, S, Qd = est._noise_at(dt)  # noqa: SLF001 - the gate's own noise
+    _, S, Qd = est._noise_at(dt)
     np.testing.assert_allclose(Qd[1], 100 * Qd[0], rtol=1e-9)
     assert not np.allclose(S[0], S[1])
     single = cfg.make_estimator(observer_config('luenberger', process_noise=[100 * Q],
                                                 encoder_noise=[3 * SIGMA]))
-    np.testing.assert_allclose(S[1], single._noise_at(dt)[1][0], rtol=1e-9)  # noqa: SLF001
+    np.testing.assert_allclose(S[1], single._noise_at(dt)[1][0], rtol=1e-9)
 
 
 # -- parameters ---------------------------------------------------------------------------------

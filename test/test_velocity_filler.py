@@ -132,7 +132,7 @@ def test_per_joint_values_go_by_name_and_star_stands_for_the_others():
     config = cfg.parse_velocity_filler({'joints': ['*', 'wrist'],
                                         'encoder_noise': [0.001, 0.02]})
     assert config.observer(('wrist', 'elbow')).encoder_noise.tolist() == [0.02, 0.001]
-    unnamed = config.observer(('[0]', '[1]'), by_index=True)
+    unnamed = config.observer(('index_0', 'index_1'), by_index=True)
     assert unnamed.encoder_noise.tolist() == [0.001, 0.001]
     assert unnamed.joints_by_index
     assert (unnamed.model.name, unnamed.estimator, unnamed.input_source) == (

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.config import VelocityFillerConfig
-from joint_observer.core.pipeline import JointStateLike, ObserverPipeline
+from joint_observer.core.pipeline import INDEX_NAME, JointStateLike, ObserverPipeline
 
 Array = NDArray[np.float64]
 #: name sets (with their pipelines) remembered at once
@@ -144,7 +144,7 @@ class VelocityFiller:
             _, old = self.pipelines.popitem(last=False)
             self._forgotten.add(old)
         if isinstance(key, int):
-            joints = tuple(f'[{i}]' for i in range(key))  # names of the by-index joints
+            joints = tuple(INDEX_NAME.format(i) for i in range(key))  # the by-index joints
             config = self.config.observer(joints, by_index=True)
         else:
             config = self.config.observer(names)

@@ -119,6 +119,10 @@ class Sample:
     effort: Array | None
 
 
+#: the name of joint i of a stream that names none (read by index): the outputs' names say so
+INDEX_NAME = 'index_{}'
+
+
 class JointIndex:
     """Where each configured joint sits in a message's name list, cached per name list."""
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from joint_observer.bags import find_topic, read_messages_tolerant, readable_topics
 from joint_observer.bags.topics import describe_topics
 from joint_observer.core.errors import BagError
-from joint_observer.core.pipeline import JointIndex, stamp_ns
+from joint_observer.core.pipeline import INDEX_NAME, JointIndex, stamp_ns
 from joint_observer.offline.figures import joint_values
 
 if TYPE_CHECKING:
@@ -32,8 +32,6 @@ if TYPE_CHECKING:
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: the package's own JointState topics beside a robot's: truth, estimates, filled velocity
 OWN_SUFFIXES = ('_true', '_estimated', '_filled')
-#: the output name of joint i of a stream that names none
-INDEX_NAME = 'index_{}'
 Array = NDArray[np.float64]
 
 
