@@ -28,8 +28,13 @@ _NUMBA = _numba()
 COMPILED: bool = _NUMBA is not None and not bool(_NUMBA.config.DISABLE_JIT)
 
 
-def njit(fn: F) -> F:
-    """``numba.njit(cache=True)(fn)`` when numba imports, else ``fn`` itself."""
-    if _NUMBA is None:
-        return fn
-    return cast('F', _NUMBA.njit(cache=True)(fn))
+def njit(fn: F | None = None, **options: Any) -> Any:  # noqa: ANN401 - a decorator either way
+    """``numba.njit(cache=True, **options)(fn)`` when numba imports, else ``fn`` itself.
+
+    ``@njit`` or ``@njit(inline='always')`` (a function inlined into its compiled callers).
+    """
+    def decorate(f: F) -> F:
+        if _NUMBA is None:
+            return f
+        return cast('F', _NUMBA.njit(cache=True, **options)(f))
+    return decorate if fn is None else decorate(fn)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import NS_PER_S, Estimate, Estimator
+from joint_observer.core.estimators.kalman_kernel import NEED_DESIGN, NEED_DT
 from joint_observer.core.registry import make_estimator
 from joint_observer.core.state import POSITION, StateLayout
 
@@ -414,9 +415,201 @@ class ObserverPipeline:
         """
         return self.jump_stamp is not None and 0 < stamp - self.jump_stamp <= self.timeout_ns
 
+    def process_arrays(self, stream: MessageArrays,
+                       progress: Callable[[int, int], None] | None = None) -> StreamEstimates:
+        """:meth:`process` over every message of ``stream``, with its log time as ``now``.
+
+        The very estimates and counts of calling :meth:`process` message by message (the
+        observer node's path): messages the reader takes as they are, at a dt the filter
+        knows, are stepped by the Kalman filter's compiled kernel
+        (:meth:`~joint_observer.core.estimators.kalman.Kalman.run_kernel`), every other one
+        by :meth:`process` itself; the kernel's step is the one ``process`` calls. Without
+        the kernel (another estimator, inputs from effort_commands) every message goes
+        through :meth:`process`. The innovation statistics of the diagnostics are not kept.
+        """
+        T, N = len(stream), self.config.n_joints
+        kernel = getattr(self.estimator, 'run_kernel', None)
+        if self.input_source == 'effort_commands':
+            kernel = None
+        clean, Y, U = self._plain(stream) if kernel is not None else (
+            np.zeros(T, dtype=np.bool_), np.zeros((T, N)), np.zeros((T, N)))
+        n = self.estimator.n_states
+        rows, states = np.empty(T, dtype=np.int64), np.empty((T, N, n))
+        innovations = np.empty((T, N))
+        efforts = np.empty((T, N))
+        counts, outliers = np.zeros(4, dtype=np.int64), np.zeros(N, dtype=np.int64)
+        k = done = 0
+        while k < T:
+            if kernel is not None and self.last_stamp is not None and self.estimator.x is not None:
+                assert self.estimator.stamp is not None  # noqa: S101 - set with x
+                clock = np.array([self.last_stamp, self.estimator.stamp, self.timeout_ns],
+                                 dtype=np.int64)
+                start = counts[0]
+                stop, why = kernel(k, stream.stamp, clean, Y, U, clock, rows, states,
+                                   innovations, counts, outliers)
+                if counts[0] > start:
+                    efforts[start:counts[0]] = U[rows[start:counts[0]]]
+                    self.last_stamp, self.jump_stamp = int(clock[0]), None
+                    self.estimator.stamp = int(clock[1])
+                k = stop
+                if why in (NEED_DT, NEED_DESIGN) or k >= T:
+                    continue
+            estimate = self.process(stream.message(k), now=int(stream.log_time[k]))
+            if estimate is not None:
+                j = counts[0]
+                rows[j], states[j], efforts[j] = k, estimate.state, estimate.effort
+                counts[0] = j + 1
+            k += 1
+            if progress is not None and k - done >= 100_000:
+                progress(k, T)
+                done = k
+        self.used += int(counts[1])
+        self.drops['outlier'] += int(counts[2])
+        self.resets['outlier_run'] += int(counts[3])
+        self.outliers += outliers
+        if not self.drops['outlier']:
+            del self.drops['outlier']
+        if not self.resets['outlier_run']:
+            del self.resets['outlier_run']
+        m = int(counts[0])
+        return StreamEstimates(rows[:m], states[:m], efforts[:m])
+
+    def _plain(self, stream: MessageArrays) -> tuple[NDArray[np.bool_], Array, Array]:
+        """Which messages the reader takes as they are, and their positions and efforts.
+
+        A message is plain when :meth:`MessageReader.read` returns its sample with no
+        question asked: names that give every joint, lengths that fit, positions and
+        efforts within their bounds, a stamp neither zero nor ahead of the log time by
+        more than max_future. Y and U (T, N) hold its reading and the effort the filter
+        takes (0 without one); anything else is left to :meth:`process`.
+        """
+        T, N = len(stream), self.config.n_joints
+        reader = self.reader
+        clean = np.zeros(T, dtype=np.bool_)
+        Y, U = np.zeros((T, N)), np.zeros((T, N))
+        for s, names in enumerate(stream.name_sets):
+            members = np.flatnonzero(stream.name_set == s)
+            if not len(members):
+                continue
+            n_values = stream.n_position[members]
+            width = len(names) if names or not reader.index.by_index else N
+            idx = reader.index.lookup(reader.index.names(names, width))
+            if isinstance(idx, str):
+                continue
+            ok = ((n_values == width)
+                  & np.isin(stream.n_velocity[members], (0, width))
+                  & np.isin(stream.n_effort[members], (0, width)))
+            q = stream.position[members[:, None], idx[None, :]]
+            ok &= np.abs(q).max(axis=1) <= reader.max_position
+            has_effort = stream.n_effort[members] > 0
+            if reader.use_effort:
+                e = stream.effort[members[:, None], idx[None, :]]
+                e_ok = np.abs(np.where(has_effort[:, None], e, 0.0)).max(axis=1) <= reader.max_effort
+                ok &= e_ok
+                U[members] = np.where((has_effort & ok)[:, None], e, 0.0)
+            Y[members] = np.where(ok[:, None], q, 0.0)
+            clean[members] = ok
+        clean &= stream.stamp != 0
+        clean &= stream.stamp - stream.log_time <= reader.max_future_ns
+        return clean, Y, U
+
     def age(self, now: int) -> float:
         """Seconds from the last used sample's stamp to ``now`` (ns); inf before any."""
         return math.inf if self.last_stamp is None else (now - self.last_stamp) / NS_PER_S
+
+
+@dataclass(frozen=True)
+class MessageArrays:
+    """A stream of JointState messages as arrays, in the order they were received.
+
+    Message k has receive time ``log_time[k]`` and header stamp ``stamp[k]`` (ns), the
+    names ``name_sets[name_set[k]]``, and ``n_position[k]`` positions in
+    ``position[k, :n_position[k]]`` (likewise velocity and effort; the arrays are (T, W)
+    float64, W the widest message).
+    """
+
+    log_time: NDArray[np.int64]
+    stamp: NDArray[np.int64]
+    name_sets: tuple[tuple[str, ...], ...]
+    name_set: NDArray[np.int32]
+    position: Array
+    velocity: Array
+    effort: Array
+    n_position: NDArray[np.int32]
+    n_velocity: NDArray[np.int32]
+    n_effort: NDArray[np.int32]
+
+    def __len__(self) -> int:
+        """Messages in the stream."""
+        return len(self.stamp)
+
+    def message(self, k: int) -> ArrayMessage:
+        """Message k as a JointState-like object (what :meth:`ObserverPipeline.process` reads)."""
+        sec, nanosec = split_ns(int(self.stamp[k]))
+        return ArrayMessage(_Header(_Time(sec, nanosec)), self.name_sets[self.name_set[k]],
+                            self.position[k, :self.n_position[k]],
+                            self.velocity[k, :self.n_velocity[k]],
+                            self.effort[k, :self.n_effort[k]])
+
+
+def message_arrays(messages: Sequence[JointStateLike], log_times: Sequence[int]) -> MessageArrays:
+    """The :class:`MessageArrays` of JointState-like messages received at ``log_times`` (ns)."""
+    T = len(messages)
+    sets: dict[tuple[str, ...], int] = {}
+    name_set = np.empty(T, dtype=np.int32)
+    lengths = np.zeros((3, T), dtype=np.int32)
+    fields = [[_values(getattr(m, f)) for m in messages] for f in ('position', 'velocity', 'effort')]
+    for k, m in enumerate(messages):
+        name_set[k] = sets.setdefault(tuple(m.name), len(sets))
+        for f in range(3):
+            lengths[f, k] = len(fields[f][k])
+    W = int(lengths.max(initial=0))
+    values = []
+    for f in range(3):
+        a = np.full((T, W), np.nan)
+        for k, v in enumerate(fields[f][:T]):
+            a[k, :len(v)] = v
+        values.append(a)
+    return MessageArrays(
+        log_time=np.asarray(log_times, dtype=np.int64),
+        stamp=np.fromiter((stamp_ns(m.header.stamp) for m in messages), dtype=np.int64, count=T),
+        name_sets=tuple(sets), name_set=name_set, position=values[0], velocity=values[1],
+        effort=values[2], n_position=lengths[0], n_velocity=lengths[1], n_effort=lengths[2])
+
+
+@dataclass(frozen=True)
+class _Time:
+    sec: int
+    nanosec: int
+
+
+@dataclass(frozen=True)
+class _Header:
+    stamp: _Time
+
+
+@dataclass(frozen=True)
+class ArrayMessage:
+    """One message of :class:`MessageArrays`, shaped like a sensor_msgs/JointState."""
+
+    header: _Header
+    name: tuple[str, ...]
+    position: Array
+    velocity: Array
+    effort: Array
+
+
+@dataclass(frozen=True)
+class StreamEstimates:
+    """The estimates of :meth:`ObserverPipeline.process_arrays`, one row per estimate.
+
+    ``rows[j]`` is the message estimate j came from, ``state[j]`` its x_hat (N, n),
+    ``effort[j]`` the input it used (N,) N m.
+    """
+
+    rows: NDArray[np.int64]
+    state: Array
+    effort: Array
 
 
 def _finite_or_none(a: Array | None) -> bool:

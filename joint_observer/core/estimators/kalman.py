@@ -12,17 +12,20 @@ from numpy.typing import ArrayLike
 
 from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.estimators.base import (
+    DT_QUANTUM_FROM_NS,
+    DT_QUANTUM_NS,
     Array,
+    BatchEstimate,
     Estimate,
     Estimator,
     EstimatorError,
     _DtCache,
-    _mv,
     check_noise,
+    dt_key,
     stack_models,
 )
-from joint_observer.core.estimators.gate import CLEAN, GateSettings, Verdict
-from joint_observer.core.estimators.scan import lti_scan_joints
+from joint_observer.core.estimators import kalman_kernel as kk
+from joint_observer.core.estimators.gate import GateSettings
 from joint_observer.core.model import DiscreteModel, Discretization, LinearModel
 from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
 from joint_observer.core.schema import Param, refuse
@@ -37,6 +40,8 @@ if TYPE_CHECKING:
 SETTLE_STEPS = 8
 #: how close (relative to its largest entry) P must be to the DARE's to take it again
 SETTLE_RTOL = 1e-6
+#: the kernel's dt rounding (base.dt_key's)
+_QUANTUM = np.array([DT_QUANTUM_NS, DT_QUANTUM_FROM_NS], dtype=np.int64)
 
 KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
                             'gain while samples come at one period (the covariance is '
@@ -138,17 +143,35 @@ class Kalman(Estimator):
         self.steady_state = steady_state
         # the DARE's (gain, P) per dt, solved only at a dt the filter settles at
         self._designs = _DtCache(self._design_at, cache_size)
-        self._identity = np.eye(n)[None]  # built once, not per update
         self.initial_velocity_std = float(initial_velocity_std)
+        # the kernel's state flags and work arrays (kalman_kernel)
+        self._flags = np.full(kk.N_FLAGS, -1, dtype=np.int64)
+        self._work = (np.empty((N, n)), np.empty((N, n, n)), np.zeros(N),
+                      np.zeros(N, dtype=np.bool_), np.zeros(N, dtype=np.bool_),
+                      np.empty(kk.N_FLAGS, dtype=np.int64), np.zeros(N, dtype=np.int64),
+                      np.empty(N))
+        self._scratch = np.empty((3, n, n))
         super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
+        #: the kernel's per-dt tables, filled from the dt caches
+        self.tables = kk.DtTables(N, n, self._cache.get, self._designs.get)
+        settings = self.gate.settings
+        self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS],
+                                 dtype=np.int64)
+        self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL])
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
         super().reset(x0, P0)
         self.P: Array | None = None
-        self._settled: int | None = None  # the dt (ns) whose steady state P is at
-        self._run = 0  # steps in a row at the dt of the last one
-        self._last_dt: int | None = None
+        if hasattr(self, '_flags'):  # (reset runs once inside Estimator.__init__)
+            self._flags[:] = -1  # no steady state, no steps at a dt, no last dt
+            self._flags[kk.RUN] = 0
+
+    @property
+    def _settled(self) -> int | None:
+        """The dt (ns) whose steady state P is at, None when P is propagated."""
+        settled = int(self._flags[kk.SETTLED])
+        return None if settled < 0 else settled
 
     def _discretize(self, dt: float) -> tuple[Array, ...]:
         """Return (Ad, Bd, Qd) for dt (s)."""
@@ -174,12 +197,11 @@ class Kalman(Estimator):
 
     def prepare(self, dts_ns: Iterable[int]) -> None:
         """Cache the matrices, and for the steady-state filter the DARE, for these dt (ns)."""
-        dts = [self._dt_key(int(dt_ns)) for dt_ns in dts_ns]
-        super().prepare(dts)
-        if self.steady_state:
-            for dt_ns in dts:
-                with contextlib.suppress(ValueError, ArithmeticError):
-                    self._designs.get(dt_ns)
+        for dt_ns in dts_ns:  # a dt refused here is refused when a sample brings it
+            with contextlib.suppress(ValueError, ArithmeticError):
+                slot = self.tables.slot(self._dt_key(int(dt_ns)))
+                if self.steady_state and self.tables.design[slot] == kk.DESIGN_UNKNOWN:
+                    self.tables.solve(slot)
 
     def _joint_definition(self) -> list[Array]:
         return [*super()._joint_definition(), self.Q, self.R[:, None]]
@@ -203,77 +225,66 @@ class Kalman(Estimator):
 
     @property
     def _batch_fast_path(self) -> bool:
-        """Both filters, but not through a gate (its verdicts are per sample).
+        """Never the base's: :meth:`batch` runs the node's own kernel over the arrays."""
+        return False
 
-        The time-varying filter becomes a fixed recursion (see _batch_converging).
+    def batch(self, stamps: ArrayLike, positions: ArrayLike, efforts: ArrayLike | None = None
+              ) -> BatchEstimate:
+        """``update`` over T samples, by the compiled kernel: the very floats of ``update``.
+
+        stamps (T,) ns, positions and efforts (T, N). Continues from the current state.
         """
-        return not self.gate.on
+        t = np.asarray(stamps, dtype=np.int64)
+        Y = np.ascontiguousarray(positions, dtype=np.float64).reshape(len(t), self.n_joints)
+        U = (np.zeros_like(Y) if efforts is None
+             else np.ascontiguousarray(efforts, dtype=np.float64).reshape(Y.shape))
+        T, N, n = len(t), self.n_joints, self.n_states
+        states, innovations = np.empty((T, N, n)), np.full((T, N), np.nan)
+        rows, counts = np.empty(T, dtype=np.int64), np.zeros(4, dtype=np.int64)
+        finite = np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1)
+        k = 0
+        while k < T:
+            if self.x is None or not finite[k]:  # the first sample, or a refused one
+                self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
+                k += 1
+                continue
+            assert self.stamp is not None  # noqa: S101 - set with x
+            counts[0] = 0
+            clock = np.array([self.stamp, self.stamp, np.iinfo(np.int64).max], dtype=np.int64)
+            stop, why = self.run_kernel(k, t, finite, Y, U, clock, rows, states[k:],
+                                        innovations[k:], counts, np.zeros(N, dtype=np.int64))
+            self.stamp = int(clock[1])
+            k = stop
+            if k < T and why not in (kk.NEED_DT, kk.NEED_DESIGN):  # (prepared: go on)  # anything else: the Python step says what it is (an error, NaN)
+                self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
+                k += 1
+        return BatchEstimate(t, states, innovations)
 
-    def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:
-        if self.x is None or self.P is None:  # batch() initializes both first
-            msg = 'Kalman batch before its first sample'
-            raise RuntimeError(msg)
-        if self.steady_state and self._settled is None and self._last_dt is None:
-            self._settled = dt_ns  # the first step after a reset: steady state at once
-        if self.steady_state and self._settled == dt_ns:
-            return self._scan_steady_state(dt_ns, Y, U)
-        return self._batch_converging(dt_ns, Y, U)
+    def run_kernel(self, k0: int, stamps: Array, clean: Array, Y: Array, U: Array,
+                   clock: Array, rows: Array, states: Array, innovations: Array,
+                   counts: Array, outliers: Array) -> tuple[int, int]:
+        """:func:`~.kalman_kernel.kalman_run` from message k0 on this filter's state.
 
-    def _scan_steady_state(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
-        Ad, Bd = self._cache.get(dt_ns)[:2]
-        G, P = self._designs.get(dt_ns)[:2]
-        X, innovation = self._scan_fixed_gain(Ad, Bd, G, Y, U)
-        self.P = P.copy()
-        self._last_dt, self._run = dt_ns, self._run + len(Y)
-        return X, innovation
-
-    def _scan_fixed_gain(self, Ad: Array, Bd: Array, G: Array, Y: Array, U: Array
-                         ) -> tuple[Array, Array]:
-        """States and innovations of the filter with the fixed gain G (N, n, 1), from self.x."""
-        assert self.x is not None  # noqa: S101 - the callers check
-        I_GC = np.eye(self.n_states)[None] - G @ self.C
-        # x[k] = (I - G C) Ad x[k-1] + (I - G C) Bd u[k] + G y[k], all joints at once
-        X = lti_scan_joints(I_GC @ Ad, np.concatenate([I_GC @ Bd, G], axis=2), [U, Y], self.x)
-        # innovation y[k] - C x-[k], with C x-[k] = Ad[0, :] x[k-1] + Bd[0] u[k]
-        predicted = np.empty_like(Y)
-        predicted[0] = np.einsum('jc,jc->j', Ad[:, POSITION], self.x)
-        predicted[1:] = Ad[:, POSITION, 0] * X[:-1, :, 0]
-        for c in range(1, self.n_states):
-            predicted[1:] += Ad[:, POSITION, c] * X[:-1, :, c]
-        predicted += Bd[:, POSITION, 0] * U
-        self.x = X[-1].copy()
-        return X, Y - predicted
-
-    def _batch_converging(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array]:
-        """P propagated at a fixed dt: stepped until it settles, then the rest scanned.
-
-        At a fixed dt the floating-point Riccati recursion reaches a fixed point exactly
-        (P[k] == P[k-1] to the bit), after which every step uses the very same gain: the
-        rest is the fixed-gain filter, scanned. The steady-state filter settles earlier, at
-        its DARE solution (see the class). If P does not settle within the samples, they
-        are all stepped.
+        A dt without a table slot, or a DARE not solved yet, is prepared here and
+        returned as (k, NEED_DT) or (k, NEED_DESIGN): call again from k. A dt the filter
+        cannot step at is left to ``update``, which raises for it.
         """
-        T = Y.shape[0]
-        X = np.empty((T, self.n_joints, self.n_states))
-        innovation = np.empty(Y.shape)
-        k, settled = 0, False
-        while k < T and not settled:
-            before = self.P
-            est = self._step(0, dt_ns, Y[k], U[k])  # the stamp only labels the Estimate
-            X[k], innovation[k] = est.state, est.innovation
-            k += 1
-            settled = (self._settled == dt_ns if self.steady_state else
-                       self.P is not None and before is not None
-                       and np.array_equal(self.P, before))
-        if k < T and self.steady_state:
-            X[k:], innovation[k:] = self._scan_steady_state(dt_ns, Y[k:], U[k:])
-        elif k < T and self.P is not None:
-            Ad, Bd, Qd = self._cache.get(dt_ns)[:3]
-            P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # the gain as _step computes it
-            PCt = P_pred[:, :, POSITION]
-            G = (PCt / (PCt[:, POSITION] + self.R)[:, None])[:, :, None]
-            X[k:], innovation[k:] = self._scan_fixed_gain(Ad, Bd, G, Y[k:], U[k:])
-        return X, innovation
+        assert self.x is not None and self.P is not None  # noqa: S101 - the callers check
+        stop, why = kk.kalman_run(
+            k0, stamps, clean, Y, U, clock, _QUANTUM, self.tables.dts, self.tables.n_slots,
+            *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
+            self.x, self.P, self._flags, self.gate.runs, self._work, rows, states,
+            innovations, counts, outliers)
+        if why == kk.NEED_DT:
+            key = dt_key(int(stamps[stop] - clock[1]))
+            try:
+                self.tables.slot(key)
+            except (ValueError, ArithmeticError):  # left to update, which raises
+                return stop, kk.DESIGN_FAILED
+        elif why == kk.NEED_DESIGN:
+            key = dt_key(int(stamps[stop] - clock[1]))
+            self.tables.solve(self.tables.slot(key))
+        return stop, why
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
@@ -281,70 +292,31 @@ class Kalman(Estimator):
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
 
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
+        """One step by the compiled kernel (:func:`~.kalman_kernel.kalman_step`)."""
         if self.x is None or self.P is None:  # update() initializes both first
             msg = 'Kalman filter stepped before its first sample'
             raise RuntimeError(msg)
-        Ad, Bd, Qd = self._cache.get(dt_ns)
-        self._run = self._run + 1 if dt_ns == self._last_dt else 1
-        # through a gate, the first step after a reset propagates P0: S must be honest
-        first = self._last_dt is None and not self.gate.on
-        self._last_dt = dt_ns
-        x_pred = _mv(Ad, self.x) + Bd[:, :, 0] * u[:, None]  # x- = Ad x + Bd u
-        verdict = None
-        if self.steady_state and y is not None and (first or self._settled == dt_ns):
-            G3, P, S_ss = self._designs.get(dt_ns)
-            innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
-            if self.gate.on:
-                verdict = self.gate.judge(innovation, S_ss)
-            if verdict is None or verdict.clean:
-                self._settled = dt_ns
-                self.x, self.P = x_pred + G3[:, :, 0] * innovation[:, None], P
-                return Estimate(stamp, self.x.copy(), u, P.copy(), innovation)
-        self._settled = None
-        P_pred = Ad @ self.P @ Ad.swapaxes(1, 2) + Qd  # P- = Ad P Ad' + Qd
-        if y is None:
-            self.x, self.P = x_pred, P_pred
-            return Estimate(stamp, x_pred.copy(), u, P_pred.copy(), None)
-        return self._exact_update(stamp, dt_ns, x_pred, P_pred, y, u, verdict)
-
-    def _exact_update(self, stamp: int, dt_ns: int, x_pred: Array, P_pred: Array, y: Array,
-                      u: Array, verdict: Verdict | None) -> Estimate:
-        """The measurement update with the gain of P-, through the gate if it is on.
-
-        ``verdict`` is the gate's on this sample if the steady state has judged it already.
-        """
-        innovation = y - x_pred[:, POSITION]  # y - C x- with C = [1, 0, ...]
-        PCt = P_pred[:, :, POSITION]  # P- C'
-        S = PCt[:, POSITION] + self.R  # S = C P- C' + R
-        G = PCt / S[:, None]  # G = P- C' S^-1
-        if verdict is None:
-            verdict = self.gate.judge(innovation, S) if self.gate.on else CLEAN  # d^2 = nu^2 / S
-        if verdict.rejected is not None:
-            G[verdict.rejected] = 0.0  # predict only: x = x-, and Joseph with G = 0 gives P-
-        I_GC = self._identity - G[:, :, None] * self.C  # I - G C
-        GRGt = (G[:, :, None] * G[:, None, :]) * self.R[:, None, None]
-        P = I_GC @ P_pred @ I_GC.swapaxes(1, 2) + GRGt  # Joseph form
-        x = x_pred + G * innovation[:, None]  # x = x- + G (y - C x-)
-        if verdict.reinitialized is not None:
-            again = verdict.reinitialized  # x = [y, 0, ...], P = P0, as at a reset
-            x[again] = self._state_from_reading(y)[again]
-            P[again] = self._P_reset[again]
-        self.x, self.P = x, P
-        if self.steady_state and self._run >= SETTLE_STEPS:
-            self._settle(dt_ns)
-        return Estimate(stamp, x.copy(), u, self.P.copy(), innovation, verdict.rejected,
-                        verdict.reinitialized)
-
-    def _settle(self, dt_ns: int) -> None:
-        """Return to the steady state at dt_ns if P is within SETTLE_RTOL of it."""
-        assert self.P is not None  # noqa: S101 - the caller has just set it
-        try:
-            P_ss = self._designs.get(dt_ns)[1]
-        except (ValueError, ArithmeticError):  # no stabilizing DARE at this dt: stay exact
-            return
-        scale = np.abs(P_ss).max(axis=(1, 2))
-        if np.all(np.abs(self.P - P_ss).max(axis=(1, 2)) <= SETTLE_RTOL * scale):
-            self.P, self._settled = P_ss, dt_ns
+        slot = self.tables.slot(dt_ns)
+        x_new, P_new, nu, rejected, reinitialized, flags_new, runs_new, S = self._work
+        while True:
+            code = kk.kalman_step(
+                slot, dt_ns, *self.tables.arrays(), self.R, self._P_reset, self._options,
+                self._limits, self.x, self.P, self._flags, self.gate.runs,
+                nu if y is None else y, y is not None, u, x_new, P_new, nu, rejected,
+                reinitialized, flags_new, runs_new, S, self._scratch)
+            if code == kk.NEED_DESIGN:
+                self.tables.solve(slot)
+                continue
+            if code == kk.DESIGN_FAILED:
+                raise self.tables.errors[dt_ns]
+            break
+        if code == kk.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
+            self.x[:], self.P[:] = x_new, P_new
+            self._flags[:], self.gate.runs[:] = flags_new, runs_new
+        return Estimate(stamp, self.x.copy(), u, self.P.copy(),
+                        None if y is None else nu.copy(),
+                        rejected.copy() if code > 0 and code & kk.REJECTED else None,
+                        reinitialized.copy() if code > 0 and code & kk.REINITIALIZED else None)
 
 
 def _check_euler_limit(A: Array, dt: float) -> None:
