@@ -146,6 +146,20 @@ _jo_venv_main() {
         _jo_log "installed in $(( SECONDS - started )) s"
     fi
 
+    # The numba kernels compile once into their cache, not in the first node that starts
+    # (about 10 s): again whenever a kernel's source or the interpreter changed.
+    local -a kernels
+    mapfile -t kernels < <(cd "$JO_ROOT" && grep -rl --include='*.py' '^@njit' joint_observer | sort)
+    want=$(cd "$JO_ROOT" && _jo_hash "${kernels[@]}" requirements.txt)
+    if [[ "$(cat "$venv/.stamp-kernels" 2>/dev/null)" != "$want" ]]; then
+        _jo_log 'compiling the filter kernels (numba, once) ...'
+        if (cd "$JO_ROOT" && "$venv/bin/python" -m joint_observer.cli compile >/dev/null); then
+            printf '%s\n' "$want" >"$venv/.stamp-kernels"
+        else
+            _jo_log 'compiling the kernels failed; the first process compiles them'
+        fi
+    fi
+
     if [[ -n "$lock_fd" ]]; then
         exec {lock_fd}>&-
     fi

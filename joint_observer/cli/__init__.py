@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     'plot': 'plot',
     'info': 'info',
     'params': 'params',
+    'compile': 'compile',
 }
 
 EXIT_USAGE = 2

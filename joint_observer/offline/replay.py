@@ -35,7 +35,7 @@ from joint_observer.bags import (
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import ObserverPipeline, split_ns, stamp_ns
+from joint_observer.core.pipeline import ObserverPipeline, message_arrays, split_ns, stamp_ns
 from joint_observer.core.state import POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -132,6 +132,34 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
     if not config.joints_by_index:
         _check_joints(inputs, config.joints, topic)
     pipeline = ObserverPipeline(config)
+    if use_commands:
+        return _replay_with_commands(pipeline, messages, topic, len(inputs), report, progress)
+    stream = message_arrays([m.msg for m in inputs], [m.log_time for m in inputs])
+    out = pipeline.process_arrays(stream, progress)
+    return _result(pipeline, topic, stream.log_time[out.rows], stream.stamp[out.rows],
+                   out.state, out.effort, len(inputs), report)
+
+
+def _result(pipeline: ObserverPipeline, topic: str, log_times: NDArray[np.int64],
+            stamps: NDArray[np.int64], states: Array, efforts: Array, read: int,
+            report: ReadReport) -> ReplayResult:
+    """The ReplayResult of a pipeline's estimates (T, N, n) and the efforts they used."""
+    config = pipeline.config
+    N, n = config.n_joints, pipeline.estimator.n_states
+    states = states.reshape(-1, N, n)
+    return ReplayResult(
+        topic=topic, joints=config.joints, log_times=np.asarray(log_times, dtype=np.int64),
+        stamps=np.asarray(stamps, dtype=np.int64),
+        position=np.ascontiguousarray(states[:, :, POSITION]),
+        velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
+        effort=np.asarray(efforts).reshape(-1, N), read=read, drops=pipeline.drops,
+        resets=pipeline.resets, report=report)
+
+
+def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage], topic: str,
+                          read: int, report: ReadReport,
+                          progress: Callable[[int, int], None] | None) -> ReplayResult:
+    """Message by message, each JointState with the latest effort command before it."""
     log_times: list[int] = []
     estimates: list[Estimate] = []
     command = None
@@ -145,17 +173,12 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
             estimates.append(estimate)
         if progress is not None and i % 20000 == 0:
             progress(i, len(messages))
-    N, n = config.n_joints, pipeline.estimator.n_states
-    # one copy of all the (N, n) states, then the columns: half the time of three passes
-    states = np.array([e.state for e in estimates]).reshape(-1, N, n)
-    return ReplayResult(
-        topic=topic, joints=config.joints,
-        log_times=np.array(log_times, dtype=np.int64),
-        stamps=np.fromiter((e.stamp for e in estimates), dtype=np.int64, count=len(estimates)),
-        position=np.ascontiguousarray(states[:, :, POSITION]),
-        velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
-        effort=np.array([e.effort for e in estimates]).reshape(-1, N),
-        read=len(inputs), drops=pipeline.drops, resets=pipeline.resets, report=report)
+    N, n = pipeline.config.n_joints, pipeline.estimator.n_states
+    return _result(pipeline, topic, np.array(log_times, dtype=np.int64),
+                   np.fromiter((e.stamp for e in estimates), dtype=np.int64,
+                               count=len(estimates)),
+                   np.array([e.state for e in estimates]).reshape(-1, N, n),
+                   np.array([e.effort for e in estimates]).reshape(-1, N), read, report)
 
 
 def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,

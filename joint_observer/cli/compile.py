@@ -1,0 +1,29 @@
+"""``joint-observer compile``: compile the numba kernels into the cache, ahead of the nodes."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = ('compile the filter kernels (numba) into their on-disk cache now, so the first '
+        'observer start does not; example: joint-observer compile')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """No arguments."""
+    parser.epilog = ('Run once after an install (colcon build, pip install): the first '
+                     'process that finds no cache compiles for about 10 s. The cache is '
+                     "kept in __pycache__ beside the package's modules when writable, else in "
+                     "the user's cache directory (NUMBA_CACHE_DIR overrides).")
+
+
+def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
+    """Compile, and say how long each kernel took."""
+    from joint_observer.core.warm import COMPILED, warm
+
+    if not COMPILED:
+        print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '
+              'Python, nothing to compile')
+        return 0
+    for name, seconds in warm().items():
+        print(f'{name}: ready in {seconds:.2f} s')
+    return 0

@@ -1,0 +1,59 @@
+"""Compile the core's numba kernels ahead of use, into numba's on-disk cache.
+
+A kernel compiles on its first call in a process that finds no cache for it: about ten
+seconds for the Kalman filter's, once per install (or after its source changed). The
+observer node's start-up must not pay that, so ``joint-observer compile`` (and
+``scripts/_venv.sh`` after an install) calls :func:`warm`, which runs every kernel on a
+tiny input: later processes load the compiled code from the cache in a fraction of a
+second. numba keeps the cache in ``__pycache__`` beside the module when that is writable,
+else in the user's cache directory (``NUMBA_CACHE_DIR`` overrides both); without numba
+there is nothing to compile and the kernels run as Python.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from joint_observer.core.compiled import COMPILED
+
+
+def _kalman() -> None:
+    """The Kalman kernels: one step (the node's path), a stream (replay's), with a gate."""
+    from joint_observer.core.estimators.gate import GateSettings
+    from joint_observer.core.estimators.kalman import Kalman
+    from joint_observer.core.models.white_acceleration import WhiteAcceleration
+
+    for gate in (None, GateSettings(5.0, 3)):
+        kalman = Kalman([WhiteAcceleration()] * 2, np.diag([0.0, 1.0]), 1e-6, gate=gate)
+        stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
+        kalman.batch(stamps, np.zeros((40, 2)))
+        kalman.update(int(stamps[-1]) + 1_000_000, np.zeros(2))
+
+
+def _identification() -> None:
+    """The maximum-likelihood scan of joint-observer tune."""
+    from joint_observer.core.identification import identify_joint
+
+    rng = np.random.default_rng(0)
+    stamps = np.arange(1, 401, dtype=np.int64) * 1_000_000
+    identify_joint(stamps, np.cumsum(rng.normal(0.0, 1e-3, 400)))
+
+
+#: what :func:`warm` compiles, by name
+KERNELS: dict[str, Callable[[], None]] = {'kalman': _kalman, 'identification': _identification}
+
+
+def warm() -> dict[str, float]:
+    """Run every kernel once; seconds each took (compiling, or loading from the cache)."""
+    took = {}
+    for name, run in KERNELS.items():
+        start = time.perf_counter()
+        run()
+        took[name] = time.perf_counter() - start
+    return took
+
+
+__all__ = ['COMPILED', 'KERNELS', 'warm']
