@@ -455,15 +455,37 @@ class JointStateEncoder:
         # writable float64 view of each present field in it
         self._layouts: dict[int, tuple[bytearray, tuple[Array, ...]]] = {}
 
-    def _layout(self, mask: int) -> tuple[bytearray, tuple[Array, ...]]:
+    def _template(self, mask: int) -> tuple[bytearray, tuple[int, int, int]]:
+        """The zero-stamped, zero-valued message for ``mask`` and where each field starts."""
         writer = _Writer()
         writer.buf[:] = self._prefix
         n = len(self.names)
-        starts = [writer.floats(n if mask >> i & 1 else 0) for i in range(3)]
-        buf = writer.buf
+        p, v, e = (writer.floats(n if mask >> i & 1 else 0) for i in range(3))
+        return writer.buf, (p, v, e)
+
+    def _layout(self, mask: int) -> tuple[bytearray, tuple[Array, ...]]:
+        buf, starts = self._template(mask)
+        n = len(self.names)
         views = tuple(_view(buf, n if mask >> i & 1 else 0, starts[i]) for i in range(3))
         self._layouts[mask] = (buf, views)
         return buf, views
+
+    def template(self, present: tuple[str, ...] = FIELDS) -> tuple[bytes, tuple[int, int, int]]:
+        """The bytes :meth:`encode` writes, stamp and values zero, and where the values go.
+
+        Args:
+            present: the float fields given values (those not in the encoder's ``fields``
+                are sent empty, as by :meth:`encode`).
+
+        Returns:
+            ``(message bytes, (position, velocity, effort) byte offsets)``: a present
+            field's ``len(names)`` little-endian float64 values start at its offset (the
+            offset of an empty field is where it would start); the stamp is the int32 sec
+            at byte 4 and the uint32 nanosec at byte 8.
+        """
+        mask = sum(1 << i for i, f in enumerate(FIELDS) if f in present and f in self.fields)
+        buf, starts = self._template(mask)
+        return bytes(buf), starts
 
     def encode(self, sec: int, nanosec: int, position: Values | None = None,
                velocity: Values | None = None, effort: Values | None = None) -> bytes:

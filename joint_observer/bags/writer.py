@@ -105,6 +105,9 @@ class BagWriter:
             bag.write('/joint_states', stamp_ns, joint_state)
     """
 
+    #: the rosbags writer class the bag is written with (a subclass may add storage)
+    rosbags_writer: type[Writer] = Writer
+
     def __init__(self, path: str | Path, *, storage: str = 'mcap', force: bool = False) -> None:
         """Prepare to write a bag directory at ``path``.
 
@@ -143,7 +146,7 @@ class BagWriter:
         if self.path.exists():
             remove_bag(self.path)
         try:
-            writer = Writer(
+            writer = self.rosbags_writer(
                 self.path, version=METADATA_VERSION, storage_plugin=STORAGES[self.storage]
             )
             writer.open()

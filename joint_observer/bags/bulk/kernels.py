@@ -1,0 +1,270 @@
+"""The loops of the bulk MCAP reader and writer, over the bytes of a chunk (numba where installed).
+
+Each is a plain function over numpy arrays decorated with
+:func:`joint_observer.core.compiled.njit`. Offsets are int64 byte positions; integers in
+the MCAP records are little-endian, those in the CDR follow the message's byte order
+(``kind`` 0 big-endian, 1 little-endian, as in :mod:`joint_observer.cdr`). The CDR checks
+are those of :func:`joint_observer.cdr.decode_joint_state`, in its order, except UTF-8,
+which the caller checks where the names change.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from joint_observer.core.compiled import njit
+
+U8 = NDArray[np.uint8]
+I64 = NDArray[np.int64]
+
+#: error codes: :data:`joint_observer.cdr.REASONS` index + 1
+OK, TRUNCATED, ENCODING, MALFORMED = 0, 1, 2, 3
+#: status of :func:`index_chunk`: the records overrun the chunk or a message record is short
+CHUNK_OK, CHUNK_OVERRUN, CHUNK_SHORT_MESSAGE = 0, 1, 2
+#: a message record's header: opcode u8, length u64, channel u16, sequence u32, log and
+#: publish time u64
+MESSAGE_HEADER = 31
+_MAX_LENGTH = 1 << 24  # cdr.MAX_LENGTH
+#: the int64 bits of the NaN that fills the values a message does not have
+NAN_BITS = 0x7FF8000000000000
+
+
+@njit
+def _le(data: U8, pos: int, size: int) -> int:
+    """The unsigned little-endian integer of ``size`` bytes at ``pos`` (8 bytes wrap to int64)."""
+    value = 0
+    for k in range(size - 1, -1, -1):
+        value = (value << 8) | np.int64(data[pos + k])
+    return value
+
+
+@njit
+def _u32(data: U8, pos: int, kind: int) -> int:
+    """The CDR uint32 at ``pos`` in byte order ``kind``."""
+    if kind:
+        return _le(data, pos, 4)
+    return (np.int64(data[pos]) << 24) | (np.int64(data[pos + 1]) << 16) | (np.int64(data[pos + 2]) << 8) \
+        | np.int64(data[pos + 3])
+
+
+@njit
+def _f64_bits(data: U8, pos: int, kind: int) -> int:
+    """The 8 bytes at ``pos`` as the int64 bits of a float64 in byte order ``kind``."""
+    if kind:
+        return _le(data, pos, 8)
+    value = 0
+    for k in range(8):
+        value = (value << 8) | np.int64(data[pos + k])
+    return value
+
+
+@njit
+def index_chunk(data: U8, wanted: U8, start: int, stop: int
+                ) -> tuple[int, I64, I64, I64]:
+    """The message records of the ``wanted`` channels with ``start <= log time <= stop``.
+
+    ``wanted`` has one byte per channel id (65536), nonzero for a wanted one. Returns
+    ``(status, log times, CDR starts, CDR ends)`` in record order; status is
+    :data:`CHUNK_OK` unless a record overruns ``data`` or a message record is too short
+    for its header (then the lists stop there).
+    """
+    size = len(data)
+    cap = size // MESSAGE_HEADER + 1
+    log_times = np.empty(cap, np.int64)
+    starts = np.empty(cap, np.int64)
+    ends = np.empty(cap, np.int64)
+    n = 0
+    pos = 0
+    status = CHUNK_OK
+    while pos < size:
+        if size - pos < 9:
+            status = CHUNK_OVERRUN
+            break
+        length = _le(data, pos + 1, 8)
+        if length < 0 or length > size - pos - 9:
+            status = CHUNK_OVERRUN
+            break
+        end = pos + 9 + length
+        if data[pos] == 5:
+            if length < MESSAGE_HEADER - 9:
+                status = CHUNK_SHORT_MESSAGE
+                break
+            log_time = _le(data, pos + 15, 8)
+            if wanted[_le(data, pos + 9, 2)] and start <= log_time <= stop:
+                log_times[n] = log_time
+                starts[n] = pos + MESSAGE_HEADER
+                ends[n] = end
+                n += 1
+        pos = end
+    return status, log_times[:n], starts[:n], ends[:n]
+
+
+@njit
+def _string_end(data: U8, s: int, size: int, p: int, kind: int) -> int:
+    """The offset after the CDR string at message offset ``p``, or -code if it is bad."""
+    if p + 4 > size:
+        return -TRUNCATED
+    length = _u32(data, s + p, kind)
+    if not 0 < length <= _MAX_LENGTH:
+        return -MALFORMED
+    end = p + 4 + length
+    if end > size:
+        return -TRUNCATED
+    if data[s + end - 1] != 0:
+        return -MALFORMED
+    return end
+
+
+@njit
+def _names_end(data: U8, s: int, size: int, kind: int) -> int:
+    """The offset after frame_id and the names (and their padding), or -code."""
+    p = _string_end(data, s, size, 12, kind)
+    if p < 0:
+        return p
+    p = (p + 3) & ~3
+    if p + 4 > size:
+        return -TRUNCATED
+    count = _u32(data, s + p, kind)
+    if count > _MAX_LENGTH:
+        return -MALFORMED
+    p += 4
+    for _ in range(count):
+        p = _string_end(data, s, size, p, kind)
+        if p < 0:
+            return p
+        p = (p + 3) & ~3
+    if p > size:
+        return -TRUNCATED
+    return p
+
+
+@njit
+def parse_joint_states(data: U8, starts: I64, ends: I64, error: NDArray[np.int8],
+                       kind: NDArray[np.int8], stamp: I64, names_end: I64,
+                       field_start: I64, field_count: I64) -> int:
+    """Lay out the JointState CDR of each message ``data[starts[i]:ends[i]]``, in place.
+
+    Fills, per message: ``error`` (0 or the code of the first check that fails), byte
+    order ``kind``, ``stamp`` (ns: sec * 1e9 + nanosec), ``names_end`` (message offset
+    after the names' padding), ``field_start`` and ``field_count`` (n, 3): message offset
+    and length of position, velocity and effort. Returns the widest field.
+    """
+    widest = 0
+    for i in range(len(starts)):
+        s = starts[i]
+        size = ends[i] - s
+        error[i] = OK
+        if size >= 2 and (data[s] != 0 or data[s + 1] > 1):
+            error[i] = ENCODING
+            continue
+        if size < 16:  # the encapsulation, the stamp and the frame_id length
+            error[i] = TRUNCATED
+            continue
+        k = np.int64(data[s + 1])
+        kind[i] = k
+        sec = _u32(data, s + 4, k)
+        if sec >= 1 << 31:
+            sec -= 1 << 32
+        stamp[i] = sec * 1_000_000_000 + _u32(data, s + 8, k)
+        p = _names_end(data, s, size, k)
+        if p < 0:
+            error[i] = -p
+            continue
+        names_end[i] = p
+        for f in range(3):
+            if p + 4 > size:
+                error[i] = TRUNCATED
+                break
+            count = _u32(data, s + p, k)
+            if count > _MAX_LENGTH:
+                error[i] = MALFORMED
+                break
+            if count == 0:
+                field_start[i, f] = p + 4
+                field_count[i, f] = 0
+                p += 4
+                continue
+            first = ((p + 7) & ~7) + 4
+            end = first + 8 * count
+            if end > size:
+                error[i] = TRUNCATED
+                break
+            field_start[i, f] = first
+            field_count[i, f] = count
+            widest = max(widest, count)
+            p = end
+    return widest
+
+
+@njit
+def same_names(data: U8, starts: I64, names_end: I64, error: NDArray[np.int8]
+               ) -> NDArray[np.bool_]:
+    """Per message: its bytes from 1 to ``names_end`` (byte order, frame_id, names) equal
+    those of the previous decodable message; False for the first and the undecodable.
+    """
+    same = np.zeros(len(starts), np.bool_)
+    previous = -1
+    for i in range(len(starts)):
+        if error[i]:
+            continue
+        if previous >= 0 and names_end[i] == names_end[previous]:
+            a, b = starts[i], starts[previous]
+            equal = data[a + 1] == data[b + 1]
+            for j in range(12, names_end[i]):
+                if not equal:
+                    break
+                equal = data[a + j] == data[b + j]
+            same[i] = equal
+        previous = i
+    return same
+
+
+@njit
+def gather_fields(data: U8, starts: I64, error: NDArray[np.int8], kind: NDArray[np.int8],
+                  field_start: I64, field_count: I64, out: I64, row0: int) -> None:
+    """Copy each decodable message's float64 bits into ``out[f, row0 + i]`` (3, T, W).
+
+    The values of field ``f`` go to ``out[f, row, :count]`` and NaN bits to the rest; the
+    rows of undecodable messages are NaN throughout.
+    """
+    width = out.shape[2]
+    for i in range(len(starts)):
+        row = row0 + i
+        for f in range(3):
+            count = 0 if error[i] else field_count[i, f]
+            pos = starts[i] + field_start[i, f]
+            for j in range(count):
+                out[f, row, j] = _f64_bits(data, pos + 8 * j, kind[i])
+            for j in range(count, width):
+                out[f, row, j] = NAN_BITS
+
+
+@njit
+def fill_chunk(out: U8, pos: int, source: U8, starts: I64, ends: I64, channel: I64,
+               log_time: I64, record: I64) -> int:
+    """Write a message record per message ``source[starts[i]:ends[i]]`` into ``out`` at ``pos``.
+
+    Each record is opcode 5, length, channel id, sequence 0, log time and publish time
+    (both ``log_time[i]``) and the CDR bytes; ``record[i]`` gets its offset in ``out``.
+    Returns the offset after the last record.
+    """
+    for i in range(len(starts)):
+        size = ends[i] - starts[i]
+        record[i] = pos
+        out[pos] = 5
+        length = size + MESSAGE_HEADER - 9
+        for k in range(8):
+            out[pos + 1 + k] = (length >> (8 * k)) & 0xFF
+        out[pos + 9] = channel[i] & 0xFF
+        out[pos + 10] = (channel[i] >> 8) & 0xFF
+        for k in range(4):
+            out[pos + 11 + k] = 0
+        t = log_time[i]
+        for k in range(8):
+            byte = (t >> (8 * k)) & 0xFF
+            out[pos + 15 + k] = byte
+            out[pos + 23 + k] = byte
+        out[pos + MESSAGE_HEADER:pos + MESSAGE_HEADER + size] = source[starts[i]:ends[i]]
+        pos += MESSAGE_HEADER + size
+    return pos

@@ -1,0 +1,381 @@
+"""Every message of one JointState topic of a bag as arrays, decoded in bulk.
+
+:func:`read_joint_state_arrays` walks the chunks of each MCAP file through its summary,
+decompresses them (none, zstd, lz4) and lays out every message record and its CDR with
+the loops of :mod:`joint_observer.bags.bulk.kernels`; names are decoded (with
+:func:`joint_observer.cdr.decode_joint_state`) only where a message's name bytes differ
+from the previous one's. The messages come in the order, and the floats with the bits,
+that :func:`joint_observer.bags.read_messages_tolerant` gives: per storage file, the
+messages of the topic's channels sorted by log time, ties in file order (rosbags merges
+the chunks by log time, then chunk offset), files one after the other.
+
+What the bulk path does not take (sqlite3, a compressed bag, an MCAP without summary or
+chunk index, a damaged file or chunk) is read with ``read_messages_tolerant`` and
+converted, so the result and the report are the same either way.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+import dataclasses
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, BinaryIO
+
+import lz4.frame  # type: ignore[import-untyped]
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from joint_observer import cdr
+from joint_observer.bags.bulk import kernels
+from joint_observer.bags.mcap_scan import zstd
+from joint_observer.bags.source import resolve
+from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
+from joint_observer.bags.topics import resolve_topic
+from joint_observer.core.errors import BagError
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from mcap.records import ChunkIndex
+    from numpy.typing import NDArray
+
+    from joint_observer.bags.reader import BagMessage
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+_CHUNK_HEAD = struct.Struct('<BQQQQI')  # opcode, length, start, end, uncompressed size, crc
+_U32 = struct.Struct('<I')
+_U64 = struct.Struct('<Q')
+
+
+@dataclass(frozen=True)
+class JointStateArrays:
+    """The messages of one JointState topic, row ``i`` the ``i``-th message.
+
+    Attributes:
+        topic: the topic read, as the bag names it.
+        log_time: (T,) int64, receive time (ns since epoch).
+        stamp: (T,) int64, header stamp sec * 1e9 + nanosec (ns); 0 where ``error``.
+        name_sets: the distinct joint name lists, in order of first appearance.
+        name_index: (T,) int32, the row's list in ``name_sets``; -1 where ``error``.
+        position: (T, W) float64 (rad or m), W the widest field of any message; NaN past
+            the row's ``position_length``.
+        velocity: (T, W) float64 (rad/s or m/s), likewise.
+        effort: (T, W) float64 (N m or N), likewise.
+        position_length: (T,) int32, values in the message's position; 0 where ``error``.
+        velocity_length: (T,) int32, likewise.
+        effort_length: (T,) int32, likewise.
+        error: (T,) int8, 0 for a decoded message, else the index + 1 in
+            :data:`joint_observer.cdr.REASONS` of why its CDR does not decode.
+        bulk: True if read by the bulk path, False if converted from
+            ``read_messages_tolerant``.
+
+    """
+
+    topic: str
+    log_time: NDArray[np.int64]
+    stamp: NDArray[np.int64]
+    name_sets: tuple[tuple[str, ...], ...]
+    name_index: NDArray[np.int32]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    effort: NDArray[np.float64]
+    position_length: NDArray[np.int32]
+    velocity_length: NDArray[np.int32]
+    effort_length: NDArray[np.int32]
+    error: NDArray[np.int8]
+    bulk: bool
+
+    def __len__(self) -> int:
+        """The number of messages."""
+        return len(self.log_time)
+
+    def reasons(self) -> dict[str, int]:
+        """The undecodable messages counted by drop reason (``cdr_truncated``, ...)."""
+        counts = np.bincount(self.error, minlength=len(cdr.REASONS) + 1)
+        return {r: int(counts[i + 1]) for i, r in enumerate(cdr.REASONS) if counts[i + 1]}
+
+
+class _NotBulk(Exception):  # noqa: N818 - a signal, not an error
+    """The bulk path does not take this bag; read it with read_messages_tolerant."""
+
+
+def read_joint_state_arrays(bag: str | Path, topic: str) -> tuple[JointStateArrays, ReadReport]:
+    """Read every message of JointState ``topic`` of ``bag`` into arrays, with a report.
+
+    Args:
+        bag: a rosbag2 directory (metadata.yaml + .mcap/.db3), a folder holding one bag
+            file, or a bare .mcap/.db3 file.
+        topic: the topic ('joint_states' matches '/joint_states').
+
+    Returns:
+        The arrays and the :class:`~joint_observer.bags.ReadReport` of the read: status
+        'corrupt' where messages do not decode (they are kept, flagged in ``error``), or
+        what ``read_messages_tolerant`` reported for a bag it read.
+
+    Raises:
+        BagError: as ``read_messages_tolerant`` (not a bag, no such topic, ...), or the
+            topic is not a sensor_msgs/msg/JointState.
+
+    """
+    source = resolve(bag)
+    expected, _ = _expectations(source, [topic])
+    try:
+        if source.storage_id != 'mcap' or (source.metadata or {}).get('compression_mode'):
+            raise _NotBulk
+        return _read_bulk(source.files, source.path, topic, expected)
+    except _NotBulk:
+        messages, report = read_messages_tolerant(bag, [topic])
+        return _from_messages(messages, topic), report
+
+
+# --- the bulk path -------------------------------------------------------------------------
+
+class _Rows:
+    """Output arrays that grow as chunks are read: T rows; fields (3, T, W) as int64 bits."""
+
+    def __init__(self, capacity: int) -> None:
+        self.n = 0
+        self.log_time = np.empty(capacity, np.int64)
+        self.stamp = np.zeros(capacity, np.int64)
+        self.error = np.zeros(capacity, np.int8)
+        self.name_index = np.full(capacity, -1, np.int32)
+        self.lengths = np.zeros((capacity, 3), np.int32)
+        self.fields = np.empty((3, capacity, 0), np.int64)
+
+    def reserve(self, rows: int, width: int) -> None:
+        """Make room for ``rows`` more rows of ``width`` values (old rows kept)."""
+        need = self.n + rows
+        cap = len(self.log_time)
+        if need > cap:
+            cap = max(need, 2 * cap)
+            for name in ('log_time', 'stamp', 'error', 'name_index', 'lengths'):
+                old = getattr(self, name)
+                new = np.zeros((cap, *old.shape[1:]), old.dtype)
+                new[:self.n] = old[:self.n]
+                setattr(self, name, new)
+            self.name_index[self.n:] = -1
+        old_width = self.fields.shape[2]
+        if cap > self.fields.shape[1] or width > old_width:
+            fields = np.empty((3, cap, max(width, old_width)), np.int64)
+            fields[:, :self.n, :old_width] = self.fields[:, :self.n]
+            fields[:, :self.n, old_width:] = kernels.NAN_BITS
+            self.fields = fields
+
+    def sort_from(self, first: int) -> None:
+        """Sort rows ``first:`` by log time, ties in their order (stable)."""
+        times = self.log_time[first:self.n]
+        if len(times) < 2 or bool(np.all(times[1:] >= times[:-1])):
+            return
+        order = np.argsort(times, kind='stable') + first
+        for name in ('log_time', 'stamp', 'error', 'name_index', 'lengths'):
+            array = getattr(self, name)
+            array[first:self.n] = array[order]
+        self.fields[:, first:self.n] = self.fields[:, order]
+
+
+class _Names:
+    """Name lists by their CDR bytes; decoded with cdr.py when the bytes change."""
+
+    def __init__(self) -> None:
+        self.sets: dict[tuple[str, ...], int] = {}
+        self.by_bytes: dict[bytes, int] = {}  # byte order + frame_id + names -> index or -code
+        self.last = -1
+
+    def index(self, message: bytes, names_end: int) -> int:
+        """The name set index of a message, or -(error code) if its strings are bad."""
+        key = message[1:2] + message[12:names_end]
+        found = self.by_bytes.get(key)
+        if found is None:
+            try:
+                names = cdr.decode_joint_state(message).name
+            except cdr.CdrError as err:
+                found = -(cdr.REASONS.index(err.reason) + 1)
+            else:
+                found = self.sets.setdefault(names, len(self.sets))
+            self.by_bytes[key] = found
+        return found
+
+
+def _read_bulk(files: tuple[Path, ...], path: Path, topic: str, expected: int | None
+               ) -> tuple[JointStateArrays, ReadReport]:
+    """The bulk read of every file; _NotBulk where a file is not one it takes."""
+    rows = _Rows(0)
+    names = _Names()
+    name = topic
+    for file in files:
+        with file.open('rb') as stream:
+            first = rows.n
+            name = _read_file(stream, topic, rows, names)
+            rows.sort_from(first)
+    arrays = _arrays(rows, names, name)
+    bad = int(np.count_nonzero(arrays.error))
+    status, detail = 'complete', ''
+    if bad:
+        counts = ', '.join(f'{n} {r}' for r, n in arrays.reasons().items())
+        status, detail = 'corrupt', f'{bad} messages on {name!r} do not decode: {counts}'
+    return arrays, ReadReport(path, len(arrays), expected, status, detail)  # type: ignore[arg-type]
+
+
+def _read_file(stream: BinaryIO, topic: str, rows: _Rows, names: _Names) -> str:
+    """Append the file's messages of ``topic`` (in file order) to ``rows``; its topic name."""
+    try:
+        reader = make_reader(stream)
+        profile = reader.get_header().profile
+        summary = reader.get_summary()
+    except (McapError, struct.error, EOFError, ValueError, KeyError) as err:
+        raise _NotBulk from err
+    if profile != 'ros2' or summary is None or not summary.chunk_indexes:
+        raise _NotBulk  # rosbags scans a file without chunk index front to back
+    found = resolve_topic(topic, {c.topic for c in summary.channels.values()})
+    if found is None:
+        raise _NotBulk  # let read_messages_tolerant name what is there
+    channels = [c for c in summary.channels.values() if c.topic == found]
+    for channel in channels:
+        schema = summary.schemas.get(channel.schema_id)
+        msgtype = schema.name if schema is not None else '?'
+        if msgtype != JOINT_STATE or channel.message_encoding != 'cdr':
+            msg = (f'topic {found!r} carries {msgtype} ({channel.message_encoding}), '
+                   f'expected {JOINT_STATE} (cdr)')
+            raise BagError(msg)
+    ids = {c.id for c in channels}
+    wanted = np.zeros(1 << 16, np.uint8)
+    wanted[list(ids)] = 1
+    if summary.statistics is not None:
+        counts = summary.statistics.channel_message_counts
+        rows.reserve(sum(counts.get(i, 0) for i in ids), 0)
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if ids & set(index.message_index_offsets):
+            _read_chunk(stream, index, wanted, rows, names)
+    return found
+
+
+def _chunk_data(stream: BinaryIO, index: ChunkIndex) -> np.ndarray:
+    """The uncompressed records of a chunk, its size and CRC checked (_NotBulk if bad)."""
+    stream.seek(index.chunk_start_offset)
+    record = stream.read(index.chunk_length)
+    if len(record) != index.chunk_length or len(record) < _CHUNK_HEAD.size + 4:
+        raise _NotBulk
+    opcode, _, _, _, size, crc = _CHUNK_HEAD.unpack_from(record)
+    pos = _CHUNK_HEAD.size
+    (n,) = _U32.unpack_from(record, pos)
+    compression = record[pos + 4:pos + 4 + n].decode(errors='replace')
+    pos += 4 + n
+    if opcode != 0x06 or pos + 8 > len(record):
+        raise _NotBulk
+    (stored,) = _U64.unpack_from(record, pos)
+    pos += 8
+    body = memoryview(record)[pos:pos + stored]
+    try:
+        if compression == '':
+            data: bytes | memoryview = body
+        elif compression == 'zstd':
+            data = zstd.ZstdDecompressor().decompress(body)
+        elif compression == 'lz4':
+            data = lz4.frame.decompress(body)
+        else:
+            raise _NotBulk
+    except (zstd.ZstdError, RuntimeError, ValueError) as err:
+        raise _NotBulk from err
+    if len(data) != size or (crc and zlib.crc32(data) != crc):
+        raise _NotBulk
+    return np.frombuffer(data, np.uint8)
+
+
+def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _Rows,
+                names: _Names) -> None:
+    """Append the wanted messages of one chunk to ``rows``."""
+    data = _chunk_data(stream, index)
+    status, log_times, starts, ends = kernels.index_chunk(
+        data, wanted, index.message_start_time, index.message_end_time)
+    if status != kernels.CHUNK_OK:
+        raise _NotBulk
+    n = len(starts)
+    error = np.zeros(n, np.int8)
+    kind = np.zeros(n, np.int8)
+    stamp = np.zeros(n, np.int64)
+    names_end = np.zeros(n, np.int64)
+    field_start = np.zeros((n, 3), np.int64)
+    field_count = np.zeros((n, 3), np.int64)
+    width = kernels.parse_joint_states(data, starts, ends, error, kind, stamp, names_end,
+                                       field_start, field_count)
+    same = kernels.same_names(data, starts, names_end, error)
+    kernel_ok = error == 0
+    index_of = np.full(n, -1, np.int32)
+    for i in np.flatnonzero(~same).tolist():
+        message = data[starts[i]:ends[i]].tobytes()
+        if error[i]:
+            error[i] = _reason(message, int(error[i]))
+        else:
+            found = names.index(message, int(names_end[i]))
+            error[i] = max(-found, 0)
+            index_of[i] = found
+    ok = np.flatnonzero(kernel_ok)
+    if len(ok):  # a message with the names of the previous decodable one shares its result
+        source = ok[np.maximum.accumulate(np.where(same[ok], 0, np.arange(len(ok))))]
+        index_of[ok] = index_of[source]
+        error[ok] = error[source]
+    rows.reserve(n, width)
+    row0 = rows.n
+    stop = row0 + n
+    good = error == 0
+    rows.log_time[row0:stop] = log_times
+    rows.stamp[row0:stop] = np.where(good, stamp, 0)
+    rows.error[row0:stop] = error
+    rows.name_index[row0:stop] = np.where(good, index_of, -1)
+    rows.lengths[row0:stop] = np.where(good[:, None], field_count, 0)
+    kernels.gather_fields(data, starts, error, kind, field_start, field_count, rows.fields,
+                          row0)
+    rows.n = stop
+
+
+def _reason(message: bytes, code: int) -> int:
+    """The error code cdr.py gives ``message`` (which checks UTF-8 before later fields)."""
+    try:
+        cdr.decode_joint_state(message)
+    except cdr.CdrError as err:
+        return cdr.REASONS.index(err.reason) + 1
+    return code
+
+
+def _arrays(rows: _Rows, names: _Names, topic: str) -> JointStateArrays:
+    """The arrays of the first ``rows.n`` rows."""
+    n = rows.n
+    fields = rows.fields[:, :n].view(np.float64)
+    lengths = rows.lengths[:n]
+    return JointStateArrays(
+        topic=topic, log_time=rows.log_time[:n], stamp=rows.stamp[:n],
+        name_sets=tuple(names.sets), name_index=rows.name_index[:n],
+        position=fields[0], velocity=fields[1], effort=fields[2],
+        position_length=lengths[:, 0], velocity_length=lengths[:, 1],
+        effort_length=lengths[:, 2], error=rows.error[:n], bulk=True)
+
+
+# --- the tolerant path ---------------------------------------------------------------------
+
+def _from_messages(messages: list[BagMessage], topic: str) -> JointStateArrays:
+    """The arrays of the JointState messages read_messages_tolerant returned."""
+    rows = _Rows(len(messages))
+    names = _Names()
+    width = max((len(getattr(m.msg, f)) for m in messages for f in cdr.FIELDS), default=0)
+    rows.reserve(len(messages), width)
+    rows.fields[:] = kernels.NAN_BITS
+    found = topic
+    for i, message in enumerate(messages):
+        if message.msgtype != JOINT_STATE:
+            msg = f'topic {message.topic!r} carries {message.msgtype}, expected {JOINT_STATE}'
+            raise BagError(msg)
+        found = message.topic
+        msg = message.msg
+        stamp = msg.header.stamp  # type: ignore[attr-defined]
+        rows.log_time[i] = message.log_time
+        rows.stamp[i] = stamp.sec * 1_000_000_000 + stamp.nanosec
+        rows.name_index[i] = names.sets.setdefault(tuple(msg.name), len(names.sets))  # type: ignore[attr-defined]
+        for f, field in enumerate(cdr.FIELDS):
+            values = np.asarray(getattr(msg, field), np.float64)
+            rows.lengths[i, f] = len(values)
+            rows.fields[f, i, :len(values)] = values.view(np.int64)
+    rows.n = len(messages)
+    arrays = _arrays(rows, names, found)
+    return dataclasses.replace(arrays, bulk=False)
