@@ -35,6 +35,12 @@ def _values(values: ArrayLike | None, shape: tuple[int, int], field: str
     return array
 
 
+def _bytes(values: NDArray[np.generic], dtype: str) -> NDArray[np.uint8]:
+    """(T, ...) values as (T, bytes) of ``dtype`` (little-endian)."""
+    array = np.ascontiguousarray(values, dtype=dtype)
+    return array.view(np.uint8).reshape(len(array), -1)
+
+
 def encode_joint_states(names: Sequence[str], stamps: ArrayLike,
                         position: ArrayLike | None = None, velocity: ArrayLike | None = None,
                         effort: ArrayLike | None = None, *, frame_id: str = ''
@@ -73,11 +79,12 @@ def encode_joint_states(names: Sequence[str], stamps: ArrayLike,
     template, starts = encoder.template(tuple(f for f, v in values.items() if v is not None))
     size = len(template)
     tiled = np.tile(np.frombuffer(template, np.uint8), (len(stamps), 1))
-    tiled[:, 4:8].view('<i4')[:, 0] = sec
-    tiled[:, 8:12].view('<u4')[:, 0] = nanosec
+    # byte copies: the float64 in a message are not 8-aligned in the buffer
+    tiled[:, 4:8] = _bytes(sec, '<i4')
+    tiled[:, 8:12] = _bytes(nanosec, '<u4')
     n = shape[1]
-    for (field, array), start in zip(values.items(), starts, strict=True):
+    for array, start in zip(values.values(), starts, strict=True):
         if array is not None and n:
-            tiled[:, start:start + 8 * n].view('<f8')[:] = array
+            tiled[:, start:start + 8 * n] = _bytes(array, '<f8')
     offsets = np.arange(len(stamps) + 1, dtype=np.int64) * size
     return tiled.reshape(-1), offsets

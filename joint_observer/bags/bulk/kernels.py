@@ -212,9 +212,9 @@ def same_names(data: U8, starts: I64, names_end: I64, error: NDArray[np.int8]
             a, b = starts[i], starts[previous]
             equal = data[a + 1] == data[b + 1]
             for j in range(12, names_end[i]):
-                if not equal:
+                if data[a + j] != data[b + j]:
+                    equal = False
                     break
-                equal = data[a + j] == data[b + j]
             same[i] = equal
         previous = i
     return same
@@ -231,11 +231,13 @@ def gather_fields(data: U8, starts: I64, error: NDArray[np.int8], kind: NDArray[
     width = out.shape[2]
     for i in range(len(starts)):
         row = row0 + i
+        swap = 0 if kind[i] else 7  # byte k of a value goes to byte k ^ swap
         for f in range(3):
             count = 0 if error[i] else field_count[i, f]
             pos = starts[i] + field_start[i, f]
-            for j in range(count):
-                out[f, row, j] = _f64_bits(data, pos + 8 * j, kind[i])
+            target = out[f, row].view(np.uint8)
+            for j in range(8 * count):
+                target[j ^ swap] = data[pos + j]
             for j in range(count, width):
                 out[f, row, j] = NAN_BITS
 
