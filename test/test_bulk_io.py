@@ -107,8 +107,10 @@ def pack(raws: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mixed_messages(count: int) -> tuple[list[int], list[bytes]]:
-    """Log times (ties, not in order) and CDR of JointStates with names that change, are
-    reordered, are empty, wider than they are named, some of them big-endian."""
+    """Log times (ties, not in order) and CDR of varied JointStates.
+
+    The names change, are reordered, are empty (with 4 values); some are big-endian.
+    """
     name_lists = [['a', 'b', 'c'], ['c', 'a', 'b'], [], ['a', 'b', 'c'], ['long_joint_name'] * 2]
     log_times, raws = [], []
     for i in range(count):
@@ -153,6 +155,15 @@ def damaged(raw: bytes, how: int) -> bytes:
     return raw.replace(b'b\x00', b'\xff\x00', 1)
 
 
+def reason_code(raw: bytes) -> int:
+    """0 if cdr.py decodes the message, else its reason's index + 1 in cdr.REASONS."""
+    try:
+        cdr.decode_joint_state(raw)
+    except cdr.CdrError as err:
+        return cdr.REASONS.index(err.reason) + 1
+    return 0
+
+
 def test_bulk_reader_flags_undecodable_messages_with_cdr_reasons(tmp_path: Path) -> None:
     log_times, raws = mixed_messages(400)
     bad = {17: 0, 18: 1, 60: 2, 61: 3, 62: 3, 200: 0}
@@ -166,14 +177,13 @@ def test_bulk_reader_flags_undecodable_messages_with_cdr_reasons(tmp_path: Path)
     order = np.argsort(log_times, kind='stable')
     assert arrays.log_time.tolist() == np.array(log_times)[order].tolist()
     for row, i in enumerate(order.tolist()):
-        try:
-            msg = cdr.decode_joint_state(raws[i])
-        except cdr.CdrError as err:
-            assert arrays.error[row] == cdr.REASONS.index(err.reason) + 1
+        code = reason_code(raws[i])
+        assert arrays.error[row] == code
+        if code:
             assert arrays.name_index[row] == -1
             assert np.isnan(arrays.position[row]).all()
         else:
-            assert_row(arrays, row, log_times[i], msg)
+            assert_row(arrays, row, log_times[i], cdr.decode_joint_state(raws[i]))
     assert arrays.reasons() == {'cdr_truncated': 2, 'cdr_encoding': 1, 'cdr_malformed': 3}
     assert report.corrupt
     assert '6 messages' in report.detail

@@ -44,8 +44,10 @@ def _u32(data: U8, pos: int, kind: int) -> int:
     """The CDR uint32 at ``pos`` in byte order ``kind``."""
     if kind:
         return _le(data, pos, 4)
-    return (np.int64(data[pos]) << 24) | (np.int64(data[pos + 1]) << 16) | (np.int64(data[pos + 2]) << 8) \
-        | np.int64(data[pos + 3])
+    value = 0
+    for k in range(4):
+        value = (value << 8) | np.int64(data[pos + k])
+    return value
 
 
 @njit
@@ -139,79 +141,87 @@ def _names_end(data: U8, s: int, size: int, kind: int) -> int:
     return p
 
 
-@njit
-def parse_joint_states(data: U8, starts: I64, ends: I64, error: NDArray[np.int8],
-                       kind: NDArray[np.int8], stamp: I64, names_end: I64,
-                       field_start: I64, field_count: I64) -> int:
-    """Lay out the JointState CDR of each message ``data[starts[i]:ends[i]]``, in place.
+#: the columns of a message's layout (:func:`parse_joint_states`)
+ERROR, KIND, STAMP, NAMES_END, FIELD_START, FIELD_COUNT = 0, 1, 2, 3, 4, 7
+LAYOUT_COLUMNS = 10
 
-    Fills, per message: ``error`` (0 or the code of the first check that fails), byte
-    order ``kind``, ``stamp`` (ns: sec * 1e9 + nanosec), ``names_end`` (message offset
-    after the names' padding), ``field_start`` and ``field_count`` (n, 3): message offset
-    and length of position, velocity and effort. Returns the widest field.
+
+@njit
+def _fields(data: U8, s: int, size: int, p: int, row: I64) -> int:
+    """Lay out position, velocity, effort from message offset ``p`` into ``row``; error code."""
+    k = row[KIND]
+    for f in range(3):
+        if p + 4 > size:
+            return TRUNCATED
+        count = _u32(data, s + p, k)
+        if count > _MAX_LENGTH:
+            return MALFORMED
+        first = p + 4 if count == 0 else ((p + 7) & ~7) + 4
+        end = first + 8 * count
+        if end > size:
+            return TRUNCATED
+        row[FIELD_START + f] = first
+        row[FIELD_COUNT + f] = count
+        p = end
+    return OK
+
+
+@njit
+def parse_joint_states(data: U8, starts: I64, ends: I64, layout: I64) -> int:
+    """Lay out the JointState CDR of each message ``data[starts[i]:ends[i]]`` in ``layout[i]``.
+
+    The columns: :data:`ERROR` (0 or the code of the first check that fails), :data:`KIND`
+    (byte order), :data:`STAMP` (ns: sec * 1e9 + nanosec), :data:`NAMES_END` (message
+    offset after the names' padding), then from :data:`FIELD_START` and :data:`FIELD_COUNT`
+    the message offset and length of position, velocity and effort. Returns the widest
+    field of the decodable messages.
     """
     widest = 0
     for i in range(len(starts)):
         s = starts[i]
         size = ends[i] - s
-        error[i] = OK
+        row = layout[i]
+        row[:] = 0
         if size >= 2 and (data[s] != 0 or data[s + 1] > 1):
-            error[i] = ENCODING
+            row[ERROR] = ENCODING
             continue
         if size < 16:  # the encapsulation, the stamp and the frame_id length
-            error[i] = TRUNCATED
+            row[ERROR] = TRUNCATED
             continue
         k = np.int64(data[s + 1])
-        kind[i] = k
+        row[KIND] = k
         sec = _u32(data, s + 4, k)
         if sec >= 1 << 31:
             sec -= 1 << 32
-        stamp[i] = sec * 1_000_000_000 + _u32(data, s + 8, k)
+        row[STAMP] = sec * 1_000_000_000 + _u32(data, s + 8, k)
         p = _names_end(data, s, size, k)
         if p < 0:
-            error[i] = -p
+            row[ERROR] = -p
             continue
-        names_end[i] = p
-        for f in range(3):
-            if p + 4 > size:
-                error[i] = TRUNCATED
-                break
-            count = _u32(data, s + p, k)
-            if count > _MAX_LENGTH:
-                error[i] = MALFORMED
-                break
-            if count == 0:
-                field_start[i, f] = p + 4
-                field_count[i, f] = 0
-                p += 4
-                continue
-            first = ((p + 7) & ~7) + 4
-            end = first + 8 * count
-            if end > size:
-                error[i] = TRUNCATED
-                break
-            field_start[i, f] = first
-            field_count[i, f] = count
-            widest = max(widest, count)
-            p = end
+        row[NAMES_END] = p
+        row[ERROR] = _fields(data, s, size, p, row)
+        if row[ERROR] == OK:
+            for f in range(3):
+                widest = max(widest, row[FIELD_COUNT + f])
     return widest
 
 
 @njit
-def same_names(data: U8, starts: I64, names_end: I64, error: NDArray[np.int8]
-               ) -> NDArray[np.bool_]:
-    """Per message: its bytes from 1 to ``names_end`` (byte order, frame_id, names) equal
-    those of the previous decodable message; False for the first and the undecodable.
+def same_names(data: U8, starts: I64, layout: I64) -> NDArray[np.bool_]:
+    """Per message: are its byte order, frame_id and names bytes the previous ones'.
+
+    Compared with the previous decodable message; False for the first and the undecodable.
     """
     same = np.zeros(len(starts), np.bool_)
     previous = -1
     for i in range(len(starts)):
-        if error[i]:
+        if layout[i, ERROR]:
             continue
-        if previous >= 0 and names_end[i] == names_end[previous]:
+        end = layout[i, NAMES_END]
+        if previous >= 0 and end == layout[previous, NAMES_END]:
             a, b = starts[i], starts[previous]
             equal = data[a + 1] == data[b + 1]
-            for j in range(12, names_end[i]):
+            for j in range(12, end):
                 if data[a + j] != data[b + j]:
                     equal = False
                     break
@@ -221,20 +231,20 @@ def same_names(data: U8, starts: I64, names_end: I64, error: NDArray[np.int8]
 
 
 @njit
-def gather_fields(data: U8, starts: I64, error: NDArray[np.int8], kind: NDArray[np.int8],
-                  field_start: I64, field_count: I64, out: I64, row0: int) -> None:
-    """Copy each decodable message's float64 bits into ``out[f, row0 + i]`` (3, T, W).
+def gather_fields(data: U8, starts: I64, layout: I64, error: NDArray[np.int8], out: I64,
+                  row0: int) -> None:
+    """Copy each message's float64 bits into ``out[f, row0 + i]`` (3, T, W).
 
     The values of field ``f`` go to ``out[f, row, :count]`` and NaN bits to the rest; the
-    rows of undecodable messages are NaN throughout.
+    rows of the messages with an ``error`` are NaN throughout.
     """
     width = out.shape[2]
     for i in range(len(starts)):
         row = row0 + i
-        swap = 0 if kind[i] else 7  # byte k of a value goes to byte k ^ swap
+        swap = 0 if layout[i, KIND] else 7  # byte k of a value goes to byte k ^ swap
         for f in range(3):
-            count = 0 if error[i] else field_count[i, f]
-            pos = starts[i] + field_start[i, f]
+            count = 0 if error[i] else layout[i, FIELD_COUNT + f]
+            pos = starts[i] + layout[i, FIELD_START + f]
             target = out[f, row].view(np.uint8)
             for j in range(8 * count):
                 target[j ^ swap] = data[pos + j]

@@ -16,9 +16,9 @@ converted, so the result and the report are the same either way.
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import zlib
-import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, BinaryIO
 
@@ -121,13 +121,13 @@ def read_joint_state_arrays(bag: str | Path, topic: str) -> tuple[JointStateArra
     """
     source = resolve(bag)
     expected, _ = _expectations(source, [topic])
-    try:
-        if source.storage_id != 'mcap' or (source.metadata or {}).get('compression_mode'):
-            raise _NotBulk
-        return _read_bulk(source.files, source.path, topic, expected)
-    except _NotBulk:
-        messages, report = read_messages_tolerant(bag, [topic])
-        return _from_messages(messages, topic), report
+    if source.storage_id == 'mcap' and not (source.metadata or {}).get('compression_mode'):
+        try:
+            return _read_bulk(source.files, source.path, topic, expected)
+        except _NotBulk:
+            pass
+    messages, report = read_messages_tolerant(bag, [topic])
+    return _from_messages(messages, topic), report
 
 
 # --- the bulk path -------------------------------------------------------------------------
@@ -292,15 +292,10 @@ def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _
     if status != kernels.CHUNK_OK:
         raise _NotBulk
     n = len(starts)
-    error = np.zeros(n, np.int8)
-    kind = np.zeros(n, np.int8)
-    stamp = np.zeros(n, np.int64)
-    names_end = np.zeros(n, np.int64)
-    field_start = np.zeros((n, 3), np.int64)
-    field_count = np.zeros((n, 3), np.int64)
-    width = kernels.parse_joint_states(data, starts, ends, error, kind, stamp, names_end,
-                                       field_start, field_count)
-    same = kernels.same_names(data, starts, names_end, error)
+    layout = np.empty((n, kernels.LAYOUT_COLUMNS), np.int64)
+    width = kernels.parse_joint_states(data, starts, ends, layout)
+    same = kernels.same_names(data, starts, layout)
+    error = layout[:, kernels.ERROR].astype(np.int8)
     kernel_ok = error == 0
     index_of = np.full(n, -1, np.int32)
     for i in np.flatnonzero(~same).tolist():
@@ -308,7 +303,7 @@ def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _
         if error[i]:
             error[i] = _reason(message, int(error[i]))
         else:
-            found = names.index(message, int(names_end[i]))
+            found = names.index(message, int(layout[i, kernels.NAMES_END]))
             error[i] = max(-found, 0)
             index_of[i] = found
     ok = np.flatnonzero(kernel_ok)
@@ -320,13 +315,13 @@ def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _
     row0 = rows.n
     stop = row0 + n
     good = error == 0
+    counts = layout[:, kernels.FIELD_COUNT:kernels.FIELD_COUNT + 3]
     rows.log_time[row0:stop] = log_times
-    rows.stamp[row0:stop] = np.where(good, stamp, 0)
+    rows.stamp[row0:stop] = np.where(good, layout[:, kernels.STAMP], 0)
     rows.error[row0:stop] = error
     rows.name_index[row0:stop] = np.where(good, index_of, -1)
-    rows.lengths[row0:stop] = np.where(good[:, None], field_count, 0)
-    kernels.gather_fields(data, starts, error, kind, field_start, field_count, rows.fields,
-                          row0)
+    rows.lengths[row0:stop] = np.where(good[:, None], counts, 0)
+    kernels.gather_fields(data, starts, layout, error, rows.fields, row0)
     rows.n = stop
 
 

@@ -123,7 +123,7 @@ class _BulkMcapStorage(McapWriter):
 
 def _empty_msgs() -> defaultdict[int, list[tuple[int, int]]]:
     """A pending chunk's (empty) message lists per channel, as rosbags keeps them."""
-    from collections import defaultdict  # noqa: PLC0415 - only the pending chunk needs it
+    from collections import defaultdict
 
     return defaultdict(list)
 
@@ -208,16 +208,14 @@ def _checked(path: Path, topic: str, messages: RawMessages
     offsets = np.asarray(messages.offsets)
     problem = ''
     if log_times.ndim != 1 or not np.issubdtype(log_times.dtype, np.integer):
-        problem = f'log times must be a (T,) integer array, found {log_times.dtype} ' \
-                  f'{log_times.shape}'
+        problem = f'log times must be (T,) integers, found {log_times.dtype} {log_times.shape}'
     elif len(log_times) and (int(log_times.min()) < 0 or int(log_times.max()) >= _MAX_TIME):
-        problem = f'log times must be ns in [0, 2**63), found {log_times.min()}..' \
-                  f'{log_times.max()}'
+        problem = f'log times must be ns in [0, 2**63), found {log_times.min()}..{log_times.max()}'
     elif buffer.dtype != np.uint8 or buffer.ndim != 1:
         problem = f'the buffer must be (bytes,) uint8, found {buffer.dtype} {buffer.shape}'
     elif offsets.shape != (len(log_times) + 1,) or not np.issubdtype(offsets.dtype, np.integer):
-        problem = f'offsets must be (T + 1,) = ({len(log_times) + 1},) integers, found ' \
-                  f'{offsets.dtype} {offsets.shape}'
+        problem = (f'offsets must be (T + 1,) = ({len(log_times) + 1},) integers, found '
+                   f'{offsets.dtype} {offsets.shape}')
     elif offsets[0] < 0 or offsets[-1] > len(buffer) or bool(np.any(np.diff(offsets) < 4)):
         problem = (f'offsets must rise by >= 4 bytes (a CDR header) from >= 0 to at most the '
                    f'buffer size {len(buffer)}')
