@@ -33,10 +33,10 @@ NAN_BITS = 0x7FF8000000000000
 @njit
 def _le(data: U8, pos: int, size: int) -> int:
     """The unsigned little-endian integer of ``size`` bytes at ``pos`` (8 bytes wrap to int64)."""
-    value = 0
+    value = np.int64(0)
     for k in range(size - 1, -1, -1):
         value = (value << 8) | np.int64(data[pos + k])
-    return value
+    return int(value)
 
 
 @njit
@@ -44,10 +44,10 @@ def _u32(data: U8, pos: int, kind: int) -> int:
     """The CDR uint32 at ``pos`` in byte order ``kind``."""
     if kind:
         return _le(data, pos, 4)
-    value = 0
+    value = np.int64(0)
     for k in range(4):
         value = (value << 8) | np.int64(data[pos + k])
-    return value
+    return int(value)
 
 
 @njit
@@ -55,10 +55,10 @@ def _f64_bits(data: U8, pos: int, kind: int) -> int:
     """The 8 bytes at ``pos`` as the int64 bits of a float64 in byte order ``kind``."""
     if kind:
         return _le(data, pos, 8)
-    value = 0
+    value = np.int64(0)
     for k in range(8):
         value = (value << 8) | np.int64(data[pos + k])
-    return value
+    return int(value)
 
 
 @njit
@@ -188,7 +188,7 @@ def parse_joint_states(data: U8, starts: I64, ends: I64, layout: I64) -> int:
         if size < 16:  # the encapsulation, the stamp and the frame_id length
             row[ERROR] = TRUNCATED
             continue
-        k = np.int64(data[s + 1])
+        k = 1 if data[s + 1] else 0
         row[KIND] = k
         sec = _u32(data, s + 4, k)
         if sec >= 1 << 31:

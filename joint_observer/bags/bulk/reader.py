@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import sys
 import zlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, BinaryIO
@@ -29,11 +30,15 @@ from mcap.reader import make_reader
 
 from joint_observer import cdr
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.mcap_scan import zstd
 from joint_observer.bags.source import resolve
 from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
 from joint_observer.bags.topics import resolve_topic
 from joint_observer.core.errors import BagError
+
+if sys.version_info >= (3, 14):  # as joint_observer.bags.mcap_scan
+    from compression import zstd
+else:
+    from backports import zstd
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -362,13 +367,13 @@ def _from_messages(messages: list[BagMessage], topic: str) -> JointStateArrays:
             msg = f'topic {message.topic!r} carries {message.msgtype}, expected {JOINT_STATE}'
             raise BagError(msg)
         found = message.topic
-        msg = message.msg
-        stamp = msg.header.stamp  # type: ignore[attr-defined]
+        state = message.msg
+        stamp = state.header.stamp  # type: ignore[attr-defined]
         rows.log_time[i] = message.log_time
         rows.stamp[i] = stamp.sec * 1_000_000_000 + stamp.nanosec
-        rows.name_index[i] = names.sets.setdefault(tuple(msg.name), len(names.sets))  # type: ignore[attr-defined]
+        rows.name_index[i] = names.sets.setdefault(tuple(state.name), len(names.sets))  # type: ignore[attr-defined]
         for f, field in enumerate(cdr.FIELDS):
-            values = np.asarray(getattr(msg, field), np.float64)
+            values = np.asarray(getattr(state, field), np.float64)
             rows.lengths[i, f] = len(values)
             rows.fields[f, i, :len(values)] = values.view(np.int64)
     rows.n = len(messages)

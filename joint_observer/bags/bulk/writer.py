@@ -12,6 +12,7 @@ own, so rosbags, mcap-ros2-support and ``joint-observer info`` read the bag as a
 from __future__ import annotations
 
 import struct
+import sys
 from collections.abc import Mapping
 from io import BytesIO
 from typing import TYPE_CHECKING, NamedTuple
@@ -21,9 +22,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.mcap_scan import zstd
 from joint_observer.bags.writer import BagWriter
 from joint_observer.core.errors import BagError
+
+if sys.version_info >= (3, 14):  # as joint_observer.bags.mcap_scan
+    from compression import zstd
+else:
+    from backports import zstd
 
 if TYPE_CHECKING:
     from collections import defaultdict
@@ -88,7 +93,7 @@ class _BulkMcapStorage(McapWriter):
         times = batch.log_time[a:b]
         start, end = int(times.min()), int(times.max())
         stored = data if compression == '' else np.frombuffer(
-            zstd.compress(data, level=1), np.uint8)
+            zstd.compress(data.data, level=1), np.uint8)
         head = BytesIO()
         head.write(_CHUNK.pack(start, end, len(data), 0))
         _string(head, compression)
@@ -96,7 +101,7 @@ class _BulkMcapStorage(McapWriter):
         chunk_start = self.bio.tell()
         self.bio.write(b'\x06' + struct.pack('<Q', head.tell() + len(stored)))
         self.bio.write(head.getbuffer())
-        self.bio.write(memoryview(stored))
+        self.bio.write(stored.data)
         chunk_end = self.bio.tell()
         offsets = BytesIO()
         channels = batch.channel[a:b]
