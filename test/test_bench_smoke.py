@@ -33,6 +33,7 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
                   'speed ratio', 'sigma sweep'], False),
     'scaling': ([], ['pipeline kalman N=128', 'node callback kalman N=128'], True),
     'replay': ([], ['replay / read N=1'], False),
+    'replay_scale': ([], ['read_joint_state_arrays / read_messages_tolerant'], False),
     'batch': ([], ['kalman N=1 batch', 'lti_scan alone'], False),
     'filler': ([], ['filler / observer, 14 joints 1000 Hz', 'filler via rclpy / filler'], True),
     'jitter': ([], ['kalman steady state, jitter +-20 us', 'luenberger, jitter +-100 us'], False),
