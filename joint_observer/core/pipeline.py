@@ -488,20 +488,20 @@ class ObserverPipeline:
         clean = np.zeros(T, dtype=np.bool_)
         Y, U = np.zeros((T, N)), np.zeros((T, N))
         for s, names in enumerate(stream.name_sets):
-            members = np.flatnonzero(stream.name_set == s)
+            members = np.flatnonzero(stream.name_index == s)
             if not len(members):
                 continue
-            n_values = stream.n_position[members]
+            n_values = stream.position_length[members]
             width = len(names) if names or not reader.index.by_index else N
             idx = reader.index.lookup(reader.index.names(names, width))
             if isinstance(idx, str):
                 continue
             ok = ((n_values == width)
-                  & np.isin(stream.n_velocity[members], (0, width))
-                  & np.isin(stream.n_effort[members], (0, width)))
+                  & np.isin(stream.velocity_length[members], (0, width))
+                  & np.isin(stream.effort_length[members], (0, width)))
             q = stream.position[members[:, None], idx[None, :]]
             ok &= np.abs(q).max(axis=1) <= reader.max_position
-            has_effort = stream.n_effort[members] > 0
+            has_effort = stream.effort_length[members] > 0
             if reader.use_effort:
                 e = stream.effort[members[:, None], idx[None, :]]
                 e_ok = np.abs(np.where(has_effort[:, None], e, 0.0)).max(axis=1) <= reader.max_effort
@@ -523,21 +523,23 @@ class MessageArrays:
     """A stream of JointState messages as arrays, in the order they were received.
 
     Message k has receive time ``log_time[k]`` and header stamp ``stamp[k]`` (ns), the
-    names ``name_sets[name_set[k]]``, and ``n_position[k]`` positions in
-    ``position[k, :n_position[k]]`` (likewise velocity and effort; the arrays are (T, W)
-    float64, W the widest message).
+    names ``name_sets[name_index[k]]``, and ``position_length[k]`` positions in
+    ``position[k, :position_length[k]]`` (likewise velocity and effort; the arrays are (T, W)
+    float64, W the widest message). A bag's reader
+    (:class:`joint_observer.bags.bulk.JointStateArrays`) adds the topic and what did not
+    decode.
     """
 
     log_time: NDArray[np.int64]
     stamp: NDArray[np.int64]
     name_sets: tuple[tuple[str, ...], ...]
-    name_set: NDArray[np.int32]
+    name_index: NDArray[np.int32]
     position: Array
     velocity: Array
     effort: Array
-    n_position: NDArray[np.int32]
-    n_velocity: NDArray[np.int32]
-    n_effort: NDArray[np.int32]
+    position_length: NDArray[np.int32]
+    velocity_length: NDArray[np.int32]
+    effort_length: NDArray[np.int32]
 
     def __len__(self) -> int:
         """Messages in the stream."""
@@ -546,35 +548,35 @@ class MessageArrays:
     def message(self, k: int) -> ArrayMessage:
         """Message k as a JointState-like object (what :meth:`ObserverPipeline.process` reads)."""
         sec, nanosec = split_ns(int(self.stamp[k]))
-        return ArrayMessage(_Header(_Time(sec, nanosec)), self.name_sets[self.name_set[k]],
-                            self.position[k, :self.n_position[k]],
-                            self.velocity[k, :self.n_velocity[k]],
-                            self.effort[k, :self.n_effort[k]])
+        return ArrayMessage(_Header(_Time(sec, nanosec)), self.name_sets[self.name_index[k]],
+                            self.position[k, :self.position_length[k]],
+                            self.velocity[k, :self.velocity_length[k]],
+                            self.effort[k, :self.effort_length[k]])
 
 
 def message_arrays(messages: Sequence[JointStateLike], log_times: Sequence[int]) -> MessageArrays:
     """The :class:`MessageArrays` of JointState-like messages received at ``log_times`` (ns)."""
     T = len(messages)
     sets: dict[tuple[str, ...], int] = {}
-    name_set = np.empty(T, dtype=np.int32)
-    lengths = np.zeros((3, T), dtype=np.int32)
+    name_index = np.empty(T, dtype=np.int32)
     fields = [[_values(getattr(m, f)) for m in messages] for f in ('position', 'velocity', 'effort')]
+    lengths = np.array([[len(v) for v in values] for values in fields],
+                       dtype=np.int32).reshape(3, T)
     for k, m in enumerate(messages):
-        name_set[k] = sets.setdefault(tuple(m.name), len(sets))
-        for f in range(3):
-            lengths[f, k] = len(fields[f][k])
-    W = int(lengths.max(initial=0))
-    values = []
-    for f in range(3):
-        a = np.full((T, W), np.nan)
-        for k, v in enumerate(fields[f][:T]):
+        name_index[k] = sets.setdefault(tuple(m.name), len(sets))
+    width = int(lengths.max(initial=0))
+    padded = []
+    for values in fields:
+        a = np.full((T, width), np.nan)
+        for k, v in enumerate(values):
             a[k, :len(v)] = v
-        values.append(a)
+        padded.append(a)
     return MessageArrays(
         log_time=np.asarray(log_times, dtype=np.int64),
         stamp=np.fromiter((stamp_ns(m.header.stamp) for m in messages), dtype=np.int64, count=T),
-        name_sets=tuple(sets), name_set=name_set, position=values[0], velocity=values[1],
-        effort=values[2], n_position=lengths[0], n_velocity=lengths[1], n_effort=lengths[2])
+        name_sets=tuple(sets), name_index=name_index, position=padded[0], velocity=padded[1],
+        effort=padded[2], position_length=lengths[0], velocity_length=lengths[1],
+        effort_length=lengths[2])
 
 
 @dataclass(frozen=True)

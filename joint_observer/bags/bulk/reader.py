@@ -34,6 +34,7 @@ from joint_observer.bags.source import resolve
 from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
 from joint_observer.bags.topics import resolve_topic
 from joint_observer.core.errors import BagError
+from joint_observer.core.pipeline import MessageArrays, message_arrays
 
 if sys.version_info >= (3, 14):  # as joint_observer.bags.mcap_scan
     from compression import zstd
@@ -54,23 +55,17 @@ _U32 = struct.Struct('<I')
 _U64 = struct.Struct('<Q')
 
 
-@dataclass(frozen=True)
-class JointStateArrays:
-    """The messages of one JointState topic, row ``i`` the ``i``-th message.
+@dataclass(frozen=True, kw_only=True)
+class JointStateArrays(MessageArrays):
+    """The messages of one JointState topic of a bag, row ``i`` the ``i``-th message.
+
+    The fields of :class:`~joint_observer.core.pipeline.MessageArrays` (log_time and stamp
+    in ns, name_sets and name_index, position/velocity/effort (T, W) float64 NaN past each
+    row's ``*_length``), where a message that does not decode has stamp 0, name_index -1
+    and lengths 0, plus:
 
     Attributes:
         topic: the topic read, as the bag names it.
-        log_time: (T,) int64, receive time (ns since epoch).
-        stamp: (T,) int64, header stamp sec * 1e9 + nanosec (ns); 0 where ``error``.
-        name_sets: the distinct joint name lists, in order of first appearance.
-        name_index: (T,) int32, the row's list in ``name_sets``; -1 where ``error``.
-        position: (T, W) float64 (rad or m), W the widest field of any message; NaN past
-            the row's ``position_length``.
-        velocity: (T, W) float64 (rad/s or m/s), likewise.
-        effort: (T, W) float64 (N m or N), likewise.
-        position_length: (T,) int32, values in the message's position; 0 where ``error``.
-        velocity_length: (T,) int32, likewise.
-        effort_length: (T,) int32, likewise.
         error: (T,) int8, 0 for a decoded message, else the index + 1 in
             :data:`joint_observer.cdr.REASONS` of why its CDR does not decode.
         bulk: True if read by the bulk path, False if converted from
@@ -79,22 +74,8 @@ class JointStateArrays:
     """
 
     topic: str
-    log_time: NDArray[np.int64]
-    stamp: NDArray[np.int64]
-    name_sets: tuple[tuple[str, ...], ...]
-    name_index: NDArray[np.int32]
-    position: NDArray[np.float64]
-    velocity: NDArray[np.float64]
-    effort: NDArray[np.float64]
-    position_length: NDArray[np.int32]
-    velocity_length: NDArray[np.int32]
-    effort_length: NDArray[np.int32]
     error: NDArray[np.int8]
     bulk: bool
-
-    def __len__(self) -> int:
-        """The number of messages."""
-        return len(self.log_time)
 
     def reasons(self) -> dict[str, int]:
         """The undecodable messages counted by drop reason (``cdr_truncated``, ...)."""
@@ -356,26 +337,14 @@ def _arrays(rows: _Rows, names: _Names, topic: str) -> JointStateArrays:
 
 def _from_messages(messages: list[BagMessage], topic: str) -> JointStateArrays:
     """The arrays of the JointState messages read_messages_tolerant returned."""
-    rows = _Rows(len(messages))
-    names = _Names()
-    width = max((len(getattr(m.msg, f)) for m in messages for f in cdr.FIELDS), default=0)
-    rows.reserve(len(messages), width)
-    rows.fields[:] = kernels.NAN_BITS
-    found = topic
-    for i, message in enumerate(messages):
+    for message in messages:
         if message.msgtype != JOINT_STATE:
             msg = f'topic {message.topic!r} carries {message.msgtype}, expected {JOINT_STATE}'
             raise BagError(msg)
-        found = message.topic
-        state = message.msg
-        stamp = state.header.stamp  # type: ignore[attr-defined]
-        rows.log_time[i] = message.log_time
-        rows.stamp[i] = stamp.sec * 1_000_000_000 + stamp.nanosec
-        rows.name_index[i] = names.sets.setdefault(tuple(state.name), len(names.sets))  # type: ignore[attr-defined]
-        for f, field in enumerate(cdr.FIELDS):
-            values = np.asarray(getattr(state, field), np.float64)
-            rows.lengths[i, f] = len(values)
-            rows.fields[f, i, :len(values)] = values.view(np.int64)
-    rows.n = len(messages)
-    arrays = _arrays(rows, names, found)
-    return dataclasses.replace(arrays, bulk=False)
+    arrays = message_arrays([m.msg for m in messages],  # type: ignore[misc]
+                            [m.log_time for m in messages])
+    found = messages[-1].topic if messages else topic
+    return JointStateArrays(**{f.name: getattr(arrays, f.name)
+                               for f in dataclasses.fields(arrays)},
+                            topic=found, error=np.zeros(len(messages), dtype=np.int8),
+                            bulk=False)
