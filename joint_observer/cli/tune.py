@@ -11,46 +11,42 @@ HELP = ("identify each joint's encoder noise, quantization, process noise (and d
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --topic, -o, --png, --force."""
-    parser.add_argument('bag', help='rosbag2 bag directory or .mcap/.db3 file')
+    """BAG, --topic, -o, --png, --force, and a fleet's --jobs, --scheduler."""
+    from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
+
+    parser.add_argument('bag', metavar='BAG', help=BAG_HELP)
     parser.add_argument('--topic', help='the JointState topic (default: the one with the most '
                         'messages, not *_true, *_estimated or *_filled)')
     parser.add_argument('-o', '--output', help='write the observer params YAML here '
-                        '(observer --ros-args --params-file PATH)')
+                        '(observer --ros-args --params-file PATH); for a fleet, a folder (each '
+                        "bag's NAME.yaml and NAME.png)")
     parser.add_argument('--png', help='the report PNG (default: next to -o, else '
-                        'BAGNAME_tune.png in the current directory)')
+                        'BAGNAME_tune.png in the current directory; one bag only)')
     parser.add_argument('--force', action='store_true', help='overwrite the params file')
+    add_fleet_arguments(parser, examples=EXAMPLES)
+
+
+EXAMPLES = """examples:
+  joint-observer tune bags/arm_6dof_500hz -o arm.yaml     # arm.yaml and arm.png
+  joint-observer tune bags/ -o out/tuned                  # every bag under bags/
+  joint-observer tune /shared/bags -o /shared/tuned --scheduler tcp://10.0.0.5:8786
+"""
 
 
 def run(args: argparse.Namespace) -> int:
-    """Identify, print the report, draw it, write the params."""
-    from joint_observer.core.config import parse_observer
-    from joint_observer.core.identification import innovations
-    from joint_observer.offline.streams import read_joint_stream
-    from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
-    from joint_observer.offline.tuning import observer_parameters, tune_stream
+    """Identify, print the report, draw it, write the params; a fleet folder: every bag."""
+    from joint_observer.cli.fleet_args import maybe_fleet
+    from joint_observer.offline.bag_commands import tune_bag
 
+    code = maybe_fleet('tune', args, {'topic': args.topic}, single_only=('png',))
+    if code is not None:
+        return code
     out = Path(args.output) if args.output else None
     if out is not None and out.exists() and not args.force:
         print(f'joint-observer tune: error: {out} exists already, not overwriting (use --force)',
               file=sys.stderr)
         return 2
-    stream = read_joint_stream(args.bag, args.topic)
-    tunings = tune_stream(stream)
-    params = observer_parameters(stream, tunings)
-    config = parse_observer(params)  # what the observer would refuse, refused here
-    print(format_report(stream.topic, tunings))
-    if not any(t.moves for t in tunings):
-        print(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
-              'positions and q is not identified (the params file uses the default q)')
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
                                            Path(f'{Path(args.bag).name or "bag"}_tune.png'))
-    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma)
-           for j, t in enumerate(tunings)]
-    plot_report(tunings, nus, png)
-    print(f'report drawn in {png}')
-    if out is not None:
-        out.write_text(params_yaml(params, source=str(args.bag)), encoding='utf-8')
-        print(f'observer parameters written to {out} (rate {config.rate:.4g} Hz, '
-              f'{len(config.joints)} joints)')
+    tune_bag(args.bag, topic=args.topic, output=out, png=png, emit=print)
     return 0

@@ -1,0 +1,119 @@
+"""One bag's replay and tune, as ``joint-observer replay|tune BAG`` and a fleet's jobs run them.
+
+:func:`replay_bag` and :func:`tune_bag` read the bag, do the work, write the outputs and
+hand each block of their report to ``emit`` (the single-bag command prints it, a fleet's
+per-bag job writes it to the bag's log); they return what the fleet's summary needs. The
+command checks its arguments and what it would overwrite before calling them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from joint_observer.core.config import parse_observer
+from joint_observer.core.identification import innovations
+from joint_observer.offline.replay import (
+    compare_recorded,
+    format_comparison,
+    replay,
+    truth_figures,
+    write_bag,
+    write_csv,
+)
+from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
+from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
+from joint_observer.offline.tuning import (
+    model_free_config,
+    observer_parameters,
+    summary,
+    tune_stream,
+)
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from pathlib import Path
+
+    from joint_observer.core.config import ObserverConfig
+    from joint_observer.core.identification import JointTuning
+    from joint_observer.offline.replay import ReplayResult
+
+@dataclass(frozen=True)
+class ReplayOutcome:
+    """A replay of one bag: its result, the config it ran, the tunings (None with a config)."""
+
+    result: ReplayResult
+    config: ObserverConfig
+    tunings: tuple[JointTuning, ...] | None
+
+
+@dataclass(frozen=True)
+class TuneOutcome:
+    """A tuning of one bag: its topic, each joint's tuning and the observer parameters."""
+
+    topic: str
+    tunings: tuple[JointTuning, ...]
+    parameters: dict[str, Any]
+    config: ObserverConfig
+
+
+def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable[[str], None],
+               warn: Callable[[str], None], topic: str | None = None,
+               output: Path | None = None, force: bool = False,
+               progress: Callable[[int, int], None] | None = None,
+               replayed: Callable[[], None] | None = None) -> ReplayOutcome:
+    """Replay ``bag`` (model-free when ``config`` is None), write ``output``, report.
+
+    ``output``: a .csv file or an MCAP bag directory (``force`` replaces it). ``warn``
+    takes the warning of a damaged bag; ``replayed`` is called once the replay is done,
+    before anything more is reported (the command ends its progress line there).
+    """
+    read, tunings = None, None
+    if config is None:
+        topic, messages, report = read_joint_states(bag, topic)
+        read = (messages, report)  # read once: the tuning and the replay take the same
+        stream = joint_stream(topic, messages, report)
+        config, tunings = model_free_config(stream)
+        emit(summary(stream, tunings, config))
+    result = replay(bag, config, topic=topic, progress=progress, read=read)
+    if replayed is not None:
+        replayed()
+    if not result.report.complete:
+        warn(f'warning: {result.report}')
+    emit(f'{result.topic}: {result.read} samples read, {len(result.stamps)} estimates, '
+         f'dropped {dict(result.drops) or 0}, resets {dict(result.resets) or 0}')
+    if output is not None:
+        (write_csv if output.suffix == '.csv' else write_bag)(result, output, force=force)
+        emit(f'estimates written to {output}')
+    text = truth_figures(bag, result, config)
+    if text:
+        emit(text)
+    comparison = compare_recorded(bag, result)
+    if comparison is not None:
+        emit(format_comparison(comparison))
+    return ReplayOutcome(result, config, tunings)
+
+
+def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
+             topic: str | None = None, output: Path | None = None) -> TuneOutcome:
+    """Identify every joint of ``bag``, report, draw ``png``, write the params ``output``.
+
+    ``output`` is written whether it exists or not: the command refuses it before.
+    """
+    stream = read_joint_stream(bag, topic)
+    tunings = tune_stream(stream)
+    params = observer_parameters(stream, tunings)
+    config = parse_observer(params)  # what the observer would refuse, refused here
+    emit(format_report(stream.topic, tunings))
+    if not any(t.moves for t in tunings):
+        emit(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
+             'positions and q is not identified (the params file uses the default q)')
+    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma)
+           for j, t in enumerate(tunings)]
+    plot_report(tunings, nus, png)
+    emit(f'report drawn in {png}')
+    if output is not None:
+        output.write_text(params_yaml(params, source=str(bag)), encoding='utf-8')
+        emit(f'observer parameters written to {output} (rate {config.rate:.4g} Hz, '
+             f'{len(config.joints)} joints)')
+    return TuneOutcome(stream.topic, tunings, params, config)
