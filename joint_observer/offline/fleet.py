@@ -30,6 +30,7 @@ A row holds the noise and the velocity std of the observer the command ran or tu
 from __future__ import annotations
 
 import csv
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -61,7 +62,7 @@ class FleetError(JointObserverError):
 class SummaryRow:
     """One joint of one bag in the summary (units as in the module docstring)."""
 
-    bag: str  # the bag's path relative to the fleet folder
+    bag: str  # the bag's path relative to the fleet folder (POSIX separators)
     joint: str = ''
     sigma: float | None = None
     q: float | None = None
@@ -85,11 +86,14 @@ def _cell(value: object) -> str:
 class BagJob:
     """One bag of a fleet: where it is, its outputs' name and folder, the command's options.
 
-    ``options``: ``topic`` and ``config`` (a params YAML, replay only), as the command's
-    ``--topic`` and ``--config``; absent or None for the default.
+    ``bag`` and ``out_dir`` are absolute (a worker elsewhere has another working
+    directory), ``rel`` is the bag's path relative to the fleet folder, ``name`` its
+    outputs' name (:func:`output_name`). ``options``: ``topic`` and ``config`` (a params
+    YAML, replay only), as the command's ``--topic`` and ``--config``; None the default.
     """
 
     bag: str
+    rel: str
     name: str
     out_dir: str
     options: Mapping[str, Any] = field(default_factory=dict)
@@ -170,8 +174,9 @@ def plan(command: str, root: str | Path, out_dir: str | Path | None,
                '(metadata.yaml + .mcap/.db3), a .mcap/.db3 file, or a folder with bags in its '
                f'subfolders, found {found if found else "an empty folder"}')
         raise FleetError(msg)
-    jobs = [BagJob(str(bag), output_name(root, bag), str(out_dir or ''), dict(options))
-            for bag in bags]
+    out = '' if out_dir is None else str(Path(out_dir).resolve())
+    jobs = [BagJob(str(bag.resolve()), bag.relative_to(root).as_posix(), output_name(root, bag),
+                   out, dict(options)) for bag in bags]
     names = [job.name for job in jobs]
     if twins := sorted({n for n in names if names.count(n) > 1}):
         msg = (f'{root}: bags whose outputs would have the same name: {", ".join(twins)} '
@@ -209,7 +214,7 @@ def run_job(command: str, job: BagJob) -> BagResult:
     except Exception as exc:  # noqa: BLE001 - a bag that fails is a row, not the fleet's end
         error = describe_error(exc)
         lines.append(f'error: {error}')
-        outputs, rows = (), (SummaryRow(job.name, error=error),)
+        outputs, rows = (), (SummaryRow(job.rel, error=error),)
     log = job.output('.txt')
     log.write_text('\n'.join(lines) + '\n', encoding='utf-8')
     return BagResult(job.name, (*outputs, str(log)), rows, error, time.perf_counter() - start)
@@ -226,7 +231,7 @@ def describe_error(exc: BaseException) -> str:
 def failed(job: BagJob, exc: BaseException) -> BagResult:
     """The result of a job whose worker failed before the job could say how it went."""
     error = f'the worker failed: {describe_error(exc)}'
-    return BagResult(job.name, (), (SummaryRow(job.name, error=error),), error, 0.0)
+    return BagResult(job.name, (), (SummaryRow(job.rel, error=error),), error, 0.0)
 
 
 def run_local(command: str, jobs: Sequence[BagJob], *, workers: int,
@@ -246,12 +251,24 @@ def run_local(command: str, jobs: Sequence[BagJob], *, workers: int,
         for job in jobs:
             finish(run_job(command, job))
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                                 mp_context=_forkserver()) as pool:
             futures: dict[Future[BagResult], BagJob] = {
                 pool.submit(run_job, command, job): job for job in jobs}
             for future in as_completed(futures):
                 finish(_outcome(future, futures[future]))
     return [results[job.name] for job in jobs]
+
+
+def _forkserver() -> multiprocessing.context.BaseContext:
+    """Workers forked from a server that imported the jobs once, not from this process.
+
+    Forking this process itself would copy whatever threads and locks it holds (a test
+    run's, a dask client's) into every worker.
+    """
+    context = multiprocessing.get_context('forkserver')
+    context.set_forkserver_preload([__name__, 'joint_observer.offline.bag_commands'])
+    return context
 
 
 def _outcome(future: Any, job: BagJob) -> BagResult:  # noqa: ANN401 - a local or dask future
@@ -334,7 +351,7 @@ def replay_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
     sigma = np.sqrt(cfg.measurement_variance)
     resets, drops = sum(result.resets.values()), sum(result.drops.values())
     rows = tuple(
-        SummaryRow(job.name, joint, float(sigma[j]), float(cfg.process_noise[j]), std,
+        SummaryRow(job.rel, joint, float(sigma[j]), float(cfg.process_noise[j]), std,
                    resets, drops)
         for j, (joint, std) in enumerate(zip(cfg.joints, velocity_std(cfg), strict=True)))
     return (str(out),), rows
@@ -364,7 +381,7 @@ def tune_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryRow
     outcome = tune_bag(job.bag, topic=job.options.get('topic'), output=out, png=png, emit=emit)
     q = outcome.parameters['process_noise']
     rows = tuple(
-        SummaryRow(job.name, t.name, float(t.sigma), float(q[j]), t.predicted_velocity_std,
+        SummaryRow(job.rel, t.name, float(t.sigma), float(q[j]), t.predicted_velocity_std,
                    None, t.dropped)
         for j, t in enumerate(outcome.tunings))
     return (str(out), str(png)), rows

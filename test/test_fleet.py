@@ -1,0 +1,222 @@
+"""A fleet of bags: ``joint-observer replay|tune DIR -o FOLDER``, locally and on a dask cluster.
+
+The fleet: two small generated bags (a bag folder with two joints, a bare .mcap file with
+one) and a broken one (a corrupt metadata.yaml). The same summary must come out of one
+process, two local processes and a dask LocalCluster of two worker processes.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from joint_observer.bags import BagWriter, msg_class, read_messages
+from joint_observer.cli import main
+from joint_observer.offline import fleet
+
+T0 = 1_767_225_600 * 1_000_000_000  # ns
+SAMPLES = 300
+SIGMA = 2e-3  # rad, the generated encoders' noise
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bag(path: Path, joints: list[str], seed: int) -> Path:
+    """A robot's JointState stream at 100 Hz: a seeded random walk plus encoder noise."""
+    rng = np.random.default_rng(seed)
+    n = len(joints)
+    velocity = np.cumsum(rng.normal(0.0, 0.05, (SAMPLES, n)), axis=0)
+    position = np.cumsum(velocity, axis=0) * 0.01 + rng.normal(0.0, SIGMA, (SAMPLES, n))
+    JointState = msg_class('sensor_msgs/msg/JointState')
+    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
+    with BagWriter(path) as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(SAMPLES):
+            t = T0 + k * 10_000_000
+            writer.write('/joint_states', t, JointState(
+                header=Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=''),
+                name=joints, position=position[k], velocity=np.zeros(0), effort=np.zeros(0)))
+    return path
+
+
+@pytest.fixture(scope='module')
+def fleet_dir(tmp_path_factory):
+    """robot_a/run1 (a bag folder), robot_b/run2.mcap (a bare file), broken/ (corrupt)."""
+    root = tmp_path_factory.mktemp('fleet')
+    _bag(root / 'robot_a' / 'run1', ['shoulder', 'elbow'], seed=1)
+    single = _bag(root / 'spare', ['wheel'], seed=2)
+    (root / 'robot_b').mkdir()
+    shutil.copy(next(single.glob('*.mcap')), root / 'robot_b' / 'run2.mcap')
+    shutil.rmtree(single)
+    (root / 'broken').mkdir()
+    (root / 'broken' / 'metadata.yaml').write_text('rosbag2_bagfile_information: [\n')
+    (root / 'notes.txt').write_text('not a bag')
+    return root
+
+
+def _summary(out: Path) -> list[dict[str, str]]:
+    with (out / 'summary.csv').open(encoding='utf-8', newline='') as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope='module')
+def replayed(fleet_dir, tmp_path_factory):
+    """The fleet replayed in this process (--jobs 1): the output folder and the exit code."""
+    out = tmp_path_factory.mktemp('replayed') / 'out'
+    return out, main(['replay', str(fleet_dir), '-o', str(out), '--jobs', '1'])
+
+
+def test_the_bags_of_a_fleet_are_every_bag_folder_and_bare_file_below_sorted(fleet_dir,
+                                                                               tmp_path):
+    (fleet_dir / '.hidden').mkdir(exist_ok=True)
+    (fleet_dir / '.hidden' / 'x.mcap').write_bytes(b'')
+    bags = fleet.find_bags(fleet_dir)
+    assert [b.relative_to(fleet_dir).as_posix() for b in bags] == [
+        'broken', 'robot_a/run1', 'robot_b/run2.mcap']
+    assert [fleet.output_name(fleet_dir, b) for b in bags] == [
+        'broken', 'robot_a__run1', 'robot_b__run2']
+    assert fleet.find_bags(fleet_dir, exclude=fleet_dir / 'robot_a') == [bags[0], bags[2]]
+    assert fleet.is_fleet(fleet_dir)
+    assert fleet.is_fleet(REPO / 'bags')
+    assert not fleet.is_fleet(REPO / 'bags' / 'lesson_1dof')  # metadata.yaml
+    assert not fleet.is_fleet(fleet_dir / 'robot_b')  # one bare bag file: one bag
+    assert not fleet.is_fleet(fleet_dir / 'robot_b' / 'run2.mcap')
+    assert not fleet.is_fleet(tmp_path / 'nothing')
+
+
+def test_a_fleet_replay_is_a_row_per_bag_and_joint_the_broken_bag_its_error_exit_1(replayed):
+    out, code = replayed
+    assert code == 1  # one bag failed, the others ran
+    rows = _summary(out)
+    assert [(r['bag'], r['joint']) for r in rows] == [
+        ('broken', ''), ('robot_a/run1', 'shoulder'), ('robot_a/run1', 'elbow'),
+        ('robot_b/run2.mcap', 'wheel')]
+    broken = rows[0]
+    assert 'metadata.yaml is corrupt' in broken['error']
+    assert broken['sigma'] == ''
+    for row in rows[1:]:
+        assert row['error'] == ''
+        assert abs(float(row['sigma']) / SIGMA - 1) < 0.3, row
+        assert float(row['q']) > 0
+        # the Kalman filter's velocity noise is far below finite differences' sqrt(2) sigma / Ts
+        assert 0 < float(row['velocity_std']) < 0.5 * np.sqrt(2) * SIGMA * 100, row
+        assert (row['resets'], row['drops']) == ('0', '0')
+    for name, joints in (('robot_a__run1', ('shoulder', 'elbow')), ('robot_b__run2', ('wheel',))):
+        estimates = list(read_messages(out / name, ['joint_states_estimated']))
+        assert len(estimates) == SAMPLES
+        assert tuple(estimates[0].msg.name) == joints
+        assert '300 samples read, 300 estimates' in (out / f'{name}.txt').read_text()
+    assert 'metadata.yaml is corrupt' in (out / 'broken.txt').read_text()
+    assert not (out / 'broken').exists()
+
+
+def test_two_local_processes_give_the_same_summary(replayed, fleet_dir, tmp_path, capsys):
+    out = tmp_path / 'out'
+    assert main(['replay', str(fleet_dir), '-o', str(out), '--jobs', '2']) == 1
+    err = capsys.readouterr().err
+    assert 'in 2 local processes' in err
+    assert sum('replay [' in line for line in err.splitlines()) == 3  # a line per bag
+    assert (out / 'summary.csv').read_text() == (replayed[0] / 'summary.csv').read_text()
+
+
+def test_a_dask_cluster_of_two_worker_processes_gives_the_same_summary(replayed, fleet_dir,
+                                                                       tmp_path, capsys):
+    distributed = pytest.importorskip('distributed')
+    out = tmp_path / 'out'
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        code = main(['replay', str(fleet_dir), '-o', str(out),
+                     '--scheduler', cluster.scheduler_address])
+    assert code == 1
+    assert 'on the dask cluster at tcp://' in capsys.readouterr().err
+    assert (out / 'summary.csv').read_text() == (replayed[0] / 'summary.csv').read_text()
+
+
+def test_a_fleet_tune_writes_a_params_file_and_a_png_per_bag(fleet_dir, tmp_path, capsys):
+    out = tmp_path / 'tuned'
+    assert main(['tune', str(fleet_dir), '-o', str(out), '--jobs', '1']) == 1
+    rows = _summary(out)
+    assert [(r['bag'], r['joint']) for r in rows][1:] == [
+        ('robot_a/run1', 'shoulder'), ('robot_a/run1', 'elbow'), ('robot_b/run2.mcap', 'wheel')]
+    for row in rows[1:]:
+        assert abs(float(row['sigma']) / SIGMA - 1) < 0.3, row
+        assert row['resets'] == ''
+    for name in ('robot_a__run1', 'robot_b__run2'):
+        assert 'observer:' in (out / f'{name}.yaml').read_text()
+        assert (out / f'{name}.png').read_bytes()[:4] == b'\x89PNG'
+    printed = capsys.readouterr().out
+    assert '3 bags, 1 failed' in printed
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.parametrize(('case', 'expected'), [
+    ('no-bags', 'is not a bag and holds no bag'),
+    ('empty', 'found an empty folder'),
+    ('output-a-file', 'is a file: the output of a fleet is a folder'),
+    ('output-not-empty', 'exists already and is not empty'),
+    ('no-output', 'a fleet needs -o FOLDER'),
+    ('scheduler', 'cannot reach the dask scheduler'),
+    ('jobs-0', '--jobs must be >= 1'),
+    ('jobs-on-one-bag', '--jobs: for a fleet folder'),
+    ('png-on-a-fleet', '--png: for one bag'),
+])
+def test_bad_fleet_input_is_one_line_and_exit_2(case, expected, fleet_dir, tmp_path, capsys):
+    (tmp_path / 'docs').mkdir()
+    (tmp_path / 'docs' / 'notes.txt').write_text('no bag here')
+    (tmp_path / 'empty').mkdir()
+    (tmp_path / 'file.csv').write_text('keep me\n')
+    (tmp_path / 'full').mkdir()
+    (tmp_path / 'full' / 'mine.txt').write_text('keep me\n')
+    fleet_args = [str(fleet_dir), '-o', str(tmp_path / 'new')]
+    args = {
+        'no-bags': ['replay', str(tmp_path / 'docs'), '-o', str(tmp_path / 'new')],
+        'empty': ['tune', str(tmp_path / 'empty'), '-o', str(tmp_path / 'new')],
+        'output-a-file': ['replay', str(fleet_dir), '-o', str(tmp_path / 'file.csv'), '--force'],
+        'output-not-empty': ['tune', str(fleet_dir), '-o', str(tmp_path / 'full')],
+        'no-output': ['replay', str(fleet_dir)],
+        'scheduler': ['replay', *fleet_args, '--scheduler', f'tcp://127.0.0.1:{_free_port()}',
+                      '--connect-timeout', '1'],
+        'jobs-0': ['tune', *fleet_args, '--jobs', '0'],
+        'jobs-on-one-bag': ['replay', str(REPO / 'bags' / 'lesson_1dof'), '--jobs', '2'],
+        'png-on-a-fleet': ['tune', *fleet_args, '--png', str(tmp_path / 'x.png')],
+    }[case]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f'joint-observer {args[0]}: error: '), err
+    assert len(err.strip().splitlines()) == 1, err
+    assert expected in err, err
+    assert (tmp_path / 'file.csv').read_text() == 'keep me\n'
+    assert sorted(p.name for p in (tmp_path / 'full').iterdir()) == ['mine.txt']
+    assert not (tmp_path / 'new').exists()
+
+
+def test_without_distributed_the_scheduler_option_says_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, 'distributed', None)  # import distributed: ImportError
+    with pytest.raises(fleet.FleetError, match='pip install dask distributed'):
+        fleet.connect('tcp://127.0.0.1:8786', timeout=1.0)
+
+
+def test_force_replaces_the_outputs_and_keeps_the_rest_of_the_folder(fleet_dir, tmp_path,
+                                                                     capsys):
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'mine.txt').write_text('keep me\n')
+    (out / 'summary.csv').write_text('old\n')
+    (out / 'robot_b__run2.txt').write_text('old\n')
+    assert main(['replay', str(fleet_dir), '-o', str(out)]) == 2  # not empty: refused
+    assert (out / 'summary.csv').read_text() == 'old\n'
+    capsys.readouterr()
+    assert main(['replay', str(fleet_dir), '-o', str(out), '--force', '--jobs', '1']) == 1
+    assert (out / 'mine.txt').read_text() == 'keep me\n'
+    assert (out / 'summary.csv').read_text().startswith('bag,joint,sigma,q,velocity_std,')
+    assert 'estimates written to' in (out / 'robot_b__run2.txt').read_text()
