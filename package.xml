@@ -39,6 +39,9 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- Optional, for a fleet of bags on a dask cluster (joint-observer replay|tune DIR with
+       the scheduler option): dask and distributed from pip, as rosdep has no key for them;
+       without them every other command, and a fleet on local processes, runs as before. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -53,6 +53,10 @@ ROSDEP_KEYS = {
     'lz4': 'python3-rosbags-pip',
     'backports': 'python3-rosbags-pip',  # backports.zstd, Python < 3.14
 }
+#: optional imports with no rosdep key (ros/rosdistro rosdep/python.yaml has none): imported
+#: only behind an ImportError that names the pip packages, which requirements.txt lists and a
+#: package.xml comment names; top-level import name -> pip packages
+OPTIONAL_PIP = {'distributed': ('dask', 'distributed')}  # joint-observer replay|tune --scheduler
 #: standard library in a newer Python than this one, imported behind a version check
 NEWER_STDLIB = frozenset({'compression'})  # compression.zstd, Python 3.14
 #: copied into the workspace: never the environment, build products or caches
@@ -219,6 +223,14 @@ def test_package_xml_declares_every_third_party_import() -> None:
     files = sorted((REPO_ROOT / PACKAGE).rglob('*.py'))
     files += sorted(REPO_ROOT.glob('launch/*.launch.py'))
     imports = _third_party_imports(files)
+    for top, packages in OPTIONAL_PIP.items():
+        imports.pop(top, None)
+        comments = ' '.join(re.findall(r'<!--(.*?)-->', (REPO_ROOT / 'package.xml').read_text(
+            encoding='utf-8'), flags=re.DOTALL))
+        requirements = (REPO_ROOT / 'requirements.txt').read_text(encoding='utf-8').split()
+        for package in packages:
+            assert package in comments.split(), f'no package.xml comment names {package}'
+            assert package in requirements, f'requirements.txt lacks {package}'
     unknown = {top: sorted(where) for top, where in imports.items() if top not in ROSDEP_KEYS}
     assert not unknown, (
         f'no rosdep key known for {unknown}: add the key to package.xml and to ROSDEP_KEYS '
