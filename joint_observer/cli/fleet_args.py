@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,20 +31,20 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, examples: str) -> No
     """--jobs, --scheduler, --connect-timeout, and the command's examples as the epilog."""
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = examples
-    group = parser.add_argument_group(
-        'a fleet of bags (BAG a fleet folder)',
+    group = parser.add_argument_group('a fleet of bags (BAG a fleet folder)', textwrap.fill(
         '-o is then a folder: the outputs of each bag named after its path relative to DIR '
         '(robot1/run2 -> robot1__run2), its report NAME.txt, and summary.csv, a row per bag '
         'and joint (identified noise, velocity std, resets, drops) or per bag that failed, '
         'with its error; an -o folder that is not empty needs --force. Progress: a line on '
-        'stderr per finished bag. Exit 1 if a bag failed, 2 for bad input.')
+        'stderr per finished bag. Exit 1 if a bag failed, 2 for bad input.', width=78))
     group.add_argument('--jobs', type=int, metavar='N',
                        help='bags at once in local processes (default: the CPU count); '
                        '1 runs them one after the other in this process')
     group.add_argument('--scheduler', metavar='ADDRESS',
                        help='run the bags on the dask.distributed cluster whose scheduler is '
                        'at ADDRESS (tcp://host:8786) instead of local processes; every worker '
-                       'must read the bags at the paths given here (a file system they share) '
+                       'must read the bags at the same absolute paths as here (a file system '
+                       'they share) '
                        'and have joint_observer installed; needs pip install dask distributed')
     group.add_argument('--connect-timeout', type=float, default=10.0, metavar='S',
                        help='seconds to wait for the --scheduler (default: 10)')
