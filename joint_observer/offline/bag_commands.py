@@ -70,9 +70,9 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     """
     read, tunings = None, None
     if config is None:
-        topic, messages, report = read_joint_states(bag, topic)
-        read = (messages, report)  # read once: the tuning and the replay take the same
-        stream = joint_stream(topic, messages, report)
+        topic, arrays, report = read_joint_states(bag, topic)
+        read = (arrays, report)  # read once: the tuning and the replay take the same
+        stream = joint_stream(topic, arrays, report)
         config, tunings = model_free_config(stream)
         emit(summary(stream, tunings, config))
     result = replay(bag, config, topic=topic, progress=progress, read=read)

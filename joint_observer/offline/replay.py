@@ -11,10 +11,11 @@ would hide the out-of-order and duplicated stamps the node has to drop.)
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import sys
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,17 +26,22 @@ from numpy.typing import NDArray
 
 from joint_observer.bags import (
     BagMessage,
-    BagWriter,
     ReadReport,
     find_topic,
-    msg_class,
     read_messages_tolerant,
     readable_topics,
+)
+from joint_observer.bags.bulk import (
+    JointStateArrays,
+    RawMessages,
+    encode_joint_states,
+    read_joint_state_arrays,
+    write_raw_bag,
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import ObserverPipeline, message_arrays, split_ns, stamp_ns
+from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, split_ns, stamp_ns
 from joint_observer.core.state import POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -68,14 +74,13 @@ def estimate_fields(estimate: Estimate, joints: tuple[str, ...]) -> dict[str, An
             'effort': estimate.effort}
 
 
-def _check_joints(messages: list[Any], joints: tuple[str, ...], topic: str) -> None:
+def _check_joints(name_sets: Iterable[Sequence[str]], joints: tuple[str, ...], topic: str) -> None:
     """Refuse a bag none of whose messages carries every joint of the config."""
     seen: set[str] = set()
-    for m in messages[:1000]:
-        names = set(m.msg.name)
-        if set(joints) <= names:
+    for names in name_sets:
+        if set(joints) <= set(names):
             return
-        seen |= names
+        seen |= set(names)
     missing = sorted(set(joints) - seen)
     msg = (f'{topic}: the bag has no sample with the joints {", ".join(missing)} of the config '
            f'(bag joints: {", ".join(sorted(seen)) or "none"})')
@@ -103,12 +108,16 @@ def _cyclic_gc_paused() -> Iterator[None]:
 def replay(bag: str | Path, config: ObserverConfig, *, topic: str | None = None,
            command_topic: str = 'effort_commands',
            progress: Callable[[int, int], None] | None = None,
-           read: tuple[list[BagMessage], ReadReport] | None = None) -> ReplayResult:
+           read: tuple[JointStateArrays, ReadReport] | None = None) -> ReplayResult:
     """Run the observer pipeline over a bag's JointState topic; see the module docstring.
 
-    ``read``: the topic's messages and report as already read from the bag (by
-    :func:`~joint_observer.offline.streams.read_joint_stream`), not read again; not with
-    ``input_source: effort_commands``, which needs the commands too.
+    The topic is read in bulk (:func:`~joint_observer.bags.bulk.read_joint_state_arrays`)
+    and estimated by :meth:`ObserverPipeline.process_arrays`: the floats of the node's
+    message-by-message path. A message whose CDR does not decode is counted as the node
+    counts it (``cdr_truncated``, ...). ``read``: the topic's arrays and report as already
+    read (by :func:`~joint_observer.offline.streams.read_joint_states`), not read again;
+    not with ``input_source: effort_commands``, which replays message by message with the
+    commands between them.
     """
     with _cyclic_gc_paused():
         return _replay(bag, config, topic=topic, command_topic=command_topic,
@@ -117,27 +126,39 @@ def replay(bag: str | Path, config: ObserverConfig, *, topic: str | None = None,
 
 def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
             command_topic: str, progress: Callable[[int, int], None] | None,
-            read: tuple[list[BagMessage], ReadReport] | None) -> ReplayResult:
+            read: tuple[JointStateArrays, ReadReport] | None) -> ReplayResult:
     topic = find_topic(bag, JOINT_STATE, preferred=topic)
-    use_commands = config.input_source == 'effort_commands'
-    wanted = [topic]
-    if use_commands:
-        wanted.append(find_topic(bag, COMMANDS, preferred=command_topic))
-    messages, report = (read if read is not None and not use_commands
-                        else read_messages_tolerant(bag, wanted))
-    inputs = [m for m in messages if m.topic == topic]
-    if not inputs:
+    pipeline = ObserverPipeline(config)
+    if config.input_source == 'effort_commands':
+        wanted = [topic, find_topic(bag, COMMANDS, preferred=command_topic)]
+        messages, report = read_messages_tolerant(bag, wanted)
+        inputs = [m for m in messages if m.topic == topic]
+        if not inputs:
+            msg = f'{bag}: topic {topic} has no complete message ({report})'
+            raise BagError(msg)
+        if not config.joints_by_index:
+            _check_joints({tuple(m.msg.name) for m in inputs[:1000]}, config.joints, topic)
+        return _replay_with_commands(pipeline, messages, topic, len(inputs), report, progress)
+    arrays, report = read if read is not None else read_joint_state_arrays(bag, topic)
+    decoded = arrays.error == 0
+    if not decoded.any():
         msg = f'{bag}: topic {topic} has no complete message ({report})'
         raise BagError(msg)
     if not config.joints_by_index:
-        _check_joints(inputs, config.joints, topic)
-    pipeline = ObserverPipeline(config)
-    if use_commands:
-        return _replay_with_commands(pipeline, messages, topic, len(inputs), report, progress)
-    stream = message_arrays([m.msg for m in inputs], [m.log_time for m in inputs])
+        _check_joints(arrays.name_sets, config.joints, topic)
+    for reason, count in arrays.reasons().items():  # as the node counts bytes it cannot read
+        pipeline.drops[reason] += count
+    stream: MessageArrays = arrays if decoded.all() else _rows(arrays, decoded)
     out = pipeline.process_arrays(stream, progress)
     return _result(pipeline, topic, stream.log_time[out.rows], stream.stamp[out.rows],
-                   out.state, out.effort, len(inputs), report)
+                   out.state, out.effort, len(arrays), report)
+
+
+def _rows(arrays: MessageArrays, keep: NDArray[np.bool_]) -> MessageArrays:
+    """The messages of ``arrays`` where ``keep``."""
+    return MessageArrays(**{f.name: getattr(arrays, f.name) if f.name == 'name_sets'
+                            else getattr(arrays, f.name)[keep]
+                            for f in dataclasses.fields(MessageArrays)})
 
 
 def _result(pipeline: ObserverPipeline, topic: str, log_times: NDArray[np.int64],
@@ -183,17 +204,15 @@ def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage]
 
 def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
               topic: str = 'joint_states_estimated') -> None:
-    """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time."""
-    JointState = msg_class(JOINT_STATE)
-    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
-    with BagWriter(out, force=force) as writer:
-        writer.add_topic(topic, JOINT_STATE)
-        for k in range(len(result.stamps)):
-            sec, nanosec = split_ns(int(result.stamps[k]))
-            writer.write(topic, int(result.log_times[k]), JointState(
-                header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=''),
-                name=list(result.joints), position=result.position[k],
-                velocity=result.velocity[k], effort=result.effort[k]))
+    """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
+
+    In bulk (:func:`~joint_observer.bags.bulk.encode_joint_states`,
+    :func:`~joint_observer.bags.bulk.write_raw_bag`): the bytes the node's encoder gives.
+    """
+    buffer, offsets = encode_joint_states(result.joints, result.stamps, result.position,
+                                          result.velocity, result.effort)
+    write_raw_bag(out, {topic: (JOINT_STATE, RawMessages(result.log_times, buffer, offsets))},
+                  force=force)
 
 
 def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:
@@ -338,6 +357,9 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
         load_run,
     )
 
+    truth = result.topic.lstrip('/') + '_true'
+    if not any(t.lstrip('/') == truth for t in readable_topics(bag)):  # not read to find none
+        return ''
     data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
     if len(data.true) < 2:
         return ''

@@ -11,23 +11,22 @@ read: a topic of a type the package does not know is never decoded.
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.bags import find_topic, read_messages_tolerant, readable_topics
+from joint_observer.bags import find_topic, readable_topics
+from joint_observer.bags.bulk import JointStateArrays, read_joint_state_arrays
 from joint_observer.bags.topics import describe_topics
 from joint_observer.core.errors import BagError
-from joint_observer.core.pipeline import INDEX_NAME, JointIndex, stamp_ns
-from joint_observer.offline.figures import joint_values
+from joint_observer.core.pipeline import INDEX_NAME, JointIndex
 
 if TYPE_CHECKING:
     from pathlib import Path
 
-    from joint_observer.bags import BagMessage, ReadReport
+    from joint_observer.bags import ReadReport
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: the package's own JointState topics beside a robot's: truth, estimates, filled velocity
@@ -82,14 +81,17 @@ class JointStream:
 
 
 def read_joint_states(bag: str | Path, topic: str | None = None
-                      ) -> tuple[str, list[BagMessage], ReadReport]:
-    """The JointState topic of ``bag``, its messages and the read's report; BagError if none."""
+                      ) -> tuple[str, JointStateArrays, ReadReport]:
+    """The JointState topic of ``bag``, its messages as arrays (bulk read) and the report.
+
+    BagError if the topic has no message that decodes.
+    """
     name = joint_state_topic(bag, topic)
-    messages, report = read_messages_tolerant(bag, [name])
-    if not messages:
+    arrays, report = read_joint_state_arrays(bag, name)
+    if not np.any(arrays.error == 0):
         msg = f'{bag}: topic {name} has no complete message ({report})'
         raise BagError(msg)
-    return name, messages, report
+    return name, arrays, report
 
 
 def read_joint_stream(bag: str | Path, topic: str | None = None) -> JointStream:
@@ -97,59 +99,82 @@ def read_joint_stream(bag: str | Path, topic: str | None = None) -> JointStream:
     return joint_stream(*read_joint_states(bag, topic))
 
 
-def _name_sets(messages: list[BagMessage]) -> Counter[frozenset[str] | int]:
-    """How many messages carry each set of names; a message without names counts by its size."""
-    sets: Counter[frozenset[str] | int] = Counter()
-    for m in messages:
-        msg: Any = m.msg
-        sets[frozenset(msg.name) if len(msg.name) else len(msg.position)] += 1
-    return sets
+def _keys(arrays: JointStateArrays) -> tuple[list[frozenset[str] | int], NDArray[np.int64]]:
+    """Each message's name set (a message without names: its number of positions), as an
+    index into the list of distinct keys; -1 for a message that does not decode."""
+    keys: list[frozenset[str] | int] = []
+    where: dict[frozenset[str] | int, int] = {}
+    per_set = np.full(len(arrays.name_sets), -1, dtype=np.int64)
+    for s, names in enumerate(arrays.name_sets):
+        if names:
+            per_set[s] = where.setdefault(frozenset(names), len(where))
+    keys = list(where)
+    ok = arrays.error == 0
+    key = np.where(ok & (arrays.name_index >= 0), per_set[np.maximum(arrays.name_index, 0)], -1)
+    unnamed = ok & (key < 0)
+    for n in np.unique(arrays.position_length[unnamed]).tolist():
+        index = where.setdefault(int(n), len(where))
+        keys = list(where)
+        key[unnamed & (arrays.position_length == n)] = index
+    return keys, key
 
 
-def joint_stream(topic: str, messages: list[BagMessage], report: ReadReport) -> JointStream:
+def joint_stream(topic: str, arrays: JointStateArrays, report: ReadReport) -> JointStream:
     """The stream of ``topic``'s messages (read from a bag, in log-time order)."""
-    sets = _name_sets(messages)
-    chosen = max(sets, key=lambda s: (sets[s], s if isinstance(s, int) else len(s)))
-    by_index = isinstance(chosen, int)
+    keys, key = _keys(arrays)
+    counts = np.bincount(key[key >= 0], minlength=len(keys))
+    chosen = max(range(len(keys)), key=lambda k: (
+        counts[k], keys[k] if isinstance(keys[k], int) else len(keys[k])))
+    by_index = isinstance(keys[chosen], int)
     if by_index:
-        joints = tuple(INDEX_NAME.format(i) for i in range(int(chosen)))  # type: ignore[arg-type]
+        joints = tuple(INDEX_NAME.format(i) for i in range(int(keys[chosen])))  # type: ignore[arg-type]
     else:
-        first = next(m for m in messages if frozenset(m.msg.name) == chosen)  # type: ignore[attr-defined]
-        joints = tuple(first.msg.name)  # type: ignore[attr-defined]
+        first = int(np.flatnonzero(key == chosen)[0])
+        joints = arrays.name_sets[arrays.name_index[first]]
     index = JointIndex(joints, by_index=by_index)
-    rows, order = [], []
-    for m in messages:
-        msg: Any = m.msg
-        if (frozenset(msg.name) if len(msg.name) else len(msg.position)) != chosen:
+    N = len(joints)
+    rows_of, idx_of = [], []
+    for s, names in enumerate(arrays.name_sets):
+        members = np.flatnonzero((key == chosen) & (arrays.name_index == s))
+        if not len(members):
             continue
-        idx = index.lookup(index.names(msg.name, len(msg.position)))
+        idx = index.lookup(index.names(names, N))
         if not isinstance(idx, str):  # (a repeated name is no set of these joints)
-            rows.append(msg)
-            order.append(idx)
-    others = tuple((_describe(s), n) for s, n in sets.most_common() if s != chosen)
+            rows_of.append(members)
+            idx_of.append(idx)
+    rows = np.sort(np.concatenate(rows_of)) if rows_of else np.zeros(0, dtype=np.int64)
+    order = np.empty((len(rows), N), dtype=np.intp)
+    for members, idx in zip(rows_of, idx_of, strict=True):
+        order[np.searchsorted(rows, members)] = idx
+    others = tuple((_describe(keys[k]), int(counts[k])) for k in np.argsort(-counts, kind='stable')
+                   if k != chosen and counts[k])
     return JointStream(
-        topic=topic, joints=joints, by_index=by_index, messages=len(messages),
-        other_name_sets=others,
-        stamps=np.array([stamp_ns(msg.header.stamp) for msg in rows], dtype=np.int64),
-        position=_field(rows, order, 'position', len(joints)),
-        velocity=_optional(rows, order, 'velocity', len(joints)),
-        effort=_optional(rows, order, 'effort', len(joints)), report=report)
+        topic=topic, joints=joints, by_index=by_index, messages=len(arrays),
+        other_name_sets=others, stamps=arrays.stamp[rows].copy(),
+        position=_field(arrays.position, arrays.position_length, rows, order),
+        velocity=_optional(arrays.velocity, arrays.velocity_length, rows, order),
+        effort=_optional(arrays.effort, arrays.effort_length, rows, order), report=report)
 
 
 def _describe(name_set: frozenset[str] | int) -> tuple[str, ...]:
     return (f'{name_set} unnamed',) if isinstance(name_set, int) else tuple(sorted(name_set))
 
 
-def _field(rows: list[Any], order: list[NDArray[np.intp]], field: str, n: int) -> Array:
-    """The field of every row in joint order; NaN where a row does not report it."""
-    return np.array([joint_values(getattr(msg, field), idx, n)
-                     for msg, idx in zip(rows, order, strict=True)]).reshape(-1, n)
+def _field(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
+           order: NDArray[np.intp]) -> Array:
+    """The field of every row in joint order; NaN where a row's field is too short for it
+    (as :func:`~joint_observer.offline.figures.joint_values`)."""
+    if values.shape[1] == 0:
+        return np.full(order.shape, np.nan)
+    out = values[rows[:, None], np.minimum(order, values.shape[1] - 1)]
+    short = lengths[rows] <= order.max(axis=1, initial=-1)
+    out[short] = np.nan
+    return out
 
 
-def _optional(rows: list[Any], order: list[NDArray[np.intp]], field: str, n: int
-              ) -> Array | None:
+def _optional(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
+              order: NDArray[np.intp]) -> Array | None:
     """:func:`_field`, or None when no row reports the field."""
-    if not any(len(getattr(msg, field)) for msg in rows):
+    if not np.any(lengths[rows]):
         return None
-    return _field(rows, order, field, n)
-
+    return _field(values, lengths, rows, order)
