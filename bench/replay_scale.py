@@ -91,7 +91,28 @@ def rows(bag: Path, arrays: JointStateArrays, extra: Sequence[Row]) -> None:
         figure(name, rate / 1e6, 'M messages/s')
 
 
-def main(extra: Sequence[Row] = ()) -> None:
+def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
+    """End-to-end ``joint-observer replay BAG --config -o OUT``: read, estimate, write."""
+    from joint_observer.core.config import parse_observer
+    from joint_observer.offline.replay import replay, write_bag
+
+    joints = list(arrays.name_sets[0])
+    config = parse_observer({'joints': joints, 'rate': 1000.0, 'encoder_noise': [1e-4],
+                             'process_noise': [4e-3], 'max_position': 1e6})
+    out = bag.parent / 'estimates'
+    t0 = time.perf_counter()
+    result = replay(bag, config)
+    t1 = time.perf_counter()
+    write_bag(result, out, force=True)
+    t2 = time.perf_counter()
+    n = len(arrays)
+    figure('  of which read + estimate', n / (t1 - t0) / 1e6, 'M messages/s', f'{t1 - t0:.2f} s')
+    figure('  of which encode + write -o', n / (t2 - t1) / 1e6, 'M messages/s',
+           f'{t2 - t1:.2f} s')
+    return f'replay --config -o, end to end ({t2 - t0:.2f} s)', n / (t2 - t0)
+
+
+def main(extra: Sequence[Row] = (replay_row,)) -> None:
     """Generate, write, read and print the figures; ``extra`` rows after them."""
     p = parser(__doc__.splitlines()[0])
     p.add_argument('--seconds', type=float, default=3600.0, help='log length (s), default 1 h')

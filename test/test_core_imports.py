@@ -3,7 +3,7 @@
 - **ROS-free**: ``core`` (the math), ``bags`` (rosbag2 through rosbags and mcap), ``offline``
   (replay, figures, plots, verdict of a recorded run), ``qos`` and ``cdr`` never import
   rclpy or a ROS message package; ``core`` not the bag libraries either.
-- **Downhill**: ``core`` <- ``bags`` <- ``offline``; ``live`` and ``nodes`` build on
+- **Downhill**: ``core`` <- ``cdr`` <- ``bags`` <- ``offline``; ``live`` and ``nodes`` build on
   core, bags, qos and cdr (``nodes`` also on ``live``'s teardown and rclpy types, never the
   other way); nothing but ``cli`` imports ``cli``; ``offline`` imports neither ``live`` nor
   ``nodes``.
@@ -52,7 +52,7 @@ ALLOWED: dict[str, frozenset[str]] = {
     'qos': frozenset(),
     'cdr': frozenset({'core'}),
     'resources': frozenset({'core'}),
-    'bags': frozenset({'core', 'qos'}),
+    'bags': frozenset({'core', 'qos', 'cdr'}),  # the bulk reader decodes CDR with cdr's rules
     'offline': frozenset({'core', 'bags', 'qos', 'cdr'}),
     'live': frozenset({'core', 'bags', 'qos', 'cdr'}),
     'nodes': frozenset({'core', 'bags', 'qos', 'cdr', 'live'}),

@@ -37,7 +37,7 @@ def joint_state(stamp, names, position, effort=()):
                            effort=list(effort))
 
 
-def nasty_stream(seed: int = 3, T: int = 6000):
+def nasty_stream(seed: int = 3, T: int = 6000):  # noqa: C901, PLR0912 - a case per trouble
     """(messages, log_times): a 1 kHz jittered stream with every kind of trouble in it."""
     rng = np.random.default_rng(seed)
     t = T0 + np.cumsum(rng.integers(900_000, 1_100_000, T))
@@ -120,7 +120,8 @@ def test_process_arrays_is_process_to_the_bit(name):
     assert pipeline.used == ref.used
     assert pipeline.outliers.tolist() == ref.outliers.tolist()
     # the stream did hit the branches it was built for
-    assert ref.resets['gap'] >= 1 and ref.resets['time_jump_backward'] == 1
+    assert ref.resets['gap'] >= 1
+    assert ref.resets['time_jump_backward'] == 1
     assert {'non_finite', 'out_of_range', 'missing_joint', 'other_joints', 'zero_stamp',
             'stamp_in_future', 'stamp_not_increasing'} <= set(ref.drops)
     if name == 'gate':
@@ -132,14 +133,14 @@ def test_luenberger_goes_message_by_message():
                                  'model': 'damped_joint', 'timeout': 0.1,
                                  'max_position': 100.0, 'input_source': 'joint_states'})
     messages, logs = nasty_stream(T=1500)
-    ref, rows, states, _ = per_message(config, messages, logs)
+    ref, _, states, _ = per_message(config, messages, logs)
     pipeline = ObserverPipeline(config)
     out = pipeline.process_arrays(message_arrays(messages, logs))
     assert out.state.tobytes() == states.tobytes()
     assert Counter(pipeline.drops) == Counter(ref.drops)
 
 
-KERNEL_BITS = textwrap.dedent('''
+KERNEL_BITS = textwrap.dedent("""
     import hashlib, numpy as np
     from joint_observer.core.estimators.kalman import Kalman
     from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -155,7 +156,7 @@ KERNEL_BITS = textwrap.dedent('''
                 steady_state=False)
     b2 = k2.batch(t, Y)
     print(hashlib.sha256(b.state.tobytes() + b2.state.tobytes()).hexdigest())
-''')
+""")
 
 
 @pytest.mark.skipif(not COMPILED, reason='numba is not installed: nothing compiled to compare')

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any, TypeVar, cast, overload
 
 F = TypeVar('F', bound=Callable[..., Any])
 
@@ -28,7 +28,11 @@ _NUMBA = _numba()
 COMPILED: bool = _NUMBA is not None and not bool(_NUMBA.config.DISABLE_JIT)
 
 
-def njit(fn: F | None = None, **options: Any) -> Any:  # noqa: ANN401 - a decorator either way
+@overload
+def njit(fn: F) -> F: ...
+@overload
+def njit(fn: None = None, **options: Any) -> Callable[[F], F]: ...  # noqa: ANN401 - numba's
+def njit(fn: F | None = None, **options: Any) -> F | Callable[[F], F]:
     """``numba.njit(cache=True, **options)(fn)`` when numba imports, else ``fn`` itself.
 
     ``@njit`` or ``@njit(inline='always')`` (a function inlined into its compiled callers).

@@ -440,7 +440,8 @@ class ObserverPipeline:
         counts, outliers = np.zeros(4, dtype=np.int64), np.zeros(N, dtype=np.int64)
         k = done = 0
         while k < T:
-            if kernel is not None and self.last_stamp is not None and self.estimator.x is not None:
+            ready = self.last_stamp is not None and self.estimator.x is not None
+            if kernel is not None and ready:
                 assert self.estimator.stamp is not None  # noqa: S101 - set with x
                 clock = np.array([self.last_stamp, self.estimator.stamp, self.timeout_ns],
                                  dtype=np.int64)
@@ -504,8 +505,8 @@ class ObserverPipeline:
             has_effort = stream.effort_length[members] > 0
             if reader.use_effort:
                 e = stream.effort[members[:, None], idx[None, :]]
-                e_ok = np.abs(np.where(has_effort[:, None], e, 0.0)).max(axis=1) <= reader.max_effort
-                ok &= e_ok
+                e_peak = np.abs(np.where(has_effort[:, None], e, 0.0)).max(axis=1)
+                ok &= e_peak <= reader.max_effort
                 U[members] = np.where((has_effort & ok)[:, None], e, 0.0)
             Y[members] = np.where(ok[:, None], q, 0.0)
             clean[members] = ok
@@ -559,7 +560,8 @@ def message_arrays(messages: Sequence[JointStateLike], log_times: Sequence[int])
     T = len(messages)
     sets: dict[tuple[str, ...], int] = {}
     name_index = np.empty(T, dtype=np.int32)
-    fields = [[_values(getattr(m, f)) for m in messages] for f in ('position', 'velocity', 'effort')]
+    fields = [[_values(getattr(m, f)) for m in messages]
+              for f in ('position', 'velocity', 'effort')]
     lengths = np.array([[len(v) for v in values] for values in fields],
                        dtype=np.int32).reshape(3, T)
     for k, m in enumerate(messages):
@@ -579,26 +581,26 @@ def message_arrays(messages: Sequence[JointStateLike], log_times: Sequence[int])
         effort_length=lengths[2])
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Time:
     sec: int
     nanosec: int
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Header:
-    stamp: _Time
+    stamp: TimeLike
 
 
-@dataclass(frozen=True)
+@dataclass
 class ArrayMessage:
     """One message of :class:`MessageArrays`, shaped like a sensor_msgs/JointState."""
 
-    header: _Header
-    name: tuple[str, ...]
-    position: Array
-    velocity: Array
-    effort: Array
+    header: HeaderLike
+    name: Sequence[str]
+    position: Readings
+    velocity: Readings
+    effort: Readings
 
 
 @dataclass(frozen=True)

@@ -100,8 +100,11 @@ def read_joint_stream(bag: str | Path, topic: str | None = None) -> JointStream:
 
 
 def _keys(arrays: JointStateArrays) -> tuple[list[frozenset[str] | int], NDArray[np.int64]]:
-    """Each message's name set (a message without names: its number of positions), as an
-    index into the list of distinct keys; -1 for a message that does not decode."""
+    """Each message's name set as an index into the list of distinct sets.
+
+    A message without names counts by its number of positions; one that does not decode
+    is -1.
+    """
     keys: list[frozenset[str] | int] = []
     where: dict[frozenset[str] | int, int] = {}
     per_set = np.full(len(arrays.name_sets), -1, dtype=np.int64)
@@ -162,8 +165,11 @@ def _describe(name_set: frozenset[str] | int) -> tuple[str, ...]:
 
 def _field(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
            order: NDArray[np.intp]) -> Array:
-    """The field of every row in joint order; NaN where a row's field is too short for it
-    (as :func:`~joint_observer.offline.figures.joint_values`)."""
+    """The field of every row in joint order.
+
+    NaN where a row's field is too short for it (as
+    :func:`~joint_observer.offline.figures.joint_values`).
+    """
     if values.shape[1] == 0:
         return np.full(order.shape, np.nan)
     out = values[rows[:, None], np.minimum(order, values.shape[1] - 1)]

@@ -8,9 +8,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.design import steady_state_kalman
+from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.base import (
     DT_QUANTUM_FROM_NS,
     DT_QUANTUM_NS,
@@ -24,7 +25,6 @@ from joint_observer.core.estimators.base import (
     dt_key,
     stack_models,
 )
-from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.gate import GateSettings
 from joint_observer.core.model import DiscreteModel, Discretization, LinearModel
 from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
@@ -41,6 +41,7 @@ SETTLE_STEPS = 8
 #: how close (relative to its largest entry) P must be to the DARE's to take it again
 SETTLE_RTOL = 1e-6
 #: the kernel's dt rounding (base.dt_key's)
+Ints = NDArray[np.int64]
 _QUANTUM = np.array([DT_QUANTUM_NS, DT_QUANTUM_FROM_NS], dtype=np.int64)
 
 KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
@@ -241,7 +242,8 @@ class Kalman(Estimator):
         T, N, n = len(t), self.n_joints, self.n_states
         states, innovations = np.empty((T, N, n)), np.full((T, N), np.nan)
         rows, counts = np.empty(T, dtype=np.int64), np.zeros(4, dtype=np.int64)
-        finite = np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1)
+        finite = np.asarray(np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1),
+                            dtype=np.bool_)
         k = 0
         while k < T:
             if self.x is None or not finite[k]:  # the first sample, or a refused one
@@ -255,21 +257,25 @@ class Kalman(Estimator):
                                         innovations[k:], counts, np.zeros(N, dtype=np.int64))
             self.stamp = int(clock[1])
             k = stop
-            if k < T and why not in (kk.NEED_DT, kk.NEED_DESIGN):  # (prepared: go on)  # anything else: the Python step says what it is (an error, NaN)
+            # a dt or DARE prepared: go on from k; anything else: the Python step says what
+            # it is (an error, a NaN)
+            if k < T and why not in (kk.NEED_DT, kk.NEED_DESIGN):
                 self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
                 k += 1
         return BatchEstimate(t, states, innovations)
 
-    def run_kernel(self, k0: int, stamps: Array, clean: Array, Y: Array, U: Array,
-                   clock: Array, rows: Array, states: Array, innovations: Array,
-                   counts: Array, outliers: Array) -> tuple[int, int]:
+    def run_kernel(  # noqa: PLR0917 - the kernel's arrays, by position
+            self, k0: int, stamps: Ints, clean: NDArray[np.bool_], Y: Array, U: Array,
+            clock: Ints, rows: Ints, states: Array, innovations: Array, counts: Ints,
+            outliers: Ints) -> tuple[int, int]:
         """:func:`~.kalman_kernel.kalman_run` from message k0 on this filter's state.
 
         A dt without a table slot, or a DARE not solved yet, is prepared here and
         returned as (k, NEED_DT) or (k, NEED_DESIGN): call again from k. A dt the filter
         cannot step at is left to ``update``, which raises for it.
         """
-        assert self.x is not None and self.P is not None  # noqa: S101 - the callers check
+        assert self.x is not None  # noqa: S101 - the callers check
+        assert self.P is not None  # noqa: S101
         stop, why = kk.kalman_run(
             k0, stamps, clean, Y, U, clock, _QUANTUM, self.tables.dts, self.tables.n_slots,
             *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,

@@ -104,7 +104,7 @@ def _finite(a: Array) -> bool:
 
 @njit
 def _copy2(a: Array, out: Array) -> None:
-    """out = a for (N, n) arrays."""
+    """Copy a into out, both (N, n)."""
     for i in range(a.shape[0]):
         for r in range(a.shape[1]):
             out[i, r] = a[i, r]
@@ -112,7 +112,7 @@ def _copy2(a: Array, out: Array) -> None:
 
 @njit
 def _steady_covariance(slot: int, P_ss: Array, out: Array) -> None:
-    """out = the DARE's P at slot."""
+    """Copy the DARE's P at slot into out."""
     for i in range(out.shape[0]):
         for r in range(out.shape[1]):
             for c in range(out.shape[2]):
@@ -120,7 +120,8 @@ def _steady_covariance(slot: int, P_ss: Array, out: Array) -> None:
 
 
 @njit(inline='always')
-def kalman_step(slot: int, dt_ns: int, Ad: Array, Bd: Array, Qd: Array, G_ss: Array,
+def kalman_step(  # noqa: C901, PLR0912, PLR0915, PLR0917 - one step, its arrays by position
+        slot: int, dt_ns: int, Ad: Array, Bd: Array, Qd: Array, G_ss: Array,
                 P_ss: Array, S_ss: Array, design: Ints, R: Array, P_reset: Array,
                 options: Ints, limits: Array, x: Array, P: Array, flags: Ints, runs: Ints,
                 y: Array, has_y: bool, u: Array, x_new: Array, P_new: Array, nu: Array,
@@ -140,7 +141,8 @@ def kalman_step(slot: int, dt_ns: int, Ad: Array, Bd: Array, Qd: Array, G_ss: Ar
     # through a gate, the first step after a reset propagates P0: S must be honest
     first = last_dt == -1 and not gate_on
     state = design[slot]
-    if steady and state == DESIGN_UNKNOWN and ((first and has_y) or run_new >= options[SETTLE_STEPS_AT]):
+    settling = run_new >= options[SETTLE_STEPS_AT]
+    if steady and state == DESIGN_UNKNOWN and ((first and has_y) or settling):
         return NEED_DESIGN
     if steady and has_y and first and state != DESIGN_OK:
         return DESIGN_FAILED
@@ -262,7 +264,8 @@ def _joseph(IGC: Array, Pi: Array, gain: Array, Ri: float, T: Array) -> None:
 
 
 @njit
-def _commit(settled: int, dt_ns: int, run: int, code: int, x: Array, P: Array, flags: Ints,
+def _commit(  # noqa: PLR0917 - a numba kernel takes its arrays by position
+        settled: int, dt_ns: int, run: int, code: int, x: Array, P: Array, flags: Ints,
             runs: Ints, x_new: Array, P_new: Array, flags_new: Ints, runs_new: Ints) -> int:
     """Take the step computed in the scratch arrays, unless it is not finite."""
     flags_new[SETTLED] = settled
@@ -289,7 +292,8 @@ def dt_key(dt_ns: int, quantum: int, quantum_from: int) -> int:
 
 
 @njit
-def kalman_run(k0: int, stamps: Ints, clean: NDArray[np.bool_], Y: Array, U: Array,
+def kalman_run(  # noqa: C901, PLR0912, PLR0917 - a numba kernel takes its arrays by position
+        k0: int, stamps: Ints, clean: NDArray[np.bool_], Y: Array, U: Array,
                clock: Ints, quantum: Ints, dts: Ints, n_slots: int, Ad: Array, Bd: Array,
                Qd: Array, G_ss: Array, P_ss: Array, S_ss: Array, design: Ints, R: Array,
                P_reset: Array, options: Ints, limits: Array, x: Array, P: Array,
@@ -430,6 +434,6 @@ class DtTables:
         self.G[k], self.P[k], self.S[k] = G[:, :, 0], P, S
         self.design[k] = DESIGN_OK
 
-    def arrays(self) -> tuple[Array | Ints, ...]:
+    def arrays(self) -> tuple[Array, Array, Array, Array, Array, Array, Ints]:
         """(Ad, Bd, Qd, G, P, S, design): the tables as the kernel takes them."""
         return self.Ad, self.Bd, self.Qd, self.G, self.P, self.S, self.design
