@@ -17,6 +17,7 @@ returns (name, messages/s).
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -128,6 +129,9 @@ def main(extra: Sequence[Row] = (replay_row,)) -> None:
         n = len(log[0])
         bag = Path(tmp) / 'log'
         encode_s, write_s = write_log(bag, *log)
+        # the log goes to disk before the timings: a robot's bag is on disk already, and
+        # its 1.2 GB of dirty pages would otherwise throttle the replay's own write
+        os.sync()
         size = sum(f.stat().st_size for f in bag.iterdir())
         figure('messages', n, '', f'{seconds:g} s at 1 kHz, 7 joints')
         figure('file size', size / 2**20, 'MiB', f'{size / n:.0f} B per message')

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core.compiled import njit
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import NS_PER_S, Estimate, Estimator
@@ -435,7 +436,7 @@ class ObserverPipeline:
             np.zeros(T, dtype=np.bool_), np.zeros((T, N)), np.zeros((T, N)))
         n = self.estimator.n_states
         rows, states = np.empty(T, dtype=np.int64), np.empty((T, N, n))
-        innovations = np.empty((T, N))
+        innovations = np.empty((0, N))  # not kept (the diagnostics' statistics only)
         efforts = np.empty((T, N))
         counts, outliers = np.zeros(4, dtype=np.int64), np.zeros(N, dtype=np.int64)
         k = done = 0
@@ -446,10 +447,9 @@ class ObserverPipeline:
                 clock = np.array([self.last_stamp, self.estimator.stamp, self.timeout_ns],
                                  dtype=np.int64)
                 start = counts[0]
-                stop, why = kernel(k, stream.stamp, clean, Y, U, clock, rows, states,
-                                   innovations, counts, outliers)
+                stop, why = kernel(k, stream.stamp, clean, clean, Y, U, clock, rows, states,
+                                   efforts, innovations, counts, outliers)
                 if counts[0] > start:
-                    efforts[start:counts[0]] = U[rows[start:counts[0]]]
                     self.last_stamp, self.jump_stamp = int(clock[0]), None
                     self.estimator.stamp = int(clock[1])
                 k = stop
@@ -486,37 +486,67 @@ class ObserverPipeline:
         """
         T, N = len(stream), self.config.n_joints
         reader = self.reader
+        # per name set: where each joint sits (-1 everywhere for a set the reader refuses)
+        # and the number of values its messages must carry
+        where = np.full((max(len(stream.name_sets), 1), N), -1, dtype=np.int64)
+        width = np.zeros(len(where), dtype=np.int64)
+        for s, names in enumerate(stream.name_sets):
+            width[s] = len(names) if names or not reader.index.by_index else N
+            idx = reader.index.lookup(reader.index.names(names, int(width[s])))
+            if not isinstance(idx, str):
+                where[s] = idx
         clean = np.zeros(T, dtype=np.bool_)
         Y, U = np.zeros((T, N)), np.zeros((T, N))
-        for s, names in enumerate(stream.name_sets):
-            members = np.flatnonzero(stream.name_index == s)
-            if not len(members):
-                continue
-            n_values = stream.position_length[members]
-            width = len(names) if names or not reader.index.by_index else N
-            idx = reader.index.lookup(reader.index.names(names, width))
-            if isinstance(idx, str):
-                continue
-            ok = ((n_values == width)
-                  & np.isin(stream.velocity_length[members], (0, width))
-                  & np.isin(stream.effort_length[members], (0, width)))
-            q = stream.position[members[:, None], idx[None, :]]
-            ok &= np.abs(q).max(axis=1) <= reader.max_position
-            has_effort = stream.effort_length[members] > 0
-            if reader.use_effort:
-                e = stream.effort[members[:, None], idx[None, :]]
-                e_peak = np.abs(np.where(has_effort[:, None], e, 0.0)).max(axis=1)
-                ok &= e_peak <= reader.max_effort
-                U[members] = np.where((has_effort & ok)[:, None], e, 0.0)
-            Y[members] = np.where(ok[:, None], q, 0.0)
-            clean[members] = ok
-        clean &= stream.stamp != 0
-        clean &= stream.stamp - stream.log_time <= reader.max_future_ns
+        limits = np.array([reader.max_position, reader.max_effort])
+        plain_messages(stream.name_index, stream.position, stream.effort,
+                       stream.position_length, stream.velocity_length, stream.effort_length,
+                       stream.stamp, stream.log_time, where, width, limits,
+                       reader.max_future_ns, reader.use_effort, clean, Y, U)
         return clean, Y, U
 
     def age(self, now: int) -> float:
         """Seconds from the last used sample's stamp to ``now`` (ns); inf before any."""
         return math.inf if self.last_stamp is None else (now - self.last_stamp) / NS_PER_S
+
+
+@njit
+def plain_messages(  # noqa: C901, PLR0917 - a numba kernel takes its arrays by position
+        name_index: NDArray[np.int32], position: Array, effort: Array,
+        position_length: NDArray[np.int32], velocity_length: NDArray[np.int32],
+        effort_length: NDArray[np.int32], stamp: NDArray[np.int64],
+        log_time: NDArray[np.int64], where: NDArray[np.int64], width: NDArray[np.int64],
+        limits: Array, max_future_ns: int, use_effort: bool, clean: NDArray[np.bool_],
+        Y: Array, U: Array) -> None:
+    """Mark the messages :meth:`MessageReader.read` takes as they are; fill Y and U.
+
+    ``where[s]`` (N,) is where each joint sits in name set s (-1: the set is refused),
+    ``width[s]`` the values its messages carry; ``limits`` [max_position, max_effort].
+    """
+    N = Y.shape[1]
+    for k in range(name_index.shape[0]):
+        s = name_index[k]
+        if s < 0 or where[s, 0] < 0:
+            continue
+        n = width[s]
+        if position_length[k] != n or (velocity_length[k] != 0 and velocity_length[k] != n):
+            continue
+        if effort_length[k] != 0 and effort_length[k] != n:
+            continue
+        if stamp[k] == 0 or stamp[k] - log_time[k] > max_future_ns:
+            continue
+        ok = True
+        for i in range(N):
+            q = position[k, where[s, i]]
+            if not abs(q) <= limits[0]:  # NaN too
+                ok = False
+            Y[k, i] = q
+        if use_effort and effort_length[k] > 0:
+            for i in range(N):
+                e = effort[k, where[s, i]]
+                if not abs(e) <= limits[1]:
+                    ok = False
+                U[k, i] = e
+        clean[k] = ok
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,8 @@ SETTLE_STEPS = 8
 SETTLE_RTOL = 1e-6
 #: the kernel's dt rounding (base.dt_key's)
 Ints = NDArray[np.int64]
+#: a timeout that never comes: Kalman.update leaves gaps to the pipeline
+_FOREVER = np.iinfo(np.int64).max
 _QUANTUM = np.array([DT_QUANTUM_NS, DT_QUANTUM_FROM_NS], dtype=np.int64)
 
 KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
@@ -150,8 +152,12 @@ class Kalman(Estimator):
         self._work = (np.empty((N, n)), np.empty((N, n, n)), np.zeros(N),
                       np.zeros(N, dtype=np.bool_), np.zeros(N, dtype=np.bool_),
                       np.empty(kk.N_FLAGS, dtype=np.int64), np.zeros(N, dtype=np.int64),
-                      np.empty(N))
-        self._scratch = np.empty((3, n, n))
+                      np.empty(N), np.empty((3, n, n)))
+        # the one-message stream update() hands the kernel, allocated once, and the
+        # kernel's arguments on it: (tables version, x, P, args), rebuilt when one changes
+        self._one = _OneMessage(N, n)
+        self._one_args: tuple[int, Array | None, Array | None, tuple[object, ...]] = (
+            -1, None, None, ())
         super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
         #: the kernel's per-dt tables, filled from the dt caches
         self.tables = kk.DtTables(N, n, self._cache.get, self._designs.get)
@@ -241,7 +247,6 @@ class Kalman(Estimator):
              else np.ascontiguousarray(efforts, dtype=np.float64).reshape(Y.shape))
         T, N, n = len(t), self.n_joints, self.n_states
         states, innovations = np.empty((T, N, n)), np.full((T, N), np.nan)
-        rows, counts = np.empty(T, dtype=np.int64), np.zeros(4, dtype=np.int64)
         finite = np.asarray(np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1),
                             dtype=np.bool_)
         k = 0
@@ -251,10 +256,12 @@ class Kalman(Estimator):
                 k += 1
                 continue
             assert self.stamp is not None  # noqa: S101 - set with x
-            counts[0] = 0
-            clock = np.array([self.stamp, self.stamp, np.iinfo(np.int64).max], dtype=np.int64)
-            stop, why = self.run_kernel(k, t, finite, Y, U, clock, rows, states[k:],
-                                        innovations[k:], counts, np.zeros(N, dtype=np.int64))
+            clock = np.array([self.stamp, self.stamp, _FOREVER], dtype=np.int64)
+            counts = np.zeros(4, dtype=np.int64)
+            stop, why = self.run_kernel(k, t, finite, finite, Y, U, clock,
+                                        np.empty(T - k, dtype=np.int64), states[k:],
+                                        np.empty((T - k, N)), innovations[k:], counts,
+                                        np.zeros(N, dtype=np.int64))
             self.stamp = int(clock[1])
             k = stop
             # a dt or DARE prepared: go on from k; anything else: the Python step says what
@@ -265,32 +272,41 @@ class Kalman(Estimator):
         return BatchEstimate(t, states, innovations)
 
     def run_kernel(  # noqa: PLR0917 - the kernel's arrays, by position
-            self, k0: int, stamps: Ints, clean: NDArray[np.bool_], Y: Array, U: Array,
-            clock: Ints, rows: Ints, states: Array, innovations: Array, counts: Ints,
-            outliers: Ints) -> tuple[int, int]:
+            self, k0: int, stamps: Ints, clean: NDArray[np.bool_], has_y: NDArray[np.bool_],
+            Y: Array, U: Array, clock: Ints, rows: Ints, states: Array, efforts: Array,
+            innovations: Array, counts: Ints, outliers: Ints) -> tuple[int, int]:
         """:func:`~.kalman_kernel.kalman_run` from message k0 on this filter's state.
 
         A dt without a table slot, or a DARE not solved yet, is prepared here and
         returned as (k, NEED_DT) or (k, NEED_DESIGN): call again from k. A dt the filter
-        cannot step at is left to ``update``, which raises for it.
+        cannot step at is left to ``update``, which raises for it (DESIGN_FAILED).
         """
         assert self.x is not None  # noqa: S101 - the callers check
         assert self.P is not None  # noqa: S101
         stop, why = kk.kalman_run(
-            k0, stamps, clean, Y, U, clock, _QUANTUM, self.tables.dts, self.tables.n_slots,
-            *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
-            self.x, self.P, self._flags, self.gate.runs, self._work, rows, states,
-            innovations, counts, outliers)
-        if why == kk.NEED_DT:
+            k0, stamps, clean, has_y, Y, U, clock, _QUANTUM, *self.tables.arrays(), self.R,
+            self._P_reset, self._options, self._limits, self.x, self.P, self._flags,
+            self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers)
+        return self._prepare_for(stop, why, stamps, clock)
+
+    def _prepare_for(self, stop: int, why: int, stamps: Ints, clock: Ints) -> tuple[int, int]:
+        """Build the table slot, or solve the DARE, the kernel stopped for at ``stop``."""
+        if why in (kk.NEED_DT, kk.NEED_DESIGN):
             key = dt_key(int(stamps[stop] - clock[1]))
             try:
-                self.tables.slot(key)
+                slot = self.tables.slot(key)
             except (ValueError, ArithmeticError):  # left to update, which raises
                 return stop, kk.DESIGN_FAILED
-        elif why == kk.NEED_DESIGN:
-            key = dt_key(int(stamps[stop] - clock[1]))
-            self.tables.solve(self.tables.slot(key))
+            if why == kk.NEED_DESIGN:
+                self.tables.solve(slot)
         return stop, why
+
+    def _kernel_args(self, one: _OneMessage) -> tuple[object, ...]:  # (kalman_run's)
+        """The kernel's arguments for the one-message stream, on the current arrays."""
+        return (0, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock, _QUANTUM,
+                *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
+                self.x, self.P, self._flags, self.gate.runs, self._work, one.rows,
+                one.states, one.efforts, one.innovations, one.counts, one.outliers)
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
@@ -298,31 +314,61 @@ class Kalman(Estimator):
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
 
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
-        """One step by the compiled kernel (:func:`~.kalman_kernel.kalman_step`)."""
+        """One step: the compiled kernel over a stream of this one message."""
         if self.x is None or self.P is None:  # update() initializes both first
             msg = 'Kalman filter stepped before its first sample'
             raise RuntimeError(msg)
-        slot = self.tables.slot(dt_ns)
-        x_new, P_new, nu, rejected, reinitialized, flags_new, runs_new, S = self._work
+        self.tables.slot(dt_ns)  # built here: an euler dt refused raises from update
+        one = self._one
+        one.set(stamp, dt_ns, y, u)
         while True:
-            code = kk.kalman_step(
-                slot, dt_ns, *self.tables.arrays(), self.R, self._P_reset, self._options,
-                self._limits, self.x, self.P, self._flags, self.gate.runs,
-                nu if y is None else y, y is not None, u, x_new, P_new, nu, rejected,
-                reinitialized, flags_new, runs_new, S, self._scratch)
-            if code == kk.NEED_DESIGN:
-                self.tables.solve(slot)
-                continue
-            if code == kk.DESIGN_FAILED:
+            cached = self._one_args
+            if cached[0] != self.tables.version or cached[1] is not self.x or (
+                    cached[2] is not self.P):
+                cached = self._one_args = (self.tables.version, self.x, self.P,
+                                           self._kernel_args(one))
+            stop, why = kk.kalman_run(*cached[3])  # type: ignore[arg-type]
+            stop, why = self._prepare_for(stop, why, one.stamps, one.clock)
+            if why == kk.DESIGN_FAILED:
                 raise self.tables.errors[dt_ns]
-            break
-        if code == kk.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
+            if stop == 1 or why == kk.NON_FINITE:
+                break
+        x_new, P_new, nu, rejected, reinitialized, flags_new, runs_new = self._work[:7]
+        if why == kk.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
             self.x[:], self.P[:] = x_new, P_new
             self._flags[:], self.gate.runs[:] = flags_new, runs_new
+        counts = one.counts
         return Estimate(stamp, self.x.copy(), u, self.P.copy(),
                         None if y is None else nu.copy(),
-                        rejected.copy() if code > 0 and code & kk.REJECTED else None,
-                        reinitialized.copy() if code > 0 and code & kk.REINITIALIZED else None)
+                        rejected.copy() if counts[kk.OUTLIER_SAMPLES] else None,
+                        reinitialized.copy() if counts[kk.OUTLIER_RUNS] else None)
+
+
+class _OneMessage:
+    """The arrays of a one-message stream for the kernel, reused message after message."""
+
+    def __init__(self, N: int, n: int) -> None:
+        self.stamps = np.zeros(1, dtype=np.int64)
+        self.clean = np.ones(1, dtype=np.bool_)
+        self.has_y = np.ones(1, dtype=np.bool_)
+        self.Y, self.U = np.zeros((1, N)), np.zeros((1, N))
+        self.clock = np.zeros(3, dtype=np.int64)
+        self.rows = np.zeros(1, dtype=np.int64)
+        self.states, self.efforts = np.zeros((1, N, n)), np.zeros((1, N))
+        self.innovations = np.zeros((1, N))
+        self.counts = np.zeros(4, dtype=np.int64)
+        self.outliers = np.zeros(N, dtype=np.int64)
+
+    def set(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> None:
+        """Message ``stamp`` dt_ns after the last (the key is its own key), y or predict."""
+        self.stamps[0] = stamp
+        # the kernel keys dt from the stamps: dt_key of a key is the key itself
+        self.clock[:] = (stamp - dt_ns, stamp - dt_ns, _FOREVER)
+        self.has_y[0] = y is not None
+        if y is not None:
+            self.Y[0] = y
+        self.U[0] = u
+        self.counts[:] = 0
 
 
 def _check_euler_limit(A: Array, dt: float) -> None:
