@@ -128,7 +128,7 @@ def dt_key(dt_ns: int, quantum: int, quantum_from: int) -> int:
 
 
 @njit
-def kalman_run(  # noqa: C901, PLR0912, PLR0915, PLR0917 - the arrays, by position
+def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, by position
         k0: int, stamps: Ints, clean: NDArray[np.bool_], has_y: NDArray[np.bool_], Y: Array,
         U: Array, clock: Ints, quantum: Ints, dts: Ints, n_slots: int, Ad: Array,
         Bd: Array, Qd: Array, G_ss: Array, P_ss: Array, S_ss: Array, design: Ints,
