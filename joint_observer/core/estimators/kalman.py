@@ -155,6 +155,19 @@ class Kalman(Estimator):
         Ad, Bd = super()._discretize(dt)
         return Ad, Bd, self._discrete_process_noise(self.Q, dt)
 
+    def matrices_at(self, dt_ns: int) -> tuple[Array, Array, Array]:
+        """(Ad (N, n, n), Bd (N, n, 1), Qd (N, n, n)) the filter steps with over dt_ns (ns).
+
+        dt_ns is rounded as every step's is (:func:`~.base.dt_key`); cached.
+        """
+        Ad, Bd, Qd = self._cache.get(self._dt_key(int(dt_ns)))
+        return Ad, Bd, Qd
+
+    @property
+    def reset_covariance(self) -> Array:
+        """P (N, n, n) the filter starts from after a reset: diag(R, initial_velocity_std^2, 0...)."""
+        return self._P_reset.copy()
+
     def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
         """(Ad, Bd, Qd) at dt (s), refusing a euler model unstable at dt for a stable joint."""
         Ad, Bd, Qd = self._discretize(dt)
