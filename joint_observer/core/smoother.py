@@ -111,12 +111,11 @@ def _cholesky_solve(A: Array, B: Array, L: Array, out: Array) -> None:
 
 
 @njit
-def _predict(F: Array, b: Array, Q: Array, u: float, x: Array, P: Array, xp: Array,
-             Pp: Array, FP: Array) -> None:
-    """``xp = F x + b u``, ``Pp = F P F' + Q``; FP = F P is left in its scratch."""
+def _predict(F: Array, Q: Array, x: Array, P: Array, xp: Array, Pp: Array, FP: Array) -> None:
+    """``xp = F x`` (the caller adds Bd u), ``Pp = F P F' + Q``; FP = F P is left in scratch."""
     n = x.shape[0]
     for i in range(n):
-        s = b[i] * u
+        s = 0.0
         for m in range(n):
             s += F[i, m] * x[m]
         xp[i] = s
@@ -156,12 +155,12 @@ def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Arr
             X[k, 0] = y[k]
             P[k] = P0
             continue
-        _predict(Ad[a], Bd[a], Qd[a], u[k], X[k - 1], P[k - 1], xp, Pp, FP)
+        _predict(Ad[a], Qd[a], X[k - 1], P[k - 1], xp, Pp, FP)  # x- = Ad x + Bd u
         S = Pp[0, 0] + R  # S = C P- C' + R
-        innovation = y[k] - xp[0]
+        innovation = y[k] - xp[0] - Bd[a, 0] * u[k]
         for i in range(n):
             G[i] = Pp[i, 0] / S  # G = P- C' S^-1
-            X[k, i] = xp[i] + G[i] * innovation  # x = x- + G (y - C x-)
+            X[k, i] = xp[i] + Bd[a, i] * u[k] + G[i] * innovation  # x = x- + G (y - C x-)
         for i in range(n):  # Joseph form with C = [1, 0, ...], written out:
             for j in range(n):  # P = P- - G c' - c G' + G G' S, c = P- C'
                 P[k, i, j] = Pp[i, j] - G[i] * Pp[0, j] - Pp[i, 0] * G[j] + G[i] * G[j] * S
@@ -178,51 +177,59 @@ def backward_pass(X: Array, P: Array, u: Array, step: NDArray[np.int64], Ad: Arr
     T, n = X.shape
     Xs = np.empty((T, n))
     std = np.empty((T, n))
-    Ps = np.empty((n, n))  # the smoothed P of the sample after k
-    xp = np.empty(n)
-    Pp = np.empty((n, n))
-    FP = np.empty((n, n))
-    Jt = np.empty((n, n))
-    L = np.zeros((n, n))
-    D = np.empty((n, n))
-    d = np.empty(n)
+    Ps = np.empty((n, n))  # the smoothed P of the sample after k, then of k
+    scratch = np.zeros((6, n, n))
     for k in range(T - 1, -1, -1):
         if k == T - 1 or step[k + 1] < 0:  # a segment's last sample: smoothed = filtered
             Xs[k] = X[k]
             Ps[:, :] = P[k]
         else:
             a = step[k + 1]
-            _predict(Ad[a], Bd[a], Qd[a], u[k + 1], X[k], P[k], xp, Pp, FP)
-            _cholesky_solve(Pp, FP, L, Jt)  # J' = P-^-1 Ad P (P symmetric)
             for i in range(n):
-                d[i] = Xs[k + 1, i] - xp[i]
-                for j in range(n):
-                    D[i, j] = Ps[i, j] - Pp[i, j]
-            for i in range(n):  # xs = x + J (xs[k+1] - x-[k+1])
-                s = X[k, i]
-                for m in range(n):
-                    s += Jt[m, i] * d[m]
-                Xs[k, i] = s
-            for i in range(n):  # FP <- J D
-                for j in range(n):
-                    s = 0.0
-                    for m in range(n):
-                        s += Jt[m, i] * D[m, j]
-                    FP[i, j] = s
-            for i in range(n):  # Ps = P + J D J'
-                for j in range(n):
-                    s = P[k, i, j]
-                    for m in range(n):
-                        s += FP[i, m] * Jt[m, j]
-                    Ps[i, j] = s
+                scratch[5, 1, i] = Bd[a, i] * u[k + 1]  # Bd u of the step to k + 1
+            _rts_step(Ad[a], Qd[a], X[k], P[k], Xs[k + 1], Ps, Xs[k], scratch)
         for i in range(n):
             std[k, i] = np.sqrt(max(Ps[i, i], 0.0))
     return Xs, std
 
 
 @njit
+def _rts_step(F: Array, Q: Array, x: Array, P: Array, xs_next: Array, Ps: Array, xs: Array,
+              scratch: Array) -> None:
+    """One RTS step: ``xs`` from x, P and the next smoothed ``xs_next``; Ps updated in place.
+
+    ``scratch`` (6, n, n) holds the step's Bd u in ``scratch[5, 1]``.
+    """
+    n = x.shape[0]
+    Pp, FP, Jt, L, D = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    xp, bu = scratch[5, 0], scratch[5, 1]
+    _predict(F, Q, x, P, xp, Pp, FP)
+    _cholesky_solve(Pp, FP, L, Jt)  # J' = P-^-1 Ad P (P, P- symmetric)
+    for i in range(n):
+        xp[i] = xs_next[i] - xp[i] - bu[i]  # xs[k+1] - x-[k+1]
+        for j in range(n):
+            D[i, j] = Ps[i, j] - Pp[i, j]  # Ps[k+1] - P-[k+1]
+    for i in range(n):  # xs = x + J (xs[k+1] - x-[k+1]); FP <- J D
+        s = x[i]
+        for m in range(n):
+            s += Jt[m, i] * xp[m]
+        xs[i] = s
+        for j in range(n):
+            s = 0.0
+            for m in range(n):
+                s += Jt[m, i] * D[m, j]
+            FP[i, j] = s
+    for i in range(n):  # Ps = P + J D J'
+        for j in range(n):
+            s = P[i, j]
+            for m in range(n):
+                s += FP[i, m] * Jt[m, j]
+            Ps[i, j] = s
+
+
+@njit
 def _diagonal_std(P: Array) -> Array:
-    """sqrt of the diagonal of each P (T, n, n): (T, n)."""
+    """The square root of the diagonal of each P (T, n, n): (T, n)."""
     T, n = P.shape[0], P.shape[1]
     out = np.empty((T, n))
     for k in range(T):

@@ -165,7 +165,7 @@ class Kalman(Estimator):
 
     @property
     def reset_covariance(self) -> Array:
-        """P (N, n, n) the filter starts from after a reset: diag(R, initial_velocity_std^2, 0...)."""
+        """P (N, n, n) after a reset: diag(R, initial_velocity_std^2, 0, ...)."""
         return self._P_reset.copy()
 
     def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
