@@ -163,3 +163,17 @@ def test_non_finite_positions_are_counted_drops_never_nan():
     assert len(result.stamps) == 98
     assert np.all(np.isfinite(result.state))
     assert np.all(np.isfinite(result.std))
+
+
+def test_the_tables_are_the_filters_own_discretization_for_joints_of_different_noise():
+    kalman = Kalman([WhiteAcceleration()] * 3, [[[0, 0], [0, q]] for q in (0.1, 10.0, 1e4)],
+                    [1e-6, 1e-4, 1e-2], steady_state=False)
+    stamps = np.array([0, 1_000_000, 2_000_437, 2_500_000], dtype=np.int64)
+    starts = np.array([True, False, False, False])
+    step, Ad, Bd, Qd = discrete_tables(kalman, stamps, starts)
+    assert step[0] == -1
+    for k in (1, 2, 3):
+        A_k, B_k, Q_k = kalman.matrices_at(int(stamps[k] - stamps[k - 1]))
+        np.testing.assert_array_equal(Ad[step[k]], A_k)
+        np.testing.assert_array_equal(Bd[step[k]], B_k[:, :, 0])
+        np.testing.assert_allclose(Qd[step[k]], Q_k, rtol=1e-13, atol=0)

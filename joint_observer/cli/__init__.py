@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     'record-scenario': 'record_scenario',
     'replay': 'replay',
     'tune': 'tune',
+    'smooth': 'smooth',
     'play': 'play',
     'plot': 'plot',
     'info': 'info',

@@ -3,7 +3,8 @@
 The model is the Kalman filter's (:class:`~joint_observer.core.estimators.kalman.Kalman`),
 ``x[k] = Ad x[k-1] + Bd u[k] + w``, ``w ~ N(0, Qd(dt))``, ``y[k] = C x[k] + v``,
 ``v ~ N(0, R)``, ``C = [1, 0, ...]``, discretized at each step's dt by the filter's own
-cache (Ad, Bd, Qd: :meth:`Kalman.matrices_at`). Forward, the time-varying filter (Joseph
+cache (Ad, Bd, Qd: :meth:`Kalman.matrices_at`; the joints of one model share it, see
+:func:`discrete_tables`). Forward, the time-varying filter (Joseph
 form), from ``x = [y, 0, ...]``, ``P = P0`` (the filter's reset covariance) at each
 segment's first sample::
 
@@ -44,7 +45,7 @@ from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import dt_key
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.model import DiscreteModel
+from joint_observer.core.model import DiscreteModel, LinearModel
 from joint_observer.core.state import VELOCITY
 
 Array = NDArray[np.float64]
@@ -270,8 +271,8 @@ def discrete_tables(kalman: Kalman, stamps: NDArray[np.int64], starts: NDArray[n
     """Each step's row of the (Ad, Bd, Qd) tables at the distinct dts of ``stamps``.
 
     Returns ``step`` (T,) (-1 at a segment start), and ``Ad`` (K, N, n, n), ``Bd`` (K, N, n),
-    ``Qd`` (K, N, n, n) from the filter's own discretization, K the distinct dts (rounded
-    by :func:`~joint_observer.core.estimators.base.dt_key`).
+    ``Qd`` (K, N, n, n) from the filter's own discretization (:func:`_unit_noise`), K the
+    distinct dts (rounded by :func:`~joint_observer.core.estimators.base.dt_key`).
     """
     dt = np.diff(stamps, prepend=stamps[:1])[~starts]  # > 0 within a segment
     raw, raw_index = np.unique(dt, return_inverse=True)  # few distinct dts, even jittered
@@ -280,13 +281,32 @@ def discrete_tables(kalman: Kalman, stamps: NDArray[np.int64], starts: NDArray[n
     step = np.full(len(stamps), -1, dtype=np.int64)
     step[~starts] = index
     N, n = kalman.n_joints, kalman.n_states
+    shared, scale = _unit_noise(kalman)
     Ad = np.empty((len(distinct), N, n, n))
     Bd = np.empty((len(distinct), N, n))
     Qd = np.empty((len(distinct), N, n, n))
     for i, dt_ns in enumerate(distinct):
-        A_i, B_i, Q_i = kalman.matrices_at(int(dt_ns))
-        Ad[i], Bd[i], Qd[i] = A_i, B_i[:, :, 0], Q_i
+        A_i, B_i, Q_i = shared.matrices_at(int(dt_ns))
+        Ad[i], Bd[i], Qd[i] = A_i, B_i[:, :, 0], Q_i * scale[:, None, None]
     return step, Ad, Bd, Qd
+
+
+def _unit_noise(kalman: Kalman) -> tuple[Kalman, Array]:
+    """A filter of ``kalman``'s models with each joint's Q scaled to a largest entry of 1.
+
+    Qd is linear in the continuous Q (Van Loan's integral), so ``scale[j] * Qd_unit`` is
+    joint j's Qd; the joints of one model, whatever their q and R, then share a single
+    discretization per dt (the filter computes one per group of identical joints).
+    Returns (that filter, scale (N,)); ``kalman`` itself where a joint has no noise.
+    """
+    scale = np.abs(kalman.Q).max(axis=(1, 2))
+    if np.any(scale <= 0):
+        return kalman, np.ones(kalman.n_joints)
+    models = [LinearModel(A=kalman.A[j], B=kalman.B[j], C=kalman.C[j])
+              for j in range(kalman.n_joints)]
+    shared = Kalman(models, kalman.Q / scale[:, None, None], 1.0, steady_state=False,
+                    discretization=kalman.discretization)
+    return shared, scale
 
 
 def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,

@@ -1,0 +1,250 @@
+"""A bag's JointState stream smoothed (core/smoother.py), written as MCAP, CSV and a PNG.
+
+:func:`smooth_bag` reads the robot's JointState topic (:mod:`.streams`), takes the observer
+config ``tune`` identifies from it (:func:`~joint_observer.offline.tuning.model_free_config`,
+as a no-config ``joint-observer replay`` does) or a params file's, and smooths every joint
+with the Kalman filter that config builds: its model, noise, discretization and reset
+covariance, its ``timeout`` splitting the segments.
+
+Outputs (:func:`write_bag`, :func:`write_csv`, :func:`plot_smoothed`):
+
+- ``<topic>_smoothed``: ``sensor_msgs/JointState``, the measurement's stamp, ``position`` =
+  smoothed q, ``velocity`` = smoothed qdot, ``effort`` empty; ``frame_id`` names the
+  segment (``segment 2: gap``).
+- ``<topic>_smoothed_std``: ``sensor_msgs/JointState`` of the same stamps whose
+  ``position`` and ``velocity`` are the standard deviations of q and qdot (rad, rad/s):
+  a JointState, so any JointState tool plots it beside the estimate, field for field.
+- with 3 states, ``<topic>_smoothed_acceleration`` and ``<topic>_smoothed_acceleration_std``:
+  ``trajectory_msgs/JointTrajectory`` with one point whose ``accelerations`` are qddot and
+  its std (rad/s^2), the type the observer's 3-state acceleration output uses.
+- CSV: ``stamp_ns``, ``segment``, then per joint every state and its std.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from joint_observer.bags import BagWriter, msg_class
+from joint_observer.core.errors import BagError
+from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.pipeline import split_ns
+from joint_observer.core.smoother import Smoothed, smooth
+from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.units import NS_PER_S
+from joint_observer.offline.replay import JOINT_STATE
+from joint_observer.offline.streams import JointStream
+
+if TYPE_CHECKING:
+    from joint_observer.core.config import ObserverConfig
+    from joint_observer.core.identification import JointTuning
+
+TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
+ACCELERATION = 2  # the column of qddot in a 3-state layout
+
+
+@dataclass(frozen=True)
+class SmoothResult:
+    """A bag's stream smoothed: the stream's topic and joints, the layout, the arrays."""
+
+    topic: str
+    joints: tuple[str, ...]
+    states: tuple[str, ...]  # the layout's state names ('q', 'qdot', ...)
+    units: tuple[str, ...]
+    read: int  # JointState messages on the topic
+    smoothed: Smoothed
+
+    def segments(self) -> str:
+        """How the stream was split: the number of segments by reason, the first few."""
+        s = self.smoothed
+        counts = {r: s.reasons.count(r) for r in dict.fromkeys(s.reasons)}
+        t0 = int(s.stamps[0])
+        firsts = ', '.join(f'{i}: {r} at {(int(s.stamps[k]) - t0) / NS_PER_S:.3f} s'
+                           for i, (k, r) in enumerate(zip(s.starts, s.reasons, strict=True))
+                           if i < 5)
+        more = ', ...' if len(s.reasons) > 5 else ''
+        return (f'{len(s.reasons)} segment(s), each smoothed alone '
+                f'({", ".join(f"{r} {n}" for r, n in counts.items())}): {firsts}{more}')
+
+
+def smooth_stream(stream: JointStream, config: ObserverConfig,
+                  progress: Callable[[int, int], None] | None = None) -> SmoothResult:
+    """Smooth ``stream`` with the Kalman filter of ``config`` (its joints, by name)."""
+    missing = [j for j in config.joints if j not in stream.joints]
+    if missing:
+        msg = (f'{stream.topic}: the bag has no joint {", ".join(missing)} of the config '
+               f'(bag joints: {", ".join(stream.joints)})')
+        raise BagError(msg)
+    if config.input_source == 'effort_commands':
+        msg = ('smooth takes the effort of joint_states only; found input_source: '
+               'effort_commands (use joint_states or none)')
+        raise BagError(msg)
+    columns = [stream.joints.index(j) for j in config.joints]
+    effort = None
+    if config.input_source == 'joint_states':
+        if stream.effort is None:
+            msg = f'{stream.topic}: input_source joint_states, but no message has an effort'
+            raise BagError(msg)
+        effort = stream.effort[:, columns]
+    kalman = Kalman.from_config(config)
+    smoothed = smooth(kalman, stream.stamps, stream.position[:, columns], effort,
+                      timeout_ns=round(config.timeout * NS_PER_S), progress=progress)
+    return SmoothResult(topic=stream.topic, joints=config.joints, states=kalman.layout.names,
+                        units=kalman.layout.units, read=stream.messages, smoothed=smoothed)
+
+
+def model_free(stream: JointStream, model: str | None
+               ) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
+    """:func:`~joint_observer.offline.tuning.model_free_config`, with ``model`` if it takes one.
+
+    BagError when ``model`` is not the default and this build's tuning has no ``model``.
+    """
+    import inspect
+
+    from joint_observer.offline.tuning import model_free_config
+
+    if model is None:
+        return model_free_config(stream)
+    if 'model' in inspect.signature(model_free_config).parameters:
+        tune: Any = model_free_config
+        return tune(stream, model=model)  # type: ignore[no-any-return]
+    config, tunings = model_free_config(stream)
+    if config.values['model'] != model:
+        msg = (f'--model {model}: the model-free tuning of this build identifies only '
+               f'{config.values["model"]}; give a params file (--config) for {model}')
+        raise BagError(msg)
+    return config, tunings
+
+
+def _segment_labels(result: SmoothResult) -> list[str]:
+    s = result.smoothed
+    return [f'segment {i}: {r}' for i, r in enumerate(s.reasons)]
+
+
+def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
+    """Write the smoothed states and their std as a rosbag2 MCAP bag, logged at their stamps."""
+    s = result.smoothed
+    JointState, Trajectory = msg_class(JOINT_STATE), msg_class(TRAJECTORY)
+    Point = msg_class('trajectory_msgs/msg/JointTrajectoryPoint')
+    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
+    Duration = msg_class('builtin_interfaces/msg/Duration')
+    base = result.topic.rstrip('/') + '_smoothed'
+    accel = len(result.states) > ACCELERATION
+    topics = {base: JOINT_STATE, f'{base}_std': JOINT_STATE}
+    if accel:
+        topics |= {f'{base}_acceleration': TRAJECTORY, f'{base}_acceleration_std': TRAJECTORY}
+    labels, names, empty = _segment_labels(result), list(result.joints), np.zeros(0)
+    columns = {(which, c): np.ascontiguousarray(x[:, :, c])  # serializable rows
+               for which, x in (('x', s.state), ('std', s.std))
+               for c in range(len(result.states))}
+    with BagWriter(out, force=force) as writer:
+        for topic, msgtype in topics.items():
+            writer.add_topic(topic, msgtype)
+        for k in range(len(s.stamps)):
+            stamp = int(s.stamps[k])
+            sec, nanosec = split_ns(stamp)
+            header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=labels[s.segment[k]])
+            for topic, which in ((base, 'x'), (f'{base}_std', 'std')):
+                writer.write(topic, stamp, JointState(
+                    header=header, name=names, position=columns[which, POSITION][k],
+                    velocity=columns[which, VELOCITY][k], effort=empty))
+            if accel:
+                for topic, which in ((f'{base}_acceleration', 'x'),
+                                     (f'{base}_acceleration_std', 'std')):
+                    point = Point(positions=empty, velocities=empty,
+                                  accelerations=columns[which, ACCELERATION][k], effort=empty,
+                                  time_from_start=Duration(sec=0, nanosec=0))
+                    writer.write(topic, stamp, Trajectory(header=header, joint_names=names,
+                                                          points=[point]))
+
+
+def write_csv(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
+    """Write CSV: stamp (ns), segment, then per joint every state and its std."""
+    path = Path(out)
+    if path.exists() and not force:
+        msg = f'{path} exists already, not overwriting (use --force)'
+        raise BagError(msg)
+    s = result.smoothed
+    header = ['stamp_ns', 'segment'] + [f'{j}/{name}{tail}' for j in result.joints
+                                        for name in result.states for tail in ('', '_std')]
+    N, n = s.state.shape[1:]
+    table = np.empty((len(s.stamps), N, n, 2))
+    table[..., 0], table[..., 1] = s.state, s.std
+    table = table.reshape(len(s.stamps), -1)
+    with path.open('w', encoding='utf-8') as f:
+        f.write(','.join(header) + '\n')
+        for stamp, segment, row in zip(s.stamps, s.segment, table, strict=True):
+            f.write(f'{int(stamp)},{int(segment)},' + ','.join(repr(float(v)) for v in row)
+                    + '\n')
+
+
+def plot_smoothed(result: SmoothResult, path: str | Path) -> Path:
+    """A PNG: per joint, the filter's and the smoothed velocity with the smoothed +-2 std band."""
+    from joint_observer.offline.plotting import COLOURS, _velocity_limits, plt
+
+    path = Path(path)
+    s = result.smoothed
+    t = (s.stamps - s.stamps[0]) / NS_PER_S
+    N = len(result.joints)
+    fig, axes = plt.subplots(N, 1, sharex=True, figsize=(10, 2.2 + 2.2 * N), dpi=100,
+                             squeeze=False)
+    for j, (ax, name) in enumerate(zip(axes[:, 0], result.joints, strict=True)):
+        c = COLOURS[j % len(COLOURS)]
+        v, sd = s.state[:, j, VELOCITY], s.std[:, j, VELOCITY]
+        ax.plot(t, s.filtered[:, j, VELOCITY], color='0.6', lw=0.8, label='filter qdot_hat')
+        ax.fill_between(t, v - 2 * sd, v + 2 * sd, color=c, alpha=0.25, lw=0,
+                        label='smoothed +-2 std')
+        ax.plot(t, v, color=c, lw=1.0, label='smoothed qdot')
+        limits = _velocity_limits(v, s.filtered[:, j, VELOCITY])
+        if limits is not None:
+            ax.set_ylim(*limits)
+        for k in s.starts[1:]:
+            ax.axvline(t[k], color='k', lw=0.6, ls=':')
+        ax.set_ylabel(f'{name}\nvelocity (rad/s)')
+        ax.grid(visible=True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize='small', ncol=3)
+    axes[-1, 0].set_xlabel('time (s)')
+    fig.suptitle(f'{result.topic} smoothed (RTS): {result.segments()}', fontsize='small')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format='png')
+    plt.close(fig)
+    return path
+
+
+def truth_figures(bag: str | Path, result: SmoothResult, *, by_index: bool = False,
+                  ends: float = 1.0) -> str:
+    """Velocity RMSE of the smoothed and the filtered estimate against ``<topic>_true``.
+
+    Per joint, over the stamps the truth has, leaving out ``ends`` s (at most a tenth of
+    the stream) at each end, where the smoother has data on one side only. Empty if the
+    bag has no truth.
+    """
+    from joint_observer.offline.figures import load_run
+
+    truth = load_run(bag, result.joints, topic=result.topic, by_index=by_index).true
+    s = result.smoothed
+    ends = min(ends, 0.1 * (int(s.stamps[-1]) - int(s.stamps[0])) / NS_PER_S)
+    inner = (s.stamps >= s.stamps[0] + ends * NS_PER_S) & (s.stamps <= s.stamps[-1]
+                                                            - ends * NS_PER_S)
+    if len(truth.stamp) < 2 or not inner.any():
+        return ''
+    order = np.argsort(truth.stamp, kind='stable')
+    at = np.clip(np.searchsorted(truth.stamp[order], s.stamps), 0, len(order) - 1)
+    matched = inner & (truth.stamp[order][at] == s.stamps)
+    if not matched.any():
+        return ''
+    true_v = truth.velocity[order][at][matched]
+    lines = [f'velocity RMSE against {result.topic}_true ({int(matched.sum())} stamps, '
+             f'{ends:g} s left out at each end):']
+    for j, name in enumerate(result.joints):
+        smoothed, filtered = (float(np.sqrt(np.nanmean((x[matched, j, VELOCITY]
+                                                        - true_v[:, j]) ** 2)))
+                              for x in (s.state, s.filtered))
+        lines.append(f'  {name}: smoothed {smoothed:.4g} rad/s, filter {filtered:.4g} rad/s '
+                     f'(smoothed / filter {smoothed / filtered:.3f})')
+    return '\n'.join(lines)
