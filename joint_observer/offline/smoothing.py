@@ -239,8 +239,8 @@ def truth_figures(bag: str | Path, result: SmoothResult, *, by_index: bool = Fal
     if not matched.any():
         return ''
     true_v = truth.velocity[order][at][matched]
-    lines = [f'velocity RMSE against {result.topic}_true ({int(matched.sum())} stamps, '
-             f'{ends:g} s left out at each end):']
+    lines = [(f'velocity RMSE against {result.topic}_true ({int(matched.sum())} stamps, '
+              f'{ends:g} s left out at each end):')]
     for j, name in enumerate(result.joints):
         smoothed, filtered = (float(np.sqrt(np.nanmean((x[matched, j, VELOCITY]
                                                         - true_v[:, j]) ** 2)))
