@@ -9,7 +9,11 @@ from filterpy.kalman import rts_smoother
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.model import LinearModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.simulation import jittered_stamps, white_acceleration_path
+from joint_observer.core.simulation import (
+    jittered_stamps,
+    white_acceleration_path,
+    white_jerk_path,
+)
 from joint_observer.core.smoother import (
     backward_pass,
     discrete_tables,
@@ -31,21 +35,6 @@ def _kalman(model: LinearModel, q: float, sigma: float, joints: int = 1) -> Kalm
     Q = np.zeros((model.n_states, model.n_states))
     Q[-1, -1] = q
     return Kalman([model] * joints, Q, sigma ** 2, steady_state=False)
-
-
-def white_jerk_path(stamps, q, rng):
-    """True [q, qdot, qddot] of q''' = w at the stamps: the exact Ad and Qd in closed form."""
-    x = np.zeros(3)
-    out = np.empty((len(stamps), 3))
-    out[0] = x
-    for k, h in enumerate(np.diff(stamps) / 1e9, start=1):
-        Ad = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-        Qd = q * np.array([[h ** 5 / 20, h ** 4 / 8, h ** 3 / 6],
-                           [h ** 4 / 8, h ** 3 / 3, h ** 2 / 2],
-                           [h ** 3 / 6, h ** 2 / 2, h]])
-        x = Ad @ x + np.linalg.cholesky(Qd) @ rng.standard_normal(3)
-        out[k] = x
-    return out
 
 
 @pytest.mark.parametrize(('model', 'q', 'sigma'), [
@@ -90,7 +79,7 @@ def test_forward_pass_is_the_estimators_time_varying_kalman_filter():
 
 def _velocity_rmse(model, q, sigma, truth_of, seconds=20.0, rate=1000.0):
     rng = np.random.default_rng([11, model.n_states])
-    stamps = jittered_stamps(rate, seconds, rng)
+    stamps = jittered_stamps(rate, seconds, rng) // 1000 * 1000  # dt_key leaves them be
     velocity, position = truth_of(stamps, q, rng)
     y = position + sigma * rng.standard_normal(len(position))
     result = smooth(_kalman(model, q, sigma), stamps, y[:, None], timeout_ns=10**9)
@@ -177,3 +166,12 @@ def test_the_tables_are_the_filters_own_discretization_for_joints_of_different_n
         np.testing.assert_array_equal(Ad[step[k]], A_k)
         np.testing.assert_array_equal(Bd[step[k]], B_k[:, :, 0])
         np.testing.assert_allclose(Qd[step[k]], Q_k, rtol=1e-13, atol=0)
+
+
+def test_white_jerk_path_has_the_exact_noise_of_the_triple_integrator():
+    stamps = np.arange(20001, dtype=np.int64) * MS
+    x = white_jerk_path(stamps, 50.0, np.random.default_rng(2))
+    da = np.diff(x[:, 2])
+    assert abs(np.var(da) / (50.0 * 1e-3) - 1) < 0.05  # Var(a[k+1] - a[k]) = q h
+    predicted_v = x[:-1, 1] + 1e-3 * x[:-1, 2]
+    assert abs(np.var(x[1:, 1] - predicted_v) / (50.0 * 1e-9 / 3) - 1) < 0.05  # q h^3 / 3

@@ -187,3 +187,24 @@ def damped_joint_path(stamps_ns: NDArray[np.int64], damping: float, gain: float,
         x = d.Ad @ x + d.Bd[:, 0] * effort[k] + F @ z[k]
         states[k] = x
     return states[:, POSITION], states[:, VELOCITY]
+
+
+def white_jerk_path(stamps_ns: NDArray[np.int64], q: float, rng: np.random.Generator
+                    ) -> Array:
+    """True [q, qdot, qddot] (T, 3) of ``q''' = w`` at the stamps, exactly discretized, from rest.
+
+    Over each dt = h the noise is drawn from the exact Qd of the triple integrator,
+    ``q [[h^5/20, h^4/8, h^3/6], [h^4/8, h^3/3, h^2/2], [h^3/6, h^2/2, h]]`` (rad, rad/s,
+    rad/s^2; q in (rad/s^3)^2 s).
+    """
+    h = np.diff(stamps_ns) / 1e9
+    Qd = q * np.stack([np.stack([h ** 5 / 20, h ** 4 / 8, h ** 3 / 6], axis=-1),
+                       np.stack([h ** 4 / 8, h ** 3 / 3, h ** 2 / 2], axis=-1),
+                       np.stack([h ** 3 / 6, h ** 2 / 2, h], axis=-1)], axis=1)
+    w = np.einsum('kij,kj->ki', np.linalg.cholesky(Qd), rng.standard_normal((len(h), 3)))
+    x = np.zeros((len(stamps_ns), 3))
+    for k in range(len(h)):  # x[k+1] = Ad(h) x[k] + w, Ad = [[1, h, h^2/2], [0, 1, h], [0, 0, 1]]
+        p, v, a = x[k]
+        x[k + 1] = (p + h[k] * (v + 0.5 * h[k] * a) + w[k, 0], v + h[k] * a + w[k, 1],
+                    a + w[k, 2])
+    return x

@@ -89,58 +89,14 @@ def split_segments(stamps: NDArray[np.int64], timeout_ns: int
 
 
 @njit
-def _cholesky_solve(A: Array, B: Array, L: Array, out: Array) -> None:
-    """``out = A^-1 B`` for a symmetric positive definite A (n, n), B (n, n); L is scratch."""
-    n = A.shape[0]
-    for i in range(n):  # A = L L'
-        for j in range(i + 1):
-            s = A[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            L[i, j] = np.sqrt(s) if i == j else s / L[j, j]
-    for c in range(B.shape[1]):
-        for i in range(n):  # L z = b
-            s = B[i, c]
-            for m in range(i):
-                s -= L[i, m] * out[m, c]
-            out[i, c] = s / L[i, i]
-        for i in range(n - 1, -1, -1):  # L' x = z
-            s = out[i, c]
-            for m in range(i + 1, n):
-                s -= L[m, i] * out[m, c]
-            out[i, c] = s / L[i, i]
-
-
-@njit
-def _predict(F: Array, Q: Array, x: Array, P: Array, xp: Array, Pp: Array, FP: Array) -> None:
-    """``xp = F x`` (the caller adds Bd u), ``Pp = F P F' + Q``; FP = F P is left in scratch."""
-    n = x.shape[0]
-    for i in range(n):
-        s = 0.0
-        for m in range(n):
-            s += F[i, m] * x[m]
-        xp[i] = s
-        for j in range(n):
-            s = 0.0
-            for m in range(n):
-                s += F[i, m] * P[m, j]
-            FP[i, j] = s
-    for i in range(n):
-        for j in range(n):
-            s = Q[i, j]
-            for m in range(n):
-                s += FP[i, m] * F[j, m]
-            Pp[i, j] = s
-
-
-@njit
-def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Array, Qd: Array,
-                 R: float, P0: Array) -> tuple[Array, Array]:
+def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Array,  # noqa: C901 - one compiled loop
+                 Qd: Array, R: float, P0: Array) -> tuple[Array, Array]:
     """The time-varying Kalman filter of one joint: filtered x (T, n) and P (T, n, n).
 
     ``y`` (T,) rad, ``u`` (T,) N m; ``step[k]`` is the row of ``Ad`` (K, n, n), ``Bd``
     (K, n) and ``Qd`` (K, n, n) for the step that ends at sample k, or -1 where a segment
-    starts (``x = [y, 0, ...]``, ``P = P0``); ``R`` rad^2.
+    starts (``x = [y, 0, ...]``, ``P = P0``); ``R`` rad^2. One loop over whole arrays, no
+    slices or calls: compiled, a view or a call costs more than the arithmetic of a step.
     """
     T, n = y.shape[0], P0.shape[0]
     X = np.empty((T, n))
@@ -156,12 +112,27 @@ def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Arr
             X[k, 0] = y[k]
             P[k] = P0
             continue
-        _predict(Ad[a], Qd[a], X[k - 1], P[k - 1], xp, Pp, FP)  # x- = Ad x + Bd u
+        for i in range(n):
+            s = Bd[a, i] * u[k]
+            for m in range(n):
+                s += Ad[a, i, m] * X[k - 1, m]
+            xp[i] = s  # x- = Ad x + Bd u
+            for j in range(n):
+                s = 0.0
+                for m in range(n):
+                    s += Ad[a, i, m] * P[k - 1, m, j]
+                FP[i, j] = s
+        for i in range(n):
+            for j in range(n):
+                s = Qd[a, i, j]
+                for m in range(n):
+                    s += FP[i, m] * Ad[a, j, m]
+                Pp[i, j] = s  # P- = Ad P Ad' + Qd
         S = Pp[0, 0] + R  # S = C P- C' + R
-        innovation = y[k] - xp[0] - Bd[a, 0] * u[k]
+        innovation = y[k] - xp[0]
         for i in range(n):
             G[i] = Pp[i, 0] / S  # G = P- C' S^-1
-            X[k, i] = xp[i] + Bd[a, i] * u[k] + G[i] * innovation  # x = x- + G (y - C x-)
+            X[k, i] = xp[i] + G[i] * innovation  # x = x- + G (y - C x-)
         for i in range(n):  # Joseph form with C = [1, 0, ...], written out:
             for j in range(n):  # P = P- - G c' - c G' + G G' S, c = P- C'
                 P[k, i, j] = Pp[i, j] - G[i] * Pp[0, j] - Pp[i, 0] * G[j] + G[i] * G[j] * S
@@ -169,8 +140,8 @@ def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Arr
 
 
 @njit
-def backward_pass(X: Array, P: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Array,
-                  Qd: Array) -> tuple[Array, Array]:
+def backward_pass(X: Array, P: Array, u: Array, step: NDArray[np.int64], Ad: Array,  # noqa: C901, PLR0912 - one compiled loop (see forward_pass)
+                  Bd: Array, Qd: Array) -> tuple[Array, Array]:
     """The RTS pass over :func:`forward_pass`'s X, P: smoothed x (T, n) and its std (T, n).
 
     Each segment (``step[k] < 0`` starts one) is smoothed from its own last sample back.
@@ -179,53 +150,65 @@ def backward_pass(X: Array, P: Array, u: Array, step: NDArray[np.int64], Ad: Arr
     Xs = np.empty((T, n))
     std = np.empty((T, n))
     Ps = np.empty((n, n))  # the smoothed P of the sample after k, then of k
-    scratch = np.zeros((6, n, n))
+    xp, Pp, FP = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    Jt, L = np.empty((n, n)), np.zeros((n, n))
     for k in range(T - 1, -1, -1):
-        if k == T - 1 or step[k + 1] < 0:  # a segment's last sample: smoothed = filtered
+        a = step[k + 1] if k < T - 1 else -1
+        if a < 0:  # a segment's last sample: smoothed = filtered
             Xs[k] = X[k]
             Ps[:, :] = P[k]
         else:
-            a = step[k + 1]
-            for i in range(n):
-                scratch[5, 1, i] = Bd[a, i] * u[k + 1]  # Bd u of the step to k + 1
-            _rts_step(Ad[a], Qd[a], X[k], P[k], Xs[k + 1], Ps, Xs[k], scratch)
+            for i in range(n):  # x-[k+1] = Ad x[k] + Bd u[k+1], FP = Ad P[k]
+                s = Bd[a, i] * u[k + 1]
+                for m in range(n):
+                    s += Ad[a, i, m] * X[k, m]
+                xp[i] = Xs[k + 1, i] - s  # xs[k+1] - x-[k+1]
+                for j in range(n):
+                    s = 0.0
+                    for m in range(n):
+                        s += Ad[a, i, m] * P[k, m, j]
+                    FP[i, j] = s
+            for i in range(n):  # P-[k+1] = Ad P Ad' + Qd, and its Cholesky factor L
+                for j in range(n):
+                    s = Qd[a, i, j]
+                    for m in range(n):
+                        s += FP[i, m] * Ad[a, j, m]
+                    Pp[i, j] = s
+                for j in range(i + 1):
+                    s = Pp[i, j]
+                    for m in range(j):
+                        s -= L[i, m] * L[j, m]
+                    L[i, j] = np.sqrt(s) if i == j else s / L[j, j]
+            for c in range(n):  # J' = P-^-1 Ad P by L L' J' = FP
+                for i in range(n):
+                    s = FP[i, c]
+                    for m in range(i):
+                        s -= L[i, m] * Jt[m, c]
+                    Jt[i, c] = s / L[i, i]
+                for i in range(n - 1, -1, -1):
+                    s = Jt[i, c]
+                    for m in range(i + 1, n):
+                        s -= L[m, i] * Jt[m, c]
+                    Jt[i, c] = s / L[i, i]
+            for i in range(n):  # xs = x + J (xs[k+1] - x-[k+1]); FP <- J (Ps[k+1] - P-[k+1])
+                s = X[k, i]
+                for m in range(n):
+                    s += Jt[m, i] * xp[m]
+                Xs[k, i] = s
+                for j in range(n):
+                    s = 0.0
+                    for m in range(n):
+                        s += Jt[m, i] * (Ps[m, j] - Pp[m, j])
+                    FP[i, j] = s
+            for i in range(n):  # Ps = P + J (Ps[k+1] - P-[k+1]) J'
+                for j in range(n):
+                    s = P[k, i, j]
+                    for m in range(n):
+                        s += FP[i, m] * Jt[m, j]
+                    Ps[i, j] = s
         for i in range(n):
             std[k, i] = np.sqrt(max(Ps[i, i], 0.0))
     return Xs, std
-
-
-@njit
-def _rts_step(F: Array, Q: Array, x: Array, P: Array, xs_next: Array, Ps: Array, xs: Array,
-              scratch: Array) -> None:
-    """One RTS step: ``xs`` from x, P and the next smoothed ``xs_next``; Ps updated in place.
-
-    ``scratch`` (6, n, n) holds the step's Bd u in ``scratch[5, 1]``.
-    """
-    n = x.shape[0]
-    Pp, FP, Jt, L, D = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    xp, bu = scratch[5, 0], scratch[5, 1]
-    _predict(F, Q, x, P, xp, Pp, FP)
-    _cholesky_solve(Pp, FP, L, Jt)  # J' = P-^-1 Ad P (P, P- symmetric)
-    for i in range(n):
-        xp[i] = xs_next[i] - xp[i] - bu[i]  # xs[k+1] - x-[k+1]
-        for j in range(n):
-            D[i, j] = Ps[i, j] - Pp[i, j]  # Ps[k+1] - P-[k+1]
-    for i in range(n):  # xs = x + J (xs[k+1] - x-[k+1]); FP <- J D
-        s = x[i]
-        for m in range(n):
-            s += Jt[m, i] * xp[m]
-        xs[i] = s
-        for j in range(n):
-            s = 0.0
-            for m in range(n):
-                s += Jt[m, i] * D[m, j]
-            FP[i, j] = s
-    for i in range(n):  # Ps = P + J D J'
-        for j in range(n):
-            s = P[i, j]
-            for m in range(n):
-                s += FP[i, m] * Jt[m, j]
-            Ps[i, j] = s
 
 
 @njit
