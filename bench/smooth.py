@@ -1,17 +1,17 @@
 """The RTS smoother: smoothed / filter velocity RMSE per scenario against theory, and speed.
 
 Accuracy: per scenario of the tuning grid (bench/tune_accuracy.py: sigma, q, rate), one
-joint at jittered stamps (dt = T (1 + U(-0.2, 0.2)), on whole microseconds) read with noise sigma, smoothed by
-``joint_observer.core.smoother.smooth`` with the true q and sigma, for the 2-state model
-(white acceleration, a white-acceleration path) and the 3-state one (white jerk, a
-white-jerk path, q as the jerk intensity). Each row: the velocity RMSE of the smoothed
-estimate over the forward filter's (the same pass), the first and last 5 % left out, and
-the steady-state theory ``sqrt(Ps_vv / P_vv)`` at the nominal period
-(``core.smoother.steady_state_smoothed``).
+joint at jittered stamps (dt = T (1 + U(-0.2, 0.2)), on whole microseconds) read with
+noise sigma, smoothed by ``joint_observer.core.smoother.smooth`` with the true q and
+sigma, for the 2-state model (white acceleration, a white-acceleration path) and the
+3-state one (white jerk, a white-jerk path, q as the jerk intensity). Each row: the
+velocity RMSE of the smoothed estimate over the forward filter's (the same pass), the
+first and last 5 % left out, and the steady-state theory ``sqrt(Ps_vv / P_vv)`` at the
+nominal period (``core.smoother.steady_state_smoothed``).
 
-Speed: ``smooth`` on a 7-joint 1 kHz jittered log, messages (7 joints each) per second and
-CPU time per message, against the forward pass alone and against the package's
-time-varying Kalman filter (``Kalman(steady_state=False).batch``) in the same process.
+Speed: ``smooth`` on a 7-joint 1 kHz jittered log, messages (7 joints each) per second
+and CPU time per message, against the package's time-varying Kalman filter
+(``Kalman(steady_state=False).batch``) in the same process.
 
 ``--markdown PATH`` writes the accuracy table with the command that produced it.
 """
