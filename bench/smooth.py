@@ -74,7 +74,7 @@ def run_case(n: int, sigma: float, q: float, rate: float, samples: int) -> tuple
     def rmse(v: np.ndarray) -> float:
         return float(np.sqrt(np.mean((v[keep] - velocity[keep]) ** 2)))
 
-    measured = rmse(result.state[:, 0, 1]) / rmse(result.filtered[:, 0, 1])
+    measured = rmse(result.state[:, 0, 1]) / rmse(result.filtered_velocity[:, 0])
     Ad, _, Qd = kalman.matrices_at(round(1e9 / rate))
     P, Ps = steady_state_smoothed(Ad[0], Qd[0], sigma ** 2)
     return measured, float(np.sqrt(Ps[1, 1] / P[1, 1]))

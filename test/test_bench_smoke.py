@@ -39,6 +39,8 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'gate': ([], ['kalman steady state, 1 joint(s), gate on', 'luenberger, 7 joint(s), gate on'],
              False),
     'tune_accuracy': ([], ['tune accuracy: cases', 'identify_joint 60 s at 1 kHz'], False),
+    'smooth': ([], ['smoothed / filter RMSE 2 states: worst', 'smooth 3 states, 7 joints'],
+               False),
 }
 TIMEOUT = 240.0
 

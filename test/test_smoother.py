@@ -70,11 +70,17 @@ def test_forward_pass_is_the_estimators_time_varying_kalman_filter():
     stamps = jittered_stamps(1000.0, 0.5, rng)
     y = np.sin(stamps / 1e8) + 1e-3 * rng.standard_normal(len(stamps))
     kalman = _kalman(WhiteAcceleration(), 10.0, 1e-3)
-    result = smooth(kalman, stamps, y[:, None], timeout_ns=10 * MS)
+    starts = np.arange(len(stamps)) == 0
+    step, Ad, Bd, Qd = discrete_tables(kalman, stamps, starts)
+    X, P = forward_pass(y, np.zeros(len(y)), step, Ad[:, 0].copy(), Bd[:, 0].copy(),
+                        Qd[:, 0].copy(), 1e-6, kalman.reset_covariance[0])
     step_by_step = _kalman(WhiteAcceleration(), 10.0, 1e-3)
-    expected = np.array([step_by_step.update(int(t), [v]).state[0]
-                         for t, v in zip(stamps, y, strict=True)])
-    np.testing.assert_allclose(result.filtered[:, 0], expected, rtol=0, atol=1e-12)
+    expected = [step_by_step.update(int(t), [v]) for t, v in zip(stamps, y, strict=True)]
+    np.testing.assert_allclose(X, [e.state[0] for e in expected], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(P[1:], [e.covariance[0] for e in expected[1:]], rtol=1e-9,
+                               atol=0)
+    result = smooth(kalman, stamps, y[:, None], timeout_ns=10 * MS)
+    np.testing.assert_array_equal(result.filtered_velocity[:, 0], X[:, 1])
 
 
 def _velocity_rmse(model, q, sigma, truth_of, seconds=20.0, rate=1000.0):
@@ -88,7 +94,7 @@ def _velocity_rmse(model, q, sigma, truth_of, seconds=20.0, rate=1000.0):
     def rmse(v):
         return float(np.sqrt(np.mean((v[keep, 0] - velocity[keep]) ** 2)))
 
-    return rmse(result.velocity), rmse(result.filtered[:, :, 1])
+    return rmse(result.velocity), rmse(result.filtered_velocity)
 
 
 def test_smoothed_velocity_rmse_is_at_most_three_quarters_of_the_filters_with_2_states():

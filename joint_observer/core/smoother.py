@@ -211,24 +211,13 @@ def backward_pass(X: Array, P: Array, u: Array, step: NDArray[np.int64], Ad: Arr
     return Xs, std
 
 
-@njit
-def _diagonal_std(P: Array) -> Array:
-    """The square root of the diagonal of each P (T, n, n): (T, n)."""
-    T, n = P.shape[0], P.shape[1]
-    out = np.empty((T, n))
-    for k in range(T):
-        for i in range(n):
-            out[k, i] = np.sqrt(max(P[k, i, i], 0.0))
-    return out
-
-
 @dataclass(frozen=True)
 class Smoothed:
     """A stream smoothed: one row per kept sample, joints in the filter's order.
 
     ``rows`` are the kept samples' indices in the input; ``state``, ``std`` (T, N, n) the
-    smoothed x and its standard deviation (rad, rad/s, rad/s^2...), ``filtered`` and
-    ``filtered_std`` the forward filter's; ``segment`` (T,) the index of each row's
+    smoothed x and its standard deviation (rad, rad/s, rad/s^2...), ``filtered_velocity``
+    (T, N) the forward filter's qdot (rad/s); ``segment`` (T,) the index of each row's
     segment, which starts at ``starts[i]`` (a row index) for ``reasons[i]``.
     """
 
@@ -236,8 +225,7 @@ class Smoothed:
     rows: NDArray[np.intp]
     state: Array
     std: Array
-    filtered: Array
-    filtered_std: Array
+    filtered_velocity: Array
     segment: NDArray[np.intp]
     starts: NDArray[np.intp]
     reasons: tuple[str, ...]
@@ -321,19 +309,21 @@ def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: Array
     starts = start >= 0
     step, Ad, Bd, Qd = discrete_tables(kalman, t[rows], starts)
     Ys, Us = np.ascontiguousarray(Y[rows].T), np.ascontiguousarray(U[rows].T)
-    out = [np.empty((T, N, n)) for _ in range(4)]
+    out = [np.empty((T, N, n)) for _ in range(2)]
+    filtered_velocity = np.empty((T, N))
     P0 = kalman.reset_covariance
     for j in range(N):
         A_j, B_j, Q_j = (np.ascontiguousarray(M[:, j]) for M in (Ad, Bd, Qd))
         X, P = forward_pass(Ys[j], Us[j], step, A_j, B_j, Q_j, float(kalman.R[j]), P0[j])
-        out[2][:, j], out[3][:, j] = X, _diagonal_std(P)
+        filtered_velocity[:, j] = X[:, VELOCITY]
         out[0][:, j], out[1][:, j] = backward_pass(X, P, Us[j], step, A_j, B_j, Q_j)
         del X, P
         if progress is not None:
             progress(j + 1, N)
     first = np.flatnonzero(starts)
-    return Smoothed(stamps=t[rows], rows=rows, state=out[0], std=out[1], filtered=out[2],
-                    filtered_std=out[3], segment=np.cumsum(starts) - 1, starts=first,
+    return Smoothed(stamps=t[rows], rows=rows, state=out[0], std=out[1],
+                    filtered_velocity=filtered_velocity, segment=np.cumsum(starts) - 1,
+                    starts=first,
                     reasons=tuple(SEGMENT_REASONS[int(start[i])] for i in first), drops=drops)
 
 

@@ -195,11 +195,11 @@ def plot_smoothed(result: SmoothResult, path: str | Path) -> Path:
     for j, (ax, name) in enumerate(zip(axes[:, 0], result.joints, strict=True)):
         c = COLOURS[j % len(COLOURS)]
         v, sd = s.state[:, j, VELOCITY], s.std[:, j, VELOCITY]
-        ax.plot(t, s.filtered[:, j, VELOCITY], color='0.6', lw=0.8, label='filter qdot_hat')
+        ax.plot(t, s.filtered_velocity[:, j], color='0.6', lw=0.8, label='filter qdot_hat')
         ax.fill_between(t, v - 2 * sd, v + 2 * sd, color=c, alpha=0.25, lw=0,
                         label='smoothed +-2 std')
         ax.plot(t, v, color=c, lw=1.0, label='smoothed qdot')
-        limits = _velocity_limits(v, s.filtered[:, j, VELOCITY])
+        limits = _velocity_limits(v, s.filtered_velocity[:, j])
         if limits is not None:
             ax.set_ylim(*limits)
         for k in s.starts[1:]:
@@ -242,9 +242,8 @@ def truth_figures(bag: str | Path, result: SmoothResult, *, by_index: bool = Fal
     lines = [(f'velocity RMSE against {result.topic}_true ({int(matched.sum())} stamps, '
               f'{ends:g} s left out at each end):')]
     for j, name in enumerate(result.joints):
-        smoothed, filtered = (float(np.sqrt(np.nanmean((x[matched, j, VELOCITY]
-                                                        - true_v[:, j]) ** 2)))
-                              for x in (s.state, s.filtered))
+        smoothed, filtered = (float(np.sqrt(np.nanmean((v[matched, j] - true_v[:, j]) ** 2)))
+                              for v in (s.velocity, s.filtered_velocity))
         lines.append(f'  {name}: smoothed {smoothed:.4g} rad/s, filter {filtered:.4g} rad/s '
                      f'(smoothed / filter {smoothed / filtered:.3f})')
     return '\n'.join(lines)
