@@ -47,6 +47,16 @@ def test_smooth_writes_its_topics_and_a_png_and_beats_the_filter_against_the_tru
     assert (tmp_path / 'smoothed.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
+def test_smooth_with_a_params_file_takes_its_model_and_the_effort(tmp_path, capsys):
+    lesson = REPO / 'bags' / 'lesson_1dof'  # the damped joint driven by its reported torque
+    config = REPO / 'config' / 'scenarios' / 'lesson_1dof.yaml'
+    assert main(['smooth', str(lesson), '--config', str(config), '-o',
+                 str(tmp_path / 'lesson.csv')]) == 0
+    text = capsys.readouterr().out
+    assert 'no --config' not in text
+    assert float(text.split('smoothed / filter ')[1].split(')')[0]) < 0.75
+
+
 def test_smooth_refuses_to_overwrite_without_force(tmp_path, capsys):
     out = tmp_path / 'smoothed.csv'
     out.write_text('keep me', encoding='utf-8')

@@ -73,7 +73,12 @@ class SmoothResult:
 
 def smooth_stream(stream: JointStream, config: ObserverConfig,
                   progress: Callable[[int, int], None] | None = None) -> SmoothResult:
-    """Smooth ``stream`` with the Kalman filter of ``config`` (its joints, by name)."""
+    """Smooth ``stream`` with the Kalman filter of ``config`` (its joints, by name).
+
+    The config's model, noise, discretization, ``initial_velocity_std`` and ``timeout``
+    whatever its ``estimator``; the effort of ``joint_states`` with ``input_source:
+    joint_states``.
+    """
     missing = [j for j in config.joints if j not in stream.joints]
     if missing:
         msg = (f'{stream.topic}: the bag has no joint {", ".join(missing)} of the config '
@@ -90,6 +95,7 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
             msg = f'{stream.topic}: input_source joint_states, but no message has an effort'
             raise BagError(msg)
         effort = stream.effort[:, columns]
+    Kalman.check(config)  # an encoder without noise: refused with the parameter's name
     kalman = Kalman.from_config(config)
     smoothed = smooth(kalman, stream.stamps, stream.position[:, columns], effort,
                       timeout_ns=round(config.timeout * NS_PER_S), progress=progress)
