@@ -312,7 +312,8 @@ def test_observer_params_take_the_counts_and_leave_the_quantization_to_the_obser
     plain = ident.identify_joint(stamps, y2[:len(stamps)], name='b')
     joints = JointStream(topic='/joint_states', joints=('a', 'b'), by_index=False,
                          messages=len(stamps), other_name_sets=(),
-                         stamps=stamps, position=np.column_stack([y, y2[:len(stamps)]]),
+                         stamps=stamps, log_times=stamps,
+                         position=np.column_stack([y, y2[:len(stamps)]]),
                          velocity=None, effort=None, report=None)  # type: ignore[arg-type]
     params = observer_parameters(joints, [quantized, plain])
     assert params['joints'] == ['a', 'b']

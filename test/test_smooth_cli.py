@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from joint_observer.bags import read_messages
+from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.cli import main
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.model import LinearModel
@@ -78,6 +78,29 @@ def test_smooth_splits_at_the_gaps_and_says_so(tmp_path, capsys):
     assert np.all(np.diff(segments) >= 0)
 
 
+def test_a_jump_back_in_time_starts_a_segment_in_the_bag_it_writes(tmp_path, capsys):
+    bag, T0 = tmp_path / 'jump', 1_767_225_600 * 10**9
+    JointState = msg_class('sensor_msgs/msg/JointState')
+    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
+    rng = np.random.default_rng(4)
+    with BagWriter(bag) as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(600):  # 3 s at 200 Hz; at k = 400 the stamps go back 1.5 s
+            t = T0 + (k if k < 400 else k - 300) * 5_000_000
+            writer.write('/joint_states', T0 + k * 5_000_000, JointState(
+                header=Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=''),
+                name=['a'], position=np.array([0.1 * k / 200 + 1e-4 * rng.standard_normal()]),
+                velocity=np.zeros(0), effort=np.zeros(0)))
+    out = tmp_path / 'smoothed'
+    assert main(['smooth', str(bag), '-o', str(out)]) == 0
+    assert 'time_jump_backward 1' in capsys.readouterr().out
+    frames = [m.msg.header.frame_id for m in read_messages(out)
+              if m.topic == '/joint_states_smoothed']
+    assert len(frames) == 599  # the lone far-past sample is dropped, the next confirms it
+    assert frames[0] == 'segment 0: start'
+    assert frames[-1] == 'segment 1: time_jump_backward'
+
+
 @pytest.mark.parametrize(('args', 'match'), [
     (['smooth', str(REPO / 'README.md')], 'is not a bag'),
     (['smooth', '/no/such/bag'], 'joint-observer smooth: error:'),
@@ -104,8 +127,8 @@ def test_three_states_write_the_acceleration_as_a_one_point_joint_trajectory(tmp
     t = stamps / 1e9
     smoothed = smooth(kalman, stamps, np.column_stack([t ** 2, -t ** 2]), timeout_ns=10**8)
     result = SmoothResult(topic='/joint_states', joints=('a', 'b'),
-                          states=('q', 'qdot', 'qddot'), units=('rad', 'rad/s', 'rad/s^2'),
-                          read=500, smoothed=smoothed)
+                          states=('q', 'qdot', 'qddot'), log_times=stamps, read=500,
+                          smoothed=smoothed)
     write_bag(result, tmp_path / 'bag')
     messages = list(read_messages(tmp_path / 'bag'))
     accel = [m.msg for m in messages if m.topic == '/joint_states_smoothed_acceleration']

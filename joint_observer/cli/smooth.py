@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from pathlib import Path
 
 HELP = ('smooth a bag offline (forward Kalman filter + Rauch-Tung-Striebel backward pass): '
@@ -38,17 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--force', action='store_true', help='overwrite the outputs')
 
 
-def _progress(done: int, total: int) -> None:
-    """Joints smoothed so far, on stderr (redrawn in place on a terminal)."""
-    if sys.stderr.isatty():
-        sys.stderr.write(f'\rsmooth {done}/{total} joints')
-        sys.stderr.flush()
-
-
 def run(args: argparse.Namespace) -> int:
     """Smooth, write, draw, print what was done."""
     from joint_observer.cli import CliError
     from joint_observer.core import config as config_module
+    from joint_observer.offline.replay import print_progress
     from joint_observer.offline.smoothing import (
         model_free,
         plot_smoothed,
@@ -76,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg, tunings = model_free(stream, args.model)
         print(summary(stream, tunings, cfg))
-    result = smooth_stream(stream, cfg, progress=_progress)  # type: ignore[arg-type]
+    result = smooth_stream(stream, cfg,  # type: ignore[arg-type]
+                           progress=partial(print_progress, label='smooth', unit='joints'))
     if sys.stderr.isatty():
         print(file=sys.stderr)
     s = result.smoothed

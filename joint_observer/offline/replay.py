@@ -188,10 +188,11 @@ def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> 
             f.write(str(int(stamp)) + ',' + ','.join(repr(float(v)) for v in row[1:]) + '\n')
 
 
-def print_progress(done: int, total: int) -> None:
+def print_progress(done: int, total: int, *, label: str = 'replay', unit: str = 'messages'
+                   ) -> None:
     """A progress line on stderr, redrawn in place on a terminal."""
     if sys.stderr.isatty():
-        sys.stderr.write(f'\rreplay {done}/{total} messages ({100 * done / max(total, 1):.0f}%)')
+        sys.stderr.write(f'\r{label} {done}/{total} {unit} ({100 * done / max(total, 1):.0f}%)')
         sys.stderr.flush()
 
 

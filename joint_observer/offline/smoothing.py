@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from joint_observer.bags import BagWriter, msg_class
 from joint_observer.core.errors import BagError
@@ -54,7 +55,7 @@ class SmoothResult:
     topic: str
     joints: tuple[str, ...]
     states: tuple[str, ...]  # the layout's state names ('q', 'qdot', ...)
-    units: tuple[str, ...]
+    log_times: NDArray[np.int64]  # the receive time of each smoothed sample's message, ns
     read: int  # JointState messages on the topic
     smoothed: Smoothed
 
@@ -100,7 +101,8 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
     smoothed = smooth(kalman, stream.stamps, stream.position[:, columns], effort,
                       timeout_ns=round(config.timeout * NS_PER_S), progress=progress)
     return SmoothResult(topic=stream.topic, joints=config.joints, states=kalman.layout.names,
-                        units=kalman.layout.units, read=stream.messages, smoothed=smoothed)
+                        log_times=stream.log_times[smoothed.rows], read=stream.messages,
+                        smoothed=smoothed)
 
 
 def model_free(stream: JointStream, model: str | None
@@ -132,7 +134,11 @@ def _segment_labels(result: SmoothResult) -> list[str]:
 
 
 def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
-    """Write the smoothed states and their std as a rosbag2 MCAP bag, logged at their stamps."""
+    """Write the smoothed states and their std as a rosbag2 MCAP bag.
+
+    Each sample is logged at its message's receive time, so the bag keeps the input's order
+    (a stream whose stamps jump back stays in the order it was recorded).
+    """
     s = result.smoothed
     JointState, Trajectory = msg_class(JOINT_STATE), msg_class(TRAJECTORY)
     Point = msg_class('trajectory_msgs/msg/JointTrajectoryPoint')
@@ -151,11 +157,11 @@ def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> 
         for topic, msgtype in topics.items():
             writer.add_topic(topic, msgtype)
         for k in range(len(s.stamps)):
-            stamp = int(s.stamps[k])
+            stamp, log_time = int(s.stamps[k]), int(result.log_times[k])
             sec, nanosec = split_ns(stamp)
             header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=labels[s.segment[k]])
             for topic, which in ((base, 'x'), (f'{base}_std', 'std')):
-                writer.write(topic, stamp, JointState(
+                writer.write(topic, log_time, JointState(
                     header=header, name=names, position=columns[which, POSITION][k],
                     velocity=columns[which, VELOCITY][k], effort=empty))
             if accel:
@@ -164,7 +170,7 @@ def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> 
                     point = Point(positions=empty, velocities=empty,
                                   accelerations=columns[which, ACCELERATION][k], effort=empty,
                                   time_from_start=Duration(sec=0, nanosec=0))
-                    writer.write(topic, stamp, Trajectory(header=header, joint_names=names,
+                    writer.write(topic, log_time, Trajectory(header=header, joint_names=names,
                                                           points=[point]))
 
 

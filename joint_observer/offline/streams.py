@@ -70,6 +70,7 @@ class JointStream:
     messages: int  # JointState messages on the topic
     other_name_sets: tuple[tuple[tuple[str, ...], int], ...]  # name sets left out, with counts
     stamps: NDArray[np.int64]  # header stamps, ns
+    log_times: NDArray[np.int64]  # when the recorder received each message, ns
     position: Array  # (T, N) rad
     velocity: Array | None  # (T, N) rad/s, the robot's own
     effort: Array | None  # (T, N) N m
@@ -117,7 +118,7 @@ def joint_stream(topic: str, messages: list[BagMessage], report: ReadReport) -> 
         first = next(m for m in messages if frozenset(m.msg.name) == chosen)  # type: ignore[attr-defined]
         joints = tuple(first.msg.name)  # type: ignore[attr-defined]
     index = JointIndex(joints, by_index=by_index)
-    rows, order = [], []
+    rows, order, log_times = [], [], []
     for m in messages:
         msg: Any = m.msg
         if (frozenset(msg.name) if len(msg.name) else len(msg.position)) != chosen:
@@ -126,11 +127,13 @@ def joint_stream(topic: str, messages: list[BagMessage], report: ReadReport) -> 
         if not isinstance(idx, str):  # (a repeated name is no set of these joints)
             rows.append(msg)
             order.append(idx)
+            log_times.append(m.log_time)
     others = tuple((_describe(s), n) for s, n in sets.most_common() if s != chosen)
     return JointStream(
         topic=topic, joints=joints, by_index=by_index, messages=len(messages),
         other_name_sets=others,
         stamps=np.array([stamp_ns(msg.header.stamp) for msg in rows], dtype=np.int64),
+        log_times=np.array(log_times, dtype=np.int64),
         position=_field(rows, order, 'position', len(joints)),
         velocity=_optional(rows, order, 'velocity', len(joints)),
         effort=_optional(rows, order, 'effort', len(joints)), report=report)
