@@ -69,6 +69,7 @@ class JointStream:
     messages: int  # JointState messages on the topic
     other_name_sets: tuple[tuple[tuple[str, ...], int], ...]  # name sets left out, with counts
     stamps: NDArray[np.int64]  # header stamps, ns
+    log_times: NDArray[np.int64]  # when the recorder received each message, ns
     position: Array  # (T, N) rad
     velocity: Array | None  # (T, N) rad/s, the robot's own
     effort: Array | None  # (T, N) N m
@@ -154,6 +155,7 @@ def joint_stream(topic: str, arrays: JointStateArrays, report: ReadReport) -> Jo
     return JointStream(
         topic=topic, joints=joints, by_index=by_index, messages=len(arrays),
         other_name_sets=others, stamps=arrays.stamp[rows].copy(),
+        log_times=arrays.log_time[rows].copy(),
         position=_field(arrays.position, arrays.position_length, rows, order),
         velocity=_optional(arrays.velocity, arrays.velocity_length, rows, order),
         effort=_optional(arrays.effort, arrays.effort_length, rows, order), report=report)
