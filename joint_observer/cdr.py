@@ -9,7 +9,9 @@ tools that have no ROS install.
 Covered: ``sensor_msgs/JointState`` (:func:`decode_joint_state`,
 :class:`JointStateEncoder`, and :func:`replace_velocity` of a decoded one),
 ``std_msgs/Float64MultiArray`` (:func:`decode_float64_multi_array`,
-:class:`Float64MultiArrayEncoder`) and ``rosgraph_msgs/Clock`` (:func:`encode_clock`).
+:class:`Float64MultiArrayEncoder`), ``trajectory_msgs/JointTrajectory`` of one point
+(:class:`JointTrajectoryPointEncoder`, :func:`decode_joint_trajectory_point`) and
+``rosgraph_msgs/Clock`` (:func:`encode_clock`).
 
 The format is plain CDR (XCDR1) as Fast DDS writes ROS 2 messages: a 4-byte encapsulation
 header (``00 00`` big-endian or ``00 01`` little-endian, then two option bytes, ignored),
@@ -52,6 +54,8 @@ Values = Sequence[float] | NDArray[np.floating[Any]]  # a float64[] field to enc
 REASONS: Final = ('cdr_truncated', 'cdr_encoding', 'cdr_malformed')
 #: the JointState float64[] fields, in message order
 FIELDS: Final = ('position', 'velocity', 'effort')
+#: the JointTrajectoryPoint float64[] fields, in message order
+POINT_FIELDS: Final = ('positions', 'velocities', 'accelerations', 'effort')
 #: longest string (bytes, with its NUL) and longest sequence (elements) accepted; a larger
 #: length is not a cut message but a broken one (``cdr_malformed``)
 MAX_LENGTH: Final = 1 << 24
@@ -67,6 +71,7 @@ _EMPTY.flags.writeable = False
 # [0] big-endian, [1] little-endian: indexed by the encapsulation's second byte
 _U32: Final = (struct.Struct('>I').unpack_from, struct.Struct('<I').unpack_from)
 _STAMP_LENGTH: Final = (struct.Struct('>iII').unpack_from, struct.Struct('<iII').unpack_from)
+_TIME: Final = (struct.Struct('>iI').unpack_from, struct.Struct('<iI').unpack_from)
 _F8: Final = (np.dtype('>f8'), np.dtype('<f8'))
 
 _PACK_U32: Final = (struct.Struct('>I').pack, struct.Struct('<I').pack)
@@ -353,6 +358,60 @@ def decode_float64_multi_array(data: Buffer) -> Array:
         raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
 
 
+class TrajectoryPointView:
+    """A decoded trajectory_msgs/JointTrajectory of one point, its fields flattened.
+
+    ``header`` (:class:`Header`), ``joint_names`` (tuple of str), the point's
+    ``positions``, ``velocities``, ``accelerations``, ``effort`` (float64 arrays, each of
+    its own length) and ``time_from_start`` (sec, nanosec).
+    """
+
+    __slots__ = ('accelerations', 'effort', 'header', 'joint_names', 'positions',
+                 'time_from_start', 'velocities')
+
+    header: Header
+    joint_names: tuple[str, ...]
+    positions: Array
+    velocities: Array
+    accelerations: Array
+    effort: Array
+    time_from_start: tuple[int, int]
+
+    def __init__(self, header: Header, joint_names: tuple[str, ...], floats: Sequence[Array],
+                 time_from_start: tuple[int, int]) -> None:
+        """A view of the header, names, the four float fields in order and the duration."""
+        self.header = header
+        self.joint_names = joint_names
+        self.positions, self.velocities, self.accelerations, self.effort = floats
+        self.time_from_start = time_from_start
+
+
+def decode_joint_trajectory_point(data: Buffer) -> TrajectoryPointView:
+    """The trajectory_msgs/JointTrajectory of exactly one point in ``data`` (CDR bytes).
+
+    Raises:
+        CdrError: the bytes are no JointTrajectory, or it has not one point (``cdr_malformed``).
+    """
+    data = _as_bytes(data)
+    kind = data[1]
+    try:
+        sec, nanosec, _ = _STAMP_LENGTH[kind](data, 4)
+        frame_id, names, pos = _frame_and_names(data, kind)
+        count = _count(data, pos, kind)
+        if count != 1:
+            raise CdrError(MALFORMED, f'{count} trajectory points, expected 1')
+        pos += 4
+        floats = []
+        for _ in POINT_FIELDS:
+            values, pos = _floats(data, (pos + 3) & ~3, kind)
+            floats.append(_native(values))
+        duration = _TIME[kind](data, (pos + 3) & ~3)
+    except struct.error:  # a fixed-size field past the end
+        raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
+    return TrajectoryPointView(Header(Time(sec, nanosec), frame_id), names, floats,
+                               (int(duration[0]), int(duration[1])))
+
+
 # --- encoding ------------------------------------------------------------------------------
 
 class _Writer:
@@ -494,6 +553,64 @@ class JointStateEncoder:
         if want_e and effort is not None:
             e[:] = _checked(effort, n, 'effort')
         return bytes(buf)
+
+
+class JointTrajectoryPointEncoder:
+    """trajectory_msgs/JointTrajectory CDR bytes (little-endian) of one point, fixed names.
+
+    The point holds ``positions``, ``velocities`` and ``accelerations`` (one value per
+    name), no ``effort`` and ``time_from_start`` 0: the state at the header's stamp. The
+    bytes are laid out once; :meth:`encode` writes the stamp and the values into views of a
+    preallocated buffer and returns a copy. One encoder per thread.
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = '') -> None:
+        """An encoder for messages with these joint ``names`` and ``frame_id``.
+
+        Raises:
+            ValueError: a name or frame_id holds NUL.
+        """
+        if isinstance(names, str):
+            msg = 'names must be a sequence of str, not one str'
+            raise TypeError(msg)
+        self.names: tuple[str, ...] = tuple(names)
+        self.frame_id = frame_id
+        n = len(self.names)
+        writer = _Writer()
+        writer.buf += bytes(8)  # the stamp, written per message
+        writer.string(frame_id)
+        writer.u32(n)
+        for name in self.names:
+            writer.string(name)
+        writer.u32(1)  # one point
+        starts = [writer.floats(n) for _ in range(3)]
+        writer.floats(0)  # effort
+        writer.align(4)
+        writer.buf += bytes(8)  # time_from_start: 0 s
+        self._buf = writer.buf
+        self._views = tuple(_view(self._buf, n, start) for start in starts)
+
+    def encode(self, sec: int, nanosec: int, positions: Values, velocities: Values,
+               accelerations: Values) -> bytes:
+        """The CDR bytes of the point stamped (``sec``, ``nanosec``) with these values.
+
+        Units: rad, rad/s, rad/s^2, one value per name each.
+
+        Raises:
+            ValueError: a field does not have one value per name, or the stamp is out of
+                the int32 / uint32 range.
+        """
+        try:
+            _PACK_STAMP(self._buf, 4, sec, nanosec)
+        except struct.error as exc:
+            msg = f'stamp ({sec!r}, {nanosec!r}) is not (int32, uint32)'
+            raise ValueError(msg) from exc
+        n = len(self.names)
+        p, v, a = self._views
+        p[:] = _checked(positions, n, 'positions')
+        v[:] = _checked(velocities, n, 'velocities')
+        a[:] = _checked(accelerations, n, 'accelerations')
+        return bytes(self._buf)
 
 
 class Float64MultiArrayEncoder:

@@ -37,8 +37,10 @@ from joint_observer.cdr import (
     Float64MultiArrayEncoder,
     JointStateEncoder,
     JointStateView,
+    JointTrajectoryPointEncoder,
     decode_float64_multi_array,
     decode_joint_state,
+    decode_joint_trajectory_point,
     encode_clock,
 )
 
@@ -48,6 +50,7 @@ try:
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 except ImportError:
     HAVE_RCLPY = False
 else:
@@ -571,3 +574,108 @@ def test_imports_no_ros():
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             check=True, timeout=60)
     assert result.stdout.split() == []
+
+
+# -- trajectory_msgs/JointTrajectory of one point (the acceleration topic) ---------------------
+@st.composite
+def point_contents(draw) -> Content:
+    """A one-point trajectory: names, and positions, velocities, accelerations, one per name."""
+    names = draw(st.lists(TEXT, max_size=6))
+    values = st.lists(FLOATS, min_size=len(names), max_size=len(names))
+    return Content(draw(SEC), draw(NANOSEC), draw(TEXT), names, draw(values), draw(values),
+                   draw(values))
+
+
+def ref_trajectory_point(c: Content, order: str = '<') -> Ref:
+    """Header, joint_names, one point (velocity -> velocities, effort -> accelerations)."""
+    ref = Ref(order)
+    ref.put('i', c.sec)
+    ref.put('I', c.nanosec)
+    ref.string(c.frame_id)
+    ref.put('I', len(c.names))
+    for name in c.names:
+        ref.string(name)
+    ref.put('I', 1)
+    for values in (c.position, c.velocity, c.effort, []):
+        ref.doubles(values)
+    ref.put('i', 0)  # time_from_start
+    ref.put('I', 0)
+    return ref
+
+
+def to_rclpy_trajectory(c: Content) -> Any:
+    msg = JointTrajectory(joint_names=list(c.names), points=[JointTrajectoryPoint(
+        positions=c.position, velocities=c.velocity, accelerations=c.effort)])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = c.sec, c.nanosec
+    msg.header.frame_id = c.frame_id
+    return msg
+
+
+def assert_trajectory_point(msg, c: Content) -> None:
+    """A decoded point or an rclpy / rosbags JointTrajectory holds ``c``, bit for bit."""
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (c.sec, c.nanosec)
+    assert msg.header.frame_id == c.frame_id
+    assert tuple(msg.joint_names) == tuple(c.names)
+    point = msg if hasattr(msg, 'time_from_start') and not hasattr(msg, 'points') else (
+        msg.points[0])
+    if hasattr(msg, 'points'):
+        assert len(msg.points) == 1
+    assert bits(point.positions) == bits(c.position)
+    assert bits(point.velocities) == bits(c.velocity)
+    assert bits(point.accelerations) == bits(c.effort)
+    assert len(point.effort) == 0
+
+
+def encode_point(c: Content) -> bytes:
+    return JointTrajectoryPointEncoder(c.names, c.frame_id).encode(
+        c.sec, c.nanosec, c.position, np.array(c.velocity, dtype=np.float64), c.effort)
+
+
+@needs_rclpy
+@SETTINGS
+@given(point_contents())
+def test_trajectory_point_encoder_matches_serialize_message(c):
+    ours = encode_point(c)
+    assert_like_serialize_message(ours, ref_trajectory_point(c),
+                                  serialize_message(to_rclpy_trajectory(c)))
+    assert_trajectory_point(deserialize_message(ours, JointTrajectory), c)
+    with pytest.raises(RuntimeError, match='deserialize'):  # nothing after the message
+        deserialize_message(ours[:-1], JointTrajectory)
+    assert_trajectory_point(decode_joint_trajectory_point(ours), c)
+    assert decode_joint_trajectory_point(ours).time_from_start == (0, 0)
+
+
+@FEW
+@given(point_contents())
+def test_trajectory_point_rosbags_reads_the_encoders_bytes(c):
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    msg = typestore.deserialize_cdr(encode_point(c), 'trajectory_msgs/msg/JointTrajectory')
+    assert_trajectory_point(msg, c)
+    assert (msg.points[0].time_from_start.sec, msg.points[0].time_from_start.nanosec) == (0, 0)
+
+
+@FEW
+@given(point_contents(), st.sampled_from('<>'))
+def test_trajectory_point_both_orders_and_every_prefix(c, order):
+    data = bytes(ref_trajectory_point(c, order).out)
+    assert_trajectory_point(decode_joint_trajectory_point(data), c)
+    for end in range(len(data)):
+        with pytest.raises(CdrError) as info:
+            decode_joint_trajectory_point(data[:end])
+        assert info.value.reason == 'cdr_truncated', end
+
+
+def test_trajectory_point_refusals():
+    encoder = JointTrajectoryPointEncoder(['a', 'b'])
+    with pytest.raises(ValueError, match='accelerations has 1 values, expected 2'):
+        encoder.encode(0, 0, [1.0, 2.0], [1.0, 2.0], [1.0])
+    with pytest.raises(ValueError, match='not \\(int32, uint32\\)'):
+        encoder.encode(2 ** 31, 0, [1.0, 2.0], [1.0, 2.0], [1.0, 2.0])
+    with pytest.raises(TypeError, match='not one str'):
+        JointTrajectoryPointEncoder('ab')
+    two = bytes(ref_trajectory_point(Content(0, 0, '', [], [], [], [])).out)
+    two = two[:24] + struct.pack('<I', 2) + two[28:]  # the point count, after no names
+    with pytest.raises(CdrError, match='2 trajectory points, expected 1'):
+        decode_joint_trajectory_point(two)

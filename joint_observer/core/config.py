@@ -128,8 +128,9 @@ OBSERVER: tuple[Param, ...] = (
           'stability is checked', 'Hz', 1.0, 100000.0),
     *_model(registry.OBSERVER_MODEL),
     *_NOISE,
-    Param('output_matrix', 'double_array', [1.0, 0.0], 'C of y = C x: what the sensor measures '
-          '(an encoder: [1, 0])', '', -1e9, 1e9),
+    Param('output_matrix', 'double_array', [], 'C of y = C x: what the sensor measures, one '
+          'value per state (an encoder: [1, 0] for [q, qdot]); empty: the encoder of the '
+          "model's states, [1, 0, ...]", '', -1e9, 1e9),
     *registry.estimator_params(),
     Param('input_source', 'string', 'none', 'where the torque for the prediction comes '
           'from (a model with an input: damped_joint)',
@@ -147,8 +148,9 @@ OBSERVER: tuple[Param, ...] = (
           'rejected', 's', 0.0, 1e9),
     Param('diagnostics_period', 'double', 1.0, 'period of /diagnostics', 's', 0.01, 3600.0),
     Param('initial_estimate', 'double_array', [], 'x_hat at the first sample after start, '
-          "[q, qdot] for every joint or per joint (the lesson's lab: [0, 0]); empty: from the "
-          'first reading. After a reset the estimate starts from the reading', 'rad, rad/s',
+          "one value per state ([q, qdot]: the lesson's lab's [0, 0]) for every joint or per "
+          'joint; empty: from the first reading. After a reset the estimate starts from the '
+          'reading', 'rad, rad/s, ...',
           -1e4, 1e4),
 )
 
@@ -309,8 +311,13 @@ class ObserverConfig(JointModelConfig):
 
     @property
     def L(self) -> Array:
-        """The Luenberger gain (N, n): observer_gain, or placed at observer_poles."""
-        return Luenberger.settings_of(self).L
+        """The Luenberger gain (N, n): observer_gain, or placed at observer_poles.
+
+        Raises:
+            ConfigError: the config gives no gain for its model's states.
+
+        """
+        return Luenberger.settings_of(self).gain()
 
     @property
     def measurement_variance(self) -> Array:
@@ -443,8 +450,9 @@ def _check_output_matrix(v: Mapping[str, Any], models: tuple[LinearModel, ...],
                          layout: StateLayout) -> None:
     """Refuse a C of the wrong shape, one that leaves a state unobservable, or a non-encoder C."""
     param = by_name(OBSERVER, 'output_matrix')
-    C = v['output_matrix']
     n = layout.n
+    encoder = [1.0 if i == POSITION else 0.0 for i in range(n)]
+    C = v['output_matrix'] or encoder
     if len(C) != n:
         raise refuse(param, C, f'expected {n} values (shape (1, {n})), found {len(C)}')
     try:
@@ -452,7 +460,6 @@ def _check_output_matrix(v: Mapping[str, Any], models: tuple[LinearModel, ...],
             require_observable(m.A, np.array([C], dtype=np.float64), 'output_matrix')
     except ModelError as exc:
         raise refuse(param, C, str(exc)) from None
-    encoder = [1.0 if i == POSITION else 0.0 for i in range(n)]
     if encoder != C:
         shown = ', '.join('1' if i == POSITION else '0' for i in range(n))
         raise refuse(param, C, f'the estimators take an encoder reading: C = [{shown}]')

@@ -20,6 +20,7 @@ from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.damped_joint import DampedJoint
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.schema import Param
 
 if TYPE_CHECKING:
@@ -28,7 +29,8 @@ if TYPE_CHECKING:
 T = TypeVar('T')
 
 #: the models, by name
-MODELS: dict[str, type[JointModel]] = {cls.name: cls for cls in (DampedJoint, WhiteAcceleration)}
+MODELS: dict[str, type[JointModel]] = {
+    cls.name: cls for cls in (DampedJoint, WhiteAcceleration, WhiteJerk)}
 #: the model sim_joint simulates and the controller designs its law for: the lesson's joint
 PLANT_MODEL: type[JointModel] = DampedJoint
 #: the observer's default model: any robot's joint, of unknown dynamics and no input (the

@@ -47,8 +47,9 @@ GROWTH_LIMIT = 100.0
 SIGMA_RTOL = 1e-12
 
 OBSERVER_GAIN = Param('observer_gain', 'double_array', [5.0, 6.0], 'Luenberger gain L = '
-                      '[l1, l2] of the continuous observer, for every joint or per joint',
-                      '1/s, 1/s^2', -1e9, 1e9)
+                      '[l1, l2, ...] of the continuous observer, one value per state (the '
+                      "lesson's [5, 6] for [q, qdot]), for every joint or per joint",
+                      '1/s, 1/s^2, ...', -1e9, 1e9)
 OBSERVER_POLES = Param('observer_poles', 'double_array', [], 'if set: continuous observer '
                        'poles (real, 1/s, negative) placed instead of observer_gain', '1/s',
                        -1e9, 1e9)
@@ -56,9 +57,22 @@ OBSERVER_POLES = Param('observer_poles', 'double_array', [], 'if set: continuous
 
 @dataclass(frozen=True)
 class LuenbergerSettings:
-    """The observer gain of a config: L (N, n), from observer_gain or placed at observer_poles."""
+    """The observer gain of a config: L (N, n), from observer_gain or placed at observer_poles.
 
-    L: Array
+    ``L`` is None when the config gives no gain for its model: observer_gain left at the
+    lesson's 2-state default for a model of another number of states, and no
+    observer_poles; ``missing`` then says what to set. Only the Luenberger observer (and the
+    analysis) needs L, so the config is refused only for them.
+    """
+
+    L: Array | None
+    missing: str = ''
+
+    def gain(self) -> Array:
+        """L (N, n), or a ConfigError saying what to set."""
+        if self.L is None:
+            raise refuse(OBSERVER_GAIN, OBSERVER_GAIN.default, self.missing)
+        return self.L
 
 
 class Luenberger(Estimator):
@@ -112,15 +126,21 @@ class Luenberger(Estimator):
     def settings(cls, values: Mapping[str, Any], models: Sequence[LinearModel]
                  ) -> LuenbergerSettings:
         """L (N, n): observer_gain, n values per joint or for all, or placed at observer_poles."""
-        n = shared_layout(models).n
-        L = per_joint_gain(cls.params, values, OBSERVER_GAIN.name, len(models), width=n)
+        layout = shared_layout(models)
+        n = layout.n
         poles = values[OBSERVER_POLES.name]
-        if poles:
-            try:
-                L = place_each(models, poles, observer=True)
-            except ModelError as exc:
-                raise refuse(OBSERVER_POLES, poles, str(exc)) from None
-        return LuenbergerSettings(L)
+        given = values[OBSERVER_GAIN.name]
+        if not poles and given == OBSERVER_GAIN.default and len(given) != n:
+            return LuenbergerSettings(None, missing=(
+                f'the lesson\'s default gain is for [q, qdot]; the model\'s states '
+                f'{list(layout.names)} need {n} values of observer_gain or {n} observer_poles'))
+        if not poles:
+            return LuenbergerSettings(per_joint_gain(cls.params, values, OBSERVER_GAIN.name,
+                                                     len(models), width=n))
+        try:
+            return LuenbergerSettings(place_each(models, poles, observer=True))
+        except ModelError as exc:
+            raise refuse(OBSERVER_POLES, poles, str(exc)) from None
 
     @classmethod
     def settings_of(cls, config: ObserverConfig) -> LuenbergerSettings:
@@ -137,6 +157,7 @@ class Luenberger(Estimator):
         if threshold > 0 and np.any(config.measurement_variance <= 0):
             raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
                          'the encoder noise: it needs encoder_noise > 0 or a quantized encoder')
+        cls.settings_of(config).gain()
         param = OBSERVER_POLES if config.values[OBSERVER_POLES.name] else OBSERVER_GAIN
         given = config.values[param.name]
         try:
@@ -158,7 +179,7 @@ class Luenberger(Estimator):
         process_noise, R from the encoders, initial_velocity_std.
         """
         gate = GateSettings.of(config)
-        L = cls.settings_of(config).L[:, :, None]
+        L = cls.settings_of(config).gain()[:, :, None]
         if not gate.threshold:
             return cls(config.models, L, discretization=config.discretization)
         Q, R = kalman_noise(config)
