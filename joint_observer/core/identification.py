@@ -1,17 +1,21 @@
 """Noise identification of an encoder-read joint from its own recording.
 
-The kinematic white-acceleration model of one joint, sampled at the recorded stamps
-``t[k]`` (dt[k] = t[k+1] - t[k], s, jittered)::
+A kinematic model of one joint: the chain of n integrators driven by white noise on its
+last state (white acceleration, n = 2, by default; white jerk, n = 3), sampled at the
+recorded stamps ``t[k]`` (dt[k] = t[k+1] - t[k], s, jittered)::
 
-    x = [q, q']                x[k+1] = Ad x[k] + w[k],   y[k] = q[k] + v[k]
-    Ad = [[1, dt], [0, 1]]     Qd = q [[dt^3/3, dt^2/2], [dt^2/2, dt]],   R = sigma^2
+    x = [q, q', ...]           x[k+1] = Ad x[k] + w[k],   y[k] = q[k] + v[k]
+    Ad = expm(A dt)            Qd = Van Loan of diag(0, ..., 0, q),   R = sigma^2
+    n = 2: Ad = [[1, dt], [0, 1]],  Qd = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]
 
-with q the acceleration noise intensity ((rad/s^2)^2 s) and sigma the encoder noise (rad).
-Both are found by maximizing the exact innovations likelihood of the Kalman filter of that
-model over the actual dts. sigma^2 is concentrated out: with ``R = 1`` and ``Q`` scaled
-by ``r = q / sigma^2`` the filter's innovations e[k] and variances s[k] give
+with q the noise intensity on the last state ((rad/s^2)^2 s for the acceleration,
+(rad/s^3)^2 s for the jerk) and sigma the encoder noise (rad). Both are found by
+maximizing the exact innovations likelihood of the Kalman filter of that model over the
+actual dts. sigma^2 is concentrated out: with ``R = 1`` and ``Q`` scaled by
+``r = q / sigma^2`` the filter's innovations e[k] and variances s[k] give
 ``sigma^2 = mean(e^2 / s)``, and ``-2 log L = N log(sigma^2) + sum(log s) + const`` is
-searched over log r alone, from the moment (ALS) estimate on.
+searched over log r alone, from the moment (ALS) estimate on (n = 2; a larger chain
+starts at rho = 1 and lets the search widen).
 
 Where effort u (N m) is recorded, damping d (1/s) and gain b (rad/s^2 per N m) of
 ``q'' = -d q' + b u + w`` are fitted by least squares on windowed integrals of positions
@@ -33,7 +37,10 @@ from joint_observer.core.compiled import njit
 from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.dynamics_fit import identify_dynamics
 from joint_observer.core.errors import JointObserverError
+from joint_observer.core.model import discretize_process_noise
+from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.state import ACCELERATION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 
 Array = NDArray[np.float64]
@@ -48,7 +55,8 @@ MOVE_SPAN_SIGMAS = 20.0
 #: at three standard errors) and that of log q at most ln(1.5) / 3 (q within a factor 1.5)
 MAX_SE_LOG_SIGMA = math.log(1.2) / 3.0
 MAX_SE_LOG_Q = math.log(1.5) / 3.0
-#: the search range of rho = q T^3 / sigma^2 (T the median dt): process over encoder noise
+#: the search range of rho = q T^(2n-1) / sigma^2 (T the median dt, n the chain's states):
+#: process over encoder noise
 RHO_BOUNDS = (1e-14, 1e14)
 #: RHO_BOUNDS in ln r, the variable the likelihood is searched over
 LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
@@ -63,6 +71,10 @@ Z95 = 1.959963984540054
 #: the lattice test: > 99 % of the positions within 1e-6 D of offset + n D
 LATTICE_FRACTION = 0.99
 LATTICE_TOLERANCE = 1e-6
+
+
+#: the name of the noise on the last state of a chain of n states
+_NOISE_NAMES = {2: 'acceleration noise', 3: 'jerk noise'}
 
 
 class IdentificationError(JointObserverError):
@@ -119,6 +131,9 @@ class JointTuning:
         predicted_velocity_std: sqrt(P[1, 1]) of the steady-state Kalman filter at the
             median dt with these q and sigma (rad/s), None where they are not identified.
         whiteness: the tuned filter's innovations, None without innovations.
+        model: the name of the identified model (its q is the noise on its last state).
+        predicted_acceleration_std: sqrt(P[2, 2]) (rad/s^2) as predicted_velocity_std, for
+            a model with an acceleration state; None otherwise.
 
     """
 
@@ -143,98 +158,195 @@ class JointTuning:
     dynamics_note: str
     predicted_velocity_std: float | None
     whiteness: Whiteness | None
+    model: str = WhiteAcceleration.name
+    predicted_acceleration_std: float | None = None
 
 
 # -- the filter -----------------------------------------------------------------------------
 @njit
-def kinematic_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
-                   ) -> tuple[Array, Array, Array, Array]:
-    """Run the white-acceleration Kalman filter over y[0..n-1] from the state before it.
+def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
+               ) -> tuple[Array, Array, Array, Array]:
+    """Run the Kalman filter of the n-integrator chain over y[0..T-1] from the state before it.
 
-    ``x0 = [q, q']`` (rad, rad/s) and ``P0 = [P00, P01, P11]`` are the filtered state and
-    covariance at the sample before y[0]; ``dt[k]`` (s) is the step that ends at y[k]. ``q``
-    ((rad/s^2)^2 s) and ``R`` (rad^2) may be scaled together: the innovations do not change
-    and the variances scale with them.
+    ``x0`` (n,) = [q, q', ...] (rad, rad/s, ...) and ``P0`` (n, n) are the filtered state
+    and covariance at the sample before y[0]; ``dt[k]`` (s) is the step that ends at y[k].
+    Over a step h the chain has ``Ad[i, j] = h^(j-i) / (j-i)!`` and, for white noise of
+    intensity q on its last state, ``Qd[i, j] = q h^(a+b+1) / (a! b! (a+b+1))`` with
+    ``a = n-1-i``, ``b = n-1-j`` (the Van Loan integral in closed form). ``q`` and ``R``
+    (rad^2) may be scaled together: the innovations do not change and the variances scale
+    with them::
+
+        x- = Ad x,   P- = Ad P Ad' + Qd,   S = P-[0, 0] + R,   G = P-[:, 0] / S
+        x = x- + G e,   P = P- - G S G'    (= (I - G C) P- (I - G C)' + G R G', C = [1, 0, ...])
 
     Returns:
-        e (n,): innovations y - C x- (rad); s (n,): their variances C P- C' + R (rad^2);
-        v (n,): filtered velocities (rad/s); pvv (n,): their variances P[1, 1] ((rad/s)^2).
+        e (T,): innovations y - C x- (rad); s (T,): their variances C P- C' + R (rad^2);
+        X (T, n): filtered states; Pd (T, n): the diagonal of their covariance.
 
     """
-    n = y.shape[0]
-    e = np.empty(n)
-    s = np.empty(n)
-    v = np.empty(n)
-    pvv = np.empty(n)
-    pos, vel = x0[0], x0[1]
-    p00, p01, p11 = P0[0], P0[1], P0[2]
-    for k in range(n):
+    T = y.shape[0]
+    n = x0.shape[0]
+    e = np.empty(T)
+    s = np.empty(T)
+    X = np.empty((T, n))
+    Pd = np.empty((T, n))
+    x = x0.copy()
+    P = P0.copy()
+    fact = np.ones(2 * n)
+    for i in range(1, 2 * n):
+        fact[i] = fact[i - 1] * i
+    coef = np.empty((n, n))  # Qd[i, j] = q h^(a+b+1) coef[i, j]
+    for i in range(n):
+        for j in range(n):
+            a, b = n - 1 - i, n - 1 - j
+            coef[i, j] = 1.0 / (fact[a] * fact[b] * (a + b + 1))
+    ad = np.empty(n)  # Ad[i, j] = ad[j - i] = h^(j-i) / (j-i)!
+    M = np.empty((n, n))
+    c = np.empty(n)
+    hp = np.ones(2 * n)  # h^0 .. h^(2n-1)
+    for k in range(T):
         h = dt[k]
-        qh = q * h
-        pos = pos + h * vel  # x- = Ad x
-        m00 = p00 + h * (2.0 * p01 + h * p11) + qh * h * h / 3.0  # P- = Ad P Ad' + Qd
-        m01 = p01 + h * p11 + 0.5 * qh * h
-        m11 = p11 + qh
-        S = m00 + R  # S = C P- C' + R
-        innovation = y[k] - pos
-        g0 = m00 / S  # G = P- C' / S
-        g1 = m01 / S
-        pos = pos + g0 * innovation  # x = x- + G e
-        vel = vel + g1 * innovation
-        p00 = m00 * R / S  # P = (I - G C) P- (I - G C)' + G R G', written out
-        p01 = m01 * R / S
-        p11 = m11 - m01 * g1
+        for i in range(1, 2 * n):
+            hp[i] = hp[i - 1] * h
+        for i in range(n):
+            ad[i] = hp[i] / fact[i]
+        for i in range(n):  # M = Ad P
+            for j in range(n):
+                acc = 0.0
+                for m in range(i, n):
+                    acc += ad[m - i] * P[m, j]
+                M[i, j] = acc
+        for i in range(n):  # P- = M Ad' + Qd
+            for j in range(i, n):
+                acc = q * hp[2 * n - 1 - i - j] * coef[i, j]
+                for m in range(j, n):
+                    acc += M[i, m] * ad[m - j]
+                P[i, j] = acc
+                P[j, i] = acc
+        prediction = 0.0  # x- = Ad x, its first entry
+        for m in range(n):
+            prediction += ad[m] * x[m]
+        for i in range(n - 1, 0, -1):  # the rest in place, from the last state up
+            acc = 0.0
+            for m in range(i, n):
+                acc += ad[m - i] * x[m]
+            x[i] = acc
+        x[0] = prediction
+        S = P[0, 0] + R  # S = C P- C' + R
+        innovation = y[k] - prediction
+        for i in range(n):  # G = P- C' / S;  x = x- + G e
+            c[i] = P[i, 0]
+            x[i] += c[i] / S * innovation
+        for i in range(n):  # P = P- - P- C' C P- / S
+            for j in range(i, n):
+                value = P[i, j] - c[i] * c[j] / S
+                P[i, j] = value
+                P[j, i] = value
         e[k] = innovation
         s[k] = S
-        v[k] = vel
-        pvv[k] = p11
-    return e, s, v, pvv
+        for i in range(n):
+            X[k, i] = x[i]
+            Pd[k, i] = P[i, i]
+    return e, s, X, Pd
 
 
-def diffuse_start(dt0: float, y0: float, y1: float, q: float, R: float
-                  ) -> tuple[Array, Array]:
-    """The state at y1 and its covariance given only y0 and y1 (no prior on the state).
+def kinematic_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
+                   ) -> tuple[Array, Array, Array, Array]:
+    """:func:`chain_scan` of the white-acceleration model, its P given and read packed.
 
-    ``p1 = y1``, ``v1 = (y1 - y0) / dt0``; the errors are ``(-v[1], (v[0] - v[1] - c) / dt0)``
-    with ``c = C Ad^-1 w`` of variance ``q dt0^3 / 3``: ``P00 = R``, ``P01 = R / dt0``,
-    ``P11 = (2 R + q dt0^3 / 3) / dt0^2``. The innovations after it then give the exact
-    likelihood of y[2:] given y[0], y[1].
+    ``x0 = [q, q']`` (rad, rad/s) and ``P0 = [P00, P01, P11]`` are the filtered state and
+    covariance at the sample before y[0]; ``q`` in (rad/s^2)^2 s, ``R`` in rad^2.
+
+    Returns:
+        e (n,): innovations (rad); s (n,): their variances (rad^2); v (n,): filtered
+        velocities (rad/s); pvv (n,): their variances P[1, 1] ((rad/s)^2).
+
     """
-    x = np.array([y1, (y1 - y0) / dt0])
-    P = np.array([R, R / dt0, (2.0 * R + q * dt0 ** 3 / 3.0) / dt0 ** 2])
-    return x, P
+    P = np.array([[P0[0], P0[1]], [P0[1], P0[2]]], dtype=np.float64)
+    e, s, X, Pd = chain_scan(dt, y, np.asarray(x0, dtype=np.float64), P, q, R)
+    return e, s, X[:, VELOCITY].copy(), Pd[:, VELOCITY].copy()
 
 
-def filter_pass(dt: Array, y: Array, q: float, R: float) -> tuple[Array, Array, Array, Array]:
-    """:func:`kinematic_scan` over y[2:] from the :func:`diffuse_start` at y[0], y[1]."""
-    x, P = diffuse_start(float(dt[0]), float(y[0]), float(y[1]), q, R)
-    return kinematic_scan(dt[1:], y[2:], x, P, q, R)
+def _chain(n: int, h: float) -> Array:
+    """Ad of the n-integrator chain over h (s), h < 0 going back."""
+    return np.array([[h ** (j - i) / math.factorial(j - i) if j >= i else 0.0
+                      for j in range(n)] for i in range(n)])
+
+
+def diffuse_start(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[Array, Array]:
+    """The state at y[n-1] and its covariance given only y[0..n-1] (no prior on the state).
+
+    The chain's state at ``t[n-1]`` maps to each earlier reading by going back:
+    ``y[k] = C Ad(t[k] - t[n-1]) x - eta_k``, eta the process noise between and the encoder
+    noise. The n readings fix x exactly: ``x = H^-1 y`` with H's rows ``C Ad(t[k] - t[n-1])``,
+    its error ``H^-1 eta`` of covariance ``H^-1 cov(eta) H^-T``. For n = 2:
+    ``x = [y1, (y1 - y0) / dt0]``, ``P00 = R``, ``P01 = R / dt0``,
+    ``P11 = (2 R + q dt0^3 / 3) / dt0^2``. The innovations after it then give the exact
+    likelihood of y[n:] given y[:n].
+    """
+    t = np.concatenate([[0.0], np.cumsum(dt[:n - 1])])
+    t = t - t[-1]  # time from the reference sample, <= 0
+    H = np.stack([_chain(n, float(tk))[0] for tk in t])
+    A = np.eye(n, k=1)
+    Q = np.zeros((n, n))
+    Q[-1, -1] = q
+    # eta_k = C Ad(t_k - t_(j+1)) w_j summed over the steps j >= k, plus v_k
+    cov = R * np.eye(n)
+    for j in range(n - 1):
+        Qd = discretize_process_noise(A, Q, float(t[j + 1] - t[j]))
+        a = np.stack([_chain(n, float(t[k] - t[j + 1]))[0] if k <= j else np.zeros(n)
+                      for k in range(n)])
+        cov += a @ Qd @ a.T
+    Hinv = np.linalg.inv(H)
+    P = Hinv @ cov @ Hinv.T
+    return Hinv @ y[:n], 0.5 * (P + P.T)
+
+
+def filter_pass(dt: Array, y: Array, q: float, R: float, n: int = 2
+                ) -> tuple[Array, Array, Array, Array]:
+    """:func:`chain_scan` over y[n:] from the :func:`diffuse_start` at y[:n].
+
+    Returns e, s, the filtered velocities v (rad/s) and their variances pvv, as
+    :func:`kinematic_scan`, one per sample from y[n] on.
+    """
+    x, P = diffuse_start(dt, y, q, R, n)
+    e, s, X, Pd = chain_scan(dt[n - 1:], y[n:], x, P, q, R)
+    return e, s, X[:, VELOCITY].copy(), Pd[:, VELOCITY].copy()
 
 
 # -- the likelihood ----------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Stream:
-    """One joint's usable samples: t (s, from the first), dt (s), y (rad), T (median dt)."""
+    """One joint's usable samples: t (s, from the first), dt (s), y (rad), T (median dt).
+
+    ``n`` is the number of states of the chain it is identified with.
+    """
 
     t: Array
     dt: Array
     y: Array
     T: float
+    n: int = 2
+
+    @property
+    def scale(self) -> float:
+        """T^(2n-1): rho = r scale is dimensionless."""
+        return self.T ** (2 * self.n - 1)
 
 
 class _Profile:
-    """The concentrated likelihood of a stream as a function of u = ln(r T^3)."""
+    """The concentrated likelihood of a stream as a function of u = ln(r T^(2n-1))."""
 
     def __init__(self, stream: _Stream) -> None:
         self.stream = stream
-        self.N = len(stream.y) - 2
+        self.N = len(stream.y) - stream.n
         self._memo: dict[float, tuple[float, float]] = {}
 
     def sums(self, u: float) -> tuple[float, float]:
         """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r."""
         if u not in self._memo:
-            r = math.exp(u) / self.stream.T ** 3
-            e, s, _, _ = filter_pass(self.stream.dt, self.stream.y, r, 1.0)
+            r = math.exp(u) / self.stream.scale
+            e, s, _, _ = filter_pass(self.stream.dt, self.stream.y, r, 1.0, self.stream.n)
             self._memo[u] = (float(np.sum(np.log(s))), float(np.sum(e * e / s)))
         return self._memo[u]
 
@@ -246,7 +358,7 @@ class _Profile:
     def estimates(self, u: float) -> tuple[float, float]:
         """(q, sigma^2) at u: sigma^2 = M / N, q = r sigma^2."""
         sigma2 = max(self.sums(u)[1], 1e-300) / self.N
-        return math.exp(u) / self.stream.T ** 3 * sigma2, sigma2
+        return math.exp(u) / self.stream.scale * sigma2, sigma2
 
 
 def moment_estimate(stream: _Stream) -> tuple[float, float]:
@@ -401,35 +513,65 @@ def nis_band(n: int) -> tuple[float, float]:
     return float(chi2.ppf(0.025, n) / n), float(chi2.ppf(0.975, n) / n)
 
 
-def predicted_velocity_std(q: float, sigma: float, dt: float) -> float:
-    """sqrt(P[1, 1]) (rad/s) of the steady-state Kalman filter at dt (s) with q and sigma.
+def predicted_std(q: float, sigma: float, dt: float, model: JointModel | None = None
+                  ) -> Array:
+    """sqrt(diag(P)) (rad, rad/s, ...) of the steady-state Kalman filter at dt (s).
 
-    The core's white-acceleration model, zoh, Van Loan Qd and the DARE
-    (:func:`~joint_observer.core.design.steady_state_kalman`); q in (rad/s^2)^2 s, sigma
-    in rad, both > 0.
+    ``model`` (default the white-acceleration one), zoh, Van Loan Qd and the DARE
+    (:func:`~joint_observer.core.design.steady_state_kalman`); q the model's noise
+    intensity, sigma in rad, both > 0.
     """
-    model = WhiteAcceleration()
+    model = WhiteAcceleration() if model is None else model
     design = steady_state_kalman(model.discretize(dt), model.discrete_process_noise(q, dt),
                                  [[sigma ** 2]])
-    return math.sqrt(max(float(design.P[1, 1]), 0.0))
+    return np.sqrt(np.maximum(np.diag(design.P), 0.0))
 
 
-def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: float) -> Array:
+def predicted_velocity_std(q: float, sigma: float, dt: float) -> float:
+    """sqrt(P[1, 1]) (rad/s) of the white-acceleration filter at dt (s) (:func:`predicted_std`).
+
+    q in (rad/s^2)^2 s, sigma in rad, both > 0.
+    """
+    return float(predicted_std(q, sigma, dt)[VELOCITY])
+
+
+def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: float, *,
+                model: type[JointModel] = WhiteAcceleration) -> Array:
     """Normalized innovations e / sqrt(S) (dimensionless) of the kinematic filter.
 
-    The filter with q ((rad/s^2)^2 s) and sigma (rad) over the usable samples of the stream,
-    from the diffuse start at its first two: one per sample from the third on. White with
-    unit variance when q and sigma are the joint's.
+    The filter of ``model`` (a chain of n integrators) with q (its noise intensity) and
+    sigma (rad) over the usable samples of the stream, from the diffuse start at its first
+    n: one per sample from the (n+1)-th on. White with unit variance when q and sigma are
+    the joint's.
     """
-    stream, _ = _usable(stamps_ns, position)
-    if len(stream.y) < 3 or not (q >= 0 and sigma > 0):
+    stream, _ = _usable(stamps_ns, position, n=_chain_states(model))
+    if len(stream.y) <= stream.n or not (q >= 0 and sigma > 0):
         return np.zeros(0)
     return _innovations_of(stream, q, sigma)
 
 
+def _chain_states(model: type[JointModel]) -> int:
+    """The number of states of a model that is a chain of integrators without input.
+
+    Raises:
+        IdentificationError: ``model`` is not such a chain (it has dynamics or an input).
+
+    """
+    try:
+        m = model()  # type: ignore[call-arg]  # a chain has no parameters
+    except TypeError:
+        m = None
+    n = 0 if m is None else m.n_states
+    if m is None or not (np.array_equal(m.A, np.eye(n, k=1)) and not np.any(m.B)):
+        msg = (f'the identification fits a chain of integrators without input '
+               f'(white_acceleration, white_jerk); {model.name} is not one')
+        raise IdentificationError(msg)
+    return n
+
+
 # -- the whole joint -------------------------------------------------------------------------
-def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None
-            ) -> tuple[_Stream, Array | None]:
+def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None, *,
+            n: int = 2) -> tuple[_Stream, Array | None]:
     """The finite samples in stamp order, each stamp after the previous one."""
     stamps = np.asarray(stamps_ns)
     y = np.asarray(position, dtype=np.float64)
@@ -452,7 +594,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
     t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
     dt = np.diff(t)
     T = float(np.median(dt)) if len(dt) else 0.0
-    return _Stream(t=t, dt=dt, y=y[order], T=T), (None if u is None else u[order])
+    return _Stream(t=t, dt=dt, y=y[order], T=T, n=n), (None if u is None else u[order])
 
 
 def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: str
@@ -475,6 +617,9 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
                        se_sigma: float | None) -> tuple[bool, str]:
     """(separable, note): which of q and sigma the data cannot pin, and the bound instead."""
     lo, hi = LOG_RHO_BOUNDS
+    n = profile.stream.n
+    noise = _NOISE_NAMES.get(n, f'derivative {n} noise')
+    unit = f'(rad/s^{n})^2 s'
     sigma_lost = se_sigma is None or se_sigma > MAX_SE_LOG_SIGMA
     q_lost = se_q is None or se_q > MAX_SE_LOG_Q
     notes = []
@@ -482,12 +627,12 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
         sigma_up = math.sqrt(profile.estimates(_deviance_bound(profile, u, lo))[1])
         se = 'inf' if se_sigma is None else f'{se_sigma:.2g}'
         notes.append(f'sigma is not identifiable (se of ln sigma {se}): the encoder noise is '
-                     f'hidden under the acceleration noise; sigma < {sigma_up:.3g} rad (95 %)')
+                     f'hidden under the {noise}; sigma < {sigma_up:.3g} rad (95 %)')
     if q_lost:
         q_up = profile.estimates(_deviance_bound(profile, u, hi))[0]
         se = 'inf' if se_q is None else f'{se_q:.2g}'
-        notes.append(f'q is not identifiable (se of ln q {se}): the acceleration noise is '
-                     f'hidden under the encoder noise; q < {q_up:.3g} (rad/s^2)^2 s (95 %)')
+        notes.append(f'q is not identifiable (se of ln q {se}): the {noise} is '
+                     f'hidden under the encoder noise; q < {q_up:.3g} {unit} (95 %)')
     if sigma_lost and not q_lost:
         notes.append('q is identified')
     if q_lost and not sigma_lost:
@@ -496,19 +641,24 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
 
 
 def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
-                   *, name: str = '') -> JointTuning:
-    """Identify sigma (rad), q ((rad/s^2)^2 s) and, with effort (N m), d and b of one joint.
+                   *, name: str = '', model: type[JointModel] = WhiteAcceleration
+                   ) -> JointTuning:
+    """Identify sigma (rad), q and, with effort (N m), d and b of one joint.
 
+    q is the intensity of the white noise on ``model``'s last state: the acceleration's
+    ((rad/s^2)^2 s) for white_acceleration, the jerk's ((rad/s^3)^2 s) for white_jerk.
     ``stamps_ns`` (T,) integer ns, ``position`` (T,) rad, ``effort`` (T,) N m or None;
     non-finite samples and repeated stamps are left out. A joint with fewer than
     MIN_SAMPLES samples or MIN_DISTINCT positions gets a report of its spread only.
 
     Raises:
-        IdentificationError: the arrays are not 1-D of one length, or the stamps not integers.
+        IdentificationError: the arrays are not 1-D of one length, the stamps not
+            integers, or ``model`` is no chain of integrators without input.
 
     """
+    n = _chain_states(model)
     total = int(np.asarray(position).size)
-    stream, u = _usable(stamps_ns, position, effort)
+    stream, u = _usable(stamps_ns, position, effort, n=n)
     dropped = total - len(stream.y)
     D = quantization_step(stream.y) if len(stream.y) > 1 else None
     distinct = len(np.unique(stream.y))
@@ -520,9 +670,9 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
                       f'the joint does not move: {distinct} distinct position(s) in '
                       f'{len(stream.y)} samples')
     profile = _Profile(stream)
-    q0, sigma2_0 = moment_estimate(stream)
+    q0, sigma2_0 = moment_estimate(stream) if n == 2 else (1.0, 1.0 * stream.scale)
     lo, hi = LOG_RHO_BOUNDS
-    rho0 = q0 * stream.T ** 3 / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
+    rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
     u_best = _search(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
@@ -544,21 +694,30 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
         se_damping=None if dynamics is None else dynamics.se_damping,
         se_gain=None if dynamics is None else dynamics.se_gain,
         dynamics_r2=None if dynamics is None else dynamics.r2, dynamics_note=dynamics_note,
-        predicted_velocity_std=_velocity_std(q, sigma, stream.T),
-        whiteness=whiteness(nu) if len(nu) > 1 else None)
+        **_predicted(q, sigma, stream.T, model),
+        whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name)
 
 
 def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
     """Normalized innovations of the kinematic filter over a usable stream."""
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2)
+    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
     return np.asarray(e / np.sqrt(s), dtype=np.float64)
 
 
-def _velocity_std(q: float, sigma: float, dt: float) -> float | None:
-    """predicted_velocity_std, None where the DARE has no solution (q or sigma 0)."""
+def _predicted(q: float, sigma: float, dt: float, model: type[JointModel]
+               ) -> dict[str, float | None]:
+    """predicted_velocity_std and predicted_acceleration_std of a JointTuning.
+
+    None where the DARE has no solution (q or sigma 0), or the model has no such state.
+    """
+    none: dict[str, float | None] = {'predicted_velocity_std': None,
+                                     'predicted_acceleration_std': None}
     if not (q > 0 and sigma > 0 and dt > 0):
-        return None
+        return none
     try:
-        return predicted_velocity_std(q, sigma, dt)
+        std = predicted_std(q, sigma, dt, model())  # type: ignore[call-arg]
     except (ValueError, ArithmeticError):
-        return None
+        return none
+    return {'predicted_velocity_std': float(std[VELOCITY]),
+            'predicted_acceleration_std': (float(std[ACCELERATION]) if len(std) > ACCELERATION
+                                           else None)}

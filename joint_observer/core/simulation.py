@@ -29,6 +29,7 @@ from joint_observer.core.model import (
     joint_model,
 )
 from joint_observer.core.models.base import continuous_process_noise
+from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.state import POSITION, VELOCITY
 
 if TYPE_CHECKING:
@@ -165,6 +166,35 @@ def white_acceleration_path(stamps_ns: NDArray[np.int64], q: float, rng: np.rand
     velocity = np.concatenate([[velocity0], velocity0 + np.cumsum(w_v)])
     position = np.concatenate([[0.0], np.cumsum(dt * velocity[:-1] + w_p)])
     return position, velocity
+
+
+def white_jerk_path(stamps_ns: NDArray[np.int64], q: float, rng: np.random.Generator,
+                    *, state0: ArrayLike = (0.0, 0.0, 0.0)) -> Array:
+    """True states (T, 3) [q rad, qdot rad/s, qddot rad/s^2] of ``dddq = w`` at the stamps.
+
+    Exactly discretized: over each dt ``x[k] = Ad x[k-1] + w[k]``, ``Ad = expm(A dt)`` of
+    the chain of three integrators (:class:`~joint_observer.core.models.WhiteJerk`),
+    ``w[k] ~ N(0, Qd(dt))`` with Qd the Van Loan discretization of ``Q = diag(0, 0, q)``
+    ((rad/s^3)^2 s). The chain scales with dt: ``Qd(dt) = D Qd(1 s) D``,
+    ``D = diag(dt^(5/2), dt^(3/2), dt^(1/2))``, so Qd(1 s) is computed once and each w
+    drawn as ``D chol(Qd(1 s)) z``; the recursion is summed in closed form (``Ad`` is
+    triangular), so jittered stamps cost no more than regular ones. The path starts at
+    ``state0``.
+    """
+    x0 = as_matrix(state0, 'state0', (1, 3))[0]
+    if not np.isfinite(q) or q < 0:
+        msg = f'white_jerk_path needs q finite and >= 0 ((rad/s^3)^2 s); found {q!r}'
+        raise ModelError(msg)
+    model = WhiteJerk()
+    root = np.linalg.cholesky(discretize_process_noise(model.A, model.process_noise(1.0), 1.0))
+    dt = np.diff(stamps_ns) / 1e9
+    scale = np.sqrt(q) * np.stack([dt ** 2.5, dt ** 1.5, dt ** 0.5])  # (3, T - 1)
+    w = scale * (root @ rng.standard_normal((3, len(dt))))  # w_p, w_v, w_a per step
+    a = np.concatenate([[x0[2]], x0[2] + np.cumsum(w[2])])
+    v = np.concatenate([[x0[1]], x0[1] + np.cumsum(dt * a[:-1] + w[1])])
+    p = np.concatenate([[x0[0]], x0[0] + np.cumsum(dt * v[:-1] + 0.5 * dt ** 2 * a[:-1]
+                                                   + w[0])])
+    return np.stack([p, v, a], axis=1)
 
 
 def damped_joint_path(stamps_ns: NDArray[np.int64], damping: float, gain: float,

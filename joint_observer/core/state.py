@@ -5,7 +5,8 @@ Every joint model is a chain of derivatives of the joint position q, read by an 
     x = [q, qdot, qddot, ...]    (rad, rad/s, rad/s^2, ...),    y = C x,  C = [1, 0, ...]
 
 so column :data:`POSITION` of a state is q and column :data:`VELOCITY` is qdot, whatever
-the number of states. :func:`derivatives` is the one definition of those names; a model
+the number of states, and column :data:`ACCELERATION` qddot in a layout that has it
+(:attr:`StateLayout.has_acceleration`). :func:`derivatives` is the one definition of those names; a model
 holds its :class:`StateLayout`, and the estimators, the design functions, the pipeline and
 the covariance output read the number of states and their names from it.
 """
@@ -19,6 +20,8 @@ from joint_observer.core.errors import ModelError
 #: the column of q and of qdot in every layout
 POSITION = 0
 VELOCITY = 1
+#: the column of qddot, in a layout of 3 states or more
+ACCELERATION = 2
 
 #: (name, symbol, unit) of q and its derivatives, in state order
 _DERIVATIVES: tuple[tuple[str, str, str], ...] = (
@@ -60,6 +63,11 @@ class StateLayout:
     def n(self) -> int:
         """Number of states n."""
         return len(self.names)
+
+    @property
+    def has_acceleration(self) -> bool:
+        """Whether the states hold qddot (column :data:`ACCELERATION`)."""
+        return self.n > ACCELERATION
 
     def index(self, name: str) -> int:
         """The column of the state ``name``."""

@@ -1,4 +1,4 @@
-"""observer: joint position and velocity estimates from encoder readings.
+"""observer: joint position and velocity (and acceleration) estimates from encoder readings.
 
 Subscribes ``joint_states`` (``sensor_msgs/JointState``, sensor-data QoS with a queue of 1 s
 of samples at ``rate``: :func:`joint_observer.qos.encoder_qos`); every message goes through
@@ -17,6 +17,12 @@ Publishes (reliable, depth 10):
   estimate of an estimator with a covariance (kalman), while the topic has a subscriber:
   per joint, in ``joints`` order, ``[P_qq (rad^2), P_qv (rad^2/s), P_vv (rad^2/s^2),
   innovation (rad)]``; layout dim 0 ``joints`` (N), dim 1 the four labels.
+- ``joint_states_estimated/acceleration`` (``trajectory_msgs/JointTrajectory``), beside
+  each estimate, only for a model with an acceleration state (white_jerk): the
+  measurement's stamp, ``joint_names`` in ``joints`` order, one point of positions q_hat
+  (rad), velocities qdot_hat (rad/s), accelerations qddot_hat (rad/s^2), no effort,
+  ``time_from_start`` 0. The covariance rows then hold the 3-state upper triangle
+  ``P_qq, P_qv, P_qa, P_vv, P_va, P_aa`` before the innovation.
 - ``/diagnostics`` every ``diagnostics_period``: one status ``<node name>: estimator``,
   hardware_id = the joints; ERROR when no usable sample came for longer than ``timeout``
   (or ever), WARN when samples were dropped in the period (outliers included), else OK.
@@ -46,12 +52,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 
 from joint_observer import qos
 from joint_observer.cdr import (
     CdrError,
     Float64MultiArrayEncoder,
     JointStateEncoder,
+    JointTrajectoryPointEncoder,
     decode_float64_multi_array,
     decode_joint_state,
 )
@@ -66,7 +74,7 @@ from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
 
 
 class ObserverNode(Node):
-    """joint_states in, joint_states_estimated (+ covariance, /diagnostics) out."""
+    """joint_states in, joint_states_estimated (+ covariance, acceleration, /diagnostics) out."""
 
     def __init__(self, **kwargs: object) -> None:
         """Declare the parameters, build the pipeline, wire topics, service and timer."""
@@ -82,6 +90,11 @@ class ObserverNode(Node):
                                                qos_overriding_options=OVERRIDABLE)
         self.covariance = self.create_publisher(
             Float64MultiArray, 'joint_states_estimated/covariance', 10)
+        # the model is read-only: whether it has an acceleration never changes at run time
+        self.acceleration = (self.create_publisher(
+            JointTrajectory, 'joint_states_estimated/acceleration', 10,
+            qos_overriding_options=OVERRIDABLE) if self.pipeline.layout.has_acceleration
+            else None)
         self._build_messages()
         self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.samples = self.create_subscription(
@@ -157,9 +170,10 @@ class ObserverNode(Node):
 
     # -- output ----------------------------------------------------------------------------
     def _build_messages(self) -> None:
-        """The encoders of the two outputs (names and layout serialized once)."""
+        """The encoders of the outputs (names and layout serialized once)."""
         n = len(self.names)
         self._estimate_codec = JointStateEncoder(self.names)
+        self._acceleration_codec = JointTrajectoryPointEncoder(self.names)
         fields = self.pipeline.covariance_fields  # from the model's state layout
         self._covariance_fields = fields
         self._covariance_codec = Float64MultiArrayEncoder(
@@ -175,6 +189,10 @@ class ObserverNode(Node):
         self.estimates.publish(self._estimate_codec.encode(
             sec, nanosec, position=estimate.position, velocity=estimate.velocity,
             effort=estimate.effort))
+        acceleration = estimate.acceleration
+        if self.acceleration is not None and acceleration is not None:
+            self.acceleration.publish(self._acceleration_codec.encode(
+                sec, nanosec, estimate.position, estimate.velocity, acceleration))
         if estimate.covariance is not None and self.covariance.get_subscription_count():
             data = covariance_rows(estimate, self.pipeline.layout, out=self._covariance_data)
             self.covariance.publish(self._covariance_codec.encode(data.ravel()))

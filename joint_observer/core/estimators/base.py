@@ -41,7 +41,7 @@ from joint_observer.core.model import (
 )
 from joint_observer.core.models.base import shared_layout
 from joint_observer.core.schema import Param
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
@@ -106,6 +106,11 @@ class Estimate:
         """qdot_hat (N,), rad/s."""
         return self.state[:, VELOCITY]
 
+    @property
+    def acceleration(self) -> Array | None:
+        """qddot_hat (N,), rad/s^2; None for a model without it ([q, qdot])."""
+        return self.state[:, ACCELERATION] if self.state.shape[1] > ACCELERATION else None
+
 
 @dataclass(frozen=True)
 class BatchEstimate:
@@ -124,6 +129,11 @@ class BatchEstimate:
     def velocity(self) -> Array:
         """qdot_hat (T, N), rad/s."""
         return self.state[:, :, VELOCITY]
+
+    @property
+    def acceleration(self) -> Array | None:
+        """qddot_hat (T, N), rad/s^2; None for a model without it ([q, qdot])."""
+        return self.state[:, :, ACCELERATION] if self.state.shape[2] > ACCELERATION else None
 
 
 def stack_models(models: Sequence[LinearModel]) -> tuple[Array, Array, Array]:

@@ -16,6 +16,9 @@ class FiniteDifference(Estimator):
     """The naive baseline: ``q_hat = y[k]``, ``qdot_hat = (y[k] - y[k-1]) / dt``.
 
     Its velocity noise has variance ``2 sigma^2 / dt^2`` (lesson section 2, Problem 3).
+    A model with more states gets each further derivative as the difference quotient of
+    the one before (``qddot_hat = (qdot_hat[k] - qdot_hat[k-1]) / dt``, noise variance
+    ``6 sigma^2 / dt^4``); without a measurement the derivatives are held.
     """
 
     name: ClassVar[str] = 'finite_difference'
@@ -42,6 +45,9 @@ class FiniteDifference(Estimator):
         dt = np.full((Y.shape[0], 1), dt_ns / NS_PER_S)
         dt[0] = (self.stamp + dt_ns - self._position_stamp) / NS_PER_S  # since the last reading
         x[:, :, VELOCITY] = np.diff(np.vstack([self._last_position, Y]), axis=0) / dt
+        for k in range(VELOCITY + 1, self.n_states):  # qddot and beyond: differences again
+            x[:, :, k] = np.diff(np.vstack([self.x[None, :, k - 1], x[:, :, k - 1]]),
+                                 axis=0) / dt
         self.x, self._last_position = x[-1].copy(), Y[-1].copy()
         self._position_stamp = self.stamp + Y.shape[0] * dt_ns
         return x, None
@@ -50,13 +56,16 @@ class FiniteDifference(Estimator):
         if self.x is None or self._last_position is None:  # update() initializes both first
             msg = 'finite difference stepped before its first sample'
             raise RuntimeError(msg)
-        if y is None:  # no measurement: hold the velocity, extrapolate the position
+        if y is None:  # no measurement: hold the derivatives, extrapolate the position
             self.x = self.x.copy()
             self.x[:, POSITION] += self.x[:, VELOCITY] * (dt_ns / NS_PER_S)
             return Estimate(stamp, self.x.copy(), u)
         x = np.zeros((self.n_joints, self.n_states))
         x[:, POSITION] = y
         # over the time since the last reading, not the last step (predict-only ones between)
-        x[:, VELOCITY] = (y - self._last_position) / ((stamp - self._position_stamp) / NS_PER_S)
+        dt = (stamp - self._position_stamp) / NS_PER_S
+        x[:, VELOCITY] = (y - self._last_position) / dt
+        for k in range(VELOCITY + 1, self.n_states):  # qddot and beyond: differences again
+            x[:, k] = (x[:, k - 1] - self.x[:, k - 1]) / dt
         self.x, self._last_position, self._position_stamp = x, y, stamp
         return Estimate(stamp, x.copy(), u)
