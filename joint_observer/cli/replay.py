@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from joint_observer.cli.tune import add_model_argument
+
 HELP = ('replay a rosbag2 bag (MCAP or sqlite3) through the observer, '
         'write estimates as MCAP or CSV')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --config, --topic, -o, --force."""
+    """BAG, --config, --topic, -o, --force, --model (without --config)."""
     parser.add_argument('bag', help='rosbag2 bag directory or .mcap/.db3 file')
     parser.add_argument('--config', help='params YAML with an observer section (default: none, '
                         'model-free: the kinematic model with the noise identified from the '
@@ -20,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'messages, not *_true, *_estimated or *_filled)')
     parser.add_argument('-o', '--output', help='output bag directory, or a .csv file')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    add_model_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
     topic, read = args.topic, None
     cfg: ObserverConfig
     if args.config:
+        if args.model != 'white_acceleration':
+            print('joint-observer replay: error: --model is for a replay without --config; '
+                  "the config's observer section names its model", file=sys.stderr)
+            return 2
         cfg = config.load(args.config, 'observer')  # type: ignore[assignment]
     else:
         from joint_observer.offline.streams import joint_stream, read_joint_states
@@ -53,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         topic, messages, report = read_joint_states(args.bag, topic)
         read = (messages, report)  # read once: the tuning and the replay take the same
         stream = joint_stream(topic, messages, report)
-        cfg, tunings = model_free_config(stream)
+        cfg, tunings = model_free_config(stream, args.model)
         print(summary(stream, tunings, cfg))
     result = replay(args.bag, cfg, topic=topic, progress=print_progress, read=read)
     if sys.stderr.isatty():

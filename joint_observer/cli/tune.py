@@ -11,7 +11,7 @@ HELP = ("identify each joint's encoder noise, quantization, process noise (and d
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --topic, -o, --png, --force."""
+    """BAG, --topic, -o, --png, --force, --model."""
     parser.add_argument('bag', help='rosbag2 bag directory or .mcap/.db3 file')
     parser.add_argument('--topic', help='the JointState topic (default: the one with the most '
                         'messages, not *_true, *_estimated or *_filled)')
@@ -20,6 +20,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--png', help='the report PNG (default: next to -o, else '
                         'BAGNAME_tune.png in the current directory)')
     parser.add_argument('--force', action='store_true', help='overwrite the params file')
+    add_model_argument(parser)
+
+
+#: joint_observer.offline.tuning.KINEMATIC_MODELS, spelled out: the parser imports no numpy
+#: (test_cli checks the two agree)
+MODELS = ('white_acceleration', 'white_jerk')
+
+
+def add_model_argument(parser: argparse.ArgumentParser) -> None:
+    """--model: the kinematic model the noise is identified for (tune, no-config replay)."""
+    parser.add_argument('--model', choices=MODELS,
+                        default='white_acceleration',
+                        help='the kinematic model: white_acceleration ([q, qdot], q the '
+                        'acceleration noise) or white_jerk ([q, qdot, qddot], q the jerk noise; '
+                        'also estimates the acceleration)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     stream = read_joint_stream(args.bag, args.topic)
-    tunings = tune_stream(stream)
+    tunings = tune_stream(stream, args.model)
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
     print(format_report(stream.topic, tunings))
@@ -45,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
               'positions and q is not identified (the params file uses the default q)')
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
                                            Path(f'{Path(args.bag).name or "bag"}_tune.png'))
-    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma)
+    model = config.model
+    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma, model=model)
            for j, t in enumerate(tunings)]
     plot_report(tunings, nus, png)
     print(f'report drawn in {png}')

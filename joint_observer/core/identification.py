@@ -164,7 +164,7 @@ class JointTuning:
 
 # -- the filter -----------------------------------------------------------------------------
 @njit
-def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
+def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float  # noqa: C901, PLR0912 - one loop, compiled whole (numba calls to helpers cost 5x)
                ) -> tuple[Array, Array, Array, Array]:
     """Run the Kalman filter of the n-integrator chain over y[0..T-1] from the state before it.
 
@@ -223,17 +223,13 @@ def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
                     acc += M[i, m] * ad[m - j]
                 P[i, j] = acc
                 P[j, i] = acc
-        prediction = 0.0  # x- = Ad x, its first entry
-        for m in range(n):
-            prediction += ad[m] * x[m]
-        for i in range(n - 1, 0, -1):  # the rest in place, from the last state up
+        for i in range(n):  # x- = Ad x, in place from the top: row i reads rows >= i
             acc = 0.0
             for m in range(i, n):
                 acc += ad[m - i] * x[m]
             x[i] = acc
-        x[0] = prediction
         S = P[0, 0] + R  # S = C P- C' + R
-        innovation = y[k] - prediction
+        innovation = y[k] - x[0]
         for i in range(n):  # G = P- C' / S;  x = x- + G e
             c[i] = P[i, 0]
             x[i] += c[i] / S * innovation
@@ -544,13 +540,13 @@ def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: floa
     n: one per sample from the (n+1)-th on. White with unit variance when q and sigma are
     the joint's.
     """
-    stream, _ = _usable(stamps_ns, position, n=_chain_states(model))
+    stream, _ = _usable(stamps_ns, position, n=chain_states(model))
     if len(stream.y) <= stream.n or not (q >= 0 and sigma > 0):
         return np.zeros(0)
     return _innovations_of(stream, q, sigma)
 
 
-def _chain_states(model: type[JointModel]) -> int:
+def chain_states(model: type[JointModel]) -> int:
     """The number of states of a model that is a chain of integrators without input.
 
     Raises:
@@ -656,7 +652,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
             integers, or ``model`` is no chain of integrators without input.
 
     """
-    n = _chain_states(model)
+    n = chain_states(model)
     total = int(np.asarray(position).size)
     stream, u = _usable(stamps_ns, position, effort, n=n)
     dropped = total - len(stream.y)

@@ -6,9 +6,9 @@ Every joint model is a chain of derivatives of the joint position q, read by an 
 
 so column :data:`POSITION` of a state is q and column :data:`VELOCITY` is qdot, whatever
 the number of states, and column :data:`ACCELERATION` qddot in a layout that has it
-(:attr:`StateLayout.has_acceleration`). :func:`derivatives` is the one definition of those names; a model
-holds its :class:`StateLayout`, and the estimators, the design functions, the pipeline and
-the covariance output read the number of states and their names from it.
+(:attr:`StateLayout.has_acceleration`). :func:`derivatives` is the one definition of those
+names; a model holds its :class:`StateLayout`, and the estimators, the design functions,
+the pipeline and the covariance output read the number of states and their names from it.
 """
 
 from __future__ import annotations

@@ -36,9 +36,10 @@ from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.pipeline import ObserverPipeline, split_ns, stamp_ns
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
+JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 COMMANDS = 'std_msgs/msg/Float64MultiArray'
 Array = NDArray[np.float64]
 
@@ -58,6 +59,7 @@ class ReplayResult:
     drops: Counter[str]
     resets: Counter[str]
     report: ReadReport
+    acceleration: Array | None = None  # (T, N) rad/s^2; None for a model without it
 
 
 def estimate_fields(estimate: Estimate, joints: tuple[str, ...]) -> dict[str, Any]:
@@ -155,33 +157,64 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
         position=np.ascontiguousarray(states[:, :, POSITION]),
         velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
         effort=np.array([e.effort for e in estimates]).reshape(-1, N),
-        read=len(inputs), drops=pipeline.drops, resets=pipeline.resets, report=report)
+        read=len(inputs), drops=pipeline.drops, resets=pipeline.resets, report=report,
+        acceleration=(np.ascontiguousarray(states[:, :, ACCELERATION]) if n > ACCELERATION
+                      else None))
 
 
 def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
               topic: str = 'joint_states_estimated') -> None:
-    """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time."""
+    """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
+
+    With an acceleration, also ``<topic>/acceleration``: the one-point JointTrajectory the
+    observer node publishes beside each estimate.
+    """
     JointState = msg_class(JOINT_STATE)
     Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
+    accelerations = f'{topic}/acceleration'
     with BagWriter(out, force=force) as writer:
         writer.add_topic(topic, JOINT_STATE)
+        if result.acceleration is not None:
+            writer.add_topic(accelerations, JOINT_TRAJECTORY)
         for k in range(len(result.stamps)):
             sec, nanosec = split_ns(int(result.stamps[k]))
+            header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id='')
             writer.write(topic, int(result.log_times[k]), JointState(
-                header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=''),
-                name=list(result.joints), position=result.position[k],
+                header=header, name=list(result.joints), position=result.position[k],
                 velocity=result.velocity[k], effort=result.effort[k]))
+            if result.acceleration is not None:
+                writer.write(accelerations, int(result.log_times[k]), _trajectory_point(
+                    header, result.joints, result.position[k], result.velocity[k],
+                    result.acceleration[k]))
+
+
+def _trajectory_point(header: object, joints: tuple[str, ...], position: Array,
+                      velocity: Array, acceleration: Array) -> object:
+    """The rosbags JointTrajectory of one estimate: one point, no effort, time_from_start 0."""
+    Trajectory = msg_class(JOINT_TRAJECTORY)
+    Point = msg_class('trajectory_msgs/msg/JointTrajectoryPoint')
+    Duration = msg_class('builtin_interfaces/msg/Duration')
+    return Trajectory(header=header, joint_names=list(joints), points=[Point(
+        positions=position, velocities=velocity, accelerations=acceleration,
+        effort=np.zeros(0), time_from_start=Duration(sec=0, nanosec=0))])
 
 
 def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:
-    """Write the estimates as CSV: stamp (ns), then position, velocity, effort per joint."""
+    """Write the estimates as CSV: stamp (ns), then position, velocity, effort per joint.
+
+    With an acceleration, then ``<joint>/acceleration`` (rad/s^2) per joint.
+    """
     path = Path(out)
     if path.exists() and not force:
         msg = f'{path} exists already, not overwriting (use --force)'
         raise BagError(msg)
-    header = ['stamp_ns'] + [f'{j}/{f}' for f in ('position', 'velocity', 'effort')
-                             for j in result.joints]
-    table = np.column_stack([result.stamps, result.position, result.velocity, result.effort])
+    fields = ['position', 'velocity', 'effort']
+    columns = [result.stamps, result.position, result.velocity, result.effort]
+    if result.acceleration is not None:
+        fields.append('acceleration')
+        columns.append(result.acceleration)
+    header = ['stamp_ns'] + [f'{j}/{f}' for f in fields for j in result.joints]
+    table = np.column_stack(columns)
     with path.open('w', encoding='utf-8') as f:
         f.write(','.join(header) + '\n')
         for row, stamp in zip(table, result.stamps, strict=True):  # a row per stamp

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from joint_observer.core.identification import nis_band
+from joint_observer.offline.tuning import q_unit
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -58,7 +59,7 @@ def _joint_lines(t: JointTuning) -> list[str]:
              + (f', {t.dropped} left out (non-finite or stamp not increasing)' if t.dropped
                 else ''),
              f'  sigma {t.sigma:.3g} rad{step}',
-             f'  q {t.q:.3g} (rad/s^2)^2 s{se_q}']
+             f'  q {t.q:.3g} {q_unit(t.model)}{se_q}']
     if t.damping is not None and t.gain is not None:
         lines.append(f'  d {t.damping:.3g} 1/s (se {t.se_damping:.2g}), b {t.gain:.3g} '
                      f'rad/s^2 per N m (se {t.se_gain:.2g}): {t.dynamics_note}')
@@ -68,6 +69,8 @@ def _joint_lines(t: JointTuning) -> list[str]:
         lines.append(f'  predicted velocity std {t.predicted_velocity_std:.3g} rad/s '
                      f'(finite differences {_fd_std(t):.3g} rad/s, '
                      f'{_fd_std(t) / t.predicted_velocity_std:.1f}x)')
+    if t.predicted_acceleration_std is not None:
+        lines.append(f'  predicted acceleration std {t.predicted_acceleration_std:.3g} rad/s^2')
     w = t.whiteness
     if w is not None:
         lines.append(f'  innovations {white(t)}: {100 * w.outside:.0f} % of lags '
@@ -81,7 +84,8 @@ def _joint_lines(t: JointTuning) -> list[str]:
 
 def format_report(topic: str, tunings: Sequence[JointTuning]) -> str:
     """The report of a tuning, one block per joint."""
-    lines = [f'tuned from {topic}: kinematic model (white acceleration, no input), Kalman filter']
+    model = tunings[0].model if tunings else 'white_acceleration'
+    lines = [f'tuned from {topic}: kinematic model ({model}, no input), Kalman filter']
     for t in tunings:
         lines += _joint_lines(t)
     return '\n'.join(lines)

@@ -3,10 +3,10 @@
 :func:`tune_stream` identifies each joint of a :class:`~joint_observer.offline.streams.JointStream`
 (:func:`joint_observer.core.identification.identify_joint`: encoder noise sigma, quantization
 step D, process noise q, and d, b where the bag has effort); :func:`observer_parameters`
-turns that into the observer's raw parameters: the kinematic model (white acceleration, no
-input), a Kalman filter, the stream's median rate and a gap timeout of
-:data:`TIMEOUT_PERIODS` periods. ``joint-observer replay BAG`` with no ``--config`` runs
-them; ``joint-observer tune BAG -o params.yaml`` writes them.
+turns that into the observer's raw parameters: a kinematic model (white acceleration by
+default, or white jerk: :data:`KINEMATIC_MODELS`; no input), a Kalman filter, the stream's
+median rate and a gap timeout of :data:`TIMEOUT_PERIODS` periods. ``joint-observer replay
+BAG`` with no ``--config`` runs them; ``joint-observer tune BAG -o params.yaml`` writes them.
 
 A joint whose noise cannot be identified (it does not move, too few samples) gets the
 median q of the joints that could be, or the schema's default, and its positions' spread
@@ -20,8 +20,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from joint_observer.core import registry
 from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer
-from joint_observer.core.identification import JointTuning, identify_joint
+from joint_observer.core.identification import (
+    IdentificationError,
+    JointTuning,
+    chain_states,
+    identify_joint,
+)
+from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.schema import by_name
 from joint_observer.offline.streams import JointStream
 
@@ -38,11 +45,41 @@ COUNTS_RTOL = 1e-6
 POSITION_MARGIN = 10.0
 
 
-def tune_stream(stream: JointStream) -> tuple[JointTuning, ...]:
-    """Identify every joint of ``stream``, from its own samples (in stamp order)."""
+def _is_chain(name: str) -> bool:
+    try:
+        chain_states(registry.MODELS[name])
+    except IdentificationError:
+        return False
+    return True
+
+
+#: the registered models a bag can be tuned for: chains of integrators without input
+KINEMATIC_MODELS: tuple[str, ...] = tuple(name for name in registry.MODELS if _is_chain(name))
+
+
+def q_unit(model: str) -> str:
+    """The unit of a chain model's q, the noise on its last state: (rad/s^n)^2 s, n states."""
+    n = registry.model_class(model).layout.n
+    return f'(rad/s^{n})^2 s'
+
+
+def tune_stream(stream: JointStream, model: str = WhiteAcceleration.name
+                ) -> tuple[JointTuning, ...]:
+    """Identify every joint of ``stream`` for ``model``, from its own samples (in stamp order).
+
+    ``model`` is one of :data:`KINEMATIC_MODELS`; each tuning's q is the intensity of the
+    noise on its last state (the acceleration's or the jerk's).
+
+    Raises:
+        ConfigError: ``model`` is not a registered model.
+        IdentificationError: ``model`` is no chain of integrators.
+
+    """
+    cls = registry.model_class(model)
     return tuple(
         identify_joint(stream.stamps, stream.position[:, j],
-                       None if stream.effort is None else stream.effort[:, j], name=name)
+                       None if stream.effort is None else stream.effort[:, j], name=name,
+                       model=cls)
         for j, name in enumerate(stream.joints))
 
 
@@ -67,7 +104,7 @@ def _noise(tuning: JointTuning, default_q: float) -> tuple[float, int, float]:
 
 
 def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> dict[str, Any]:
-    """The raw observer parameters of ``stream`` with the noise of ``tunings``."""
+    """The raw observer parameters of ``stream`` with the noise (and model) of ``tunings``."""
     identified = [t.q for t in tunings if t.q > 0 and math.isfinite(t.q)]
     default_q = float(np.median(identified)) if identified else by_name(
         OBSERVER, 'process_noise').default[0]
@@ -81,7 +118,7 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     return {
         'joints': list(stream.joints),
         'joints_by_index': stream.by_index,
-        'model': 'white_acceleration',
+        'model': tunings[0].model if tunings else WhiteAcceleration.name,
         'estimator': 'kalman',
         'input_source': 'none',
         'rate': float(rate),
@@ -93,16 +130,21 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     }
 
 
-def model_free_config(stream: JointStream) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
-    """The observer config of ``stream`` tuned from its own samples, and the tunings."""
-    tunings = tune_stream(stream)
+def model_free_config(stream: JointStream, model: str = WhiteAcceleration.name
+                      ) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
+    """The observer config of ``stream`` for ``model`` tuned from its own samples, and the tunings.
+
+    ``model`` is one of :data:`KINEMATIC_MODELS` (white_acceleration, white_jerk).
+    """
+    tunings = tune_stream(stream, model)
     return parse_observer(observer_parameters(stream, tunings)), tunings
 
 
 def summary(stream: JointStream, tunings: Sequence[JointTuning], config: ObserverConfig) -> str:
     """What a model-free replay runs: the stream's joints and each joint's identified noise."""
     how = 'by index (the stream names no joint)' if stream.by_index else 'by name'
-    lines = [(f'no --config: model-free Kalman filter (white acceleration, no input) at '
+    unit = q_unit(config.model.name)
+    lines = [(f'no --config: model-free Kalman filter ({config.model.name}, no input) at '
               f'{config.rate:.4g} Hz, gap timeout {config.timeout:.3g} s, noise identified '
               f'from {stream.topic} ({stream.rows} of {stream.messages} messages; joints {how})')]
     lines += [f'  not estimated: {stream_count} messages with the joints {", ".join(names)}'
@@ -110,5 +152,5 @@ def summary(stream: JointStream, tunings: Sequence[JointTuning], config: Observe
     for t, q in zip(tunings, config.process_noise, strict=True):
         step = f', quantization {t.quantization:.3g} rad' if t.quantization else ''
         note = f' ({t.note})' if t.note else ''
-        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} (rad/s^2)^2 s{note}')
+        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} {unit}{note}')
     return '\n'.join(lines)

@@ -40,6 +40,7 @@ class FiniteDifference(Estimator):
     def _batch_fixed(self, dt_ns: int, Y: Array, U: Array) -> tuple[Array, Array | None]:  # noqa: ARG002 - the interface's; a difference takes no input
         assert self._last_position is not None  # noqa: S101
         assert self.stamp is not None  # noqa: S101
+        assert self.x is not None  # noqa: S101
         x = np.zeros((Y.shape[0], self.n_joints, self.n_states))
         x[:, :, POSITION] = Y
         dt = np.full((Y.shape[0], 1), dt_ns / NS_PER_S)

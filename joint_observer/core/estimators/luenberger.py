@@ -132,7 +132,7 @@ class Luenberger(Estimator):
         given = values[OBSERVER_GAIN.name]
         if not poles and given == OBSERVER_GAIN.default and len(given) != n:
             return LuenbergerSettings(None, missing=(
-                f'the lesson\'s default gain is for [q, qdot]; the model\'s states '
+                f"the lesson's default gain is for [q, qdot]; the model's states "
                 f'{list(layout.names)} need {n} values of observer_gain or {n} observer_poles'))
         if not poles:
             return LuenbergerSettings(per_joint_gain(cls.params, values, OBSERVER_GAIN.name,

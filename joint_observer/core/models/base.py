@@ -39,7 +39,9 @@ if TYPE_CHECKING:
 DISCRETIZATION = Param('discretization', 'string', 'zoh', 'how the continuous model is '
                        'discretized', choices=DISCRETIZATIONS)
 PROCESS_NOISE = Param('process_noise', 'double_array', [1.0],
-                      'white acceleration noise intensity q', '(rad/s^2)^2 s', 0.0, 1e12)
+                      "intensity q of the white noise on the model's last state: the "
+                      'acceleration for damped_joint and white_acceleration, the jerk for '
+                      'white_jerk', '(rad/s^2)^2 s; white_jerk: (rad/s^3)^2 s', 0.0, 1e12)
 ENCODER_NOISE = Param('encoder_noise', 'double_array', [0.01],
                       'encoder noise standard deviation sigma', 'rad', 0.0, 1e3)
 COUNTS_PER_REVOLUTION = Param('counts_per_revolution', 'integer_array', [0],
