@@ -33,6 +33,7 @@ ROS = frozenset({
     'diagnostic_msgs',
     'std_srvs',
     'rosgraph_msgs',
+    'trajectory_msgs',
     'builtin_interfaces',
     'rcl_interfaces',
 })

@@ -36,6 +36,7 @@ ROSDEP_KEYS = {
     'std_srvs': 'std_srvs',
     'diagnostic_msgs': 'diagnostic_msgs',
     'rosgraph_msgs': 'rosgraph_msgs',
+    'trajectory_msgs': 'trajectory_msgs',
     'builtin_interfaces': 'builtin_interfaces',
     'rcl_interfaces': 'rcl_interfaces',
     'ament_index_python': 'ament_index_python',

@@ -63,7 +63,8 @@ def test_the_model_is_the_chain_of_three_integrators_with_the_closed_form_qd():
     assert registry.model_class('white_jerk') is WhiteJerk
     assert 'white_jerk' in by_name(OBSERVER, 'model').choices
     assert model.layout.names == ('q', 'qdot', 'qddot')
-    assert model.layout.has_acceleration and not WhiteAcceleration.layout.has_acceleration
+    assert model.layout.has_acceleration
+    assert not WhiteAcceleration.layout.has_acceleration
     np.testing.assert_array_equal(model.A, [[0, 1, 0], [0, 0, 1], [0, 0, 0]])
     np.testing.assert_array_equal(model.B, np.zeros((3, 1)))
     np.testing.assert_array_equal(model.C, [[1, 0, 0]])
@@ -228,7 +229,8 @@ def test_the_pipeline_gives_three_states_and_the_3_state_covariance_rows(tmp_pat
                  for m in read_messages(bag, ['/joint_states'])]
     assert all(e is not None for e in estimates)
     last = estimates[-1]
-    assert last.state.shape == (1, 3) and last.acceleration is not None
+    assert last.state.shape == (1, 3)
+    assert last.acceleration is not None
     rows = covariance_rows(last, pipeline.layout)
     assert rows.shape == (1, 7)
     P = last.covariance[0]
@@ -239,9 +241,11 @@ def test_the_pipeline_gives_three_states_and_the_3_state_covariance_rows(tmp_pat
 def test_replay_and_tune_with_white_jerk_write_the_acceleration(tmp_path, capsys):
     bag, x = jerk_bag(tmp_path / 'bag')
     config, tunings = model_free_config(read_joint_stream(bag), 'white_jerk')
-    assert config.model is WhiteJerk and tunings[0].model == 'white_jerk'
+    assert config.model is WhiteJerk
+    assert tunings[0].model == 'white_jerk'
     result = replay(bag, config)
-    assert result.acceleration is not None and result.acceleration.shape == (len(x), 1)
+    assert result.acceleration is not None
+    assert result.acceleration.shape == (len(x), 1)
     late = slice(2000, None)  # past the transient: within a few sqrt(P_aa) of the truth
     rmse = float(np.sqrt(np.mean((result.acceleration[late, 0] - x[late, 2]) ** 2)))
     assert rmse < 2.0 * tunings[0].predicted_acceleration_std, rmse
@@ -312,11 +316,13 @@ def test_the_observer_node_publishes_the_acceleration_only_for_a_three_state_mod
     wait_for(lambda: len(got['cov']) >= 20, 15.0, 'the covariance rows')
     for est, acc in zip(got['est'], got['acc'], strict=True):
         assert stamp_ns(acc.header.stamp) == stamp_ns(est.header.stamp)
-        assert list(acc.joint_names) == ['joint1'] and len(acc.points) == 1
+        assert list(acc.joint_names) == ['joint1']
+        assert len(acc.points) == 1
         point = acc.points[0]
         assert list(point.positions) == list(est.position)
         assert list(point.velocities) == list(est.velocity)
-        assert len(point.accelerations) == 1 and math.isfinite(point.accelerations[0])
+        assert len(point.accelerations) == 1
+        assert math.isfinite(point.accelerations[0])
         assert len(point.effort) == 0
     assert got['acc'][-1].points[0].accelerations[0] > 0.5  # the parabola's 4 rad/s^2, settling
     cov = got['cov'][-1]
@@ -326,4 +332,5 @@ def test_the_observer_node_publishes_the_acceleration_only_for_a_three_state_mod
     plain = ros.start(ObserverNode, {'joints': ['joint1'], 'rate': 100.0},
                       namespace=ros.namespace + '/plain')
     assert plain.acceleration is None
-    assert probe.count_publishers(f'{ros.namespace}/plain/joint_states_estimated/acceleration') == 0
+    topic = f'{ros.namespace}/plain/joint_states_estimated/acceleration'
+    assert probe.count_publishers(topic) == 0

@@ -59,7 +59,7 @@ from joint_observer.core.schema import (
     per_joint_gain,
     refuse,
 )
-from joint_observer.core.state import POSITION, StateLayout
+from joint_observer.core.state import POSITION, VELOCITY, StateLayout
 
 __all__ = [
     'CONTROLLER', 'INF', 'OBSERVER', 'PARSERS', 'ROS_OWN', 'ROS_OWN_PREFIX', 'SCHEMAS',
@@ -396,8 +396,9 @@ def parse_sim_joint(raw: Mapping[str, Any], *,
     base = _base(SIM_JOINT, raw, model)
     v, n = base['values'], len(base['joints'])
     parse_faults(v['faults'])
-    x0 = np.stack([per_joint(SIM_JOINT, v, 'initial_position', n),
-                   per_joint(SIM_JOINT, v, 'initial_velocity', n)], axis=1)
+    x0 = np.zeros((n, base['model'].layout.n))  # the derivatives beyond qdot start at 0
+    x0[:, POSITION] = per_joint(SIM_JOINT, v, 'initial_position', n)
+    x0[:, VELOCITY] = per_joint(SIM_JOINT, v, 'initial_velocity', n)
     return SimJointConfig(**base, dt=1.0 / v['rate'],
                           encoder_noise=per_joint(SIM_JOINT, v, 'encoder_noise', n),
                           process_noise=per_joint(SIM_JOINT, v, 'process_noise', n),
