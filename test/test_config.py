@@ -21,6 +21,8 @@ from joint_observer.core.model import joint_model
 from joint_observer.core.simulation import JointSimulator
 
 NAN, INF = math.nan, math.inf
+#: the range and unit of process_noise in a refusal
+Q_RANGE = 'a list of numbers in [0, 1e+12] ((rad/s^2)^2 s; white_jerk: (rad/s^3)^2 s)'
 
 
 def refusal(node, raw):
@@ -44,10 +46,10 @@ def assert_names(message, name, value, allowed):
     ('observer', 'encoder_noise', [NAN], 'a list of numbers in [0, 1000] (rad)'),
     ('observer', 'encoder_noise', [INF], 'a list of numbers in [0, 1000] (rad)'),
     ('observer', 'encoder_noise', [-0.01], 'a list of numbers in [0, 1000] (rad)'),
-    ('observer', 'process_noise', [-1.0], 'a list of numbers in [0, 1e+12] ((rad/s^2)^2 s)'),
-    ('observer', 'process_noise', [NAN], 'a list of numbers in [0, 1e+12] ((rad/s^2)^2 s)'),
+    ('observer', 'process_noise', [-1.0], Q_RANGE),
+    ('observer', 'process_noise', [NAN], Q_RANGE),
     ('sim_joint', 'encoder_noise', [0.01, -0.01], 'a list of numbers in [0, 1000] (rad)'),
-    ('sim_joint', 'process_noise', [INF], 'a list of numbers in [0, 1e+12] ((rad/s^2)^2 s)'),
+    ('sim_joint', 'process_noise', [INF], Q_RANGE),
     ('observer', 'rate', 0.0, 'a number in [1, 100000] (Hz)'),
     ('observer', 'rate', -100.0, 'a number in [1, 100000] (Hz)'),
     ('sim_joint', 'rate', 0, 'a number in [1, 100000] (Hz)'),
