@@ -1,4 +1,4 @@
-"""Accuracy: velocity RMSE of the three estimators against their theory, and filterpy.
+"""Accuracy: velocity (and acceleration) RMSE of the estimators against theory, and filterpy.
 
 The lesson's joint (d = 0.5 1/s, b = 1 rad/s^2 per N m) is simulated by
 core.simulation.JointSimulator at 1 kHz (zoh) with white acceleration noise of intensity q
@@ -20,6 +20,12 @@ Figures (each is RMSE / theory, so 1 means "as predicted"):
   filterpy and of ours (update loop and batch; each estimator's matrices computed before
   the clock starts, as filterpy is handed its matrices).
 
+- White jerk: a joint of ``q''' = w`` simulated exactly (core.simulation.white_jerk_path,
+  ``--jerk-q``, ``--jerk-sigma``) through the steady-state Kalman filter on the same
+  model (core.models.WhiteJerk): acceleration RMSE over sqrt(P_aa) and velocity RMSE over
+  sqrt(P_vv) of the DARE, pooled over seeds, with the ratio's sampling error from 100
+  batch means of the squared errors (which are correlated over tens of samples).
+
 ``--plot PATH`` also sweeps sigma and writes RMSE against sigma for the three estimators
 with their theory lines (docs/velocity_rmse_vs_sigma.png).
 """
@@ -33,10 +39,11 @@ from _common import best_time, figure, header, parser
 
 from joint_observer.core.analysis import analyze
 from joint_observer.core.config import parse_observer
-from joint_observer.core.design import white_acceleration_noise
+from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
 from joint_observer.core.estimators import Estimator, FiniteDifference, Kalman, Luenberger
 from joint_observer.core.model import discretize_process_noise, joint_model
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.models.white_jerk import WhiteJerk
+from joint_observer.core.simulation import JointSimulator, white_jerk_path
 
 DT_NS = 1_000_000
 DT = DT_NS / 1e9
@@ -115,6 +122,38 @@ def accuracy(seeds: int, seconds: float, settle: float, sigma: float, q: float) 
         figure(f'{name} RMSE / theory', value / predicted[name][0], '',
                f'{what[name]}; per seed {per_seed.min():.3f}..{per_seed.max():.3f}, '
                f'seed spread (std/sqrt(n)) {per_seed.std(ddof=1) / np.sqrt(seeds):.3f}')
+
+
+def jerk_accuracy(seeds: int, seconds: float, settle: float, sigma: float, q: float, *,
+                  blocks: int = 100) -> None:
+    """White-jerk Kalman filter: acceleration and velocity RMSE / sqrt(diag P) of the DARE."""
+    model = WhiteJerk()
+    design = steady_state_kalman(model.discretize(DT), model.discrete_process_noise(q, DT),
+                                 [[sigma ** 2]])
+    k0 = round(settle / DT)
+    squares: dict[int, list[np.ndarray]] = {1: [], 2: []}
+    for seed in range(seeds):
+        rng = np.random.default_rng([seed, 3])
+        stamps = np.arange(round(seconds / DT), dtype=np.int64) * DT_NS
+        x = white_jerk_path(stamps, q, rng)
+        y = x[:, 0] + sigma * rng.standard_normal(len(stamps))
+        est = Kalman([model], model.process_noise(q), sigma ** 2).batch(
+            stamps, y[:, None], np.zeros((len(y), 1)))
+        for column, values in squares.items():
+            values.append((est.state[k0:, 0, column] - x[k0:, column]) ** 2)
+    print(f'white jerk: {seeds} seeds x {seconds:g} s at 1 kHz, sigma {sigma:g} rad, '
+          f'q {q:g} (rad/s^3)^2 s, first {settle:g} s left out')
+    for column, (name, unit, label) in {1: ('velocity', 'rad/s', 'P_vv'),
+                                        2: ('acceleration', 'rad/s^2', 'P_aa')}.items():
+        e2 = np.concatenate(squares[column])
+        mean = float(np.mean(e2))
+        means = e2[:len(e2) // blocks * blocks].reshape(blocks, -1).mean(axis=1)
+        error = 0.5 * float(np.std(means, ddof=1)) / np.sqrt(blocks) / mean
+        theory_std = float(np.sqrt(design.P[column, column]))
+        figure(f'white_jerk kalman {name} RMSE', np.sqrt(mean), unit,
+               f'theory sqrt({label}) {theory_std:.5g}')
+        figure(f'white_jerk kalman {name} RMSE / theory', np.sqrt(mean) / theory_std, '',
+               f'sqrt({label}) of the DARE; sampling error ({blocks} batch means) {error:.4f}')
 
 
 def filterpy_comparison(seconds: float, sigma: float, q: float) -> None:
@@ -230,12 +269,16 @@ def main() -> None:
     p.add_argument('--sigma', type=float, default=0.01, help='encoder noise (rad)')
     p.add_argument('--q', type=float, default=1.0, help='process noise ((rad/s^2)^2 s)')
     p.add_argument('--plot', metavar='PATH', help='also write the sigma sweep plot (PNG)')
+    p.add_argument('--jerk-sigma', type=float, default=1e-3, help='white jerk: encoder noise')
+    p.add_argument('--jerk-q', type=float, default=1e3,
+                   help='white jerk: jerk noise ((rad/s^3)^2 s)')
     args = p.parse_args()
     seeds = args.seeds or (2 if args.quick else 8)
     seconds = args.seconds or (6.0 if args.quick else 60.0)
-    header('accuracy: velocity RMSE against theory, filterpy')
+    header('accuracy: velocity and acceleration RMSE against theory, filterpy')
     t0 = time.perf_counter()
     accuracy(seeds, seconds, args.settle, args.sigma, args.q)
+    jerk_accuracy(seeds, seconds, args.settle, args.jerk_sigma, args.jerk_q)
     filterpy_comparison(2.0 if args.quick else 20.0, args.sigma, args.q)
     if args.plot:
         sigmas = np.geomspace(1e-3, 1e-1, 3 if args.quick else 9)
