@@ -34,12 +34,14 @@ def run(args: argparse.Namespace) -> int:
     for j in analyze(observer, controller):  # type: ignore[arg-type]
         print(f'\njoint {j.name}: A = {j.model.A.tolist()}, B = {j.model.B.ravel().tolist()}, '
               f'C = {j.model.C.ravel().tolist()}')
-        print(f'  observability matrix O = {j.O.tolist()}, rank {j.observability_rank} of 2')
-        print(f'  controllability rank {j.controllability_rank} of 2')
+        print(f'  observability matrix O = {j.O.tolist()}, rank {j.observability_rank} of '
+              f'{j.model.n_states}')
+        print(f'  controllability rank {j.controllability_rank} of {j.model.n_states}')
         print(f'  K = {j.K.ravel().tolist()}, L = {j.L.ravel().tolist()}')
         print(f'  eig(A - B K)            {_eig(j.eig_feedback)}')
         print(f'  eig(A - L C)            {_eig(j.eig_observer)}')
-        print(f'  eig(closed loop, 4x4)   {_eig(j.eig_closed_loop)}')
+        size = 2 * j.model.n_states
+        print(f'  eig(closed loop, {size}x{size})   {_eig(j.eig_closed_loop)}')
         print(f'  separation principle: largest difference {j.separation_error:.2e}')
         print(f'  discrete observer spectral radius at {observer.rate:g} Hz: '
               f'{j.observer_radius:.6f} ({"stable" if j.observer_radius < 1 else "UNSTABLE"})')
