@@ -22,6 +22,7 @@ from joint_observer.core.design import observer_gain, white_acceleration_noise
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
 from joint_observer.core.model import LinearModel
 from joint_observer.core.models import DampedJoint, JointModel, WhiteAcceleration, shared_layout
+from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.pipeline import (
     ObserverPipeline,
     covariance_fields,
@@ -137,7 +138,8 @@ def test_the_white_acceleration_model_has_no_input_and_tracks_a_ramp():
 
 def test_the_registry_lists_the_models_by_their_names():
     assert dict(registry.MODELS) == {'damped_joint': DampedJoint,
-                                     'white_acceleration': WhiteAcceleration}
+                                     'white_acceleration': WhiteAcceleration,
+                                     'white_jerk': WhiteJerk}
     assert registry.model_class(WhiteAcceleration.name) is WhiteAcceleration
 
 
@@ -172,11 +174,13 @@ def test_a_three_state_model_runs_through_the_luenberger_observer(discretization
                                rtol=1e-2)
 
 
-def test_finite_differences_of_a_three_state_model_leave_the_acceleration_at_zero():
+def test_finite_differences_of_a_three_state_model_difference_again_from_the_third_reading():
     estimator = FiniteDifference([ConstantAcceleration()])
     estimator.update(T0, [0.0])
     estimate = estimator.update(T0 + MS, [0.001])
-    np.testing.assert_allclose(estimate.state, [[0.001, 1.0, 0.0]])
+    np.testing.assert_allclose(estimate.state, [[0.001, 1.0, 0.0]])  # qddot not defined yet
+    estimate = estimator.update(T0 + 2 * MS, [0.003])
+    np.testing.assert_allclose(estimate.state, [[0.003, 2.0, 1000.0]])
 
 
 def three_state_observer(estimator):
@@ -215,7 +219,10 @@ def test_a_three_state_model_runs_through_the_config_and_the_pipeline(estimator)
 
 def test_a_three_state_config_refuses_a_two_value_gain():
     with pytest.raises(cfg.ConfigError, match=r"'observer_gain'.*give 3 values"):
-        cfg.parse_observer({'joints': ['a'], 'output_matrix': [1.0, 0.0, 0.0]},
+        cfg.parse_observer({'joints': ['a'], 'output_matrix': [1.0, 0.0, 0.0],
+                            'observer_gain': [15.0, 74.0]}, model=ConstantAcceleration)
+    with pytest.raises(cfg.ConfigError, match=r"'observer_gain'.*need 3 values"):
+        cfg.parse_observer({'joints': ['a'], 'estimator': 'luenberger'},
                            model=ConstantAcceleration)
 
 

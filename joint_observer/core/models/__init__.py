@@ -1,4 +1,5 @@
-"""Joint models, one file each: the lesson's damped joint, the kinematic white-acceleration one.
+"""Joint models, one file each: the lesson's damped joint, the kinematic white-acceleration and
+white-jerk ones.
 
 The interface and the parameters every model shares are in :mod:`.base`; the registry
 (:mod:`joint_observer.core.registry`) lists the models by name.
@@ -16,6 +17,7 @@ from joint_observer.core.models.base import (
 )
 from joint_observer.core.models.damped_joint import DampedJoint
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.state import StateLayout
 
 __all__ = [
@@ -27,6 +29,7 @@ __all__ = [
     'JointModel',
     'StateLayout',
     'WhiteAcceleration',
+    'WhiteJerk',
     'continuous_process_noise',
     'layout_of',
     'shared_layout',
