@@ -1,5 +1,6 @@
-"""Joint models, one file each: the lesson's damped joint, the kinematic white-acceleration and
-white-jerk ones.
+"""Joint models, one file each: the lesson's damped joint and the kinematic chains.
+
+The kinematic ones: white acceleration ([q, qdot]) and white jerk ([q, qdot, qddot]).
 
 The interface and the parameters every model shares are in :mod:`.base`; the registry
 (:mod:`joint_observer.core.registry`) lists the models by name.
