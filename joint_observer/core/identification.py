@@ -666,9 +666,11 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
                       f'the joint does not move: {distinct} distinct position(s) in '
                       f'{len(stream.y)} samples')
     profile = _Profile(stream)
-    q0, sigma2_0 = moment_estimate(stream) if n == 2 else (1.0, 1.0 * stream.scale)
     lo, hi = LOG_RHO_BOUNDS
-    rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
+    rho0 = 1.0  # a longer chain has no moment estimate: the search widens from rho = 1
+    if n == 2:
+        q0, sigma2_0 = moment_estimate(stream)
+        rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
     u_best = _search(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
