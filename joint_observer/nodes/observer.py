@@ -18,10 +18,10 @@ Publishes (reliable, depth 10):
   per joint, in ``joints`` order, ``[P_qq (rad^2), P_qv (rad^2/s), P_vv (rad^2/s^2),
   innovation (rad)]``; layout dim 0 ``joints`` (N), dim 1 the four labels.
 - ``joint_states_estimated/acceleration`` (``trajectory_msgs/JointTrajectory``), beside
-  each estimate, only for a model with an acceleration state (white_jerk): the
-  measurement's stamp, ``joint_names`` in ``joints`` order, one point of positions q_hat
-  (rad), velocities qdot_hat (rad/s), accelerations qddot_hat (rad/s^2), no effort,
-  ``time_from_start`` 0. The covariance rows then hold the 3-state upper triangle
+  each estimate while the topic has a subscriber, only for a model with an acceleration
+  state (white_jerk): the measurement's stamp, ``joint_names`` in ``joints`` order, one
+  point of positions q_hat (rad), velocities qdot_hat (rad/s), accelerations qddot_hat
+  (rad/s^2), no effort, ``time_from_start`` 0. The covariance rows then hold the 3-state upper triangle
   ``P_qq, P_qv, P_qa, P_vv, P_va, P_aa`` before the innovation.
 - ``/diagnostics`` every ``diagnostics_period``: one status ``<node name>: estimator``,
   hardware_id = the joints; ERROR when no usable sample came for longer than ``timeout``
@@ -190,7 +190,8 @@ class ObserverNode(Node):
             sec, nanosec, position=estimate.position, velocity=estimate.velocity,
             effort=estimate.effort))
         acceleration = estimate.acceleration
-        if self.acceleration is not None and acceleration is not None:
+        if (self.acceleration is not None and acceleration is not None
+                and self.acceleration.get_subscription_count()):
             self.acceleration.publish(self._acceleration_codec.encode(
                 sec, nanosec, estimate.position, estimate.velocity, acceleration))
         if estimate.covariance is not None and self.covariance.get_subscription_count():
