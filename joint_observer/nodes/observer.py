@@ -21,8 +21,8 @@ Publishes (reliable, depth 10):
   each estimate while the topic has a subscriber, only for a model with an acceleration
   state (white_jerk): the measurement's stamp, ``joint_names`` in ``joints`` order, one
   point of positions q_hat (rad), velocities qdot_hat (rad/s), accelerations qddot_hat
-  (rad/s^2), no effort, ``time_from_start`` 0. The covariance rows then hold the 3-state upper triangle
-  ``P_qq, P_qv, P_qa, P_vv, P_va, P_aa`` before the innovation.
+  (rad/s^2), no effort, ``time_from_start`` 0. The covariance rows then hold the 3-state
+  upper triangle ``P_qq, P_qv, P_qa, P_vv, P_va, P_aa`` before the innovation.
 - ``/diagnostics`` every ``diagnostics_period``: one status ``<node name>: estimator``,
   hardware_id = the joints; ERROR when no usable sample came for longer than ``timeout``
   (or ever), WARN when samples were dropped in the period (outliers included), else OK.
