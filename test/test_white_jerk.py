@@ -21,9 +21,9 @@ from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.cli import main
 from joint_observer.cli.tune import MODELS
 from joint_observer.core import registry
-from joint_observer.core.config import OBSERVER, make_estimator, parse_observer
+from joint_observer.core.config import OBSERVER, make_estimator, parse, parse_observer
 from joint_observer.core.design import steady_state_kalman
-from joint_observer.core.errors import ConfigError
+from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import FiniteDifference, Kalman
 from joint_observer.core.identification import (
     IdentificationError,
@@ -31,6 +31,7 @@ from joint_observer.core.identification import (
     diffuse_start,
     identify_joint,
 )
+from joint_observer.core.loop import loop_noise_std
 from joint_observer.core.model import discretize_process_noise, require_observable
 from joint_observer.core.models import DampedJoint, WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
@@ -334,3 +335,11 @@ def test_the_observer_node_publishes_the_acceleration_only_for_a_three_state_mod
     assert plain.acceleration is None
     topic = f'{ros.namespace}/plain/joint_states_estimated/acceleration'
     assert probe.count_publishers(topic) == 0
+
+
+def test_the_nominal_loop_refuses_an_observer_of_other_states_than_the_plant():
+    sim, controller = parse('sim_joint', {}), parse('controller', {})
+    with pytest.raises(ModelError, match=r"sim_joint damped_joint has \['q', 'qdot'\], the "
+                                         r"observer's white_jerk \['q', 'qdot', 'qddot'\]"):
+        loop_noise_std(sim, parse_observer(JERK), controller)
+    assert loop_noise_std(sim, parse_observer({'rate': RATE}), controller)[0] > 0

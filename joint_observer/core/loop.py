@@ -90,11 +90,20 @@ class _ObserverForm:
 
 def _joints(sim: SimJointConfig, observer: ObserverConfig,
             controller: ControllerConfig) -> tuple[str, ...]:
-    """The joints the three configs share, in order; refused if they differ."""
+    """The joints the three configs share, in order; refused if they differ.
+
+    Also refused: an observer whose model has other states than the plant's (the nominal
+    loop stacks [x; x_hat], one layout for both).
+    """
     if not sim.joints == observer.joints == controller.joints:
         msg = (f'the loop needs the same joints in the same order in sim_joint '
                f'{list(sim.joints)}, observer {list(observer.joints)} and controller '
                f'{list(controller.joints)}')
+        raise ModelError(msg)
+    if observer.layout != sim.layout:
+        msg = (f'the nominal loop needs the observer to estimate the states of the plant: '
+               f"sim_joint {sim.model.name} has {list(sim.layout.names)}, the observer's "
+               f'{observer.model.name} {list(observer.layout.names)}')
         raise ModelError(msg)
     return sim.joints
 
