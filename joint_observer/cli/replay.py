@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from joint_observer.cli.tune import add_model_argument
+
 HELP = ('replay a rosbag2 bag (MCAP or sqlite3) through the observer, '
         'write estimates as MCAP or CSV')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --config, --topic, -o, --force, and a fleet's --jobs, --scheduler."""
+    """BAG, --config, --topic, -o, --force, --model (without --config), a fleet's --jobs, --scheduler."""
     from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
 
     parser.add_argument('bag', metavar='BAG', help=BAG_HELP)
@@ -23,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('-o', '--output', help='output bag directory, or a .csv file; for a '
                         "fleet, a folder (each bag's estimates as the MCAP bag NAME)")
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    add_model_argument(parser)
     add_fleet_arguments(parser, examples=EXAMPLES)
 
 
@@ -47,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.config and is_fleet(args.bag):
         config.load(args.config, 'observer')  # a bad config refused once, not once per bag
-    code = maybe_fleet('replay', args, {'config': args.config, 'topic': args.topic})
+    code = maybe_fleet('replay', args, {'config': args.config, 'topic': args.topic,
+                                        'model': args.model})
     if code is not None:
         return code
     out = Path(args.output) if args.output else None
@@ -57,8 +61,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     cfg: ObserverConfig | None = None
     if args.config:
+        if args.model != 'white_acceleration':
+            print('joint-observer replay: error: --model is for a replay without --config; '
+                  "the config's observer section names its model", file=sys.stderr)
+            return 2
         cfg = config.load(args.config, 'observer')  # type: ignore[assignment]
     replay_bag(args.bag, cfg, topic=args.topic, output=out, force=args.force, emit=print,
+               model=args.model,
                warn=lambda line: print(line, file=sys.stderr), progress=print_progress,
                replayed=_end_progress_line)
     return 0

@@ -11,7 +11,7 @@ HELP = ("identify each joint's encoder noise, quantization, process noise (and d
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --topic, -o, --png, --force, and a fleet's --jobs, --scheduler."""
+    """BAG, --topic, -o, --png, --force, --model, and a fleet's --jobs, --scheduler."""
     from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
 
     parser.add_argument('bag', metavar='BAG', help=BAG_HELP)
@@ -23,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--png', help='the report PNG (default: next to -o, else '
                         'BAGNAME_tune.png in the current directory; one bag only)')
     parser.add_argument('--force', action='store_true', help='overwrite the params file')
+    add_model_argument(parser)
     add_fleet_arguments(parser, examples=EXAMPLES)
 
 
@@ -33,12 +34,27 @@ EXAMPLES = """examples:
 """
 
 
+#: joint_observer.offline.tuning.KINEMATIC_MODELS, spelled out: the parser imports no numpy
+#: (test_cli checks the two agree)
+MODELS = ('white_acceleration', 'white_jerk')
+
+
+def add_model_argument(parser: argparse.ArgumentParser) -> None:
+    """--model: the kinematic model the noise is identified for (tune, no-config replay)."""
+    parser.add_argument('--model', choices=MODELS,
+                        default='white_acceleration',
+                        help='the kinematic model: white_acceleration ([q, qdot], q the '
+                        'acceleration noise) or white_jerk ([q, qdot, qddot], q the jerk noise; '
+                        'also estimates the acceleration)')
+
+
 def run(args: argparse.Namespace) -> int:
     """Identify, print the report, draw it, write the params; a fleet folder: every bag."""
     from joint_observer.cli.fleet_args import maybe_fleet
     from joint_observer.offline.bag_commands import tune_bag
 
-    code = maybe_fleet('tune', args, {'topic': args.topic}, single_only=('png',))
+    code = maybe_fleet('tune', args, {'topic': args.topic, 'model': args.model},
+                       single_only=('png',))
     if code is not None:
         return code
     out = Path(args.output) if args.output else None
@@ -48,5 +64,5 @@ def run(args: argparse.Namespace) -> int:
         return 2
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
                                            Path(f'{Path(args.bag).name or "bag"}_tune.png'))
-    tune_bag(args.bag, topic=args.topic, output=out, png=png, emit=print)
+    tune_bag(args.bag, topic=args.topic, output=out, png=png, emit=print, model=args.model)
     return 0

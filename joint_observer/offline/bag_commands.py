@@ -61,19 +61,21 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
                warn: Callable[[str], None], topic: str | None = None,
                output: Path | None = None, force: bool = False,
                progress: Callable[[int, int], None] | None = None,
-               replayed: Callable[[], None] | None = None) -> ReplayOutcome:
+               replayed: Callable[[], None] | None = None,
+               model: str = 'white_acceleration') -> ReplayOutcome:
     """Replay ``bag`` (model-free when ``config`` is None), write ``output``, report.
 
     ``output``: a .csv file or an MCAP bag directory (``force`` replaces it). ``warn``
     takes the warning of a damaged bag; ``replayed`` is called once the replay is done,
     before anything more is reported (the command ends its progress line there).
+    ``model``: the kinematic model of a model-free replay.
     """
     read, tunings = None, None
     if config is None:
         topic, arrays, report = read_joint_states(bag, topic)
         read = (arrays, report)  # read once: the tuning and the replay take the same
         stream = joint_stream(topic, arrays, report)
-        config, tunings = model_free_config(stream)
+        config, tunings = model_free_config(stream, model)
         emit(summary(stream, tunings, config))
     result = replay(bag, config, topic=topic, progress=progress, read=read)
     if replayed is not None:
@@ -95,20 +97,21 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
 
 
 def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
-             topic: str | None = None, output: Path | None = None) -> TuneOutcome:
-    """Identify every joint of ``bag``, report, draw ``png``, write the params ``output``.
+             topic: str | None = None, output: Path | None = None,
+             model: str = 'white_acceleration') -> TuneOutcome:
+    """Identify every joint of ``bag`` for ``model``, report, draw ``png``, write ``output``.
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
     stream = read_joint_stream(bag, topic)
-    tunings = tune_stream(stream)
+    tunings = tune_stream(stream, model)
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
     emit(format_report(stream.topic, tunings))
     if not any(t.moves for t in tunings):
         emit(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
              'positions and q is not identified (the params file uses the default q)')
-    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma)
+    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma, model=config.model)
            for j, t in enumerate(tunings)]
     plot_report(tunings, nus, png)
     emit(f'report drawn in {png}')

@@ -346,7 +346,8 @@ def replay_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
     cfg = None if path is None else configuration.load(path, 'observer')
     out = job.output()
     outcome = replay_bag(job.bag, cfg, topic=job.options.get('topic'),  # type: ignore[arg-type]
-                         output=out, force=True, emit=emit, warn=emit)
+                         output=out, force=True, emit=emit, warn=emit,
+                         model=job.options.get('model', 'white_acceleration'))
     result, cfg = outcome.result, outcome.config
     sigma = np.sqrt(cfg.measurement_variance)
     resets, drops = sum(result.resets.values()), sum(result.drops.values())
@@ -378,7 +379,8 @@ def tune_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryRow
     from joint_observer.offline.bag_commands import tune_bag
 
     out, png = job.output('.yaml'), job.output('.png')
-    outcome = tune_bag(job.bag, topic=job.options.get('topic'), output=out, png=png, emit=emit)
+    outcome = tune_bag(job.bag, topic=job.options.get('topic'), output=out, png=png, emit=emit,
+                       model=job.options.get('model', 'white_acceleration'))
     q = outcome.parameters['process_noise']
     rows = tuple(
         SummaryRow(job.rel, t.name, float(t.sigma), float(q[j]), t.predicted_velocity_std,

@@ -35,6 +35,7 @@ from joint_observer.bags.bulk import (
     JointStateArrays,
     RawMessages,
     encode_joint_states,
+    encode_joint_trajectory_points,
     read_joint_state_arrays,
     write_raw_bag,
 )
@@ -42,9 +43,10 @@ from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, split_ns, stamp_ns
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
+JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 COMMANDS = 'std_msgs/msg/Float64MultiArray'
 Array = NDArray[np.float64]
 
@@ -64,6 +66,7 @@ class ReplayResult:
     drops: Counter[str]
     resets: Counter[str]
     report: ReadReport
+    acceleration: Array | None = None  # (T, N) rad/s^2; None for a model without it
 
 
 def estimate_fields(estimate: Estimate, joints: tuple[str, ...]) -> dict[str, Any]:
@@ -174,7 +177,9 @@ def _result(pipeline: ObserverPipeline, topic: str, log_times: NDArray[np.int64]
         position=np.ascontiguousarray(states[:, :, POSITION]),
         velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
         effort=np.asarray(efforts).reshape(-1, N), read=read, drops=pipeline.drops,
-        resets=pipeline.resets, report=report)
+        resets=pipeline.resets, report=report,
+        acceleration=(np.ascontiguousarray(states[:, :, ACCELERATION]) if n > ACCELERATION
+                      else None))
 
 
 def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage], topic: str,
@@ -206,24 +211,37 @@ def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
               topic: str = 'joint_states_estimated') -> None:
     """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
 
-    In bulk (:func:`~joint_observer.bags.bulk.encode_joint_states`,
-    :func:`~joint_observer.bags.bulk.write_raw_bag`): the bytes the node's encoder gives.
+    In bulk (:mod:`joint_observer.bags.bulk`): the bytes the node's encoders give. With an
+    acceleration, also ``<topic>/acceleration``: the one-point JointTrajectory the observer
+    node publishes beside each estimate.
     """
     buffer, offsets = encode_joint_states(result.joints, result.stamps, result.position,
                                           result.velocity, result.effort)
-    write_raw_bag(out, {topic: (JOINT_STATE, RawMessages(result.log_times, buffer, offsets))},
-                  force=force)
+    topics = {topic: (JOINT_STATE, RawMessages(result.log_times, buffer, offsets))}
+    if result.acceleration is not None:
+        points = encode_joint_trajectory_points(result.joints, result.stamps, result.position,
+                                                result.velocity, result.acceleration)
+        topics[f'{topic}/acceleration'] = (JOINT_TRAJECTORY,
+                                           RawMessages(result.log_times, *points))
+    write_raw_bag(out, topics, force=force)
 
 
 def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:
-    """Write the estimates as CSV: stamp (ns), then position, velocity, effort per joint."""
+    """Write the estimates as CSV: stamp (ns), then position, velocity, effort per joint.
+
+    With an acceleration, then ``<joint>/acceleration`` (rad/s^2) per joint.
+    """
     path = Path(out)
     if path.exists() and not force:
         msg = f'{path} exists already, not overwriting (use --force)'
         raise BagError(msg)
-    header = ['stamp_ns'] + [f'{j}/{f}' for f in ('position', 'velocity', 'effort')
-                             for j in result.joints]
-    table = np.column_stack([result.stamps, result.position, result.velocity, result.effort])
+    fields = ['position', 'velocity', 'effort']
+    columns = [result.stamps, result.position, result.velocity, result.effort]
+    if result.acceleration is not None:
+        fields.append('acceleration')
+        columns.append(result.acceleration)
+    header = ['stamp_ns'] + [f'{j}/{f}' for f in fields for j in result.joints]
+    table = np.column_stack(columns)
     with path.open('w', encoding='utf-8') as f:
         f.write(','.join(header) + '\n')
         for row, stamp in zip(table, result.stamps, strict=True):  # a row per stamp

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from joint_observer.bags.bulk.encode import encode_joint_states
+from joint_observer.bags.bulk.encode import encode_joint_states, encode_joint_trajectory_points
 from joint_observer.bags.bulk.reader import JointStateArrays, read_joint_state_arrays
 from joint_observer.bags.bulk.writer import BulkBagWriter, RawMessages, write_raw_bag
 
@@ -19,6 +19,7 @@ __all__ = [
     'JointStateArrays',
     'RawMessages',
     'encode_joint_states',
+    'encode_joint_trajectory_points',
     'read_joint_state_arrays',
     'write_raw_bag',
 ]

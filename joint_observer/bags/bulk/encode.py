@@ -1,9 +1,11 @@
-"""The CDR of many sensor_msgs/JointState messages with the same names, in one buffer.
+"""The CDR of many messages with the same names, in one buffer.
 
-Every message then has the same layout: one template from
-:meth:`joint_observer.cdr.JointStateEncoder.template` is tiled, and the stamps and values
-are written through strided views of the tiled bytes, so each message is byte for byte
-what ``JointStateEncoder.encode`` gives.
+sensor_msgs/JointState (the estimates) and the one-point trajectory_msgs/JointTrajectory of
+the acceleration topic: every message has the same layout, so one template from the
+encoder of :mod:`joint_observer.cdr` (``JointStateEncoder.template``,
+``JointTrajectoryPointEncoder.template``) is tiled, and the stamps and values are written
+through strided views of the tiled bytes: each message is byte for byte what the
+encoder's ``encode`` gives.
 """
 
 from __future__ import annotations
@@ -12,11 +14,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from joint_observer.cdr import FIELDS, JointStateEncoder
+from joint_observer.cdr import FIELDS, JointStateEncoder, JointTrajectoryPointEncoder
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Iterable, Sequence
 
     from numpy.typing import ArrayLike, NDArray
 
@@ -63,6 +65,38 @@ def encode_joint_states(names: Sequence[str], stamps: ArrayLike,
         ValueError: a stamp out of range, a field of another shape, a name with NUL.
 
     """
+    sec, nanosec = _stamps(stamps)
+    encoder = JointStateEncoder(names, frame_id)
+    shape = (len(sec), len(encoder.names))
+    values = dict(zip(FIELDS, (_values(v, shape, f) for v, f in
+                               zip((position, velocity, effort), FIELDS, strict=True)),
+                      strict=True))
+    template, starts = encoder.template(tuple(f for f, v in values.items() if v is not None))
+    return _tile(template, sec, nanosec, zip(values.values(), starts, strict=True), shape[1])
+
+
+def encode_joint_trajectory_points(names: Sequence[str], stamps: ArrayLike,
+                                   positions: ArrayLike, velocities: ArrayLike,
+                                   accelerations: ArrayLike, *, frame_id: str = ''
+                                   ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """Little-endian one-point JointTrajectory CDR of T messages, in one buffer.
+
+    The bytes ``JointTrajectoryPointEncoder(names, frame_id).encode(sec, nanosec, ...)``
+    gives per message (the observer's acceleration topic); fields (T, N) in rad, rad/s,
+    rad/s^2. Returns ``(buffer, offsets)`` as :func:`encode_joint_states`.
+    """
+    sec, nanosec = _stamps(stamps)
+    encoder = JointTrajectoryPointEncoder(names, frame_id)
+    shape = (len(sec), len(encoder.names))
+    fields = ('positions', 'velocities', 'accelerations')
+    arrays = [_values(v, shape, f) for v, f in
+              zip((positions, velocities, accelerations), fields, strict=True)]
+    template, starts = encoder.template()
+    return _tile(template, sec, nanosec, zip(arrays, starts, strict=True), shape[1])
+
+
+def _stamps(stamps: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(sec, nanosec) of (T,) integer ns stamps; ValueError if sec leaves int32."""
     stamps = np.asarray(stamps)
     if stamps.ndim != 1 or not np.issubdtype(stamps.dtype, np.integer):
         msg = f'stamps must be a (T,) integer array of ns, found {stamps.dtype} {stamps.shape}'
@@ -71,20 +105,20 @@ def encode_joint_states(names: Sequence[str], stamps: ArrayLike,
     if len(sec) and (sec.min() < _INT32[0] or sec.max() > _INT32[1]):
         msg = f'stamps {stamps.min()}..{stamps.max()} ns: sec is out of the int32 range'
         raise ValueError(msg)
-    encoder = JointStateEncoder(names, frame_id)
-    shape = (len(stamps), len(encoder.names))
-    values = dict(zip(FIELDS, (_values(v, shape, f) for v, f in
-                               zip((position, velocity, effort), FIELDS, strict=True)),
-                      strict=True))
-    template, starts = encoder.template(tuple(f for f, v in values.items() if v is not None))
+    return sec, nanosec
+
+
+def _tile(template: bytes, sec: NDArray[np.int64], nanosec: NDArray[np.int64],
+          fields: Iterable[tuple[NDArray[np.float64] | None, int]], n: int
+          ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """T copies of a message template, each with its stamp and its rows of the fields."""
     size = len(template)
-    tiled = np.tile(np.frombuffer(template, np.uint8), (len(stamps), 1))
+    tiled = np.tile(np.frombuffer(template, np.uint8), (len(sec), 1))
     # byte copies: the float64 in a message are not 8-aligned in the buffer
     tiled[:, 4:8] = _bytes(sec, '<i4')
     tiled[:, 8:12] = _bytes(nanosec, '<u4')
-    n = shape[1]
-    for array, start in zip(values.values(), starts, strict=True):
+    for array, start in fields:
         if array is not None and n:
             tiled[:, start:start + 8 * n] = _bytes(array, '<f8')
-    offsets = np.arange(len(stamps) + 1, dtype=np.int64) * size
+    offsets = np.arange(len(sec) + 1, dtype=np.int64) * size
     return tiled.reshape(-1), offsets
