@@ -12,7 +12,7 @@ HELP = ('replay a rosbag2 bag (MCAP or sqlite3) through the observer, '
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --config, --topic, -o, --force, --model (without --config), a fleet's --jobs, --scheduler."""
+    """BAG, --config, --topic, -o, --force, --model, a fleet's --jobs and --scheduler."""
     from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
 
     parser.add_argument('bag', metavar='BAG', help=BAG_HELP)

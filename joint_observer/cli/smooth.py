@@ -10,50 +10,53 @@ from pathlib import Path
 HELP = ('smooth a bag offline (forward Kalman filter + Rauch-Tung-Striebel backward pass): '
         'position, velocity (and acceleration) with their std as MCAP or CSV, and a PNG')
 
-EXAMPLE = """example:
+EXAMPLES = """examples:
   joint-observer smooth bags/arm_6dof_500hz -o out/arm_smoothed
       model-free (the noise tune identifies), writes out/arm_smoothed (MCAP: topics
       /joint_states_smoothed and /joint_states_smoothed_std) and out/arm_smoothed.png
   joint-observer smooth my_bag --config my_robot.yaml -o smoothed.csv --force
-
+  joint-observer smooth bags/arm_6dof_500hz --model white_jerk -o out/arm_jerk
+  joint-observer smooth bags/ -o out/smoothed --jobs 2     # every bag under bags/
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """BAG, --config, --model, --topic, -o, --png, --force."""
-    from joint_observer.core.registry import MODELS
+    """BAG, --config, --model, --topic, -o, --png, --force, a fleet's --jobs, --scheduler."""
+    from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
+    from joint_observer.cli.tune import MODELS
 
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EXAMPLE
-    parser.add_argument('bag', help='rosbag2 bag directory or .mcap/.db3 file')
+    parser.add_argument('bag', metavar='BAG', help=BAG_HELP)
     parser.add_argument('--config', help='params YAML with an observer section (default: none, '
                         'model-free: the noise identified from the bag, as joint-observer '
                         'tune finds it)')
-    parser.add_argument('--model', choices=sorted(MODELS), help='the model of the model-free '
-                        'tuning (default: its own, white_acceleration); not with --config')
+    parser.add_argument('--model', choices=MODELS, help='the kinematic model of the model-free '
+                        'tuning (default white_acceleration; white_jerk also smooths the '
+                        'acceleration); not with --config')
     parser.add_argument('--topic', help='the JointState topic (default: the one with the most '
                         'messages, not *_true, *_estimated or *_filled)')
-    parser.add_argument('-o', '--output', help='output bag directory, or a .csv file')
+    parser.add_argument('-o', '--output', help="output bag directory, or a .csv file; for a "
+                        "fleet, a folder (each bag's smoothed states as the MCAP bag NAME)")
     parser.add_argument('--png', help='the PNG (default: next to -o, else BAGNAME_smoothed.png '
-                        'in the current directory)')
+                        'in the current directory; one bag only)')
     parser.add_argument('--force', action='store_true', help='overwrite the outputs')
+    add_fleet_arguments(parser, examples=EXAMPLES)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Smooth, write, draw, print what was done."""
+    """Smooth, write, draw, print what was done (every bag of a fleet folder)."""
     from joint_observer.cli import CliError
+    from joint_observer.cli.fleet_args import maybe_fleet
+
+    if args.config and args.model:
+        msg = '--model is for the model-free tuning; with --config the params file names it'
+        raise CliError(msg)
+    code = maybe_fleet('smooth', args, {'config': args.config, 'topic': args.topic,
+                                        'model': args.model}, single_only=('png',))
+    if code is not None:
+        return code
     from joint_observer.core import config as config_module
+    from joint_observer.offline.bag_commands import smooth_bag
     from joint_observer.offline.replay import print_progress
-    from joint_observer.offline.smoothing import (
-        model_free,
-        plot_smoothed,
-        smooth_stream,
-        truth_figures,
-        write_bag,
-        write_csv,
-    )
-    from joint_observer.offline.streams import read_joint_stream
-    from joint_observer.offline.tuning import summary
 
     out = Path(args.output) if args.output else None
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
@@ -62,31 +65,15 @@ def run(args: argparse.Namespace) -> int:
         if path is not None and path.exists() and not args.force:
             msg = f'{path} exists already, not overwriting (use --force)'
             raise CliError(msg)
-    if args.config and args.model:
-        msg = '--model is for the model-free tuning; with --config the params file names it'
-        raise CliError(msg)
-    stream = read_joint_stream(args.bag, args.topic)
-    if args.config:
-        cfg = config_module.load(args.config, 'observer')
-    else:
-        cfg, tunings = model_free(stream, args.model)
-        print(summary(stream, tunings, cfg))
-    result = smooth_stream(stream, cfg,  # type: ignore[arg-type]
-                           progress=partial(print_progress, label='smooth', unit='joints'))
+    cfg = config_module.load(args.config, 'observer') if args.config else None
+    smooth_bag(args.bag, cfg, topic=args.topic, output=out, force=args.force, png=png,  # type: ignore[arg-type]
+               model=args.model, emit=print, warn=lambda line: print(line, file=sys.stderr),
+               progress=partial(print_progress, label='smooth', unit='joints'),
+               smoothed=_end_progress_line)
+    return 0
+
+
+def _end_progress_line() -> None:
+    """End the progress line on a terminal."""
     if sys.stderr.isatty():
         print(file=sys.stderr)
-    s = result.smoothed
-    if not stream.report.complete:
-        print(f'warning: {stream.report}', file=sys.stderr)
-    print(f'{result.topic}: {result.read} messages read, {len(s.stamps)} smoothed '
-          f'({", ".join(result.states)} and their std), dropped {dict(s.drops) or 0}')
-    print(result.segments())
-    if out is not None:
-        (write_csv if out.suffix == '.csv' else write_bag)(result, out, force=args.force)
-        print(f'smoothed states written to {out}')
-    plot_smoothed(result, png)
-    print(f'plot {png}')
-    figures = truth_figures(args.bag, result, by_index=stream.by_index)
-    if figures:
-        print(figures)
-    return 0

@@ -1,7 +1,8 @@
-"""One bag's replay and tune, as ``joint-observer replay|tune BAG`` and a fleet's jobs run them.
+"""One bag's replay, tune and smooth: the single-bag commands' work and a fleet's jobs.
 
-:func:`replay_bag` and :func:`tune_bag` read the bag, do the work, write the outputs and
-hand each block of their report to ``emit`` (the single-bag command prints it, a fleet's
+``joint-observer replay|tune|smooth BAG`` and the fleet's per-bag jobs all call these:
+:func:`replay_bag`, :func:`tune_bag` and :func:`smooth_bag` read the bag, do the work,
+write the outputs and hand each block of their report to ``emit`` (the single-bag command prints it, a fleet's
 per-bag job writes it to the bag's log); they return what the fleet's summary needs. The
 command checks its arguments and what it would overwrite before calling them.
 """
@@ -37,6 +38,7 @@ if TYPE_CHECKING:
     from joint_observer.core.config import ObserverConfig
     from joint_observer.core.identification import JointTuning
     from joint_observer.offline.replay import ReplayResult
+    from joint_observer.offline.smoothing import SmoothResult
 
 @dataclass(frozen=True)
 class ReplayOutcome:
@@ -120,3 +122,58 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
         emit(f'observer parameters written to {output} (rate {config.rate:.4g} Hz, '
              f'{len(config.joints)} joints)')
     return TuneOutcome(stream.topic, tunings, params, config)
+
+
+@dataclass(frozen=True)
+class SmoothOutcome:
+    """A smoothing of one bag: its result, the config it ran, the tunings (None with one)."""
+
+    result: SmoothResult
+    config: ObserverConfig
+    tunings: tuple[JointTuning, ...] | None
+
+
+def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable[[str], None],
+               warn: Callable[[str], None], png: Path, topic: str | None = None,
+               output: Path | None = None, force: bool = False, model: str | None = None,
+               progress: Callable[[int, int], None] | None = None,
+               smoothed: Callable[[], None] | None = None) -> SmoothOutcome:
+    """Smooth ``bag`` (model-free for ``model`` when ``config`` is None), write, draw, report.
+
+    ``output``: a .csv file or an MCAP bag directory (``force`` replaces it); ``png`` the
+    plot; ``smoothed`` is called once the smoothing is done (the command ends its progress
+    line there).
+    """
+    from joint_observer.offline.smoothing import (
+        model_free,
+        plot_smoothed,
+        smooth_stream,
+    )
+    from joint_observer.offline.smoothing import truth_figures as smoothed_truth
+    from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
+    from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
+
+    stream = read_joint_stream(bag, topic)
+    tunings = None
+    if config is None:
+        config, tunings = model_free(stream, model)
+        emit(summary(stream, tunings, config))
+    result = smooth_stream(stream, config, progress=progress)
+    if smoothed is not None:
+        smoothed()
+    s = result.smoothed
+    if not stream.report.complete:
+        warn(f'warning: {stream.report}')
+    emit(f'{result.topic}: {result.read} messages read, {len(s.stamps)} smoothed '
+         f'({", ".join(result.states)} and their std), dropped {dict(s.drops) or 0}')
+    emit(result.segments())
+    if output is not None:
+        write = write_smoothed_csv if output.suffix == '.csv' else write_smoothed_bag
+        write(result, output, force=force)
+        emit(f'smoothed states written to {output}')
+    plot_smoothed(result, png)
+    emit(f'plot {png}')
+    figures = smoothed_truth(bag, result, by_index=stream.by_index)
+    if figures:
+        emit(figures)
+    return SmoothOutcome(result, config, tunings)

@@ -43,6 +43,7 @@ import numpy as np
 
 from joint_observer.bags.source import STORAGE_SUFFIX, one_line
 from joint_observer.core.errors import JointObserverError, ModelError
+from joint_observer.core.state import VELOCITY
 
 #: the summary table's columns, in order
 COLUMNS = ('bag', 'joint', 'sigma', 'q', 'velocity_std', 'resets', 'drops', 'error')
@@ -389,5 +390,32 @@ def tune_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryRow
     return (str(out), str(png)), rows
 
 
+def smooth_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryRow, ...]]:
+    """``joint-observer smooth BAG -o OUT``: the smoothed states as the MCAP bag ``NAME``.
+
+    The summary's velocity std is the smoothed velocity's median std per joint.
+    """
+    from joint_observer.core import config as configuration
+    from joint_observer.offline.bag_commands import smooth_bag
+
+    path = job.options.get('config')
+    cfg = None if path is None else configuration.load(path, 'observer')
+    out, png = job.output(), job.output('.png')
+    outcome = smooth_bag(job.bag, cfg, topic=job.options.get('topic'),  # type: ignore[arg-type]
+                         output=out, png=png, force=True, emit=emit, warn=emit,
+                         model=job.options.get('model'))
+    s, cfg = outcome.result.smoothed, outcome.config
+    sigma = np.sqrt(cfg.measurement_variance)
+    std = (np.median(s.std[:, :, VELOCITY], axis=0) if len(s.stamps)
+           else np.full(cfg.n_joints, np.nan))
+    resets = max(len(s.reasons) - 1, 0)
+    drops = sum(s.drops.values())
+    rows = tuple(
+        SummaryRow(job.rel, joint, float(sigma[j]), float(cfg.process_noise[j]), float(std[j]),
+                   resets, drops)
+        for j, joint in enumerate(cfg.joints))
+    return (str(out), str(png)), rows
+
+
 #: command -> its per-bag job; a command that runs on a fleet is one entry here
-JOBS: dict[str, JobFunction] = {'replay': replay_job, 'tune': tune_job}
+JOBS: dict[str, JobFunction] = {'replay': replay_job, 'tune': tune_job, 'smooth': smooth_job}

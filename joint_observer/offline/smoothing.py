@@ -25,17 +25,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.bags import BagWriter, msg_class
+from joint_observer.bags.bulk import (
+    RawMessages,
+    encode_joint_states,
+    encode_joint_trajectory_points,
+    write_raw_bag,
+)
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.pipeline import split_ns
 from joint_observer.core.smoother import Smoothed, smooth
-from joint_observer.core.state import POSITION, VELOCITY
+from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 from joint_observer.offline.replay import JOINT_STATE
 from joint_observer.offline.streams import JointStream
@@ -45,7 +49,6 @@ if TYPE_CHECKING:
     from joint_observer.core.identification import JointTuning
 
 TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
-ACCELERATION = 2  # the column of qddot in a 3-state layout
 
 
 @dataclass(frozen=True)
@@ -107,25 +110,10 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
 
 def model_free(stream: JointStream, model: str | None
                ) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
-    """:func:`~joint_observer.offline.tuning.model_free_config`, with ``model`` if it takes one.
-
-    BagError when ``model`` is not the default and this build's tuning has no ``model``.
-    """
-    import inspect
-
+    """:func:`~joint_observer.offline.tuning.model_free_config` for ``model`` (None: its own)."""
     from joint_observer.offline.tuning import model_free_config
 
-    if model is None:
-        return model_free_config(stream)
-    if 'model' in inspect.signature(model_free_config).parameters:
-        tune: Any = model_free_config
-        return tune(stream, model=model)  # type: ignore[no-any-return]
-    config, tunings = model_free_config(stream)
-    if config.values['model'] != model:
-        msg = (f'--model {model}: the model-free tuning of this build identifies only '
-               f'{config.values["model"]}; give a params file (--config) for {model}')
-        raise BagError(msg)
-    return config, tunings
+    return model_free_config(stream) if model is None else model_free_config(stream, model)
 
 
 def _segment_labels(result: SmoothResult) -> list[str]:
@@ -134,44 +122,48 @@ def _segment_labels(result: SmoothResult) -> list[str]:
 
 
 def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
-    """Write the smoothed states and their std as a rosbag2 MCAP bag.
+    """Write the smoothed states and their std as a rosbag2 MCAP bag, in bulk.
 
     Each sample is logged at its message's receive time, so the bag keeps the input's order
-    (a stream whose stamps jump back stays in the order it was recorded).
+    (a stream whose stamps jump back stays in the order it was recorded); each message's
+    ``frame_id`` names its segment. With 3 states the acceleration topics hold one-point
+    JointTrajectory messages (positions, velocities, accelerations: the smoothed states, or
+    their std), as the observer's acceleration topic.
     """
     s = result.smoothed
-    JointState, Trajectory = msg_class(JOINT_STATE), msg_class(TRAJECTORY)
-    Point = msg_class('trajectory_msgs/msg/JointTrajectoryPoint')
-    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
-    Duration = msg_class('builtin_interfaces/msg/Duration')
     base = result.topic.rstrip('/') + '_smoothed'
     accel = len(result.states) > ACCELERATION
-    topics = {base: JOINT_STATE, f'{base}_std': JOINT_STATE}
-    if accel:
-        topics |= {f'{base}_acceleration': TRAJECTORY, f'{base}_acceleration_std': TRAJECTORY}
-    labels, names, empty = _segment_labels(result), list(result.joints), np.zeros(0)
-    columns = {(which, c): np.ascontiguousarray(x[:, :, c])  # serializable rows
-               for which, x in (('x', s.state), ('std', s.std))
-               for c in range(len(result.states))}
-    with BagWriter(out, force=force) as writer:
-        for topic, msgtype in topics.items():
-            writer.add_topic(topic, msgtype)
-        for k in range(len(s.stamps)):
-            stamp, log_time = int(s.stamps[k]), int(result.log_times[k])
-            sec, nanosec = split_ns(stamp)
-            header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=labels[s.segment[k]])
-            for topic, which in ((base, 'x'), (f'{base}_std', 'std')):
-                writer.write(topic, log_time, JointState(
-                    header=header, name=names, position=columns[which, POSITION][k],
-                    velocity=columns[which, VELOCITY][k], effort=empty))
-            if accel:
-                for topic, which in ((f'{base}_acceleration', 'x'),
-                                     (f'{base}_acceleration_std', 'std')):
-                    point = Point(positions=empty, velocities=empty,
-                                  accelerations=columns[which, ACCELERATION][k], effort=empty,
-                                  time_from_start=Duration(sec=0, nanosec=0))
-                    writer.write(topic, log_time, Trajectory(header=header, joint_names=names,
-                                                          points=[point]))
+    labels = _segment_labels(result)
+    bounds = np.flatnonzero(np.diff(s.segment)) + 1
+    pieces = np.split(np.arange(len(s.stamps)), bounds) if len(s.stamps) else []
+    topics = {}
+    for topic, x in ((base, s.state), (f'{base}_std', s.std)):
+        topics[topic] = (JOINT_STATE, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
+            encode_joint_states(result.joints, s.stamps[rows], x[rows, :, POSITION],
+                                x[rows, :, VELOCITY], None, frame_id=label)),
+            result.log_times))
+        if accel:
+            topics[f'{topic}_acceleration' if topic == base else f'{base}_acceleration_std'] = (
+                TRAJECTORY, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
+                    encode_joint_trajectory_points(
+                        result.joints, s.stamps[rows], x[rows, :, POSITION],
+                        x[rows, :, VELOCITY], x[rows, :, ACCELERATION], frame_id=label)),
+                    result.log_times))
+    write_raw_bag(out, topics, force=force)
+
+
+def _bulk(pieces: list[NDArray[np.intp]], labels: list[str], segment: NDArray[np.integer],
+          encode: Callable[[NDArray[np.intp], str], tuple[NDArray[np.uint8], NDArray[np.int64]]],
+          log_times: NDArray[np.int64]) -> RawMessages:
+    """The messages of every segment's rows, each segment encoded with its label, in order."""
+    buffers, offsets, start = [], [np.zeros(1, dtype=np.int64)], 0
+    for rows in pieces:
+        buffer, off = encode(rows, labels[int(segment[rows[0]])])
+        buffers.append(buffer)
+        offsets.append(off[1:] + start)
+        start += len(buffer)
+    buffer = np.concatenate(buffers) if buffers else np.zeros(0, dtype=np.uint8)
+    return RawMessages(log_times, buffer, np.concatenate(offsets))
 
 
 def write_csv(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
