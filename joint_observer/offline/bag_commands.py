@@ -2,9 +2,10 @@
 
 ``joint-observer replay|tune|smooth BAG`` and the fleet's per-bag jobs all call these:
 :func:`replay_bag`, :func:`tune_bag` and :func:`smooth_bag` read the bag, do the work,
-write the outputs and hand each block of their report to ``emit`` (the single-bag command prints it, a fleet's
-per-bag job writes it to the bag's log); they return what the fleet's summary needs. The
-command checks its arguments and what it would overwrite before calling them.
+write the outputs and hand each block of their report to ``emit`` (the single-bag command
+prints it, a fleet's per-bag job writes it to the bag's log); they return what the fleet's
+summary needs. The command checks its arguments and what it would overwrite before calling
+them.
 """
 
 from __future__ import annotations
