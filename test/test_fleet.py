@@ -153,6 +153,24 @@ def test_a_fleet_tune_writes_a_params_file_and_a_png_per_bag(fleet_dir, tmp_path
     assert '3 bags, 1 failed' in printed
 
 
+def test_a_fleet_smooth_writes_the_smoothed_bag_and_png_per_bag(fleet_dir, tmp_path, capsys):
+    from joint_observer.bags import read_messages_tolerant
+
+    out = tmp_path / 'smoothed'
+    assert main(['smooth', str(fleet_dir), '-o', str(out), '--jobs', '1']) == 1
+    rows = _summary(out)
+    assert [(r['bag'], r['joint']) for r in rows][1:] == [
+        ('robot_a/run1', 'shoulder'), ('robot_a/run1', 'elbow'), ('robot_b/run2.mcap', 'wheel')]
+    for row in rows[1:]:
+        assert abs(float(row['sigma']) / SIGMA - 1) < 0.3, row
+        assert 0 < float(row['velocity_std']) < 1, row
+    for name in ('robot_a__run1', 'robot_b__run2'):
+        messages, _ = read_messages_tolerant(out / name, ['/joint_states_smoothed'])
+        assert len(messages) > 100
+        assert (out / f'{name}.png').read_bytes()[:4] == b'\x89PNG'
+    assert '3 bags, 1 failed' in capsys.readouterr().out
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))
