@@ -1,4 +1,4 @@
-"""Bulk bag I/O at scale: a 1-hour, 1 kHz, 7-joint JointState log (3.6 M messages).
+"""Replay and smooth at scale: a 1-hour, 1 kHz, 7-joint JointState log (3.6 M messages).
 
 The log is generated (seeded): per joint a white-acceleration random walk sampled at
 1 kHz, the position read through an encoder (noise and a quantization step), the velocity
@@ -9,15 +9,21 @@ temporary directory. Printed: file size, encode and write messages/s, read + dec
 messages/s of ``read_joint_state_arrays`` on the whole log, and of
 ``read_messages_tolerant`` on a 1-minute slice (the baseline), and their ratio.
 
+Then, on the same log, end to end: ``replay --config -o`` (read in bulk, estimate with
+the node's compiled kernel, write the estimates as MCAP: the issue's 10 s budget) and
+``smooth --config`` without output (read, forward pass, RTS pass), each in messages/s and
+as a ratio to read + decode. The log is synced to disk before these: a robot's bag is on
+disk already, and 1.2 GB of its dirty pages would throttle the replay's own write.
+
 Each large step runs once (a 1-hour log is a few GB of memory traffic; the machine is
-shared, so the load average in the header is part of the figure). :func:`rows` is the
-hook for more rows (replay, smooth): each takes the bag path and the arrays read, and
-returns (name, messages/s).
+shared, so the load average in the header is part of the figure). :func:`rows` takes the
+rows: each takes the bag path and the arrays read, and returns (name, messages/s).
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -85,35 +91,72 @@ def tolerant_rate(path: Path) -> float:
     return len(messages) / (time.perf_counter() - t0)
 
 
-def rows(bag: Path, arrays: JointStateArrays, extra: Sequence[Row]) -> None:
+def rows(bag: Path, arrays: JointStateArrays, extra: Sequence[Row], read: float) -> None:
     """Print the extra rows (replay, smooth, ...) and their ratio to read + decode."""
     for row in extra:
         name, rate = row(bag, arrays)
-        figure(name, rate / 1e6, 'M messages/s')
+        figure(name, rate / 1e6, 'M messages/s', f'{rate / read:.3f} x read + decode')
+
+
+#: the observer section the replay and smooth rows run with: the generator's joints
+PARAMS = {'rate': 1000.0, 'encoder_noise': [1e-4], 'process_noise': [4e-3],
+          'max_position': 1e6}
 
 
 def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
-    """End-to-end ``joint-observer replay BAG --config -o OUT``: read, estimate, write."""
+    """``joint-observer replay BAG --config -o OUT`` as a user runs it: a process of its own.
+
+    End to end: the interpreter and its imports, reading, estimating, writing the MCAP.
+    The same replay in this process is timed too, split into read + estimate and write.
+    """
+    import subprocess
+    import sys
+
+    import yaml
+
     from joint_observer.core.config import parse_observer
     from joint_observer.offline.replay import replay, write_bag
 
     joints = list(arrays.name_sets[0])
-    config = parse_observer({'joints': joints, 'rate': 1000.0, 'encoder_noise': [1e-4],
-                             'process_noise': [4e-3], 'max_position': 1e6})
+    params = bag.parent / 'observer.yaml'
+    params.write_text(yaml.safe_dump({'/**/observer': {'ros__parameters': {
+        'joints': joints, **PARAMS}}}), encoding='utf-8')
     out = bag.parent / 'estimates'
+    n = len(arrays)
     t0 = time.perf_counter()
-    result = replay(bag, config)
+    result = replay(bag, parse_observer({'joints': joints, **PARAMS}))
     t1 = time.perf_counter()
     write_bag(result, out, force=True)
     t2 = time.perf_counter()
-    n = len(arrays)
-    figure('  of which read + estimate', n / (t1 - t0) / 1e6, 'M messages/s', f'{t1 - t0:.2f} s')
-    figure('  of which encode + write -o', n / (t2 - t1) / 1e6, 'M messages/s',
+    del result
+    shutil.rmtree(out)  # the process below writes it afresh, as a first replay does
+    os.sync()
+    figure('  in this process: read + estimate', n / (t1 - t0) / 1e6, 'M messages/s',
+           f'{t1 - t0:.2f} s')
+    figure('  in this process: encode + write -o', n / (t2 - t1) / 1e6, 'M messages/s',
            f'{t2 - t1:.2f} s')
-    return f'replay --config -o, end to end ({t2 - t0:.2f} s)', n / (t2 - t0)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, '-m', 'joint_observer.cli', 'replay', str(bag), '--config',
+                    str(params), '-o', str(out)], check=True,
+                   stdout=subprocess.DEVNULL)
+    seconds = time.perf_counter() - t0
+    return f'joint-observer replay --config -o, a process ({seconds:.2f} s)', n / seconds
 
 
-def main(extra: Sequence[Row] = (replay_row,)) -> None:
+def smooth_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
+    """``joint-observer smooth BAG --config`` without -o: read, forward pass, RTS pass."""
+    from joint_observer.core.config import parse_observer
+    from joint_observer.offline.smoothing import smooth_stream
+    from joint_observer.offline.streams import read_joint_stream
+
+    config = parse_observer({'joints': list(arrays.name_sets[0]), **PARAMS})
+    t0 = time.perf_counter()
+    smooth_stream(read_joint_stream(bag, TOPIC), config)
+    seconds = time.perf_counter() - t0
+    return f'smooth --config, read + smooth ({seconds:.2f} s)', len(arrays) / seconds
+
+
+def main(extra: Sequence[Row] = (replay_row, smooth_row)) -> None:
     """Generate, write, read and print the figures; ``extra`` rows after them."""
     p = parser(__doc__.splitlines()[0])
     p.add_argument('--seconds', type=float, default=3600.0, help='log length (s), default 1 h')
@@ -147,7 +190,7 @@ def main(extra: Sequence[Row] = (replay_row,)) -> None:
         figure(f'read_messages_tolerant, {cut / 1000:g} s slice', baseline / 1e6,
                'M messages/s')
         figure('read_joint_state_arrays / read_messages_tolerant', bulk / baseline, 'x')
-        rows(bag, arrays, extra)
+        rows(bag, arrays, extra, bulk)
 
 
 if __name__ == '__main__':

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 from numpy.typing import ArrayLike
 
 from joint_observer.core.errors import ModelError
@@ -74,6 +73,8 @@ def place(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, name: str = 'poles') 
     if B.shape[1] == 1 and counts.max() > 1:
         return ackermann(A, B, np.poly(p))
     try:
+        import scipy.signal  # here: importing scipy.signal costs 0.7 s of every start-up
+
         result = scipy.signal.place_poles(A, B, p)
     except ValueError as exc:
         msg = f'{name}: pole placement failed for {np.round(p, 6).tolist()}: {exc}'

@@ -496,12 +496,17 @@ class ObserverPipeline:
             if not isinstance(idx, str):
                 where[s] = idx
         clean = np.zeros(T, dtype=np.bool_)
-        Y, U = np.zeros((T, N)), np.zeros((T, N))
+        # every name set in the joints' order and no wider: the readings are the positions
+        # as they are, not a copy (at a million messages a copy costs more than the filter)
+        in_order = stream.position.shape[1] == N and bool(np.all(
+            (where == np.arange(N)) | (where[:, :1] < 0)))
+        Y = np.ascontiguousarray(stream.position) if in_order else np.zeros((T, N))
+        U = np.zeros((T, N))
         limits = np.array([reader.max_position, reader.max_effort])
         plain_messages(stream.name_index, stream.position, stream.effort,
                        stream.position_length, stream.velocity_length, stream.effort_length,
                        stream.stamp, stream.log_time, where, width, limits,
-                       reader.max_future_ns, reader.use_effort, clean, Y, U)
+                       reader.max_future_ns, reader.use_effort, not in_order, clean, Y, U)
         return clean, Y, U
 
     def age(self, now: int) -> float:
@@ -515,12 +520,13 @@ def plain_messages(  # noqa: C901, PLR0917 - a numba kernel takes its arrays by 
         position_length: NDArray[np.int32], velocity_length: NDArray[np.int32],
         effort_length: NDArray[np.int32], stamp: NDArray[np.int64],
         log_time: NDArray[np.int64], where: NDArray[np.int64], width: NDArray[np.int64],
-        limits: Array, max_future_ns: int, use_effort: bool, clean: NDArray[np.bool_],
-        Y: Array, U: Array) -> None:
+        limits: Array, max_future_ns: int, use_effort: bool, fill: bool,
+        clean: NDArray[np.bool_], Y: Array, U: Array) -> None:
     """Mark the messages :meth:`MessageReader.read` takes as they are; fill Y and U.
 
     ``where[s]`` (N,) is where each joint sits in name set s (-1: the set is refused),
-    ``width[s]`` the values its messages carry; ``limits`` [max_position, max_effort].
+    ``width[s]`` the values its messages carry; ``limits`` [max_position, max_effort];
+    ``fill``: write each clean message's readings into Y (else Y is the positions already).
     """
     N = Y.shape[1]
     for k in range(name_index.shape[0]):
@@ -539,7 +545,8 @@ def plain_messages(  # noqa: C901, PLR0917 - a numba kernel takes its arrays by 
             q = position[k, where[s, i]]
             if not abs(q) <= limits[0]:  # NaN too
                 ok = False
-            Y[k, i] = q
+            if fill:
+                Y[k, i] = q
         if use_effort and effort_length[k] > 0:
             for i in range(N):
                 e = effort[k, where[s, i]]

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from joint_observer.core.config import parse_observer
-from joint_observer.core.identification import innovations
 from joint_observer.offline.replay import (
     compare_recorded,
     format_comparison,
@@ -24,13 +23,9 @@ from joint_observer.offline.replay import (
     write_csv,
 )
 from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
-from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
-from joint_observer.offline.tuning import (
-    model_free_config,
-    observer_parameters,
-    summary,
-    tune_stream,
-)
+
+# the tuning (scipy.stats) and its report (matplotlib) are imported where they are used: a
+# replay with a config needs neither, and they cost 0.7 s of its start
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -75,6 +70,8 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     """
     read, tunings = None, None
     if config is None:
+        from joint_observer.offline.tuning import model_free_config, summary
+
         topic, arrays, report = read_joint_states(bag, topic)
         read = (arrays, report)  # read once: the tuning and the replay take the same
         stream = joint_stream(topic, arrays, report)
@@ -106,6 +103,10 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
+    from joint_observer.core.identification import innovations
+    from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
+    from joint_observer.offline.tuning import observer_parameters, tune_stream
+
     stream = read_joint_stream(bag, topic)
     tunings = tune_stream(stream, model)
     params = observer_parameters(stream, tunings)
@@ -153,6 +154,7 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     from joint_observer.offline.smoothing import truth_figures as smoothed_truth
     from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
     from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
+    from joint_observer.offline.tuning import summary
 
     stream = read_joint_stream(bag, topic)
     tunings = None

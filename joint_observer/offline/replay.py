@@ -32,12 +32,12 @@ from joint_observer.bags import (
     readable_topics,
 )
 from joint_observer.bags.bulk import (
+    BulkBagWriter,
     JointStateArrays,
     RawMessages,
     encode_joint_states,
     encode_joint_trajectory_points,
     read_joint_state_arrays,
-    write_raw_bag,
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
@@ -174,12 +174,12 @@ def _result(pipeline: ObserverPipeline, topic: str, log_times: NDArray[np.int64]
     return ReplayResult(
         topic=topic, joints=config.joints, log_times=np.asarray(log_times, dtype=np.int64),
         stamps=np.asarray(stamps, dtype=np.int64),
-        position=np.ascontiguousarray(states[:, :, POSITION]),
-        velocity=np.ascontiguousarray(states[:, :, VELOCITY]),
+        # views of the states, not copies: at a million estimates a copy costs more than the
+        # estimates (the writers copy what they need)
+        position=states[:, :, POSITION], velocity=states[:, :, VELOCITY],
         effort=np.asarray(efforts).reshape(-1, N), read=read, drops=pipeline.drops,
         resets=pipeline.resets, report=report,
-        acceleration=(np.ascontiguousarray(states[:, :, ACCELERATION]) if n > ACCELERATION
-                      else None))
+        acceleration=states[:, :, ACCELERATION] if n > ACCELERATION else None)
 
 
 def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage], topic: str,
@@ -207,23 +207,36 @@ def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage]
                    np.array([e.effort for e in estimates]).reshape(-1, N), read, report)
 
 
+#: estimates encoded and written at a time: a buffer of some 17 MB (7 joints), which the
+#: allocator hands out again and again, where one for a whole hour (1.2 GB) would be fresh
+#: memory, whose first touch costs more than its encoding
+WRITE_SLICE = 50_000
+
+
 def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
               topic: str = 'joint_states_estimated') -> None:
     """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
 
-    In bulk (:mod:`joint_observer.bags.bulk`): the bytes the node's encoders give. With an
-    acceleration, also ``<topic>/acceleration``: the one-point JointTrajectory the observer
-    node publishes beside each estimate.
+    In bulk (:mod:`joint_observer.bags.bulk`), :data:`WRITE_SLICE` estimates at a time: the
+    bytes the node's encoders give. With an acceleration, also ``<topic>/acceleration``:
+    the one-point JointTrajectory the observer node publishes beside each estimate.
     """
-    buffer, offsets = encode_joint_states(result.joints, result.stamps, result.position,
-                                          result.velocity, result.effort)
-    topics = {topic: (JOINT_STATE, RawMessages(result.log_times, buffer, offsets))}
-    if result.acceleration is not None:
-        points = encode_joint_trajectory_points(result.joints, result.stamps, result.position,
-                                                result.velocity, result.acceleration)
-        topics[f'{topic}/acceleration'] = (JOINT_TRAJECTORY,
-                                           RawMessages(result.log_times, *points))
-    write_raw_bag(out, topics, force=force)
+    accelerations = f'{topic}/acceleration'
+    with BulkBagWriter(out, force=force) as bag:
+        bag.add_topic(topic, JOINT_STATE)
+        if result.acceleration is not None:
+            bag.add_topic(accelerations, JOINT_TRAJECTORY)
+        for a in range(0, max(len(result.stamps), 1), WRITE_SLICE):
+            rows = slice(a, a + WRITE_SLICE)
+            stamps, log_times = result.stamps[rows], result.log_times[rows]
+            topics = {topic: RawMessages(log_times, *encode_joint_states(
+                result.joints, stamps, result.position[rows], result.velocity[rows],
+                result.effort[rows]))}
+            if result.acceleration is not None:
+                topics[accelerations] = RawMessages(log_times, *encode_joint_trajectory_points(
+                    result.joints, stamps, result.position[rows], result.velocity[rows],
+                    result.acceleration[rows]))
+            bag.write_bulk(topics)
 
 
 def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:

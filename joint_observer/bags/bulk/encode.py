@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from joint_observer.bags.bulk.kernels import tile_messages
 from joint_observer.cdr import FIELDS, JointStateEncoder, JointTrajectoryPointEncoder
 from joint_observer.core.units import NS_PER_S
 
@@ -35,12 +36,6 @@ def _values(values: ArrayLike | None, shape: tuple[int, int], field: str
         msg = f'{field} has shape {array.shape}, expected {shape} (messages, names)'
         raise ValueError(msg)
     return array
-
-
-def _bytes(values: NDArray[np.generic], dtype: str) -> NDArray[np.uint8]:
-    """(T, ...) values as (T, bytes) of ``dtype`` (little-endian)."""
-    array = np.ascontiguousarray(values, dtype=dtype)
-    return array.view(np.uint8).reshape(len(array), -1)
 
 
 def encode_joint_states(names: Sequence[str], stamps: ArrayLike,
@@ -111,14 +106,23 @@ def _stamps(stamps: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
 def _tile(template: bytes, sec: NDArray[np.int64], nanosec: NDArray[np.int64],
           fields: Iterable[tuple[NDArray[np.float64] | None, int]], n: int
           ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
-    """T copies of a message template, each with its stamp and its rows of the fields."""
+    """T copies of a message template, each with its stamp and its rows of the fields.
+
+    One pass of a compiled loop (:func:`~joint_observer.bags.bulk.kernels.tile_messages`):
+    the values are read where they are (a view of the estimates), never copied first.
+    """
     size = len(template)
-    tiled = np.tile(np.frombuffer(template, np.uint8), (len(sec), 1))
-    # byte copies: the float64 in a message are not 8-aligned in the buffer
-    tiled[:, 4:8] = _bytes(sec, '<i4')
-    tiled[:, 8:12] = _bytes(nanosec, '<u4')
-    for array, start in fields:
-        if array is not None and n:
-            tiled[:, start:start + 8 * n] = _bytes(array, '<f8')
+    out = np.empty(len(sec) * size, dtype=np.uint8)
+    arrays, starts, present = [], np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.bool_)
+    for f, (array, start) in enumerate(fields):
+        starts[f] = start
+        present[f] = array is not None and n > 0
+        arrays.append(array if present[f] else _NONE)
+    tile_messages(np.frombuffer(template, np.uint8), sec, nanosec, starts, *arrays,
+                  present, out)
     offsets = np.arange(len(sec) + 1, dtype=np.int64) * size
-    return tiled.reshape(-1), offsets
+    return out, offsets
+
+
+#: the stand-in of an absent field
+_NONE = np.zeros((0, 0))

@@ -280,3 +280,34 @@ def fill_chunk(out: U8, pos: int, source: U8, starts: I64, ends: I64, channel: I
         out[pos + MESSAGE_HEADER:pos + MESSAGE_HEADER + size] = source[starts[i]:ends[i]]
         pos += MESSAGE_HEADER + size
     return pos
+
+
+@njit
+def tile_messages(template: U8, sec: I64, nanosec: I64, starts: I64,  # noqa: PLR0917 - numba's
+                  first: NDArray[np.float64], second: NDArray[np.float64],
+                  third: NDArray[np.float64], present: NDArray[np.bool_], out: U8) -> None:
+    """T copies of a message template into out, each with its stamp and values.
+
+    The template's stamp is the int32 sec at byte 4 and the uint32 nanosec at byte 8 (as
+    the encoders lay it out, little-endian); field f (first, second, third: (T, N)
+    float64, any strides) starts at byte ``starts[f]`` where ``present[f]``.
+    """
+    size = template.shape[0]
+    value = np.empty(1, dtype=np.float64)
+    value_bytes = value.view(np.uint8)
+    for k in range(sec.shape[0]):
+        base = k * size
+        for b in range(size):
+            out[base + b] = template[b]
+        for b in range(4):
+            out[base + 4 + b] = (sec[k] >> (8 * b)) & 0xFF
+            out[base + 8 + b] = (nanosec[k] >> (8 * b)) & 0xFF
+        for f in range(3):
+            if not present[f]:
+                continue
+            field = first if f == 0 else (second if f == 1 else third)
+            at = base + starts[f]
+            for i in range(field.shape[1]):
+                value[0] = field[k, i]
+                for b in range(8):
+                    out[at + 8 * i + b] = value_bytes[b]
