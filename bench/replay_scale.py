@@ -136,7 +136,7 @@ def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
     figure('  in this process: encode + write -o', n / (t2 - t1) / 1e6, 'M messages/s',
            f'{t2 - t1:.2f} s')
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, '-m', 'joint_observer.cli', 'replay', str(bag), '--config',
+    subprocess.run([sys.executable, '-m', 'joint_observer.cli', 'replay', str(bag), '--config',  # noqa: S603 - our own interpreter and code
                     str(params), '-o', str(out)], check=True,
                    stdout=subprocess.DEVNULL)
     seconds = time.perf_counter() - t0
