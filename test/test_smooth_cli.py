@@ -104,7 +104,8 @@ def test_a_jump_back_in_time_starts_a_segment_in_the_bag_it_writes(tmp_path, cap
 @pytest.mark.parametrize(('args', 'match'), [
     (['smooth', str(REPO / 'README.md')], 'is not a bag'),
     (['smooth', '/no/such/bag'], 'joint-observer smooth: error:'),
-    (['smooth', str(SINE), '--model', 'damped_joint'], '--model damped_joint'),
+    (['smooth', str(SINE), '--config', str(REPO / 'config/scenarios/sine.yaml'), '--model',
+      'white_jerk'], '--model is for the model-free tuning'),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, args, match):
     _one_line_error(capsys, args, match)
@@ -114,8 +115,9 @@ def test_help_has_an_example(capsys):
     with pytest.raises(SystemExit):
         main(['smooth', '--help'])
     text = capsys.readouterr().out
-    assert 'example:' in text
-    assert 'joint-observer smooth bags/' in text
+    assert 'examples:' in text
+    assert 'joint-observer smooth bags/arm_6dof_500hz -o' in text
+    assert 'joint-observer smooth bags/ -o out/smoothed --jobs 2' in text
 
 
 def test_three_states_write_the_acceleration_as_a_one_point_joint_trajectory(tmp_path):
