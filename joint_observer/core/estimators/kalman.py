@@ -165,6 +165,21 @@ class Kalman(Estimator):
         self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS],
                                  dtype=np.int64)
         self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL])
+        self._load_kernel()
+
+    def _load_kernel(self) -> None:
+        """Load (or compile) the kernel now, not in the first sample's callback.
+
+        numba loads a cached function on its first call: 0.2-0.4 s, which the first
+        message of a 1 kHz stream must not wait for. An empty run, with arrays of the very
+        types of the real calls, loads it while the filter is built.
+        """
+        x, P = self._work[0], self._work[1]  # stand-ins of the state's types
+        one = self._one  # from message 1 of this one-message stream: nothing to step
+        kk.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock, _QUANTUM,
+                      *self.tables.arrays(), self.R, self._P_reset, self._options,
+                      self._limits, x, P, self._flags, self.gate.runs, self._work, one.rows,
+                      one.states, one.efforts, one.innovations, one.counts, one.outliers)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
