@@ -168,3 +168,16 @@ def test_kernel_interpreted_gives_the_compiled_bits():
                               capture_output=True, text=True, timeout=600)
         return done.stdout.strip()
     assert run({'NUMBA_DISABLE_JIT': '1'}) == run({})
+
+
+def test_compile_readies_every_kernel(capsys):
+    from joint_observer.cli import main
+    from joint_observer.core.warm import KERNELS
+
+    assert main(['compile']) == 0
+    printed = capsys.readouterr().out
+    if not COMPILED:
+        assert 'nothing to compile' in printed
+        return
+    for name in [*KERNELS, 'bag reading and writing']:
+        assert f'{name}: ready in ' in printed

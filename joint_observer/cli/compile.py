@@ -24,6 +24,32 @@ def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
         print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '
               'Python, nothing to compile')
         return 0
-    for name, seconds in warm().items():
+    for name, seconds in {**warm(), 'bag reading and writing': _bags()}.items():
         print(f'{name}: ready in {seconds:.2f} s')
     return 0
+
+
+def _bags() -> float:
+    """The bulk bag kernels: a tiny bag encoded, written and read back; seconds it took."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from joint_observer.bags.bulk import (
+        RawMessages,
+        encode_joint_states,
+        read_joint_state_arrays,
+        write_raw_bag,
+    )
+
+    start = time.perf_counter()
+    stamps = np.arange(1, 11, dtype=np.int64) * 1_000_000
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / 'bag'
+        data = encode_joint_states(['a'], stamps, np.zeros((10, 1)), None, None)
+        write_raw_bag(bag, {'joint_states': ('sensor_msgs/msg/JointState',
+                                             RawMessages(stamps, *data))})
+        read_joint_state_arrays(bag, 'joint_states')
+    return time.perf_counter() - start

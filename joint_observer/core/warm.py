@@ -42,8 +42,43 @@ def _identification() -> None:
     identify_joint(stamps, np.cumsum(rng.normal(0.0, 1e-3, 400)))
 
 
+def _pipeline() -> None:
+    """The reader's check of a replay's messages (ObserverPipeline.process_arrays)."""
+    from types import SimpleNamespace
+
+    from joint_observer.core.config import parse_observer
+    from joint_observer.core.pipeline import ObserverPipeline, message_arrays
+
+    def message(k: int) -> SimpleNamespace:
+        stamp = SimpleNamespace(sec=1, nanosec=k * 1_000_000)
+        return SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=['a'],
+                               position=[0.0], velocity=[], effort=[])
+
+    messages = [message(k) for k in range(1, 21)]
+    pipeline = ObserverPipeline(parse_observer({'joints': ['a'], 'rate': 1000.0}))
+    pipeline.process_arrays(message_arrays(messages, [2 * 10**9] * 20))
+
+
+def _smoother() -> None:
+    """The forward and backward passes of joint-observer smooth, 2 and 3 states."""
+    from joint_observer.core.estimators.kalman import Kalman
+    from joint_observer.core.models.white_acceleration import WhiteAcceleration
+    from joint_observer.core.models.white_jerk import WhiteJerk
+    from joint_observer.core.smoother import smooth
+
+    stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
+    for model in (WhiteAcceleration(), WhiteJerk()):
+        n = model.n_states
+        Q = np.zeros((n, n))
+        Q[-1, -1] = 1.0
+        kalman = Kalman([model], Q, 1e-6, steady_state=False)
+        smooth(kalman, stamps, np.zeros((40, 1)), timeout_ns=10**8)
+
+
 #: what :func:`warm` compiles, by name
-KERNELS: dict[str, Callable[[], None]] = {'kalman': _kalman, 'identification': _identification}
+KERNELS: dict[str, Callable[[], None]] = {
+    'kalman': _kalman, 'pipeline': _pipeline, 'identification': _identification,
+    'smoother': _smoother}
 
 
 def warm() -> dict[str, float]:
