@@ -14,7 +14,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -69,6 +69,19 @@ def figure(name: str, value: float, unit: str = '', note: str = '') -> None:
     text = f'{value:.4g}' if isinstance(value, float) else str(value)
     tail = f'  ({note})' if note else ''
     print(f'{name:<48} {text:>12} {unit}{tail}')
+
+
+def markdown_table(columns: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """The lines of a markdown table: its header, the rule, a line per row."""
+    return ['| ' + ' | '.join(columns) + ' |', '|' + '---|' * len(columns),
+            *('| ' + ' | '.join(row) + ' |' for row in rows)]
+
+
+def write_doc(path: Path, lines: Sequence[str]) -> None:
+    """Write a doc's lines (``path`` relative to the repository) and say where."""
+    path = path if path.is_absolute() else REPO_ROOT / path
+    path.write_text('\n'.join(lines), encoding='utf-8')
+    print(f'wrote {path}')
 
 
 def best_time(fn: Callable[[], object], repeats: int = 5) -> float:

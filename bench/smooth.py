@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import REPO_ROOT, best_time, figure, header, machine, parser
+from _common import best_time, figure, header, machine, markdown_table, parser, write_doc
 from tune_accuracy import QS, RATES, SIGMAS
 
 from joint_observer.core import compiled
@@ -155,14 +155,10 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[str, .
          "and the steady-state theory sqrt(Ps_vv / P_vv) at the nominal period. '2': white "
          "acceleration (q in (rad/s^2)^2 s); '3': white jerk (q in (rad/s^3)^2 s)."),
         '',
-        '| ' + ' | '.join(columns) + ' |',
-        '|' + '---|' * len(columns),
-        *('| ' + ' | '.join(row) + ' |' for row in rows),
+        *markdown_table(columns, rows),
         '',
     ]
-    path = path if path.is_absolute() else REPO_ROOT / path
-    path.write_text('\n'.join(lines), encoding='utf-8')
-    print(f'wrote {path}')
+    write_doc(path, lines)
 
 
 if __name__ == '__main__':

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import REPO_ROOT, best_time, figure, header, machine, parser
+from _common import best_time, figure, header, machine, markdown_table, parser, write_doc
 
 from joint_observer.core import compiled
 from joint_observer.core.identification import JointTuning, filter_pass, identify_joint
@@ -145,9 +145,7 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[
         *summary(rows),
         '## Every case',
         '',
-        '| ' + ' | '.join(columns) + ' |',
-        '|' + '---|' * len(columns),
-        *('| ' + ' | '.join(row) + ' |' for row, _ in rows),
+        *markdown_table(columns, (row for row, _ in rows)),
         '',
         (f'One identify_joint on 60 s at 1 kHz: {speed:.3g} s (best of 3, '
         f'{"numba" if compiled.COMPILED else "Python loop"}).'),
@@ -157,9 +155,7 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[
         *(f'- {note}' for note in notes),
         '',
     ]
-    path = path if path.is_absolute() else REPO_ROOT / path
-    path.write_text('\n'.join(lines), encoding='utf-8')
-    print(f'wrote {path}')
+    write_doc(path, lines)
 
 
 if __name__ == '__main__':

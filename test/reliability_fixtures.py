@@ -6,6 +6,7 @@
 - :class:`Tap`: every message of a topic with its receive time; :class:`DiagnosticsTap`:
   the newest ``/diagnostics`` values of one observer (found by its hardware_id).
 - :func:`vm_rss_kb`, :func:`node_executable`: process-level helpers.
+- :func:`write_joint_state_bag`: a generated JointState stream as a bag, in bulk.
 
 Loaded as a pytest plugin by conftest.py (``*_fixtures.py``) and imported by the tests;
 rclpy is imported only inside the functions that need it.
@@ -150,6 +151,16 @@ class DiagnosticsTap:
         with self._lock:
             value = self.values.get(key)
         return math.nan if value is None else float(value)
+
+
+def write_joint_state_bag(path: Path, topic: str, stamps: np.ndarray, names: Sequence[str],
+                          position: np.ndarray) -> Path:
+    """A bag at ``path`` of JointStates on ``topic``: these positions, logged at their stamps."""
+    from joint_observer.bags.bulk import RawMessages, encode_joint_states, write_raw_bag
+
+    data = encode_joint_states(names, stamps, position)  # velocity and effort empty
+    write_raw_bag(path, {topic: ('sensor_msgs/msg/JointState', RawMessages(stamps, *data))})
+    return path
 
 
 def vm_rss_kb(pid: int) -> int:

@@ -149,7 +149,8 @@ class Ref:
             self.put('d', value)
 
 
-def ref_joint_state(c: Content, order: str = '<') -> Ref:
+def ref_header_and_names(c: Content, order: str = '<') -> Ref:
+    """The stamp, frame_id and joint names every message here begins with."""
     ref = Ref(order)
     ref.put('i', c.sec)
     ref.put('I', c.nanosec)
@@ -157,6 +158,11 @@ def ref_joint_state(c: Content, order: str = '<') -> Ref:
     ref.put('I', len(c.names))
     for name in c.names:
         ref.string(name)
+    return ref
+
+
+def ref_joint_state(c: Content, order: str = '<') -> Ref:
+    ref = ref_header_and_names(c, order)
     for values in (c.position, c.velocity, c.effort):
         ref.doubles(values)
     return ref
@@ -588,13 +594,7 @@ def point_contents(draw) -> Content:
 
 def ref_trajectory_point(c: Content, order: str = '<') -> Ref:
     """Header, joint_names, one point (velocity -> velocities, effort -> accelerations)."""
-    ref = Ref(order)
-    ref.put('i', c.sec)
-    ref.put('I', c.nanosec)
-    ref.string(c.frame_id)
-    ref.put('I', len(c.names))
-    for name in c.names:
-        ref.string(name)
+    ref = ref_header_and_names(c, order)
     ref.put('I', 1)
     for values in (c.position, c.velocity, c.effort, []):
         ref.doubles(values)

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reliability_fixtures import write_joint_state_bag
 
-from joint_observer.bags import BagWriter, msg_class, read_messages
+from joint_observer.bags import read_messages
 from joint_observer.cli import main
 from joint_observer.offline import fleet
 
@@ -32,16 +33,8 @@ def _bag(path: Path, joints: list[str], seed: int) -> Path:
     n = len(joints)
     velocity = np.cumsum(rng.normal(0.0, 0.05, (SAMPLES, n)), axis=0)
     position = np.cumsum(velocity, axis=0) * 0.01 + rng.normal(0.0, SIGMA, (SAMPLES, n))
-    JointState = msg_class('sensor_msgs/msg/JointState')
-    Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
-    with BagWriter(path) as writer:
-        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        for k in range(SAMPLES):
-            t = T0 + k * 10_000_000
-            writer.write('/joint_states', t, JointState(
-                header=Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=''),
-                name=joints, position=position[k], velocity=np.zeros(0), effort=np.zeros(0)))
-    return path
+    stamps = T0 + np.arange(SAMPLES, dtype=np.int64) * 10_000_000
+    return write_joint_state_bag(path, '/joint_states', stamps, joints, position)
 
 
 @pytest.fixture(scope='module')

@@ -25,6 +25,7 @@ from joint_observer.bags.writer import (
     RELIABLE_QOS,
     SENSOR_DATA_QOS,
     BagWriter,
+    refuse_existing,
 )
 
 __all__ = [
@@ -47,4 +48,5 @@ __all__ = [
     'read_messages',
     'read_messages_tolerant',
     'readable_topics',
+    'refuse_existing',
 ]

@@ -133,9 +133,7 @@ class BagWriter:
 
     def _refuse_existing(self) -> None:
         """Raise BagError if the path exists and overwriting was not asked for."""
-        if self.path.exists() and not self.force:
-            msg = f'{self.path} exists already, not overwriting (use --force)'
-            raise BagError(msg)
+        refuse_existing(self.path, force=self.force)
 
     def open(self) -> Self:
         """Create the bag directory (removing an old bag first if ``force``)."""
@@ -314,6 +312,16 @@ def _qos_profile(qos: str | Qos) -> Qos:
         return QOS_PRESETS[qos]
     msg = f'QoS {qos!r} is not known: expected one of {sorted(QOS_PRESETS)} or a rosbags Qos'
     raise BagError(msg)
+
+
+def refuse_existing(path: str | Path | None, *, force: bool) -> None:
+    """BagError if ``path`` exists and ``force`` is not given: nothing is overwritten unasked.
+
+    The one check of every output the package writes (bags, CSV, PNG, params files).
+    """
+    if path is not None and Path(path).exists() and not force:
+        msg = f'{path} exists already, not overwriting (use --force)'
+        raise BagError(msg)
 
 
 def remove_bag(path: Path) -> None:

@@ -21,14 +21,12 @@ def run(args: argparse.Namespace) -> int:
     """Write the PNG and print its path."""
     from pathlib import Path
 
-    from joint_observer.cli import CliError
+    from joint_observer.bags import refuse_existing
     from joint_observer.offline.figures import evaluate_config, load_run
     from joint_observer.offline.plotting import plot_run
 
     out = Path(args.output)
-    if out.exists() and not args.force:
-        msg = f'{out} exists already, not overwriting (use --force)'
-        raise CliError(msg)
+    refuse_existing(out, force=args.force)
     data = load_run(args.bag)
     evaluation = evaluate_config(data, args.config) if args.config else None
     plot_run(data, out, evaluation=evaluation)

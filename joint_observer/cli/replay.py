@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from joint_observer.core.config import ObserverConfig
     from joint_observer.offline.bag_commands import replay_bag
     from joint_observer.offline.fleet import is_fleet
-    from joint_observer.offline.replay import print_progress
+    from joint_observer.offline.replay import end_progress, print_progress
 
     if args.config and is_fleet(args.bag):
         config.load(args.config, 'observer')  # a bad config refused once, not once per bag
@@ -54,11 +54,10 @@ def run(args: argparse.Namespace) -> int:
                                         'model': args.model})
     if code is not None:
         return code
+    from joint_observer.bags import refuse_existing
+
     out = Path(args.output) if args.output else None
-    if out is not None and out.exists() and not args.force:
-        print(f'joint-observer replay: error: {out} exists already, not overwriting (use --force)',
-              file=sys.stderr)
-        return 2
+    refuse_existing(out, force=args.force)
     cfg: ObserverConfig | None = None
     if args.config:
         if args.model != 'white_acceleration':
@@ -69,11 +68,6 @@ def run(args: argparse.Namespace) -> int:
     replay_bag(args.bag, cfg, topic=args.topic, output=out, force=args.force, emit=print,
                model=args.model,
                warn=lambda line: print(line, file=sys.stderr), progress=print_progress,
-               replayed=_end_progress_line)
+               replayed=end_progress)
     return 0
 
-
-def _end_progress_line() -> None:
-    """End the progress line print_progress redraws on a terminal."""
-    if sys.stderr.isatty():
-        print(file=sys.stderr)

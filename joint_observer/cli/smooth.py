@@ -54,26 +54,20 @@ def run(args: argparse.Namespace) -> int:
                                         'model': args.model}, single_only=('png',))
     if code is not None:
         return code
+    from joint_observer.bags import refuse_existing
     from joint_observer.core import config as config_module
     from joint_observer.offline.bag_commands import smooth_bag
-    from joint_observer.offline.replay import print_progress
+    from joint_observer.offline.replay import end_progress, print_progress
 
     out = Path(args.output) if args.output else None
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
                                            Path(f'{Path(args.bag).name or "bag"}_smoothed.png'))
     for path in (out, png):
-        if path is not None and path.exists() and not args.force:
-            msg = f'{path} exists already, not overwriting (use --force)'
-            raise CliError(msg)
+        refuse_existing(path, force=args.force)
     cfg = config_module.load(args.config, 'observer') if args.config else None
     smooth_bag(args.bag, cfg, topic=args.topic, output=out, force=args.force, png=png,  # type: ignore[arg-type]
                model=args.model, emit=print, warn=lambda line: print(line, file=sys.stderr),
                progress=partial(print_progress, label='smooth', unit='joints'),
-               smoothed=_end_progress_line)
+               smoothed=end_progress)
     return 0
 
-
-def _end_progress_line() -> None:
-    """End the progress line on a terminal."""
-    if sys.stderr.isatty():
-        print(file=sys.stderr)

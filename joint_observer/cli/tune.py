@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 HELP = ("identify each joint's encoder noise, quantization, process noise (and d, b with "
@@ -57,11 +56,10 @@ def run(args: argparse.Namespace) -> int:
                        single_only=('png',))
     if code is not None:
         return code
+    from joint_observer.bags import refuse_existing
+
     out = Path(args.output) if args.output else None
-    if out is not None and out.exists() and not args.force:
-        print(f'joint-observer tune: error: {out} exists already, not overwriting (use --force)',
-              file=sys.stderr)
-        return 2
+    refuse_existing(out, force=args.force)
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else
                                            Path(f'{Path(args.bag).name or "bag"}_tune.png'))
     tune_bag(args.bag, topic=args.topic, output=out, png=png, emit=print, model=args.model)

@@ -30,6 +30,7 @@ from joint_observer.bags import (
     find_topic,
     read_messages_tolerant,
     readable_topics,
+    refuse_existing,
 )
 from joint_observer.bags.bulk import (
     BulkBagWriter,
@@ -244,21 +245,28 @@ def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> 
 
     With an acceleration, then ``<joint>/acceleration`` (rad/s^2) per joint.
     """
-    path = Path(out)
-    if path.exists() and not force:
-        msg = f'{path} exists already, not overwriting (use --force)'
-        raise BagError(msg)
     fields = ['position', 'velocity', 'effort']
     columns = [result.stamps, result.position, result.velocity, result.effort]
     if result.acceleration is not None:
         fields.append('acceleration')
         columns.append(result.acceleration)
     header = ['stamp_ns'] + [f'{j}/{f}' for f in fields for j in result.joints]
-    table = np.column_stack(columns)
-    with path.open('w', encoding='utf-8') as f:
+    write_table(out, header, result.stamps[:, None], np.column_stack(columns[1:]), force=force)
+
+
+def write_table(out: str | Path, header: Sequence[str], ints: NDArray[np.integer],
+                values: Array, *, force: bool = False) -> None:
+    """Write a CSV: the header, then a row per stamp.
+
+    Each row holds its integer columns ``ints`` (T, k), then its ``values`` (T, m) as Python
+    reprs, so every float64 reads back as it was.
+    """
+    refuse_existing(out, force=force)
+    with Path(out).open('w', encoding='utf-8') as f:
         f.write(','.join(header) + '\n')
-        for row, stamp in zip(table, result.stamps, strict=True):  # a row per stamp
-            f.write(str(int(stamp)) + ',' + ','.join(repr(float(v)) for v in row[1:]) + '\n')
+        for whole, row in zip(ints, values, strict=True):
+            f.write(','.join([*(str(int(i)) for i in whole), *(repr(float(v)) for v in row)])
+                    + '\n')
 
 
 def print_progress(done: int, total: int, *, label: str = 'replay', unit: str = 'messages'
@@ -267,6 +275,12 @@ def print_progress(done: int, total: int, *, label: str = 'replay', unit: str = 
     if sys.stderr.isatty():
         sys.stderr.write(f'\r{label} {done}/{total} {unit} ({100 * done / max(total, 1):.0f}%)')
         sys.stderr.flush()
+
+
+def end_progress() -> None:
+    """End the line :func:`print_progress` redraws, on a terminal."""
+    if sys.stderr.isatty():
+        sys.stderr.write('\n')
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.smoother import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
-from joint_observer.offline.replay import JOINT_STATE
+from joint_observer.offline.replay import JOINT_STATE, write_table
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
@@ -168,22 +168,14 @@ def _bulk(pieces: list[NDArray[np.intp]], labels: list[str], segment: NDArray[np
 
 def write_csv(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:
     """Write CSV: stamp (ns), segment, then per joint every state and its std."""
-    path = Path(out)
-    if path.exists() and not force:
-        msg = f'{path} exists already, not overwriting (use --force)'
-        raise BagError(msg)
     s = result.smoothed
     header = ['stamp_ns', 'segment'] + [f'{j}/{name}{tail}' for j in result.joints
                                         for name in result.states for tail in ('', '_std')]
     N, n = s.state.shape[1:]
     table = np.empty((len(s.stamps), N, n, 2))
     table[..., 0], table[..., 1] = s.state, s.std
-    table = table.reshape(len(s.stamps), -1)
-    with path.open('w', encoding='utf-8') as f:
-        f.write(','.join(header) + '\n')
-        for stamp, segment, row in zip(s.stamps, s.segment, table, strict=True):
-            f.write(f'{int(stamp)},{int(segment)},' + ','.join(repr(float(v)) for v in row)
-                    + '\n')
+    write_table(out, header, np.column_stack([s.stamps, s.segment]),
+                table.reshape(len(s.stamps), -1), force=force)
 
 
 def plot_smoothed(result: SmoothResult, path: str | Path) -> Path:
