@@ -28,8 +28,8 @@ from tune_accuracy import QS, RATES, SIGMAS
 
 from joint_observer.core import compiled
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.model import LinearModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.simulation import (
     jittered_stamps,
     white_acceleration_path,
@@ -41,17 +41,10 @@ QUICK = ((1e-3, 10.0, 100.0), (1e-4, 1000.0, 1000.0))
 TIMEOUT_NS = 10**9
 
 
-def triple_integrator() -> LinearModel:
-    """The joint q''' = w (x = [q, qdot, qddot])."""
-    return LinearModel(A=np.diag([1.0, 1.0], 1), B=np.zeros((3, 1)), C=np.eye(1, 3))
-
-
 def kalman_of(n: int, q: float, sigma: float, joints: int = 1) -> Kalman:
     """The time-varying filter of the n-state kinematic model with noise q, sigma."""
-    model = WhiteAcceleration() if n == 2 else triple_integrator()
-    Q = np.zeros((n, n))
-    Q[-1, -1] = q
-    return Kalman([model] * joints, Q, sigma ** 2, steady_state=False)
+    model = WhiteAcceleration() if n == 2 else WhiteJerk()
+    return Kalman([model] * joints, model.process_noise(q), sigma ** 2, steady_state=False)
 
 
 def run_case(n: int, sigma: float, q: float, rate: float, samples: int) -> tuple[float, float]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from joint_observer.cli.tune import add_model_argument
+from joint_observer.cli.tune import DEFAULT_MODEL, add_model_argument
 
 HELP = ('replay a rosbag2 bag (MCAP or sqlite3) through the observer, '
         'write estimates as MCAP or CSV')
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     refuse_existing(out, force=args.force)
     cfg: ObserverConfig | None = None
     if args.config:
-        if args.model != 'white_acceleration':
+        if args.model != DEFAULT_MODEL:
             print('joint-observer replay: error: --model is for a replay without --config; '
                   "the config's observer section names its model", file=sys.stderr)
             return 2

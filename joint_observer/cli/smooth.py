@@ -23,15 +23,13 @@ EXAMPLES = """examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """BAG, --config, --model, --topic, -o, --png, --force, a fleet's --jobs, --scheduler."""
     from joint_observer.cli.fleet_args import BAG_HELP, add_fleet_arguments
-    from joint_observer.cli.tune import MODELS
+    from joint_observer.cli.tune import add_model_argument
 
     parser.add_argument('bag', metavar='BAG', help=BAG_HELP)
     parser.add_argument('--config', help='params YAML with an observer section (default: none, '
                         'model-free: the noise identified from the bag, as joint-observer '
                         'tune finds it)')
-    parser.add_argument('--model', choices=MODELS, help='the kinematic model of the model-free '
-                        'tuning (default white_acceleration; white_jerk also smooths the '
-                        'acceleration); not with --config')
+    add_model_argument(parser)
     parser.add_argument('--topic', help='the JointState topic (default: the one with the most '
                         'messages, not *_true, *_estimated or *_filled)')
     parser.add_argument('-o', '--output', help="output bag directory, or a .csv file; for a "
@@ -46,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
     """Smooth, write, draw, print what was done (every bag of a fleet folder)."""
     from joint_observer.cli import CliError
     from joint_observer.cli.fleet_args import maybe_fleet
+    from joint_observer.cli.tune import DEFAULT_MODEL
 
-    if args.config and args.model:
+    if args.config and args.model != DEFAULT_MODEL:
         msg = '--model is for the model-free tuning; with --config the params file names it'
         raise CliError(msg)
     code = maybe_fleet('smooth', args, {'config': args.config, 'topic': args.topic,

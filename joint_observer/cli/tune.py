@@ -36,12 +36,13 @@ EXAMPLES = """examples:
 #: joint_observer.offline.tuning.KINEMATIC_MODELS, spelled out: the parser imports no numpy
 #: (test_cli checks the two agree)
 MODELS = ('white_acceleration', 'white_jerk')
+DEFAULT_MODEL = MODELS[0]
 
 
 def add_model_argument(parser: argparse.ArgumentParser) -> None:
-    """--model: the kinematic model the noise is identified for (tune, no-config replay)."""
+    """--model: the kinematic model the noise is identified for, without --config."""
     parser.add_argument('--model', choices=MODELS,
-                        default='white_acceleration',
+                        default=DEFAULT_MODEL,
                         help='the kinematic model: white_acceleration ([q, qdot], q the '
                         'acceleration noise) or white_jerk ([q, qdot, qddot], q the jerk noise; '
                         'also estimates the acceleration)')

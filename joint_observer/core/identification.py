@@ -34,7 +34,7 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman
+from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
 from joint_observer.core.dynamics_fit import identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.model import discretize_process_noise
@@ -284,8 +284,7 @@ def diffuse_start(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[
     t = t - t[-1]  # time from the reference sample, <= 0
     H = np.stack([_chain(n, float(tk))[0] for tk in t])
     A = np.eye(n, k=1)
-    Q = np.zeros((n, n))
-    Q[-1, -1] = q
+    Q = white_acceleration_noise(q, n)  # white noise on the chain's last state
     # eta_k = C Ad(t_k - t_(j+1)) w_j summed over the steps j >= k, plus v_k
     cov = R * np.eye(n)
     for j in range(n - 1):

@@ -25,7 +25,15 @@ from joint_observer.core.compiled import njit
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import NS_PER_S, Estimate, Estimator
-from joint_observer.core.estimators.kalman_kernel import NEED_DESIGN, NEED_DT
+from joint_observer.core.estimators.kalman_kernel import (
+    N_COUNTS,
+    NEED_DESIGN,
+    NEED_DT,
+    OUTLIER_RUNS,
+    OUTLIER_SAMPLES,
+    ROWS,
+    USED,
+)
 from joint_observer.core.registry import make_estimator
 from joint_observer.core.state import POSITION, StateLayout
 
@@ -438,7 +446,7 @@ class ObserverPipeline:
         rows, states = np.empty(T, dtype=np.int64), np.empty((T, N, n))
         innovations = np.empty((0, N))  # not kept (the diagnostics' statistics only)
         efforts = np.empty((T, N))
-        counts, outliers = np.zeros(4, dtype=np.int64), np.zeros(N, dtype=np.int64)
+        counts, outliers = np.zeros(N_COUNTS, dtype=np.int64), np.zeros(N, dtype=np.int64)
         k = done = 0
         while k < T:
             ready = self.last_stamp is not None and self.estimator.x is not None
@@ -446,10 +454,10 @@ class ObserverPipeline:
                 assert self.estimator.stamp is not None  # noqa: S101 - set with x
                 clock = np.array([self.last_stamp, self.estimator.stamp, self.timeout_ns],
                                  dtype=np.int64)
-                start = counts[0]
+                start = counts[ROWS]
                 stop, why = kernel(k, stream.stamp, clean, clean, Y, U, clock, rows, states,
                                    efforts, innovations, counts, outliers)
-                if counts[0] > start:
+                if counts[ROWS] > start:
                     self.last_stamp, self.jump_stamp = int(clock[0]), None
                     self.estimator.stamp = int(clock[1])
                 k = stop
@@ -457,22 +465,20 @@ class ObserverPipeline:
                     continue
             estimate = self.process(stream.message(k), now=int(stream.log_time[k]))
             if estimate is not None:
-                j = counts[0]
+                j = counts[ROWS]
                 rows[j], states[j], efforts[j] = k, estimate.state, estimate.effort
-                counts[0] = j + 1
+                counts[ROWS] = j + 1
             k += 1
             if progress is not None and k - done >= 100_000:
                 progress(k, T)
                 done = k
-        self.used += int(counts[1])
-        self.drops['outlier'] += int(counts[2])
-        self.resets['outlier_run'] += int(counts[3])
+        self.used += int(counts[USED])
+        if counts[OUTLIER_SAMPLES]:
+            self.drops['outlier'] += int(counts[OUTLIER_SAMPLES])
+        if counts[OUTLIER_RUNS]:
+            self.resets['outlier_run'] += int(counts[OUTLIER_RUNS])
         self.outliers += outliers
-        if not self.drops['outlier']:
-            del self.drops['outlier']
-        if not self.resets['outlier_run']:
-            del self.resets['outlier_run']
-        m = int(counts[0])
+        m = int(counts[ROWS])
         return StreamEstimates(rows[:m], states[:m], efforts[:m])
 
     def _plain(self, stream: MessageArrays) -> tuple[NDArray[np.bool_], Array, Array]:

@@ -21,16 +21,11 @@ from joint_observer.core.compiled import COMPILED
 
 
 def _kalman() -> None:
-    """The Kalman kernels: one step (the node's path), a stream (replay's), with a gate."""
-    from joint_observer.core.estimators.gate import GateSettings
+    """The Kalman kernel: one signature serves every call (node, replay, batch)."""
     from joint_observer.core.estimators.kalman import Kalman
     from joint_observer.core.models.white_acceleration import WhiteAcceleration
 
-    for gate in (None, GateSettings(5.0, 3)):
-        kalman = Kalman([WhiteAcceleration()] * 2, np.diag([0.0, 1.0]), 1e-6, gate=gate)
-        stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
-        kalman.batch(stamps, np.zeros((40, 2)))
-        kalman.update(int(stamps[-1]) + 1_000_000, np.zeros(2))
+    Kalman([WhiteAcceleration()], np.diag([0.0, 1.0]), 1e-6).prepare([1_000_000])
 
 
 def _identification() -> None:
@@ -68,10 +63,7 @@ def _smoother() -> None:
 
     stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
     for model in (WhiteAcceleration(), WhiteJerk()):
-        n = model.n_states
-        Q = np.zeros((n, n))
-        Q[-1, -1] = 1.0
-        kalman = Kalman([model], Q, 1e-6, steady_state=False)
+        kalman = Kalman([model], model.process_noise(1.0), 1e-6, steady_state=False)
         smooth(kalman, stamps, np.zeros((40, 1)), timeout_ns=10**8)
 
 

@@ -137,7 +137,8 @@ class SmoothOutcome:
 
 def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable[[str], None],
                warn: Callable[[str], None], png: Path, topic: str | None = None,
-               output: Path | None = None, force: bool = False, model: str | None = None,
+               output: Path | None = None, force: bool = False,
+               model: str = 'white_acceleration',
                progress: Callable[[int, int], None] | None = None,
                smoothed: Callable[[], None] | None = None) -> SmoothOutcome:
     """Smooth ``bag`` (model-free for ``model`` when ``config`` is None), write, draw, report.
@@ -147,19 +148,18 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     line there).
     """
     from joint_observer.offline.smoothing import (
-        model_free,
         plot_smoothed,
         smooth_stream,
     )
     from joint_observer.offline.smoothing import truth_figures as smoothed_truth
     from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
     from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
-    from joint_observer.offline.tuning import summary
+    from joint_observer.offline.tuning import model_free_config, summary
 
     stream = read_joint_stream(bag, topic)
     tunings = None
     if config is None:
-        config, tunings = model_free(stream, model)
+        config, tunings = model_free_config(stream, model)
         emit(summary(stream, tunings, config))
     result = smooth_stream(stream, config, progress=progress)
     if smoothed is not None:

@@ -158,6 +158,14 @@ def run_topics(topic: str = TOPICS['measured']) -> dict[str, str]:
             'commands': TOPICS['commands']}
 
 
+def has_truth(bag: str | Path, topic: str = TOPICS['measured']) -> bool:
+    """Whether the bag holds the ground truth of ``topic`` (``<topic>_true``; a robot's: none)."""
+    from joint_observer.bags import readable_topics
+
+    truth = run_topics(topic)['true']
+    return any(t.lstrip('/') == truth for t in readable_topics(bag))
+
+
 def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = None, *,
              topic: str = TOPICS['measured'], by_index: bool = False) -> RunData:
     """Arrays of a run from bag messages (objects with ``topic``, ``log_time``, ``msg``).
@@ -193,15 +201,18 @@ def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = 
 
 
 def load_run(bag: str | Path, joints: Iterable[str] | None = None, *,
-             topic: str = TOPICS['measured'], by_index: bool = False) -> RunData:
+             topic: str = TOPICS['measured'], by_index: bool = False,
+             roles: Iterable[str] | None = None) -> RunData:
     """Arrays of the run recorded in a bag: the contract topics of ``topic`` it has.
 
-    Only those topics are read (another topic's type need not be known). A truncated bag
-    gives its messages up to the last complete one.
+    Only those topics are read (another topic's type need not be known), and of them only
+    the ``roles`` of :func:`run_topics` asked for (default: all). A truncated bag gives its
+    messages up to the last complete one.
     """
     from joint_observer.bags import read_messages_tolerant, readable_topics
 
-    wanted = set(run_topics(topic).values())
+    topics = run_topics(topic)
+    wanted = {topics[r] for r in (topics if roles is None else roles)}
     present = [t for t in readable_topics(bag) if t.lstrip('/') in wanted]
     messages = read_messages_tolerant(bag, present)[0] if present else []
     return run_data(messages, joints, topic=topic, by_index=by_index)

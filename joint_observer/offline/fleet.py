@@ -403,7 +403,7 @@ def smooth_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
     out, png = job.output(), job.output('.png')
     outcome = smooth_bag(job.bag, cfg, topic=job.options.get('topic'),  # type: ignore[arg-type]
                          output=out, png=png, force=True, emit=emit, warn=emit,
-                         model=job.options.get('model'))
+                         model=job.options.get('model', 'white_acceleration'))
     s, cfg = outcome.result.smoothed, outcome.config
     sigma = np.sqrt(cfg.measurement_variance)
     std = (np.median(s.std[:, :, VELOCITY], axis=0) if len(s.stamps)

@@ -43,7 +43,7 @@ from joint_observer.bags.bulk import (
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, split_ns, stamp_ns
+from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, stamp_ns
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -68,14 +68,6 @@ class ReplayResult:
     resets: Counter[str]
     report: ReadReport
     acceleration: Array | None = None  # (T, N) rad/s^2; None for a model without it
-
-
-def estimate_fields(estimate: Estimate, joints: tuple[str, ...]) -> dict[str, Any]:
-    """The fields of the ``joint_states_estimated`` JointState, for rclpy and rosbags alike."""
-    sec, nanosec = split_ns(estimate.stamp)
-    return {'sec': sec, 'nanosec': nanosec, 'name': list(joints),
-            'position': estimate.position, 'velocity': estimate.velocity,
-            'effort': estimate.effort}
 
 
 def _check_joints(name_sets: Iterable[Sequence[str]], joints: tuple[str, ...], topic: str) -> None:
@@ -400,11 +392,11 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
         Series,
         evaluate,
         format_evaluation,
+        has_truth,
         load_run,
     )
 
-    truth = result.topic.lstrip('/') + '_true'
-    if not any(t.lstrip('/') == truth for t in readable_topics(bag)):  # not read to find none
+    if not has_truth(bag, result.topic):  # the bag is not read just to find none
         return ''
     data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
     if len(data.true) < 2:

@@ -41,14 +41,12 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.smoother import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
-from joint_observer.offline.replay import JOINT_STATE, write_table
+from joint_observer.offline.replay import JOINT_STATE, JOINT_TRAJECTORY, write_table
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
     from joint_observer.core.config import ObserverConfig
-    from joint_observer.core.identification import JointTuning
 
-TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 
 
 @dataclass(frozen=True)
@@ -108,14 +106,6 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
                         smoothed=smoothed)
 
 
-def model_free(stream: JointStream, model: str | None
-               ) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
-    """:func:`~joint_observer.offline.tuning.model_free_config` for ``model`` (None: its own)."""
-    from joint_observer.offline.tuning import model_free_config
-
-    return model_free_config(stream) if model is None else model_free_config(stream, model)
-
-
 def _segment_labels(result: SmoothResult) -> list[str]:
     s = result.smoothed
     return [f'segment {i}: {r}' for i, r in enumerate(s.reasons)]
@@ -144,7 +134,7 @@ def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> 
             result.log_times))
         if accel:
             topics[f'{topic}_acceleration' if topic == base else f'{base}_acceleration_std'] = (
-                TRAJECTORY, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
+                JOINT_TRAJECTORY, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
                     encode_joint_trajectory_points(
                         result.joints, s.stamps[rows], x[rows, :, POSITION],
                         x[rows, :, VELOCITY], x[rows, :, ACCELERATION], frame_id=label)),
@@ -220,9 +210,12 @@ def truth_figures(bag: str | Path, result: SmoothResult, *, by_index: bool = Fal
     the stream) at each end, where the smoother has data on one side only. Empty if the
     bag has no truth.
     """
-    from joint_observer.offline.figures import load_run
+    from joint_observer.offline.figures import has_truth, load_run
 
-    truth = load_run(bag, result.joints, topic=result.topic, by_index=by_index).true
+    if not has_truth(bag, result.topic):  # the bag is not read just to find none
+        return ''
+    truth = load_run(bag, result.joints, topic=result.topic, by_index=by_index,
+                     roles=('true',)).true
     s = result.smoothed
     ends = min(ends, 0.1 * (int(s.stamps[-1]) - int(s.stamps[0])) / NS_PER_S)
     inner = (s.stamps >= s.stamps[0] + ends * NS_PER_S) & (s.stamps <= s.stamps[-1]

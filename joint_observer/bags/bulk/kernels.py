@@ -51,17 +51,6 @@ def _u32(data: U8, pos: int, kind: int) -> int:
 
 
 @njit
-def _f64_bits(data: U8, pos: int, kind: int) -> int:
-    """The 8 bytes at ``pos`` as the int64 bits of a float64 in byte order ``kind``."""
-    if kind:
-        return _le(data, pos, 8)
-    value = np.int64(0)
-    for k in range(8):
-        value = (value << 8) | np.int64(data[pos + k])
-    return int(value)
-
-
-@njit
 def index_chunk(data: U8, wanted: U8, start: int, stop: int
                 ) -> tuple[int, I64, I64, I64]:
     """The message records of the ``wanted`` channels with ``start <= log time <= stop``.

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
 from joint_observer.core.model import (
@@ -53,6 +54,7 @@ DT_QUANTUM_NS = 1_000
 DT_QUANTUM_FROM_NS = 64_000
 
 
+@njit
 def dt_key(dt_ns: int) -> int:
     """The dt (ns) the estimators discretize at: dt_ns to the nearest DT_QUANTUM_NS.
 

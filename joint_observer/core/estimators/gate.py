@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.schema import Param, refuse
 
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
+Ints = NDArray[np.int64]
 
 OUTLIER_THRESHOLD = Param('outlier_threshold', 'double', 0.0, 'a reading whose innovation is '
                           'more than this many predicted standard deviations from the '
@@ -86,6 +88,30 @@ class Verdict:
 
 
 CLEAN = Verdict()
+#: the flags of :func:`judge_joints`: some joint rejected, some joint re-initialized
+REJECTED = 1
+REINITIALIZED = 2
+
+
+@njit(inline='always')
+def judge_joints(nu: Array, S: Array, limit2: float, run_limit: int, runs: Ints, runs_new: Ints,
+                 rejected: NDArray[np.bool_], reinitialized: NDArray[np.bool_]) -> int:
+    """The gate's verdict on innovations nu with variances S: its flags, runs_new and the masks.
+
+    d^2 = nu^2 / S > threshold^2 is beyond the gate; a joint beyond it after run_limit
+    rejections in a row is re-initialized, else rejected (see :mod:`.gate`).
+    """
+    flags = 0
+    for i in range(nu.shape[0]):
+        beyond = nu[i] * nu[i] > limit2 * S[i]
+        reinitialized[i] = beyond and runs[i] >= run_limit
+        rejected[i] = beyond and not reinitialized[i]
+        runs_new[i] = runs[i] + 1 if rejected[i] else 0
+        if rejected[i]:
+            flags |= REJECTED
+        if reinitialized[i]:
+            flags |= REINITIALIZED
+    return flags
 
 
 class OutlierGate:
@@ -104,24 +130,25 @@ class OutlierGate:
         self.on = settings.threshold > 0
         self._limit2 = settings.threshold ** 2
         self.runs = np.zeros(n_joints, dtype=np.int64)  # rejections in a row, per joint
-        self._running = False  # any run > 0 (spares a write per clean sample)
+        self._runs_new = np.zeros(n_joints, dtype=np.int64)  # judge_joints' work arrays
+        self._rejected = np.zeros(n_joints, dtype=np.bool_)
+        self._reinitialized = np.zeros(n_joints, dtype=np.bool_)
 
     def reset(self) -> None:
         """Forget the runs."""
         self.runs[:] = 0
-        self._running = False
 
     def judge(self, innovation: Array, S: Array) -> Verdict:
-        """The verdict on innovations (N,) rad with predicted variances S (N,) rad^2."""
-        beyond = innovation * innovation > self._limit2 * S  # d^2 = nu^2 / S > threshold^2
-        if not beyond.any():
-            if self._running:
-                self.reset()
+        """The verdict on innovations (N,) rad with predicted variances S (N,) rad^2.
+
+        By :func:`judge_joints`, the very rule the Kalman filter's kernel applies.
+        """
+        flags = judge_joints(np.ascontiguousarray(innovation, dtype=np.float64),
+                             np.ascontiguousarray(S, dtype=np.float64), self._limit2,
+                             self.settings.run_limit, self.runs, self._runs_new,
+                             self._rejected, self._reinitialized)
+        self.runs[:] = self._runs_new
+        if not flags:
             return CLEAN
-        reinitialized = beyond & (self.runs >= self.settings.run_limit)
-        rejected = beyond & ~reinitialized
-        self.runs[~rejected] = 0
-        self.runs[rejected] += 1
-        self._running = bool(rejected.any())
-        return Verdict(rejected if self._running else None,
-                       reinitialized if reinitialized.any() else None)
+        return Verdict(self._rejected.copy() if flags & REJECTED else None,
+                       self._reinitialized.copy() if flags & REINITIALIZED else None)

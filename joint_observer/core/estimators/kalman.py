@@ -13,8 +13,6 @@ from numpy.typing import ArrayLike, NDArray
 from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.base import (
-    DT_QUANTUM_FROM_NS,
-    DT_QUANTUM_NS,
     Array,
     BatchEstimate,
     Estimate,
@@ -40,11 +38,9 @@ if TYPE_CHECKING:
 SETTLE_STEPS = 8
 #: how close (relative to its largest entry) P must be to the DARE's to take it again
 SETTLE_RTOL = 1e-6
-#: the kernel's dt rounding (base.dt_key's)
 Ints = NDArray[np.int64]
 #: a timeout that never comes: Kalman.update leaves gaps to the pipeline
 _FOREVER = np.iinfo(np.int64).max
-_QUANTUM = np.array([DT_QUANTUM_NS, DT_QUANTUM_FROM_NS], dtype=np.int64)
 
 KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
                             'gain while samples come at one period (the covariance is '
@@ -165,18 +161,17 @@ class Kalman(Estimator):
         self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS],
                                  dtype=np.int64)
         self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL])
-        self._load_kernel()
 
     def _load_kernel(self) -> None:
         """Load (or compile) the kernel now, not in the first sample's callback.
 
         numba loads a cached function on its first call: 0.2-0.4 s, which the first
         message of a 1 kHz stream must not wait for. An empty run, with arrays of the very
-        types of the real calls, loads it while the filter is built.
+        types of the real calls, loads it ahead (:meth:`prepare`).
         """
         x, P = self._work[0], self._work[1]  # stand-ins of the state's types
         one = self._one  # from message 1 of this one-message stream: nothing to step
-        kk.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock, _QUANTUM,
+        kk.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
                       *self.tables.arrays(), self.R, self._P_reset, self._options,
                       self._limits, x, P, self._flags, self.gate.runs, self._work, one.rows,
                       one.states, one.efforts, one.innovations, one.counts, one.outliers)
@@ -231,7 +226,12 @@ class Kalman(Estimator):
         return G, P, S
 
     def prepare(self, dts_ns: Iterable[int]) -> None:
-        """Cache the matrices, and for the steady-state filter the DARE, for these dt (ns)."""
+        """Cache the matrices, and for the steady-state filter the DARE, for these dt (ns).
+
+        The kernel is loaded here too: whoever prepares a filter (the observer's pipeline)
+        steps it next, and the first step must not wait for numba.
+        """
+        self._load_kernel()
         for dt_ns in dts_ns:  # a dt refused here is refused when a sample brings it
             with contextlib.suppress(ValueError, ArithmeticError):
                 slot = self.tables.slot(self._dt_key(int(dt_ns)))
@@ -252,16 +252,6 @@ class Kalman(Estimator):
         """Steady-state gain G (N, n, 1) and filtered covariance P (N, n, n) at dt (s)."""
         Ad, Bd, Qd = self._discretize(dt)
         return self._steady_state(Ad, Bd, Qd, dt)
-
-    @property
-    def time_invariant(self) -> bool:
-        """Only the steady-state filter: the time-varying one propagates P each step."""
-        return self.steady_state
-
-    @property
-    def _batch_fast_path(self) -> bool:
-        """Never the base's: :meth:`batch` runs the node's own kernel over the arrays."""
-        return False
 
     def batch(self, stamps: ArrayLike, positions: ArrayLike, efforts: ArrayLike | None = None
               ) -> BatchEstimate:
@@ -285,7 +275,7 @@ class Kalman(Estimator):
                 continue
             assert self.stamp is not None  # noqa: S101 - set with x
             clock = np.array([self.stamp, self.stamp, _FOREVER], dtype=np.int64)
-            counts = np.zeros(4, dtype=np.int64)
+            counts = np.zeros(kk.N_COUNTS, dtype=np.int64)
             stop, why = self.run_kernel(k, t, finite, finite, Y, U, clock,
                                         np.empty(T - k, dtype=np.int64), states[k:],
                                         np.empty((T - k, N)), innovations[k:], counts,
@@ -312,7 +302,7 @@ class Kalman(Estimator):
         assert self.x is not None  # noqa: S101 - the callers check
         assert self.P is not None  # noqa: S101
         stop, why = kk.kalman_run(
-            k0, stamps, clean, has_y, Y, U, clock, _QUANTUM, *self.tables.arrays(), self.R,
+            k0, stamps, clean, has_y, Y, U, clock, *self.tables.arrays(), self.R,
             self._P_reset, self._options, self._limits, self.x, self.P, self._flags,
             self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers)
         return self._prepare_for(stop, why, stamps, clock)
@@ -331,7 +321,7 @@ class Kalman(Estimator):
 
     def _kernel_args(self, one: _OneMessage) -> tuple[object, ...]:  # (kalman_run's)
         """The kernel's arguments for the one-message stream, on the current arrays."""
-        return (0, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock, _QUANTUM,
+        return (0, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
                 *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
                 self.x, self.P, self._flags, self.gate.runs, self._work, one.rows,
                 one.states, one.efforts, one.innovations, one.counts, one.outliers)
@@ -384,7 +374,7 @@ class _OneMessage:
         self.rows = np.zeros(1, dtype=np.int64)
         self.states, self.efforts = np.zeros((1, N, n)), np.zeros((1, N))
         self.innovations = np.zeros((1, N))
-        self.counts = np.zeros(4, dtype=np.int64)
+        self.counts = np.zeros(kk.N_COUNTS, dtype=np.int64)
         self.outliers = np.zeros(N, dtype=np.int64)
 
     def set(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> None:

@@ -34,13 +34,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
+from joint_observer.core.estimators.base import dt_key
+from joint_observer.core.estimators.gate import REINITIALIZED, REJECTED, judge_joints
 
 Array = NDArray[np.float64]
 Ints = NDArray[np.int64]
 
-#: the gate's flags of a step, in counts
-REJECTED = 1
-REINITIALIZED = 2
 #: why :func:`kalman_run` stopped
 DONE = 0
 NEED_DESIGN = -1  # the DARE at this dt is not solved yet
@@ -65,27 +64,7 @@ STEADY, GATE_ON, RUN_LIMIT, SETTLE_STEPS_AT = 0, 1, 2, 3
 LIMIT2, SETTLE_RTOL_AT = 0, 1
 #: counts[]: rows written, samples used, outlier samples, outlier runs (re-initializations)
 ROWS, USED, OUTLIER_SAMPLES, OUTLIER_RUNS = 0, 1, 2, 3
-
-
-@njit(inline='always')
-def _judge(nu: Array, S: Array, limit2: float, run_limit: int, runs: Ints, runs_new: Ints,
-           rejected: NDArray[np.bool_], reinitialized: NDArray[np.bool_]) -> int:
-    """The outlier gate's verdict on innovations nu with variances S: flags, runs_new set.
-
-    d^2 = nu^2 / S > threshold^2 is beyond the gate; a joint beyond it after run_limit
-    rejections in a row is re-initialized, else rejected (see :mod:`.gate`).
-    """
-    flags = 0
-    for i in range(nu.shape[0]):
-        beyond = nu[i] * nu[i] > limit2 * S[i]
-        reinitialized[i] = beyond and runs[i] >= run_limit
-        rejected[i] = beyond and not reinitialized[i]
-        runs_new[i] = runs[i] + 1 if rejected[i] else 0
-        if rejected[i]:
-            flags |= REJECTED
-        if reinitialized[i]:
-            flags |= REINITIALIZED
-    return flags
+N_COUNTS = 4
 
 
 @njit(inline='always')
@@ -120,17 +99,9 @@ def _joseph(IGC: Array, Pi: Array, gain: Array, Ri: float, T: Array) -> None:
 
 
 @njit
-def dt_key(dt_ns: int, quantum: int, quantum_from: int) -> int:
-    """dt_ns to the nearest ``quantum`` ns from ``quantum_from`` on (see base.dt_key)."""
-    if dt_ns < quantum_from:
-        return dt_ns
-    return (dt_ns + quantum // 2) // quantum * quantum
-
-
-@njit
 def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, by position
         k0: int, stamps: Ints, clean: NDArray[np.bool_], has_y: NDArray[np.bool_], Y: Array,
-        U: Array, clock: Ints, quantum: Ints, dts: Ints, n_slots: int, Ad: Array,
+        U: Array, clock: Ints, dts: Ints, n_slots: int, Ad: Array,
         Bd: Array, Qd: Array, G_ss: Array, P_ss: Array, S_ss: Array, design: Ints,
         R: Array, P_reset: Array, options: Ints, limits: Array, x: Array, P: Array,
         flags: Ints, runs: Ints,
@@ -144,8 +115,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
     0 < dt <= timeout after the last used one; each is one step of the filter, by the
     equations and the steady-state rule of ``Kalman``'s docstring, with reading Y[k]
     (predicted only where not ``has_y[k]``) and effort U[k]. ``clock`` is [last used
-    stamp, the estimator's stamp, timeout] (ns), updated; ``quantum`` [DT_QUANTUM_NS,
-    DT_QUANTUM_FROM_NS]; ``work`` (x-, P-, nu, rejected, reinitialized, flags, runs,
+    stamp, the estimator's stamp, timeout] (ns), updated, dt rounded by :func:`.base.dt_key`;
+    ``work`` (x-, P-, nu, rejected, reinitialized, flags, runs,
     S (N,), scratch (3, n, n)). Message k's estimate goes to row ``counts[ROWS]`` of
     ``states``, the effort it used to ``efforts`` and its innovation to ``innovations``
     (unless that has no rows), its index to ``rows``; ``counts`` also counts the samples
@@ -166,7 +137,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         dt = stamps[k] - clock[0]
         if dt <= 0 or dt > clock[2]:
             return k, TIME_EVENT
-        key = dt_key(stamps[k] - clock[1], quantum[0], quantum[1])
+        key = dt_key(stamps[k] - clock[1])
         if slot < 0 or dts[slot] != key:
             slot = -1
             for s in range(n_slots):
@@ -200,7 +171,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         verdict = -1  # not judged
         steady_step = steady and hy and (first or settled == key)
         if steady_step and gate_on:
-            verdict = _judge(nu, S_ss[slot], limit2, run_limit, runs, runs_new, rejected,
+            verdict = judge_joints(nu, S_ss[slot], limit2, run_limit, runs, runs_new, rejected,
                              reinitialized)
         if steady_step and verdict <= 0:  # the steady state's gain and covariance
             finite = True
@@ -241,7 +212,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
                 for i in range(N):  # S = C P- C' + R
                     S[i] = P_new[i, 0, 0] + R[i]
                 if verdict < 0 and gate_on:
-                    verdict = _judge(nu, S, limit2, run_limit, runs, runs_new, rejected,
+                    verdict = judge_joints(nu, S, limit2, run_limit, runs, runs_new, rejected,
                                      reinitialized)
                 code = max(verdict, 0)
                 for i in range(N):
