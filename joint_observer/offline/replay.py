@@ -15,7 +15,7 @@ import dataclasses
 import gc
 import sys
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,30 +206,44 @@ def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage]
 WRITE_SLICE = 50_000
 
 
+#: encodes the messages of some rows (a slice of the estimates): (CDR buffer, offsets)
+Encode = Callable[[slice], tuple[NDArray[np.uint8], NDArray[np.int64]]]
+
+
+def write_sliced(out: str | Path, topics: Mapping[str, tuple[str, Encode]],
+                 log_times: NDArray[np.int64], *, force: bool = False) -> None:
+    """A rosbag2 MCAP bag of topics with a message per row, :data:`WRITE_SLICE` rows at a time.
+
+    ``topics``: topic -> (message type, its encoder of a slice of rows); every topic has
+    a message per row, logged at ``log_times`` (ns).
+    """
+    with BulkBagWriter(out, force=force) as bag:
+        for topic, (msgtype, _) in topics.items():
+            bag.add_topic(topic, msgtype)
+        for a in range(0, max(len(log_times), 1), WRITE_SLICE):
+            rows = slice(a, a + WRITE_SLICE)
+            bag.write_bulk({topic: RawMessages(log_times[rows], *encode(rows))
+                            for topic, (_, encode) in topics.items()})
+
+
 def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
               topic: str = 'joint_states_estimated') -> None:
     """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
 
-    In bulk (:mod:`joint_observer.bags.bulk`), :data:`WRITE_SLICE` estimates at a time: the
-    bytes the node's encoders give. With an acceleration, also ``<topic>/acceleration``:
-    the one-point JointTrajectory the observer node publishes beside each estimate.
+    In bulk (:func:`write_sliced`): the bytes the node's encoders give. With an
+    acceleration, also ``<topic>/acceleration``: the one-point JointTrajectory the observer
+    node publishes beside each estimate.
     """
-    accelerations = f'{topic}/acceleration'
-    with BulkBagWriter(out, force=force) as bag:
-        bag.add_topic(topic, JOINT_STATE)
-        if result.acceleration is not None:
-            bag.add_topic(accelerations, JOINT_TRAJECTORY)
-        for a in range(0, max(len(result.stamps), 1), WRITE_SLICE):
-            rows = slice(a, a + WRITE_SLICE)
-            stamps, log_times = result.stamps[rows], result.log_times[rows]
-            topics = {topic: RawMessages(log_times, *encode_joint_states(
-                result.joints, stamps, result.position[rows], result.velocity[rows],
-                result.effort[rows]))}
-            if result.acceleration is not None:
-                topics[accelerations] = RawMessages(log_times, *encode_joint_trajectory_points(
-                    result.joints, stamps, result.position[rows], result.velocity[rows],
-                    result.acceleration[rows]))
-            bag.write_bulk(topics)
+    r = result
+    topics: dict[str, tuple[str, Encode]] = {topic: (JOINT_STATE, lambda rows: (
+        encode_joint_states(r.joints, r.stamps[rows], r.position[rows], r.velocity[rows],
+                            r.effort[rows])))}
+    if r.acceleration is not None:
+        acceleration = r.acceleration
+        topics[f'{topic}/acceleration'] = (JOINT_TRAJECTORY, lambda rows: (
+            encode_joint_trajectory_points(r.joints, r.stamps[rows], r.position[rows],
+                                           r.velocity[rows], acceleration[rows])))
+    write_sliced(out, topics, r.log_times, force=force)
 
 
 def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,22 +32,27 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.bags.bulk import (
-    RawMessages,
     encode_joint_states,
     encode_joint_trajectory_points,
-    write_raw_bag,
 )
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.smoother import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
-from joint_observer.offline.replay import JOINT_STATE, JOINT_TRAJECTORY, write_table
+from joint_observer.offline.replay import (
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    Encode,
+    write_sliced,
+    write_table,
+)
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
     from joint_observer.core.config import ObserverConfig
 
+Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -122,38 +128,42 @@ def write_bag(result: SmoothResult, out: str | Path, *, force: bool = False) -> 
     """
     s = result.smoothed
     base = result.topic.rstrip('/') + '_smoothed'
-    accel = len(result.states) > ACCELERATION
     labels = _segment_labels(result)
-    bounds = np.flatnonzero(np.diff(s.segment)) + 1
-    pieces = np.split(np.arange(len(s.stamps)), bounds) if len(s.stamps) else []
-    topics = {}
-    for topic, x in ((base, s.state), (f'{base}_std', s.std)):
-        topics[topic] = (JOINT_STATE, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
-            encode_joint_states(result.joints, s.stamps[rows], x[rows, :, POSITION],
-                                x[rows, :, VELOCITY], None, frame_id=label)),
-            result.log_times))
-        if accel:
-            topics[f'{topic}_acceleration' if topic == base else f'{base}_acceleration_std'] = (
-                JOINT_TRAJECTORY, _bulk(pieces, labels, s.segment, lambda rows, label, x=x: (
-                    encode_joint_trajectory_points(
-                        result.joints, s.stamps[rows], x[rows, :, POSITION],
-                        x[rows, :, VELOCITY], x[rows, :, ACCELERATION], frame_id=label)),
-                    result.log_times))
-    write_raw_bag(out, topics, force=force)
+    topics: dict[str, tuple[str, Encode]] = {}
+    for suffix, x in (('', s.state), ('_std', s.std)):
+        def states(rows: NDArray[np.intp], label: str, x: Array = x) -> Encoded:
+            return encode_joint_states(result.joints, s.stamps[rows], x[rows, :, POSITION],
+                                       x[rows, :, VELOCITY], None, frame_id=label)
+
+        def points(rows: NDArray[np.intp], label: str, x: Array = x) -> Encoded:
+            return encode_joint_trajectory_points(
+                result.joints, s.stamps[rows], x[rows, :, POSITION], x[rows, :, VELOCITY],
+                x[rows, :, ACCELERATION], frame_id=label)
+
+        topics[base + suffix] = (JOINT_STATE, partial(_by_segment, s.segment, labels, states))
+        if len(result.states) > ACCELERATION:
+            topics[f'{base}_acceleration{suffix}'] = (
+                JOINT_TRAJECTORY, partial(_by_segment, s.segment, labels, points))
+    write_sliced(out, topics, result.log_times, force=force)
 
 
-def _bulk(pieces: list[NDArray[np.intp]], labels: list[str], segment: NDArray[np.integer],
-          encode: Callable[[NDArray[np.intp], str], tuple[NDArray[np.uint8], NDArray[np.int64]]],
-          log_times: NDArray[np.int64]) -> RawMessages:
-    """The messages of every segment's rows, each segment encoded with its label, in order."""
+#: a buffer of CDR messages and their offsets
+Encoded = tuple[NDArray[np.uint8], NDArray[np.int64]]
+
+
+def _by_segment(segment: NDArray[np.integer], labels: list[str],
+                encode: Callable[[NDArray[np.intp], str], Encoded], rows: slice) -> Encoded:
+    """The messages of ``rows``, each run of one segment encoded with its label, in order."""
+    index = np.arange(len(segment))[rows]
+    pieces = np.split(index, np.flatnonzero(np.diff(segment[index])) + 1) if len(index) else []
     buffers, offsets, start = [], [np.zeros(1, dtype=np.int64)], 0
-    for rows in pieces:
-        buffer, off = encode(rows, labels[int(segment[rows[0]])])
+    for piece in pieces:
+        buffer, off = encode(piece, labels[int(segment[piece[0]])])
         buffers.append(buffer)
         offsets.append(off[1:] + start)
         start += len(buffer)
     buffer = np.concatenate(buffers) if buffers else np.zeros(0, dtype=np.uint8)
-    return RawMessages(log_times, buffer, np.concatenate(offsets))
+    return buffer, np.concatenate(offsets)
 
 
 def write_csv(result: SmoothResult, out: str | Path, *, force: bool = False) -> None:

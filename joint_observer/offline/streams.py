@@ -106,21 +106,17 @@ def _keys(arrays: JointStateArrays) -> tuple[list[frozenset[str] | int], NDArray
     A message without names counts by its number of positions; one that does not decode
     is -1.
     """
-    keys: list[frozenset[str] | int] = []
     where: dict[frozenset[str] | int, int] = {}
     per_set = np.full(len(arrays.name_sets), -1, dtype=np.int64)
     for s, names in enumerate(arrays.name_sets):
         if names:
             per_set[s] = where.setdefault(frozenset(names), len(where))
-    keys = list(where)
     ok = arrays.error == 0
     key = np.where(ok & (arrays.name_index >= 0), per_set[np.maximum(arrays.name_index, 0)], -1)
     unnamed = ok & (key < 0)
     for n in np.unique(arrays.position_length[unnamed]).tolist():
-        index = where.setdefault(int(n), len(where))
-        keys = list(where)
-        key[unnamed & (arrays.position_length == n)] = index
-    return keys, key
+        key[unnamed & (arrays.position_length == n)] = where.setdefault(int(n), len(where))
+    return list(where), key
 
 
 def joint_stream(topic: str, arrays: JointStateArrays, report: ReadReport) -> JointStream:
