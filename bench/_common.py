@@ -71,6 +71,24 @@ def figure(name: str, value: float, unit: str = '', note: str = '') -> None:
     print(f'{name:<48} {text:>12} {unit}{tail}')
 
 
+#: the estimator variants the pipeline benches compare, by name: their observer params
+VARIANTS: dict[str, dict[str, Any]] = {
+    'kalman steady state': {'estimator': 'kalman'},
+    'kalman time-varying': {'estimator': 'kalman', 'kalman_steady_state': False},
+    'luenberger': {'estimator': 'luenberger'}}
+
+
+def joint_states(stamps: Sequence[int], names: Sequence[str],
+                 positions: Iterable[Sequence[float]]) -> list[Any]:
+    """JointState-like messages (what ObserverPipeline.process reads): a zero effort each."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(
+        sec=int(s) // 1_000_000_000, nanosec=int(s) % 1_000_000_000)), name=list(names),
+        position=list(q), velocity=[], effort=[0.0] * len(names))
+        for s, q in zip(stamps, positions, strict=True)]
+
+
 def markdown_table(columns: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
     """The lines of a markdown table: its header, the rule, a line per row."""
     return ['| ' + ' | '.join(columns) + ' |', '|' + '---|' * len(columns),

@@ -11,20 +11,16 @@ variant with ``outlier_threshold`` 0 and 5 in the same process, the ratio on aga
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from _common import figure, header, parser, pipeline_cost
+from _common import VARIANTS, figure, header, joint_states, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
 from joint_observer.core.pipeline import ObserverPipeline
 
 PERIOD_NS = 1_000_000
 SIGMA = 0.01  # rad, the encoder noise of the stream and of the observer
-VARIANTS = {'kalman steady state': {'estimator': 'kalman'},
-            'kalman time-varying': {'estimator': 'kalman', 'kalman_steady_state': False},
-            'luenberger': {'estimator': 'luenberger'}}
 THRESHOLD = 5.0
 
 
@@ -34,10 +30,7 @@ def messages(count: int, joints: list[str], seed: int = 0) -> list[Any]:
     t = np.arange(count) * 1e-3
     positions = np.sin(t)[:, None] + SIGMA * rng.standard_normal((count, len(joints)))
     stamps = 1_000 * 1_000_000_000 + np.arange(1, count + 1) * PERIOD_NS
-    return [SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(
-        sec=int(s) // 1_000_000_000, nanosec=int(s) % 1_000_000_000)), name=joints,
-        position=list(q), velocity=[], effort=[0.0] * len(joints))
-        for s, q in zip(stamps, positions, strict=True)]
+    return joint_states(stamps, joints, positions)
 
 
 def cost(params: dict[str, Any], msgs: list[Any], warmup: int, repeats: int) -> tuple[float, int]:

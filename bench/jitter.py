@@ -15,20 +15,16 @@ what every estimator did before the rounding), in the same process.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from _common import figure, header, parser, pipeline_cost
+from _common import VARIANTS, figure, header, joint_states, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
 from joint_observer.core.pipeline import ObserverPipeline
 
 PERIOD_NS = 1_000_000
 JITTERS_US = (0, 20, 100)
-VARIANTS = {'kalman steady state': {'estimator': 'kalman'},
-            'kalman time-varying': {'estimator': 'kalman', 'kalman_steady_state': False},
-            'luenberger': {'estimator': 'luenberger'}}
 
 
 def messages(count: int, jitter_us: int, seed: int = 0) -> list[Any]:
@@ -39,10 +35,7 @@ def messages(count: int, jitter_us: int, seed: int = 0) -> list[Any]:
     if jitter:
         steps += rng.integers(-jitter, jitter + 1, size=count)
     stamps = 1_000 * 1_000_000_000 + np.cumsum(steps)
-    return [SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(
-        sec=int(s) // 1_000_000_000, nanosec=int(s) % 1_000_000_000)), name=['joint1'],
-        position=[0.01 * np.sin(1e-3 * k)], velocity=[], effort=[0.0])
-        for k, s in enumerate(stamps)]
+    return joint_states(stamps, ['joint1'], ([0.01 * np.sin(1e-3 * k)] for k in range(count)))
 
 
 def cost(params: dict[str, Any], msgs: list[Any], warmup: int, repeats: int, *,
