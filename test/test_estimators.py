@@ -356,16 +356,14 @@ def test_kalman_alternating_dt_equals_manual_steps_with_two_models(steady_state)
     for dt_ns in dts_ns:  # the two discrete models, built by hand
         d = discretize(LESSON, dt_ns / NS_PER_S)
         Qd = discretize_process_noise(LESSON.A, white_acceleration_noise(q), dt_ns / NS_PER_S)
-        models[dt_ns] = d, Qd, steady_state_kalman(d, Qd, [[R]])
+        models[dt_ns] = d, Qd
     for k in range(1, 150):
-        d, Qd, design = models[stamps[k] - stamps[k - 1]]
+        d, Qd = models[stamps[k] - stamps[k - 1]]
         x_pred = d.Ad @ x + d.Bd[:, 0] * efforts[k, 0]  # x- = Ad x + Bd u
-        if steady_state and k == 1:  # at its first dt's steady state, then P propagated
-            G, P = design.gain, design.P
-        else:  # the dt changes every step: the steady-state filter never settles
-            P_pred = d.Ad @ P @ d.Ad.T + Qd  # P- = Ad P Ad' + Qd
-            G = P_pred @ C.T / (C @ P_pred @ C.T + R)  # G = P- C' S^-1
-            P = (np.eye(2) - G @ C) @ P_pred
+        # from P0, and the dt changes every step: the steady-state filter never settles
+        P_pred = d.Ad @ P @ d.Ad.T + Qd  # P- = Ad P Ad' + Qd
+        G = P_pred @ C.T / (C @ P_pred @ C.T + R)  # G = P- C' S^-1
+        P = (np.eye(2) - G @ C) @ P_pred
         x = x_pred + G[:, 0] * (positions[k, 0] - x_pred[0])
         np.testing.assert_allclose(out.state[k, 0], x, rtol=1e-9, atol=1e-12)
 
@@ -424,10 +422,11 @@ def test_steady_state_kalman_on_jittered_stamps_solves_one_dare_and_matches_prop
     _, positions, efforts = _stream(2000, 1, seed=5)
     steady, varying = make('kalman', q=2.0), make('kalman', q=2.0, steady_state=False)
     xs, xv = _run(steady, stamps, positions, efforts), _run(varying, stamps, positions, efforts)
-    assert len(steady._designs._items) == 1  # the first dt's, not one DARE per new dt
+    # no DARE per new dt: never SETTLE_STEPS steps at one dt, so none is solved at all
+    assert len(steady._designs._items) == 0
     assert np.all(np.isfinite(xs))
-    # after the first step both propagate P: the start is forgotten
-    np.testing.assert_allclose(xs[-100:], xv[-100:], rtol=1e-9, atol=1e-12)
+    # both propagate P from P0 at every step: the very same floats
+    np.testing.assert_array_equal(xs, xv)
 
 
 @pytest.mark.parametrize('pattern', [(1, 50), (1, 1, 7), (3, 1)])
@@ -560,11 +559,17 @@ def test_steady_state_kalman_reports_the_dare_gain_and_covariance():
     G, P = est.steady_state_design(1e-3)
     np.testing.assert_allclose(G[0], design.gain, rtol=1e-12)
     np.testing.assert_allclose(P[0], design.P, rtol=1e-12)
-    est.update(0, [0.0])
-    estimate = est.update(MS, [0.01])
-    np.testing.assert_allclose(estimate.covariance[0], design.P, rtol=1e-12)
-    # x = x- + G (y - C x-), x- = [0, 0]
-    np.testing.assert_allclose(estimate.state[0], design.gain[:, 0] * 0.01, rtol=1e-12)
+    stamp = 0
+    est.update(stamp, [0.0])
+    while est._settled is None and stamp < 5000 * MS:  # from P0 until P is at the DARE's
+        stamp += MS
+        est.update(stamp, [0.0])
+    assert est._settled == MS
+    estimate = est.update(stamp + MS, [0.01])
+    np.testing.assert_array_equal(estimate.covariance[0], P[0])
+    # x = x- + G (y - C x-), x- = Ad x = [0, 0] (every reading was 0)
+    np.testing.assert_allclose(estimate.state[0], design.gain[:, 0] * 0.01, rtol=1e-12,
+                               atol=1e-300)
     np.testing.assert_allclose(estimate.innovation, [0.01])
 
 
@@ -963,9 +968,10 @@ def test_steady_state_kalman_takes_the_fixed_gain_again_after_exactly_settle_ste
     est = make('kalman', q=2.0, R=1e-4)
     stamp = 5 * NS_PER_S
     est.update(stamp, [0.0])
-    for _ in range(50):
+    while est._settled is None and stamp < 5 * NS_PER_S + 10**9:  # P from P0 to the DARE's
         stamp += 50_000
         est.update(stamp, [0.0])
+    assert est._settled == 50_000
     stamp += 50_001
     est.update(stamp, [0.0])
     assert est._settled is None
@@ -978,9 +984,14 @@ def test_steady_state_kalman_takes_the_fixed_gain_again_after_exactly_settle_ste
 def test_steady_state_kalman_covariance_is_the_dare_one_at_every_regular_step():
     est = make('kalman', q=2.0)
     _, P_ss = est.steady_state_design(MS / NS_PER_S)
-    stamps, positions, efforts = _stream(40, 1, seed=29)
+    stamps, positions, efforts = _stream(2000, 1, seed=29)
     est.update(int(stamps[0]), positions[0])
-    for k in range(1, 40):
+    k = 1
+    while est._settled is None:  # from P0 until P has converged to the DARE's
+        est.update(int(stamps[k]), positions[k], efforts[k])
+        k += 1
+    assert SETTLE_STEPS <= k < 1960
+    for k in range(k, k + 40):
         np.testing.assert_array_equal(
             est.update(int(stamps[k]), positions[k], efforts[k]).covariance, P_ss)
 

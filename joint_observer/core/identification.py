@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
 from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
-from joint_observer.core.dynamics_fit import identify_dynamics
+from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.model import discretize_process_noise
 from joint_observer.core.models.base import JointModel
@@ -62,6 +62,10 @@ RHO_BOUNDS = (1e-14, 1e14)
 LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
 #: a rise of -ln L below this is a plateau to the search (0.02 in deviance)
 FLAT = 0.01
+#: a q the data cannot tell from 0 is raised to at least the q whose filter's bandwidth is
+#: 1 / FOLLOW_SAMPLES rad per sample: rho = q T^(2n-1) / sigma^2 >= FOLLOW_SAMPLES^(-2n)
+#: (see :func:`_used_noise`)
+FOLLOW_SAMPLES = 10.0
 #: the lags of the innovation autocorrelation reported
 WHITENESS_LAGS = 20
 #: the NIS is checked over this many consecutive windows
@@ -134,6 +138,11 @@ class JointTuning:
         model: the name of the identified model (its q is the noise on its last state).
         predicted_acceleration_std: sqrt(P[2, 2]) (rad/s^2) as predicted_velocity_std, for
             a model with an acceleration state; None otherwise.
+        q_used, sigma_used: what a filter and a params file take: q and sigma where the
+            data identify them; where they cannot be told from 0, the values of
+            :func:`_used_noise` (``used_note`` says which and why). predicted_*_std and
+            whiteness are those of the filter with q_used and sigma_used.
+        used_note: the parameters not identified and what was used instead ('' when none).
 
     """
 
@@ -160,6 +169,9 @@ class JointTuning:
     whiteness: Whiteness | None
     model: str = WhiteAcceleration.name
     predicted_acceleration_std: float | None = None
+    q_used: float = 0.0
+    sigma_used: float = 0.0
+    used_note: str = ''
 
 
 # -- the filter -----------------------------------------------------------------------------
@@ -567,7 +579,13 @@ def chain_states(model: type[JointModel]) -> int:
 # -- the whole joint -------------------------------------------------------------------------
 def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None, *,
             n: int = 2) -> tuple[_Stream, Array | None]:
-    """The finite samples in stamp order, each stamp after the previous one."""
+    """The samples with a finite position in stamp order, each stamp after the previous one.
+
+    The effort, in the same order, plays no part in which samples are kept: q and sigma
+    are identified from the positions alone, and a NaN effort (ros2_control's for a joint
+    without an effort interface) leaves the sample in (the dynamics fit takes the
+    samples whose effort is finite).
+    """
     stamps = np.asarray(stamps_ns)
     y = np.asarray(position, dtype=np.float64)
     if stamps.ndim != 1 or y.shape != stamps.shape:
@@ -583,8 +601,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64)
     order = np.argsort(stamps, kind='stable')
-    keep = np.isfinite(y[order]) & (np.isfinite(u[order]) if u is not None else True)
-    order = order[keep]
+    order = order[np.isfinite(y[order])]
     order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
     t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
     dt = np.diff(t)
@@ -605,7 +622,7 @@ def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: st
         q=0.0, se_log_q=None, se_log_sigma=None, separable=False, note=reason,
         damping=None, gain=None, se_damping=None, se_gain=None, dynamics_r2=None,
         dynamics_note='the joint does not move enough', predicted_velocity_std=None,
-        whiteness=None)
+        whiteness=None, q_used=0.0, sigma_used=sigma)
 
 
 def _separability_note(profile: _Profile, u: float, se_q: float | None,
@@ -633,6 +650,52 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
     if q_lost and not sigma_lost:
         notes.append('sigma is identified')
     return not notes, '; '.join(notes)
+
+
+def _used_noise(profile: _Profile, u: float, D: float | None) -> tuple[float, float, str]:
+    """(q, sigma, note) a filter takes: the estimates at u, or the rule's where not identified.
+
+    A parameter is not identified when the data cannot tell it from 0: the 95 % profile
+    likelihood interval of rho = q T^(2n-1) / sigma^2 reaches the end of the search range
+    (RHO_BOUNDS) on its side (q's: the low end; sigma's: the high end). The estimate there
+    is the boundary's (q = 2e-23 on a wheel at constant speed), which no filter should run:
+
+    - q not identified: the upper end of the 95 % interval (the largest q the data do not
+      refuse), at least the q of ``rho = FOLLOW_SAMPLES^(-2n)``: the filter's bandwidth is
+      then at least 1 / FOLLOW_SAMPLES rad per sample (a chain of n integrators with noise
+      ratio rho has its bandwidth at rho^(1/(2n)) rad per sample), so a change of velocity
+      is followed within a few FOLLOW_SAMPLES samples whatever its size;
+    - sigma not identified: the other end of the 95 % interval (the largest encoder noise
+      the data do not refuse, and its q), at least D / sqrt(12) on a lattice of step D.
+    """
+    lo, hi = LOG_RHO_BOUNDS
+    q, sigma2 = profile.estimates(u)
+    q_open = _deviance_bound(profile, u, lo) <= lo
+    sigma_open = _deviance_bound(profile, u, hi) >= hi
+    n = profile.stream.n
+    unit = f'(rad/s^{n})^2 s'
+    notes = []
+    if q_open and not sigma_open:
+        q, sigma2 = profile.estimates(_deviance_bound(profile, u, hi))
+        floor = FOLLOW_SAMPLES ** (-2 * n) * sigma2 / profile.stream.scale
+        how = 'the upper end of its 95 % interval'
+        if floor > q:
+            q, how = floor, (f'the floor of a filter that follows a change within '
+                             f'{FOLLOW_SAMPLES:g} samples (bandwidth 1/{FOLLOW_SAMPLES:g} '
+                             'rad per sample)')
+        notes.append(f'q not identified (the data cannot tell it from 0): uses q {q:.3g} '
+                     f'{unit}, {how}')
+    elif sigma_open and not q_open:
+        q, sigma2 = profile.estimates(_deviance_bound(profile, u, lo))
+        how = 'the upper end of its 95 % interval'
+        if D is not None and D * D / 12.0 > sigma2:
+            sigma2, how = D * D / 12.0, f'the quantization D / sqrt(12) (D {D:.3g} rad)'
+        notes.append(f'sigma not identified (the data cannot tell it from 0): uses sigma '
+                     f'{math.sqrt(sigma2):.3g} rad, {how}, and q {q:.3g} {unit}')
+    elif q_open and sigma_open:
+        notes.append('neither q nor sigma identified (the likelihood is flat): uses the '
+                     'estimates')
+    return q, math.sqrt(sigma2), '; '.join(notes)
 
 
 def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
@@ -676,10 +739,9 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     se_q, se_sigma = _standard_errors(profile, u_best)
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
-    nu = _innovations_of(stream, q, sigma)
-    dynamics, dynamics_note = (None, 'no effort in the bag') if u is None else (
-        identify_dynamics(stream.t, stream.y, u) if moves
-        else (None, 'the joint does not move enough'))
+    q_used, sigma_used, used_note = _used_noise(profile, u_best, D)
+    nu = _innovations_of(stream, q_used, sigma_used)
+    dynamics, dynamics_note = _dynamics(stream, u, moves=moves)
     return JointTuning(
         name=name, samples=len(stream.y), dropped=dropped, rate=1.0 / stream.T, moves=moves,
         sigma=sigma, quantization=D,
@@ -691,8 +753,20 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
         se_damping=None if dynamics is None else dynamics.se_damping,
         se_gain=None if dynamics is None else dynamics.se_gain,
         dynamics_r2=None if dynamics is None else dynamics.r2, dynamics_note=dynamics_note,
-        **_predicted(q, sigma, stream.T, model),
-        whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name)
+        **_predicted(q_used, sigma_used, stream.T, model),
+        whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name,
+        q_used=q_used, sigma_used=sigma_used, used_note=used_note)
+
+
+def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
+              ) -> tuple[Dynamics | None, str]:
+    """d and b from the samples whose effort is finite, or None and why not."""
+    finite = np.zeros(0, dtype=np.bool_) if u is None else np.isfinite(u)
+    if u is None or not finite.any():
+        return None, 'no effort in the bag' if u is None else 'no finite effort in the bag'
+    if not moves:
+        return None, 'the joint does not move enough'
+    return identify_dynamics(stream.t[finite], stream.y[finite], u[finite])
 
 
 def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:

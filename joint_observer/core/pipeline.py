@@ -57,6 +57,24 @@ PREPARED_PERIODS = 4
 #: the field after the covariance entries in each joint's covariance row
 INNOVATION_FIELD = 'innovation'
 
+#: the input_source whose filter takes the JointState's effort as its input
+EFFORT_INPUT = 'joint_states'
+
+
+def reads_effort(input_source: str) -> bool:
+    """Whether a JointState's ``effort`` is read at all: only as the filter's input.
+
+    The one rule for every reader of JointState (the nodes, the filler, replay, smooth):
+    with any other ``input_source`` (``none``: every kinematic model, the no-config
+    default; ``effort_commands``) the field is never looked at, so a NaN, missing or short
+    effort (ros2_control's joint_state_broadcaster publishes NaN for a joint without an
+    effort interface) drops nothing. With ``joint_states`` it is the filter's input, and a
+    message whose effort is short, non-finite or out of range is a counted drop
+    (``effort_length``, ``non_finite_effort``, ``effort_out_of_range``).
+    """
+    return input_source == EFFORT_INPUT
+
+
 Readings = Sequence[float] | Array  # a float64[] field: a list or array.array (rclpy), numpy
 
 
@@ -190,6 +208,8 @@ class MessageReader:
         publishes an empty name list; a message must then carry exactly len(joints) values).
         Positions beyond ``max_position`` (rad), efforts beyond ``max_effort`` (N m) and
         stamps ahead of the receiver's clock by more than ``max_future`` (s) are refused.
+        ``use_effort`` (:func:`reads_effort`): the effort is read, its length and values
+        checked; without it the field is ignored whatever it holds.
         """
         self.index = JointIndex(joints, by_index=by_index)
         # at most the largest float: with an infinite bound, |inf| <= bound would let inf in
@@ -207,7 +227,7 @@ class MessageReader:
             return 'empty' if n == 0 else 'length_mismatch'
         if len(msg.velocity) not in (0, n):
             return 'velocity_length'
-        if len(msg.effort) not in (0, n):
+        if self.use_effort and len(msg.effort) not in (0, n):
             return 'effort_length'
         idx = self.index.lookup(names)
         if isinstance(idx, str):
@@ -284,7 +304,7 @@ class ObserverPipeline:
         self.reader = MessageReader(config.joints, max_position=config.max_position,
                                     max_effort=config.max_effort,
                                     max_future=config.max_future,
-                                    use_effort=self.input_source == 'joint_states',
+                                    use_effort=reads_effort(self.input_source),
                                     by_index=config.joints_by_index)
         old: Estimator | None = getattr(self, 'estimator', None)
         self.estimator = make_estimator(config)
@@ -542,7 +562,7 @@ def plain_messages(  # noqa: C901, PLR0917 - a numba kernel takes its arrays by 
         n = width[s]
         if position_length[k] != n or (velocity_length[k] != 0 and velocity_length[k] != n):
             continue
-        if effort_length[k] != 0 and effort_length[k] != n:
+        if use_effort and effort_length[k] != 0 and effort_length[k] != n:
             continue
         if stamp[k] == 0 or stamp[k] - log_time[k] > max_future_ns:
             continue

@@ -115,7 +115,8 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     if not any(t.moves for t in tunings):
         emit(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
              'positions and q is not identified (the params file uses the default q)')
-    nus = [innovations(stream.stamps, stream.position[:, j], t.q, t.sigma, model=config.model)
+    nus = [innovations(stream.stamps, stream.position[:, j], t.q_used, t.sigma_used,
+                       model=config.model)
            for j, t in enumerate(tunings)]
     plot_report(tunings, nus, png)
     emit(f'report drawn in {png}')

@@ -37,6 +37,7 @@ from joint_observer.bags.bulk import (
 )
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.pipeline import reads_effort
 from joint_observer.core.smoother import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
@@ -98,7 +99,7 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
         raise BagError(msg)
     columns = [stream.joints.index(j) for j in config.joints]
     effort = None
-    if config.input_source == 'joint_states':
+    if reads_effort(config.input_source):
         if stream.effort is None:
             msg = f'{stream.topic}: input_source joint_states, but no message has an effort'
             raise BagError(msg)

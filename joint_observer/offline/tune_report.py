@@ -46,8 +46,21 @@ def white(t: JointTuning) -> str:
 
 
 def _fd_std(t: JointTuning) -> float:
-    """Finite differences' velocity noise std sqrt(2) sigma / T (rad/s)."""
-    return math.sqrt(2.0) * t.sigma * t.rate
+    """Finite differences' velocity noise std sqrt(2) sigma / T (rad/s), sigma the filter's."""
+    return math.sqrt(2.0) * t.sigma_used * t.rate
+
+
+def _against_fd(t: JointTuning) -> str:
+    """The predicted std against finite differences': a ratio only where it can be trusted.
+
+    The prediction holds only if the model fits: with innovations that are not white the
+    filter's own P says nothing of its error, and no 'better than' is claimed.
+    """
+    verdict = white(t)
+    if verdict != 'white' or t.predicted_velocity_std is None:
+        return (f'no comparison: the innovations are {verdict}, so the filter\'s predicted '
+                'std is not its error')
+    return f'{_fd_std(t) / t.predicted_velocity_std:.1f}x'
 
 
 def _joint_lines(t: JointTuning) -> list[str]:
@@ -56,10 +69,13 @@ def _joint_lines(t: JointTuning) -> list[str]:
         f'{t.sigma_beyond_quantization:.3g} rad)')
     se_q = '' if t.se_log_q is None else f' (se of ln q {t.se_log_q:.2g})'
     lines = [f'{t.name}: {t.samples} samples at {t.rate:.4g} Hz'
-             + (f', {t.dropped} left out (non-finite or stamp not increasing)' if t.dropped
-                else ''),
+             + (f', {t.dropped} left out (non-finite position or stamp not increasing)'
+                if t.dropped else ''),
              f'  sigma {t.sigma:.3g} rad{step}',
              f'  q {t.q:.3g} {q_unit(t.model)}{se_q}']
+    if t.used_note:
+        lines.append(f'  NOT IDENTIFIED: {t.used_note}; the params file and the filter '
+                     f'take sigma {t.sigma_used:.3g} rad, q {t.q_used:.3g} {q_unit(t.model)}')
     if t.damping is not None and t.gain is not None:
         lines.append(f'  d {t.damping:.3g} 1/s (se {t.se_damping:.2g}), b {t.gain:.3g} '
                      f'rad/s^2 per N m (se {t.se_gain:.2g}): {t.dynamics_note}')
@@ -67,8 +83,7 @@ def _joint_lines(t: JointTuning) -> list[str]:
         lines.append(f'  d, b: not identified: {t.dynamics_note}')
     if t.predicted_velocity_std is not None:
         lines.append(f'  predicted velocity std {t.predicted_velocity_std:.3g} rad/s '
-                     f'(finite differences {_fd_std(t):.3g} rad/s, '
-                     f'{_fd_std(t) / t.predicted_velocity_std:.1f}x)')
+                     f'(finite differences {_fd_std(t):.3g} rad/s, {_against_fd(t)})')
     if t.predicted_acceleration_std is not None:
         lines.append(f'  predicted acceleration std {t.predicted_acceleration_std:.3g} rad/s^2')
     w = t.whiteness
@@ -117,7 +132,7 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
         nis.axhline(1.0, color='k', lw=0.8)
         lo, hi = nis_band(window)
         nis.axhspan(lo, hi, color='tab:green', alpha=0.2, label='95 % chi-square band')
-        nis.set_title(f'{t.name}: sigma {t.sigma:.3g} rad, q {t.q:.3g}', fontsize=9)
+        nis.set_title(f'{t.name}: sigma {t.sigma_used:.3g} rad, q {t.q_used:.3g}', fontsize=9)
         nis.set_xlabel('sample', fontsize=8)
         nis.legend(fontsize=7, loc='upper right')
     fig.tight_layout()

@@ -8,9 +8,13 @@ default, or white jerk: :data:`KINEMATIC_MODELS`; no input), a Kalman filter, th
 median rate and a gap timeout of :data:`TIMEOUT_PERIODS` periods. ``joint-observer replay
 BAG`` with no ``--config`` runs them; ``joint-observer tune BAG -o params.yaml`` writes them.
 
-A joint whose noise cannot be identified (it does not move, too few samples) gets the
-median q of the joints that could be, or the schema's default, and its positions' spread
-as sigma (at least :data:`SIGMA_FLOOR`): the Kalman filter needs sigma > 0.
+Each joint's filter takes the identification's ``q_used`` and ``sigma_used``: the
+estimates where the data identify them, the rule of
+:func:`joint_observer.core.identification._used_noise` where they cannot be told from 0
+(docs/TUNING.md, "What the data cannot identify"). A joint whose noise cannot be
+identified at all (it does not move, too few samples) gets the median q of the joints
+that could be, or the schema's default, and its positions' spread as sigma (at least
+:data:`SIGMA_FLOOR`): the Kalman filter needs sigma > 0.
 """
 
 from __future__ import annotations
@@ -94,18 +98,20 @@ def counts_per_revolution(step: float | None) -> int:
 def _noise(tuning: JointTuning, default_q: float) -> tuple[float, int, float]:
     """(encoder_noise rad, counts_per_revolution, process_noise) of one joint."""
     counts = counts_per_revolution(tuning.quantization)
-    sigma = tuning.sigma
-    if counts and tuning.sigma_beyond_quantization is not None:
-        sigma = tuning.sigma_beyond_quantization  # the observer adds D^2 / 12 itself
+    sigma = tuning.sigma_used
+    if counts and tuning.quantization is not None:  # the observer adds D^2 / 12 itself
+        sigma = (tuning.sigma_beyond_quantization if tuning.sigma_used == tuning.sigma
+                 and tuning.sigma_beyond_quantization is not None
+                 else math.sqrt(max(sigma ** 2 - tuning.quantization ** 2 / 12.0, 0.0)))
     elif not sigma > 0:
         sigma = SIGMA_FLOOR
-    q = tuning.q if tuning.q > 0 and math.isfinite(tuning.q) else default_q
+    q = tuning.q_used if tuning.q_used > 0 and math.isfinite(tuning.q_used) else default_q
     return float(sigma), counts, float(q)
 
 
 def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> dict[str, Any]:
     """The raw observer parameters of ``stream`` with the noise (and model) of ``tunings``."""
-    identified = [t.q for t in tunings if t.q > 0 and math.isfinite(t.q)]
+    identified = [t.q_used for t in tunings if t.q_used > 0 and math.isfinite(t.q_used)]
     default_q = float(np.median(identified)) if identified else by_name(
         OBSERVER, 'process_noise').default[0]
     noise = [_noise(t, default_q) for t in tunings]
@@ -151,6 +157,7 @@ def summary(stream: JointStream, tunings: Sequence[JointTuning], config: Observe
               for names, stream_count in stream.other_name_sets]
     for t, q in zip(tunings, config.process_noise, strict=True):
         step = f', quantization {t.quantization:.3g} rad' if t.quantization else ''
-        note = f' ({t.note})' if t.note else ''
-        lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} {unit}{note}')
+        note = '; '.join(n for n in (t.note, t.used_note) if n)
+        note = f' ({note})' if note else ''
+        lines.append(f'  {t.name}: sigma {t.sigma_used:.3g} rad{step}, q {q:.3g} {unit}{note}')
     return '\n'.join(lines)

@@ -77,10 +77,14 @@ class Kalman(Estimator):
 
     ``steady_state=True`` is the fixed-gain filter, the optimum after the transient: while
     samples come at one dt it uses the DARE's steady-state gain and covariance at that dt
-    (from the first step after a reset on). A step at another dt, or a predict-only one,
-    leaves the steady state: P is then propagated exactly from the steady-state P, as the
-    time-varying filter does, until a run of :data:`SETTLE_STEPS` steps at one dt brings it
-    back within :data:`SETTLE_RTOL` of that dt's steady state. Switching between the
+    once P has converged to them. At the start and after every reset P starts at P0
+    (:attr:`reset_covariance`, or the P0 handed to :meth:`reset`) and is propagated exactly,
+    as the time-varying filter does, until a run of :data:`SETTLE_STEPS` steps at one dt
+    brings it within :data:`SETTLE_RTOL` of that dt's steady state; a step at another dt,
+    or a predict-only one, leaves the steady state the same way. A joint that is already
+    moving at a reset is followed within a few samples whatever q: P0's velocity variance
+    (``initial_velocity_std^2``) lets the first readings set the velocity, where the
+    steady-state gain of a small q would take thousands of samples. Switching between the
     fixed gains of different dts can be unstable, and the propagated covariance cannot: the
     Kalman filter is stable for any sequence of dts; with a real driver's jittered stamps,
     no DARE is solved per new dt either. ``steady_state=False`` always propagates P.
@@ -90,9 +94,9 @@ class Kalman(Estimator):
     joint is predicted only (``G = 0`` for it: ``x = x-``, ``P = P-``, so its S widens while
     the run lasts); the other joints are fused with their own gains, exactly as without the
     reading, which leaves the steady state for an exact step or a few. A joint re-initialized
-    after a run too long restarts at ``x = [y, 0]``, ``P = P0`` alone. Through a gate the
-    first step after a reset propagates P0 instead of taking the steady state at once: an S
-    that assumed a converged estimate would reject a joint that moves at the reset.
+    after a run too long restarts at ``x = [y, 0]``, ``P = P0`` alone. The gate judges the
+    first steps after a reset on the S propagated from P0: an S that assumed a converged
+    estimate would reject a joint that moves at the reset.
     """
 
     name: ClassVar[str] = 'kalman'

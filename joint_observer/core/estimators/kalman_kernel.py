@@ -21,9 +21,12 @@ It reads and writes these arrays, owned by the filter:
 - work arrays, where a step is computed before it is committed.
 
 The run stops, the message not taken, where it would need Python: a message the pipeline
-must judge, a dt without a table slot, a DARE not solved yet (:data:`NEED_DESIGN`) or
-failed where the step needs it (:data:`DESIGN_FAILED`). A step whose result is not finite
-stops it too, left in the work arrays, not committed (:data:`NON_FINITE`).
+must judge, a dt without a table slot, a DARE not solved yet where P could settle at it
+(:data:`NEED_DESIGN`). A step whose result is not finite stops it too, left in the work
+arrays, not committed (:data:`NON_FINITE`). After a reset (flags all -1) P starts at the
+filter's P0 and every step is exact until P has converged to a dt's steady state (within
+the settle rtol after the settle steps at that dt): only then is the steady-state gain
+taken. A dt whose DARE has no stabilizing solution is stepped exactly for ever.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ Ints = NDArray[np.int64]
 #: why :func:`kalman_run` stopped
 DONE = 0
 NEED_DESIGN = -1  # the DARE at this dt is not solved yet
-DESIGN_FAILED = -2  # it has no stabilizing solution, and the step needs it
+DESIGN_FAILED = -2  # no table slot can be built for this dt (Kalman's, not the kernel's)
 NON_FINITE = -3  # the step's result is not finite (left in the work arrays)
 NOT_CLEAN = -10  # the message is not one the run takes (the pipeline's reader decides)
 TIME_EVENT = -11  # a gap, a step back in time: the pipeline decides
@@ -150,13 +153,11 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         hy = has_y[k]
         settled, run, last_dt = flags[SETTLED], flags[RUN], flags[LAST_DT]
         run_new = run + 1 if key == last_dt else 1
-        # through a gate, the first step after a reset propagates P0: S must be honest
-        first = last_dt == -1 and not gate_on
+        # after a reset P starts at P0 (settled -1) and is propagated until it is back at
+        # the steady state: a gain taken at once would assume a converged estimate
         settling = run_new >= options[SETTLE_STEPS_AT]
-        if steady and design[slot] == DESIGN_UNKNOWN and ((first and hy) or settling):
+        if steady and design[slot] == DESIGN_UNKNOWN and settling:
             return k, NEED_DESIGN
-        if steady and hy and first and design[slot] != DESIGN_OK:
-            return k, DESIGN_FAILED
         for i in range(N):  # x- = Ad x + Bd u
             for r in range(n):
                 acc = Ad[slot, i, r, 0] * x[i, 0]
@@ -169,7 +170,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
             if hy:
                 nu[i] = Y[k, i] - x_new[i, 0]  # y - C x- with C = [1, 0, ...]
         verdict = -1  # not judged
-        steady_step = steady and hy and (first or settled == key)
+        steady_step = steady and hy and settled == key
         if steady_step and gate_on:
             verdict = judge_joints(nu, S_ss[slot], limit2, run_limit, runs, runs_new, rejected,
                              reinitialized)
@@ -183,12 +184,9 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
             if not finite:
                 P_new[:] = P_ss[slot]
                 return k, NON_FINITE
-            for i in range(N):  # P is the DARE's already if the filter was at it
+            for i in range(N):  # P is the DARE's already: the filter is at it
                 for r in range(n):
                     x[i, r] = x_new[i, r]
-                    if settled != key:
-                        for c in range(n):
-                            P[i, r, c] = P_ss[slot, i, r, c]
                 if gate_on:
                     runs[i] = runs_new[i]
             code = 0
