@@ -652,49 +652,50 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
     return not notes, '; '.join(notes)
 
 
-def _used_noise(profile: _Profile, u: float, D: float | None) -> tuple[float, float, str]:
+def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float | None,
+                D: float | None) -> tuple[float, float, str]:
     """(q, sigma, note) a filter takes: the estimates at u, or the rule's where not identified.
 
-    A parameter is not identified when the data cannot tell it from 0: the 95 % profile
-    likelihood interval of rho = q T^(2n-1) / sigma^2 reaches the end of the search range
-    (RHO_BOUNDS) on its side (q's: the low end; sigma's: the high end). The estimate there
-    is the boundary's (q = 2e-23 on a wheel at constant speed), which no filter should run:
+    Not identified is what :func:`_separability_note` calls not identifiable: the standard
+    error of ln q above MAX_SE_LOG_Q (of ln sigma above MAX_SE_LOG_SIGMA), or none (a flat
+    likelihood). The estimate is then any value in a wide interval, down to the search
+    range's end (q = 2e-23 on a wheel at constant speed), and no filter should run on it:
 
-    - q not identified: the upper end of the 95 % interval (the largest q the data do not
-      refuse), at least the q of ``rho = FOLLOW_SAMPLES^(-2n)``: the filter's bandwidth is
-      then at least 1 / FOLLOW_SAMPLES rad per sample (a chain of n integrators with noise
-      ratio rho has its bandwidth at rho^(1/(2n)) rad per sample), so a change of velocity
-      is followed within a few FOLLOW_SAMPLES samples whatever its size;
-    - sigma not identified: the other end of the 95 % interval (the largest encoder noise
-      the data do not refuse, and its q), at least D / sqrt(12) on a lattice of step D.
+    - sigma not identified (hidden under the motion): the upper end of its 95 % profile
+      likelihood interval, with the q of that point of the profile (the largest encoder
+      noise the data do not refuse), at least D / sqrt(12) on a lattice of step D;
+    - q not identified (hidden under the encoder noise): the upper end of its 95 %
+      interval (the largest q the data do not refuse), and at least the q of
+      rho = q T^(2n-1) / sigma^2 = FOLLOW_SAMPLES^(-2n): a chain of n integrators with noise
+      ratio rho has its bandwidth at rho^(1/(2n)) rad per sample, so with 1 / FOLLOW_SAMPLES
+      rad per sample a change of velocity of any size is followed within a few
+      FOLLOW_SAMPLES samples.
     """
     lo, hi = LOG_RHO_BOUNDS
     q, sigma2 = profile.estimates(u)
-    q_open = _deviance_bound(profile, u, lo) <= lo
-    sigma_open = _deviance_bound(profile, u, hi) >= hi
+    q_lost = se_q is None or se_q > MAX_SE_LOG_Q
+    sigma_lost = se_sigma is None or se_sigma > MAX_SE_LOG_SIGMA
     n = profile.stream.n
     unit = f'(rad/s^{n})^2 s'
     notes = []
-    if q_open and not sigma_open:
-        q, sigma2 = profile.estimates(_deviance_bound(profile, u, hi))
-        floor = FOLLOW_SAMPLES ** (-2 * n) * sigma2 / profile.stream.scale
-        how = 'the upper end of its 95 % interval'
-        if floor > q:
-            q, how = floor, (f'the floor of a filter that follows a change within '
-                             f'{FOLLOW_SAMPLES:g} samples (bandwidth 1/{FOLLOW_SAMPLES:g} '
-                             'rad per sample)')
-        notes.append(f'q not identified (the data cannot tell it from 0): uses q {q:.3g} '
-                     f'{unit}, {how}')
-    elif sigma_open and not q_open:
+    if sigma_lost:
         q, sigma2 = profile.estimates(_deviance_bound(profile, u, lo))
         how = 'the upper end of its 95 % interval'
         if D is not None and D * D / 12.0 > sigma2:
             sigma2, how = D * D / 12.0, f'the quantization D / sqrt(12) (D {D:.3g} rad)'
-        notes.append(f'sigma not identified (the data cannot tell it from 0): uses sigma '
-                     f'{math.sqrt(sigma2):.3g} rad, {how}, and q {q:.3g} {unit}')
-    elif q_open and sigma_open:
-        notes.append('neither q nor sigma identified (the likelihood is flat): uses the '
-                     'estimates')
+        notes.append(f'sigma not identified: uses sigma {math.sqrt(sigma2):.3g} rad, {how}')
+    elif q_lost:
+        q, sigma2 = profile.estimates(_deviance_bound(profile, u, hi))
+    if q_lost:
+        floor = FOLLOW_SAMPLES ** (-2 * n) * sigma2 / profile.stream.scale
+        how = 'the upper end of its 95 % interval'
+        if floor > q:
+            q, how = floor, (f'the least q that follows a change within about '
+                             f'{FOLLOW_SAMPLES:g} samples (bandwidth 1/{FOLLOW_SAMPLES:g} '
+                             'rad per sample)')
+        notes.append(f'q not identified: uses q {q:.3g} {unit}, {how}')
+    elif sigma_lost:
+        notes.append(f'with q {q:.3g} {unit} (that end\'s)')
     return q, math.sqrt(sigma2), '; '.join(notes)
 
 
@@ -739,7 +740,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     se_q, se_sigma = _standard_errors(profile, u_best)
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
-    q_used, sigma_used, used_note = _used_noise(profile, u_best, D)
+    q_used, sigma_used, used_note = _used_noise(profile, u_best, se_q, se_sigma, D)
     nu = _innovations_of(stream, q_used, sigma_used)
     dynamics, dynamics_note = _dynamics(stream, u, moves=moves)
     return JointTuning(
