@@ -20,12 +20,23 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import best_time, figure, header, machine, markdown_table, parser, write_doc
+from _common import (
+    REPO_ROOT,
+    best_time,
+    figure,
+    header,
+    machine,
+    markdown_table,
+    parser,
+    write_doc,
+)
 
 from joint_observer.core import compiled
 from joint_observer.core.identification import JointTuning, filter_pass, identify_joint
 from joint_observer.core.simulation import jittered_stamps, white_acceleration_path
 
+#: docs/TUNING.md from this heading on is written by hand: kept when the table is rewritten
+KEPT = '## What the data cannot identify'
 SIGMAS = (1e-5, 1e-4, 1e-3, 1e-2, 3e-2, 1e-1)
 QS = (1e-2, 0.1, 10.0, 1000.0, 1e4)
 RATES = (50.0, 100.0, 1000.0)
@@ -155,6 +166,11 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[
         *(f'- {note}' for note in notes),
         '',
     ]
+    # the sections written by hand after the table (with their own commands) are kept
+    old = path if path.is_absolute() else REPO_ROOT / path
+    text = old.read_text(encoding='utf-8') if old.exists() else ''
+    if KEPT in text:
+        lines.append(text[text.index(KEPT):].rstrip('\n') + '\n')
     write_doc(path, lines)
 
 

@@ -62,10 +62,11 @@ RHO_BOUNDS = (1e-14, 1e14)
 LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
 #: a rise of -ln L below this is a plateau to the search (0.02 in deviance)
 FLAT = 0.01
-#: a q the data cannot tell from 0 is raised to at least the q whose filter's bandwidth is
+#: a q the data do not identify is raised to at least the q whose filter's bandwidth is
 #: 1 / FOLLOW_SAMPLES rad per sample: rho = q T^(2n-1) / sigma^2 >= FOLLOW_SAMPLES^(-2n)
-#: (see :func:`_used_noise`)
-FOLLOW_SAMPLES = 10.0
+#: (see :func:`_used_noise`; white acceleration: a velocity step followed within 5 % after
+#: 3 FOLLOW_SAMPLES samples, at 4 % of finite differences' noise: bench/identification_rule.py)
+FOLLOW_SAMPLES = 5.0
 #: the lags of the innovation autocorrelation reported
 WHITENESS_LAGS = 20
 #: the NIS is checked over this many consecutive windows
@@ -669,7 +670,8 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
       rho = q T^(2n-1) / sigma^2 = FOLLOW_SAMPLES^(-2n): a chain of n integrators with noise
       ratio rho has its bandwidth at rho^(1/(2n)) rad per sample, so with 1 / FOLLOW_SAMPLES
       rad per sample a change of velocity of any size is followed within a few
-      FOLLOW_SAMPLES samples.
+      FOLLOW_SAMPLES samples (the filter is linear: the fraction of a change still missing
+      after k samples does not depend on its size).
     """
     lo, hi = LOG_RHO_BOUNDS
     q, sigma2 = profile.estimates(u)
@@ -690,9 +692,8 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
         floor = FOLLOW_SAMPLES ** (-2 * n) * sigma2 / profile.stream.scale
         how = 'the upper end of its 95 % interval'
         if floor > q:
-            q, how = floor, (f'the least q that follows a change within about '
-                             f'{FOLLOW_SAMPLES:g} samples (bandwidth 1/{FOLLOW_SAMPLES:g} '
-                             'rad per sample)')
+            q, how = floor, (f'the floor of a filter that follows a change of velocity '
+                             f'(bandwidth 1/{FOLLOW_SAMPLES:g} rad per sample)')
         notes.append(f'q not identified: uses q {q:.3g} {unit}, {how}')
     elif sigma_lost:
         notes.append(f'with q {q:.3g} {unit} (that end\'s)')
