@@ -30,7 +30,7 @@ def _wheel(samples: int = 1800) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _rho(tuning: ident.JointTuning) -> float:
-    """q T^3 / sigma^2 of the values the filter takes (white acceleration)."""
+    """The filter's rho = q T^3 / sigma^2 (white acceleration), from q_used and sigma_used."""
     return tuning.q_used / (tuning.rate ** 3 * tuning.sigma_used ** 2)
 
 
@@ -106,8 +106,8 @@ def test_the_report_says_what_was_not_identified_and_what_the_filter_takes():
     tuning = ident.identify_joint(stamps, y, name='wheel_left_joint')
     report = format_report('/joint_states', [tuning])
     assert 'NOT IDENTIFIED: q not identified: uses q' in report
-    assert f'the params file and the filter take sigma {tuning.sigma_used:.3g} rad, ' \
-           f'q {tuning.q_used:.3g}' in report
+    takes = f'the params file and the filter take sigma {tuning.sigma_used:.3g} rad, q '
+    assert f'{takes}{tuning.q_used:.3g}' in report
 
 
 def test_the_report_claims_nothing_against_finite_differences_when_not_white():
@@ -129,7 +129,7 @@ def test_the_report_claims_nothing_against_finite_differences_when_not_white():
 
 
 def _stream(stamps: np.ndarray, y: np.ndarray):
-    from joint_observer.offline.streams import JointStream  # noqa: PLC0415 - a test's stand-in
+    from joint_observer.offline.streams import JointStream
 
     return JointStream(topic='/joint_states', joints=('wheel_left_joint',), by_index=False,
                        messages=len(stamps), other_name_sets=(), stamps=stamps,

@@ -991,9 +991,9 @@ def test_steady_state_kalman_covariance_is_the_dare_one_at_every_regular_step():
         est.update(int(stamps[k]), positions[k], efforts[k])
         k += 1
     assert SETTLE_STEPS <= k < 1960
-    for k in range(k, k + 40):
+    for j in range(k, k + 40):
         np.testing.assert_array_equal(
-            est.update(int(stamps[k]), positions[k], efforts[k]).covariance, P_ss)
+            est.update(int(stamps[j]), positions[j], efforts[j]).covariance, P_ss)
 
 
 def test_kalman_after_a_batch_and_a_predict_only_step_settles_when_the_update_loop_does():

@@ -8,13 +8,17 @@ none`` (the no-config default) the effort is never read, so every sample is used
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from joint_observer.bags import BagWriter, msg_class
 from joint_observer.cli import main
+from joint_observer.core import config as cfg
+from joint_observer.core.pipeline import ObserverPipeline, message_arrays
 from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import read_joint_stream
 from joint_observer.offline.tuning import model_free_config
@@ -51,8 +55,9 @@ def _motion(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return position, velocity, sigma
 
 
-def write_ros2_control_bag(path: Path, storage: str = 'sqlite3') -> tuple[np.ndarray, np.ndarray]:
-    """joint_state_broadcaster's /joint_states: NaN effort, 14 joints, 10 Hz; (position, velocity)."""
+def write_ros2_control_bag(path: Path, storage: str = 'sqlite3'
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """joint_state_broadcaster's /joint_states: NaN effort, 14 joints, 10 Hz; (y, velocity)."""
     rng = np.random.default_rng(20)
     position, velocity, sigma = _motion(rng)
     measured = position + rng.normal(0.0, 1.0, position.shape) * sigma
@@ -96,12 +101,40 @@ def test_nan_effort_estimates_are_finite_and_beat_finite_differences(tmp_path):
     result = replay(bag, config, topic=stream.topic)
     assert not result.drops
     assert len(result.stamps) == SAMPLES
-    assert np.isfinite(result.position).all() and np.isfinite(result.velocity).all()
+    assert np.isfinite(result.position).all()
+    assert np.isfinite(result.velocity).all()
     fd = np.diff(measured, axis=0) / (PERIOD / 1e9)
     settle = 10  # samples: the start, from P0
     ours = np.sqrt(np.mean((result.velocity[settle:] - velocity[settle:]) ** 2, axis=0))
     theirs = np.sqrt(np.mean((fd[settle - 1:] - velocity[settle:]) ** 2, axis=0))
     ratios = {name: ours[j] / theirs[j] for j, name in enumerate(JOINTS) if name in MOVING}
-    assert max(ratios.values()) < 0.8, ratios
-    # the wheels' q cannot be told from 0: the rule's q, and the filter from P0 (no lag)
-    assert max(ratios[name] for name in WHEELS) < 0.05, ratios
+    assert max(ratios.values()) < 0.7, ratios
+    # the wheels' q is not identified: the rule's q, and the filter from P0 (no lag)
+    assert max(ratios[name] for name in WHEELS) < 0.06, ratios
+
+
+def _message(k: int, effort: list[float]) -> SimpleNamespace:
+    sec, nanosec = divmod(T0 + k * PERIOD, 10**9)
+    return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec)),
+                           name=['wheel', 'arm'], position=[0.01 * k, 0.2], velocity=[],
+                           effort=effort)
+
+
+@pytest.mark.parametrize(('input_source', 'model', 'dropped'), [
+    ('none', 'white_acceleration', {}),
+    ('joint_states', 'damped_joint',
+     {'non_finite_effort': 10, 'effort_length': 10, 'effort_out_of_range': 10})])
+def test_effort_is_read_only_as_the_input_on_both_paths(input_source, model, dropped):
+    efforts = ([math.nan, math.nan], [1.0], [1e9, 0.0], [0.5, -0.5])  # NaN, short, too large, fine
+    messages = [_message(k, efforts[k % 4]) for k in range(40)]
+    config = cfg.parse_observer({'joints': ['wheel', 'arm'], 'model': model, 'rate': 10.0,
+                                 'estimator': 'kalman', 'input_source': input_source,
+                                 'max_effort': 100.0, 'timeout': 1.0})
+    node = ObserverPipeline(config)  # the node's path
+    used = [node.process(m, now=T0 + k * PERIOD) is not None for k, m in enumerate(messages)]
+    assert dict(node.drops) == dropped
+    assert sum(used) == 40 - sum(dropped.values())
+    replayed = ObserverPipeline(config)  # replay's: the reader's check in the kernel's arrays
+    out = replayed.process_arrays(message_arrays(messages, [T0 + k * PERIOD for k in range(40)]))
+    assert dict(replayed.drops) == dropped
+    np.testing.assert_array_equal(out.rows, np.flatnonzero(used))

@@ -683,7 +683,7 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
     if sigma_lost:
         q, sigma2 = profile.estimates(_deviance_bound(profile, u, lo))
         how = 'the upper end of its 95 % interval'
-        if D is not None and D * D / 12.0 > sigma2:
+        if D is not None and sigma2 < D * D / 12.0:
             sigma2, how = D * D / 12.0, f'the quantization D / sqrt(12) (D {D:.3g} rad)'
         notes.append(f'sigma not identified: uses sigma {math.sqrt(sigma2):.3g} rad, {how}')
     elif q_lost:
@@ -696,7 +696,7 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
                              f'(bandwidth 1/{FOLLOW_SAMPLES:g} rad per sample)')
         notes.append(f'q not identified: uses q {q:.3g} {unit}, {how}')
     elif sigma_lost:
-        notes.append(f'with q {q:.3g} {unit} (that end\'s)')
+        notes.append(f"with q {q:.3g} {unit} (that end's)")
     return q, math.sqrt(sigma2), '; '.join(notes)
 
 
@@ -762,7 +762,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
 
 def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
               ) -> tuple[Dynamics | None, str]:
-    """d and b from the samples whose effort is finite, or None and why not."""
+    """Damping and gain (d, b) from the samples whose effort is finite, or None and why not."""
     finite = np.zeros(0, dtype=np.bool_) if u is None else np.isfinite(u)
     if u is None or not finite.any():
         return None, 'no effort in the bag' if u is None else 'no finite effort in the bag'

@@ -58,7 +58,7 @@ def _against_fd(t: JointTuning) -> str:
     """
     verdict = white(t)
     if verdict != 'white' or t.predicted_velocity_std is None:
-        return (f'no comparison: the innovations are {verdict}, so the filter\'s predicted '
+        return (f"no comparison: the innovations are {verdict}, so the filter's predicted "
                 'std is not its error')
     return f'{_fd_std(t) / t.predicted_velocity_std:.1f}x'
 
