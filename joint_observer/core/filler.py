@@ -96,8 +96,13 @@ class VelocityFiller:
         self.last_event = f'dropped ({reason})'
 
     def age(self, now: int) -> float:
-        """Seconds from the newest filled message's stamp to ``now`` (ns); inf before any."""
+        """Seconds from the newest filled message's arrival to ``now`` (ns); inf before any."""
         return min((p.age(now) for p in self.pipelines.values()), default=float('inf'))
+
+    def lag(self) -> float:
+        """Seconds from the newest filled message's stamp to its arrival; nan before any."""
+        came = [p for p in self.pipelines.values() if p.last_arrival is not None]
+        return max(came, key=lambda p: p.last_arrival or 0).lag() if came else float('nan')
 
     # -- filling -----------------------------------------------------------------------------
     def fill(self, msg: JointStateLike, now: int | None = None) -> Array | None:

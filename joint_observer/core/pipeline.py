@@ -270,6 +270,8 @@ class ObserverPipeline:
         #: readings the outlier gate rejected, per joint (joints order)
         self.outliers = np.zeros(len(config.joints), dtype=np.int64)
         self.last_stamp: int | None = None
+        #: when the last used sample came, on the receiver's clock (ns): ``now`` of process
+        self.last_arrival: int | None = None
         self.jump_stamp: int | None = None  # a dropped stamp from before last_stamp - timeout
         self.last_event: str | None = None
         # x_hat of the very first sample (initial_estimate), taken once: not after a reset
@@ -324,7 +326,7 @@ class ObserverPipeline:
     def reset(self, reason: str = 'request') -> None:
         """Forget the estimate; the next good sample initializes it."""
         self.estimator.reset()
-        self.last_stamp = self.jump_stamp = None
+        self.last_stamp = self.last_arrival = self.jump_stamp = None
         self.resets[reason] += 1
         self.last_event = f'reset ({reason})'
 
@@ -381,6 +383,7 @@ class ObserverPipeline:
             self.reset('non_finite_estimate')
             return None
         self.last_stamp, self.jump_stamp = sample.stamp, None
+        self.last_arrival = sample.stamp if now is None else now
         self._count_used(estimate)
         if estimate.innovation is not None:
             self.innovations.add(estimate.innovation)
@@ -459,6 +462,7 @@ class ObserverPipeline:
                                    efforts, innovations, counts, outliers)
                 if counts[ROWS] > start:
                     self.last_stamp, self.jump_stamp = int(clock[0]), None
+                    self.last_arrival = int(stream.log_time[rows[counts[ROWS] - 1]])
                     self.estimator.stamp = int(clock[1])
                 k = stop
                 if why in (NEED_DT, NEED_DESIGN) or k >= T:
@@ -516,8 +520,23 @@ class ObserverPipeline:
         return clean, Y, U
 
     def age(self, now: int) -> float:
-        """Seconds from the last used sample's stamp to ``now`` (ns); inf before any."""
-        return math.inf if self.last_stamp is None else (now - self.last_stamp) / NS_PER_S
+        """Seconds from the last used sample's arrival to ``now`` (ns); inf before any.
+
+        Both on the receiver's clock (``now`` of :meth:`process`; the stamp where it had
+        none), so a stream stamped in another clock (sim time from a bag, a robot's own
+        clock) is timed as it comes, not by how far its stamps are from the receiver's.
+        """
+        return math.inf if self.last_arrival is None else (now - self.last_arrival) / NS_PER_S
+
+    def lag(self) -> float:
+        """Seconds from the last used sample's stamp to its arrival; nan before any.
+
+        The latency where the stamps and the receiver share a clock, else the offset of
+        the two clocks (1.8e9 s for sim-time stamps received on the system clock).
+        """
+        if self.last_arrival is None or self.last_stamp is None:
+            return math.nan
+        return (self.last_arrival - self.last_stamp) / NS_PER_S
 
 
 @njit

@@ -4,7 +4,17 @@ The observer and the velocity filler publish one ``DiagnosticStatus`` every
 ``diagnostics_period``: ERROR when no usable sample came for longer than ``timeout`` (or
 ever), WARN when samples were dropped in the period (messages with only other joints are no
 fault), else OK; the values hold the input rate, the used, dropped and reset counts by
-reason, and the time since the last usable sample (s): :func:`report`.
+reason, the time since the last usable sample (s) and its stamp's lag: :func:`report`.
+
+The time since the last usable sample is the node's clock now less the node's clock when
+that sample came (both ROS time: sim time under ``use_sim_time``), never less its stamp:
+a bag's sim-time stamps played to a node on the system clock (1.8e9 s apart) are timed as
+they come, OK while they are used and ERROR ``timeout`` after they stop. What the stamps
+say is the separate ``stamp lag (s)``: the node's clock when the sample came less its stamp
+(the latency in one clock, the clocks' offset in two).
+
+:func:`log_topics`: the one line every node logs at start, its topics as resolved (the
+namespace and remaps applied), in and out.
 """
 
 from __future__ import annotations
@@ -15,6 +25,7 @@ from typing import Protocol
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock
+from rclpy.node import Node
 from rclpy.publisher import Publisher
 
 from joint_observer.cdr import REASONS as CDR_REASONS
@@ -38,7 +49,10 @@ class Source(Protocol):
         """Estimate resets so far, by reason."""
 
     def age(self, now: int) -> float:
-        """Seconds from the last used sample's stamp to ``now`` (ns); inf before any."""
+        """Seconds from the last used sample's arrival to ``now`` (ns, one clock); inf before any."""
+
+    def lag(self) -> float:
+        """Seconds from the last used sample's stamp to its arrival; nan before any."""
 
 
 def _faults(drops: Counter[str]) -> int:
@@ -90,9 +104,9 @@ def _counts(rate: float, used: int, drops: Counter[str], resets: Counter[str]) -
     return values
 
 
-def _age_value(age: float) -> str:
-    """The time since the last usable sample (s) as a value."""
-    return 'inf' if math.isinf(age) else f'{age:.3f}'
+def _seconds(value: float) -> str:
+    """A time (s) as a value: 'inf' or 'nan' as such (none yet)."""
+    return f'{value:.3f}' if math.isfinite(value) else str(value)
 
 
 def _publish(publisher: Publisher, clock: Clock, diagnostic: DiagnosticStatus,
@@ -110,7 +124,8 @@ def report(publisher: Publisher, clock: Clock, period: Period, source: Source, *
     """End ``period`` now and publish the status of ``source`` on ``publisher``.
 
     The values, in this order: ``head``, the input rate, the used samples, the drops and the
-    resets by reason, ``tail``, the time since the last usable sample (s).
+    resets by reason, ``tail``, the time since the last usable sample (s, the node's clock
+    at its arrival to the node's clock now) and that sample's stamp lag (s).
     """
     now = clock.now().nanoseconds
     drops = source.drops
@@ -119,5 +134,31 @@ def report(publisher: Publisher, clock: Clock, period: Period, source: Source, *
     diagnostic = _status(name, hardware_id, age=age, timeout=timeout, new_faults=new_faults,
                          elapsed=elapsed)
     values = {**head, **_counts(rate, source.used, drops, source.resets), **(tail or {}),
-              'time since last sample (s)': _age_value(age)}
+              'time since last sample (s)': _seconds(age),
+              'stamp lag (s)': _seconds(source.lag())}
     _publish(publisher, clock, diagnostic, values)
+
+
+#: the topics rclpy gives every node, not logged as the node's own
+ROS_OWN_TOPICS = ('/parameter_events',)
+
+
+def _type_name(cls: type) -> str:
+    """``pkg/msg/Name`` of an rclpy message class."""
+    return f'{cls.__module__.split(".", 1)[0]}/msg/{cls.__name__}'
+
+
+def log_topics(node: Node) -> str:
+    """Log (info) the topics ``node`` subscribes and publishes, as resolved; the line logged.
+
+    Called once at the end of each node's ``__init__``: what a user checks first when
+    nothing arrives (a namespace or a remap that sent a topic elsewhere).
+    """
+    def listed(endpoints: object) -> str:
+        names = [f'{e.topic_name} ({_type_name(e.msg_type)})' for e in endpoints  # type: ignore[attr-defined]
+                 if e.topic_name not in ROS_OWN_TOPICS]
+        return ', '.join(names) or 'none'
+
+    line = f'topics: in {listed(node.subscriptions)}; out {listed(node.publishers)}'
+    node.get_logger().info(line)
+    return line
