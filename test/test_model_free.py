@@ -221,7 +221,7 @@ def test_tune_writes_a_params_file_the_observer_takes_as_it_is(tmp_path, capsys,
     assert tuned.model.name == 'white_acceleration'
     assert list(tuned.counts_per_revolution) == [65536] * 6
     raw: Any = yaml.safe_load(params.read_text())
-    assert set(raw) == {'/**/observer'}
+    assert set(raw) == {'/**/observer', '/**/velocity_filler'}  # one file for both nodes
 
     probe = ros.probe()
     samples = probe.create_publisher(JointState, 'joint_states', 100)

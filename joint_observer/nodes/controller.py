@@ -51,6 +51,7 @@ from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
 from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
+from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
@@ -93,6 +94,7 @@ class ControllerNode(Node):
         self.watchdog = self.create_timer(self._watchdog_period(),
                                           quiet_at_stop(self, self._on_watchdog))
         watch(self, 'controller', lambda: self.config, self._apply)
+        diagnostics.log_topics(self)
 
     def _watchdog_period(self) -> float:
         return min(self.config.estimate_timeout / 2.0, 0.01)

@@ -76,6 +76,7 @@ from joint_observer.core.faults import FaultInjector, parse_faults
 from joint_observer.core.pipeline import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
 from joint_observer.nodes.controller import STAMPED_COMMANDS
+from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
@@ -142,6 +143,7 @@ class SimJointNode(Node):
                 raw=True)
             self.timer = self.create_timer(self.config.dt, quiet_at_stop(self, self._on_timer))
         watch(self, 'sim_joint', lambda: self.config, self._apply)
+        diagnostics.log_topics(self)
 
     def _refuse_command(self, reason: str, found: object) -> None:
         self.rejected[reason] += 1

@@ -120,9 +120,10 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     plot_report(tunings, nus, png)
     emit(f'report drawn in {png}')
     if output is not None:
-        output.write_text(params_yaml(params, source=str(bag)), encoding='utf-8')
+        output.write_text(params_yaml(params, source=str(bag), topic=stream.topic),
+                          encoding='utf-8')
         emit(f'observer parameters written to {output} (rate {config.rate:.4g} Hz, '
-             f'{len(config.joints)} joints)')
+             f'{len(config.joints)} joints; a velocity_filler section too)')
     return TuneOutcome(stream.topic, tunings, params, config)
 
 

@@ -125,10 +125,68 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
     plt.close(fig)
 
 
-def params_yaml(parameters: dict[str, Any], *, source: str) -> str:
-    """A ROS 2 params file with the observer's section, which the node takes as it is."""
-    header = (f'# observer parameters tuned by `joint-observer tune` from {source}\n'
-              '#   observer --ros-args --params-file THIS_FILE\n')
-    body = yaml.safe_dump({'/**/observer': {'ros__parameters': parameters}}, sort_keys=False,
-                          default_flow_style=None)
-    return header + body
+#: the tuned observer parameters the velocity filler takes as they are
+FILLER_SHARED = ('rate', 'timeout', 'max_position')
+#: the tuned per-joint ones (one value per joint in the observer's section)
+FILLER_PER_JOINT = ('encoder_noise', 'counts_per_revolution', 'process_noise')
+
+
+def filler_parameters(parameters: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The velocity filler's section for the observer ``parameters`` tune wrote; notes on it.
+
+    The joints by name with their values, and ``*`` (the filler's defaults) for any joint
+    the bag did not have; a stream without names (estimated by index) takes one value
+    for every joint: the median sigma and q, the counts where all joints agree (else 0).
+    The filler's model is white acceleration: a q tuned for another model (white_jerk, in
+    other units) is left out, and the filler's default q used.
+    """
+    from joint_observer.core import registry
+    from joint_observer.core.config import ANY_JOINT, VELOCITY_FILLER
+    from joint_observer.core.schema import by_name
+
+    by_index = parameters['joints_by_index']
+    out: dict[str, Any] = {'joints': [ANY_JOINT] if by_index
+                           else [*parameters['joints'], ANY_JOINT]}
+    out.update({name: parameters[name] for name in FILLER_SHARED})
+    notes = [('velocity_filler: the stream names no joint: one value for every joint (the '
+              'median sigma and q of its joints)') if by_index else
+             (f"velocity_filler: {ANY_JOINT!r} is every joint not in the bag, with the "
+              "filler's defaults")]
+    per_joint = list(FILLER_PER_JOINT)
+    if parameters['model'] != registry.OBSERVER_MODEL.name:
+        per_joint.remove('process_noise')
+        notes.append(f"velocity_filler: process_noise is the filler's default: q was tuned "
+                     f"for {parameters['model']}, the filler's model is "
+                     f'{registry.OBSERVER_MODEL.name}')
+    for name in per_joint:
+        values = parameters[name]
+        if not by_index:
+            out[name] = [*values, *by_name(VELOCITY_FILLER, name).default]
+        elif name == 'counts_per_revolution':
+            out[name] = [values[0] if len(set(values)) == 1 else 0]
+        else:
+            out[name] = [float(np.median(values))]
+    return out, notes
+
+
+def params_yaml(parameters: dict[str, Any], *, source: str, topic: str) -> str:
+    """A ROS 2 params file of an observer and a velocity filler, which both take as it is.
+
+    A section each (``/**/observer``, ``/**/velocity_filler``), not shared ``/**`` keys: the
+    two nodes' parameters differ (the filler has no model, estimator, input_source or
+    joints_by_index; its ``joints`` are those its per-joint values are for, with ``*``
+    for the others), and a ``/**`` section would reach every node given the file (a
+    controller, a sim_joint), each refusing the keys it does not know.
+    """
+    filler, notes = filler_parameters(parameters)
+    remap = '' if topic in ('/joint_states', 'joint_states') else f' -r joint_states:={topic}'
+    header = [f'# tuned by `joint-observer tune` on topic {topic} of the bag {source}',
+              f"#   model {parameters['model']}, rate {parameters['rate']:.6g} Hz",
+              '# one file for the observer and the velocity filler, a section each:',
+              f'#   observer --ros-args --params-file THIS_FILE{remap}',
+              f'#   velocity_filler --ros-args --params-file THIS_FILE{remap}',
+              *(f'# {note}' for note in notes)]
+    body = yaml.safe_dump({'/**/observer': {'ros__parameters': parameters},
+                           '/**/velocity_filler': {'ros__parameters': filler}},
+                          sort_keys=False, default_flow_style=None)
+    return '\n'.join(header) + '\n' + body
