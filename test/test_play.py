@@ -143,10 +143,14 @@ def collector():
     c.close()
 
 
-def play(bag: Path, collector: Collector, *args: str) -> subprocess.Popen[str]:
-    """Start ``joint-observer play`` on the session's domain, into the collector's namespace."""
+def play(bag: Path, collector: Collector, *args: str, strict: bool = True
+         ) -> subprocess.Popen[str]:
+    """Start ``joint-observer play`` on the session's domain, into the collector's namespace.
+
+    ``strict``: with ``--wait-for-subscribers`` (exit 2 if one never comes).
+    """
     command = [sys.executable, '-m', 'joint_observer.cli', 'play', str(bag),
-               '--wait-for-subscribers', *collector.remaps(), *args]
+               *(['--wait-for-subscribers'] if strict else []), *collector.remaps(), *args]
     return subprocess.Popen(command, cwd=REPO_ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -242,6 +246,44 @@ def test_play_loop_runs_until_interrupted_and_the_clock_starts_again(small_bag, 
     assert sum(jumps) >= 1  # and so does the clock
 
 
+@pytest.mark.ros
+def test_play_waits_for_its_subscribers_so_a_node_up_before_it_gets_every_message(
+        small_bag, collector):
+    # no --delay: play itself waits until each topic's subscription is matched
+    out, err = finish(play(small_bag, collector, strict=False))
+    assert 'warning' not in err, err
+    wait_for(lambda: len(collector.states) == N_STATES
+             and len(collector.commands) == N_STATES // COMMAND_EVERY,
+             lambda: f'every message (got {len(collector.states)} of {N_STATES} joint states, '
+                     f'{len(collector.commands)} commands; missing '
+                     f'{sorted(set(range(N_STATES)) - {(t - T0) // DT for t, _ in collector.states})}'
+                     f' {collector.commands[:3]}); play said:\n{out}')
+    assert [s for s, _ in collector.states] == [T0 + k * DT for k in range(N_STATES)]
+    assert collector.commands == [float(k) for k in range(0, N_STATES, COMMAND_EVERY)]
+    assert collector.clock[0] == T0
+
+
+def test_play_skips_a_topic_of_a_type_not_installed_with_one_line(capsys):
+    pytest.importorskip('rclpy')
+    arm = REPO_ROOT / 'bags' / 'arm_6dof_500hz'  # /dynamic_joint_states: control_msgs
+    ns = f'/skip{os.getpid()}'
+    remaps = [f'{t}:={ns}{t}' for t in ('/joint_states', '/joint_states_true',
+                                         '/dynamic_joint_states', '/tf', '/clock')]
+    assert main(['play', str(arm), '--rate', '50', '--wait', '0', '--remap', *remaps]) == 0
+    out, err = capsys.readouterr()
+    skipped = [line for line in err.splitlines() if line.startswith('skipped ')]
+    assert [line.split(':')[0] for line in skipped if 'dynamic' in line] == [
+        'skipped /dynamic_joint_states']
+    assert 'control_msgs/msg/DynamicJointState is not installed' in skipped[0]
+    assert summary(out, '/joint_states') == 10000
+    assert '/dynamic_joint_states' not in out
+    # asked for by name, it is refused: the user meant to play it
+    assert main(['play', str(arm), '--topics', 'dynamic_joint_states', '--wait', '0']) == 2
+    err = capsys.readouterr().err
+    assert 'control_msgs/msg/DynamicJointState is not installed' in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_play_truncated_bag_plays_what_it_can_and_warns(small_bag, tmp_path, capsys):
     pytest.importorskip('rclpy')
     bag = tmp_path / 'cut'
@@ -249,7 +291,7 @@ def test_play_truncated_bag_plays_what_it_can_and_warns(small_bag, tmp_path, cap
     for f in small_bag.iterdir():
         data = f.read_bytes()
         (bag / f.name).write_bytes(data[: len(data) // 2] if f.suffix == '.mcap' else data)
-    assert main(['play', str(bag), '--rate', '20', '--remap',
+    assert main(['play', str(bag), '--rate', '20', '--wait', '0', '--remap',
                  f'/joint_states:=/cut{os.getpid()}/joint_states',
                  f'/effort_commands:=/cut{os.getpid()}/effort_commands',
                  f'/clock:=/cut{os.getpid()}/clock']) == 0
@@ -266,8 +308,10 @@ def test_play_truncated_bag_plays_what_it_can_and_warns(small_bag, tmp_path, cap
     (['{bag}', '--rate', '0'], '--rate must be > 0'),
     (['{bag}', '--clock-rate', '-1'], '--clock-rate must be > 0'),
     (['{bag}', '--delay', '-1'], '--delay must be >= 0'),
+    (['{bag}', '--wait', '-1'], '--wait must be >= 0'),
     (['{bag}', '--remap', 'joint_states'], "remap 'joint_states' is malformed"),
-], ids=['missing', 'not-a-bag', 'missing-topic', 'rate', 'clock-rate', 'delay', 'remap'])
+], ids=['missing', 'not-a-bag', 'missing-topic', 'rate', 'clock-rate', 'delay', 'wait',
+        'remap'])
 def test_play_bad_input_is_one_line_and_exit_2(args, expected, small_bag, tmp_path, capsys):
     folder = tmp_path / 'folder'
     folder.mkdir()

@@ -1,8 +1,10 @@
 """``joint-observer play BAG``: publish a bag's topics live at their recorded pace, with /clock.
 
 What ``ros2 bag play --clock`` does, for a plain venv: see :mod:`joint_observer.live.player`.
-Uses the environment's ROS_DOMAIN_ID and discovery range. Ctrl-C stops at once and prints
-what was played.
+Uses the environment's ROS_DOMAIN_ID and discovery range. Waits (``--wait``, 10 s) until
+every played topic has a subscriber, so nodes started before it get the bag's first
+message; skips, with one line each, the topics whose message type is not installed.
+Ctrl-C stops at once and prints what was played.
 """
 
 from __future__ import annotations
@@ -35,10 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
                         help='remap topics, as ros2 bag play --remap (e.g. '
                              '/joint_states:=/robot/joint_states; /clock too)')
-    parser.add_argument('--wait-for-subscribers', action='store_true',
-                        help='start only once every played topic has a subscriber')
     parser.add_argument('--wait', type=float, default=10.0, metavar='S',
-                        help='how long --wait-for-subscribers waits (default 10)')
+                        help='before playing, wait up to S s until every played topic has a '
+                             'subscriber (counted through the graph), then play anyway, '
+                             'naming those with none; 0: play at once (default 10)')
+    parser.add_argument('--wait-for-subscribers', action='store_true',
+                        help='refuse to play (exit 2) if a played topic still has no '
+                             'subscriber after --wait')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,9 +64,10 @@ def run(args: argparse.Namespace) -> int:
         if not getattr(args, name) > 0:
             msg = f'--{name.replace("_", "-")} must be > 0, found {getattr(args, name):g}'
             raise CliError(msg)
-    if args.delay < 0:
-        msg = f'--delay must be >= 0 s, found {args.delay:g}'
-        raise CliError(msg)
+    for name in ('delay', 'wait'):
+        if not getattr(args, name) >= 0:
+            msg = f'--{name} must be >= 0 s, found {getattr(args, name):g}'
+            raise CliError(msg)
     remap_args(args.remap)  # a malformed one is refused before the bag is read
     stream = BagStream(args.bag, args.topics, exclude=[CLOCK_TOPIC] if args.clock else [])
     if stream.warning:
@@ -73,8 +79,15 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signal() as stop, player_node(remaps=args.remap) as node:
         player = Player(node, stream, rate=args.rate, loop=args.loop, clock=args.clock,
                         clock_rate=args.clock_rate, stop=stop)
-        if args.wait_for_subscribers:
-            player.wait_for_subscribers(args.wait)
+        for topic, why in player.skipped.items():
+            print(f'skipped {topic}: {why}', file=sys.stderr)
+        if args.wait > 0 and player.unmatched():
+            print(f'waiting up to {args.wait:g} s for subscribers of '
+                  f'{", ".join(player.unmatched())} (--wait)', flush=True)
+        missing = player.wait_for_subscribers(args.wait, strict=args.wait_for_subscribers)
+        if missing and args.wait > 0:  # --wait 0: the user's choice, no warning
+            print(f'warning: no subscriber for {", ".join(missing)} after {args.wait:g} s; '
+                  'playing anyway', file=sys.stderr)
         print(f'playing {args.bag}: {", ".join(stream.topics) or "no topics"} at {args.rate:g}x'
               f'{" with " + CLOCK_TOPIC if args.clock else ""}'
               f'{", looping until Ctrl-C" if args.loop else ""}', flush=True)

@@ -15,6 +15,13 @@ time of the message it is handling (as with ``ros2 bag play --clock``). With ``-
 the clock holds the bag's start time until playback begins. Each loop starts the clock
 again at the bag's start (the time jumps back, as with ``ros2 bag play --loop``).
 
+Before the first message the player waits (:meth:`Player.wait_for_subscribers`) until
+every played topic has a matched subscription, counted through the graph
+(``Publisher.get_subscription_count``), /clock holding the bag's start meanwhile: a node
+up before ``play`` gets the bag's first message. A topic whose message type is not
+installed here is skipped (:attr:`Player.skipped`, one line each), unless it was asked
+for by name.
+
 QoS: ``joint_states*`` topics are published best effort (sensor data, depth 100: a
 subscriber with ``qos_profile_sensor_data`` matches), the others reliable (depth 100),
 /clock best effort depth 1 (as rclpy's time source subscribes).
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import os
 import threading
 import time
 from collections import Counter
@@ -49,6 +57,12 @@ if TYPE_CHECKING:
 
 CLOCK_TOPIC = '/clock'
 DEPTH = 100
+#: s that the end of playback waits for the reliable topics' last messages to be acknowledged
+FLUSH_TIMEOUT = 5.0
+#: how the player's publishers send: in publish() itself, not from Fast DDS's own thread, so
+#: that the last messages are out before the node is destroyed (asynchronously, the last
+#: 16 of 300 joint states were lost at exit in 1 run in 5 of test_play's)
+PUBLICATION_MODE = ('RMW_FASTRTPS_PUBLICATION_MODE', 'SYNCHRONOUS')
 
 
 class PlayError(JointObserverError):
@@ -113,6 +127,8 @@ class BagStream:
                  *, exclude: Iterable[str] = ()) -> None:
         """Open ``path`` and choose ``topics`` (None: all but ``exclude``); BagError if bad."""
         self.source = resolve(path)
+        #: whether the topics were asked for by name (not all of the bag's)
+        self.named = topics is not None
         self.warning = ''
         self._salvaged: list[RawMessage] | None = None
         try:
@@ -139,10 +155,15 @@ class BagStream:
         self.warning = f'the bag is damaged, playing what was salvaged: {report}'
         self.start_ns = self._salvaged[0].log_time if self._salvaged else None
 
+    def leave_out(self, topics: Iterable[str]) -> None:
+        """Play none of ``topics`` (the first message's time is kept: the bag's own)."""
+        for topic in topics:
+            self.topics.pop(topic, None)
+
     def __iter__(self) -> Iterator[RawMessage]:
         """The chosen messages in log-time order; DamagedBagError where the bag breaks."""
         if self._salvaged is not None:
-            yield from self._salvaged
+            yield from (m for m in self._salvaged if m.topic in self.topics)
             return
         with open_reader(self.source) as reader:
             connections = [c for c in reader.connections if c.topic in self.topics]
@@ -206,9 +227,18 @@ class Player:
         self.stop = stop or threading.Event()
         self.pacer = Pacer(rate, self.stop)
         self.clock_period = round(NS_PER_S / clock_rate) if clock else 0
-        types = {topic: message_type(msgtype, PlayError, 'publish it',
-                                     ', or leave the topic out with --topics')
-                 for topic, msgtype in stream.topics.items()}
+        #: the topics left out, each with why: a message type not installed here
+        self.skipped: dict[str, str] = {}
+        types = {}
+        for topic, msgtype in stream.topics.items():
+            try:
+                types[topic] = message_type(msgtype, PlayError, 'publish it',
+                                            ', or leave the topic out with --topics')
+            except PlayError as err:
+                if stream.named:  # asked for by name: refused, not skipped
+                    raise
+                self.skipped[topic] = str(err)
+        stream.leave_out(self.skipped)
         self.publishers = {topic: node.create_publisher(cls, topic, publisher_qos(topic))
                            for topic, cls in types.items()}
         self.clock = None
@@ -222,15 +252,32 @@ class Player:
         """The played topics no subscription has matched yet."""
         return [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
 
-    def wait_for_subscribers(self, timeout: float) -> None:
-        """Wait until every played topic has a matched subscription; PlayError after timeout s."""
-        deadline = time.monotonic() + timeout
+    def wait_for_subscribers(self, timeout: float, *, strict: bool = False) -> list[str]:
+        """Wait until every played topic has a matched subscription, at most ``timeout`` s.
+
+        /clock holds the bag's start meanwhile (a node on sim time has a clock before the
+        first sample). Returns the topics still without a subscriber (none if stopped); with
+        ``strict``, PlayError names them instead.
+        """
+        deadline = time.monotonic_ns() + round(timeout * NS_PER_S)
         while (missing := self.unmatched()) and not self.stop.is_set():
-            if time.monotonic() > deadline:
-                msg = (f'no subscriber matched {", ".join(missing)} within {timeout:g} s; '
-                       'start the subscribers first, or play without --wait-for-subscribers')
-                raise PlayError(msg)
-            self.stop.wait(0.01)
+            if time.monotonic_ns() >= deadline:
+                if strict:
+                    msg = (f'no subscriber matched {", ".join(missing)} within {timeout:g} s; '
+                           'start the subscribers first, or play without '
+                           '--wait-for-subscribers')
+                    raise PlayError(msg)
+                return missing
+            self.hold_clock(0.01)
+        return []
+
+    def flush(self, timeout: float = FLUSH_TIMEOUT) -> list[str]:
+        """Wait until the reliable topics' messages are acknowledged; the topics still not."""
+        from rclpy.duration import Duration
+
+        end = time.monotonic() + timeout
+        return [t for t, p in self.publishers.items()
+                if not p.wait_for_all_acked(Duration(seconds=max(0.0, end - time.monotonic())))]
 
     def _tick(self, ns: int) -> None:
         if self.clock is not None:
@@ -241,6 +288,7 @@ class Player:
         """Publish the bag's start time on /clock for ``seconds`` of wall time (``--delay``)."""
         start = self.stream.start_ns
         if start is None or seconds <= 0:
+            self.stop.wait(max(seconds, 0))
             return
         period = self.clock_period or NS_PER_S // 100
         end = time.monotonic_ns() + round(seconds * NS_PER_S)
@@ -265,6 +313,7 @@ class Player:
             self.stats.wall_ns = time.monotonic_ns() - first_deadline
             if not self.loop or self.stats.warning:
                 break
+        self.flush()
         return self.stats
 
     def _pass(self, start: int, messages: Iterator[RawMessage]) -> int:
@@ -333,10 +382,25 @@ def player_node(name: str = 'joint_observer_player', remaps: Iterable[str] = ())
     context = Context()
     rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = Node(name, context=context, start_parameter_services=False)
+        with _environment(*PUBLICATION_MODE):  # read as the node's participant is made
+            node = Node(name, context=context, start_parameter_services=False)
         try:
             yield node
         finally:
             node.destroy_node()
     finally:
         context.try_shutdown()
+
+
+@contextlib.contextmanager
+def _environment(variable: str, value: str) -> Iterator[None]:
+    """``variable`` set to ``value`` in the block, as it was after."""
+    before = os.environ.get(variable)
+    os.environ[variable] = value
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(variable, None)
+        else:
+            os.environ[variable] = before
