@@ -580,7 +580,8 @@ def test_find_topic_errors_list_the_topics_that_are_there(tmp_path: Path) -> Non
         tmp_path / 'two', {'/a': JOINT_STATE, '/b': JOINT_STATE, '/c': MULTI_ARRAY}
     )
     with pytest.raises(
-        BagError, match=r"2 topics of type sensor_msgs/msg/JointState: \['/a', '/b'\]"
+        BagError, match=r'2 topics of type sensor_msgs/msg/JointState and none or several named '
+        r'joint_states; pass the one to use with --topic \(candidates: /a, /b\)'
     ):
         find_topic(ambiguous, JOINT_STATE)
     with pytest.raises(

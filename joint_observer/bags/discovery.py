@@ -62,24 +62,25 @@ def find_topic(path: str | Path, msgtype: str, preferred: str | None = None) -> 
 
     Raises:
         BagError: no such topic, or a choice that is not unique; the message lists the
-            topics that are there.
+            topics of that type (the candidates of ``--topic``) and, for a topic not there,
+            every topic.
 
     """
     msgtype = normalize_msgtype(msgtype)
     topics = readable_topics(path)
+    candidates = sorted(name for name, info in topics.items() if info.msgtype == msgtype)
     if preferred is not None:
         match = resolve_topic(preferred, topics)
         if match is None:
             msg = (
-                f'{path}: topic {preferred!r} is not in the bag; '
-                f'topics there: {describe_topics(topics)}'
+                f'{path}: topic {preferred!r} is not in the bag; topics there: '
+                f'{describe_topics(topics)}; of type {msgtype}: {", ".join(candidates) or "none"}'
             )
             raise BagError(msg)
         if topics[match].msgtype != msgtype:
             msg = f'{path}: topic {match!r} has type {topics[match].msgtype}, expected {msgtype}'
             raise BagError(msg)
         return match
-    candidates = sorted(name for name, info in topics.items() if info.msgtype == msgtype)
     if len(candidates) == 1:
         return candidates[0]
     if not candidates:
@@ -93,7 +94,7 @@ def find_topic(path: str | Path, msgtype: str, preferred: str | None = None) -> 
     if len(named) == 1:
         return named[0]
     msg = (
-        f'{path}: {len(candidates)} topics of type {msgtype}: {candidates}; expected one, '
-        'or one named joint_states; pass the topic to use'
+        f'{path}: {len(candidates)} topics of type {msgtype} and none or several named '
+        f'joint_states; pass the one to use with --topic (candidates: {", ".join(candidates)})'
     )
     raise BagError(msg)

@@ -7,6 +7,7 @@ corrupt metadata.yaml, a file that is not MCAP or SQLite.
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 from typing import Any
@@ -16,6 +17,7 @@ import yaml
 from joint_observer.core.errors import BagError
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
+ROS1_MAGIC = b'#ROSBAG V'
 SQLITE_MAGIC = b'SQLite format 3\x00'
 STORAGE_SUFFIX = {'.mcap': 'mcap', '.db3': 'sqlite3'}
 MAGIC = {'mcap': MCAP_MAGIC, 'sqlite3': SQLITE_MAGIC}
@@ -55,6 +57,7 @@ def resolve(path: str | Path) -> BagSource:
         raise BagError(msg)
     if path.is_file():
         storage = STORAGE_SUFFIX.get(path.suffix)
+        refuse_ros1(path)
         if storage is None:
             msg = f'{path} is not a bag: {EXPECTED}, found a file with suffix {path.suffix!r}'
             raise BagError(msg)
@@ -63,6 +66,23 @@ def resolve(path: str | Path) -> BagSource:
     if (path / 'metadata.yaml').is_file():
         return _from_metadata(path)
     return _from_folder(path)
+
+
+def ros1_command(file: Path) -> str:
+    """The command line converting the ROS 1 bag ``file`` to a rosbag2 (MCAP) beside it."""
+    dst = file.with_name(file.stem + '_ros2')
+    return (f'rosbags-convert --src {shlex.quote(str(file))} --dst {shlex.quote(str(dst))} '
+            '--dst-storage mcap --dst-typestore ros2_jazzy')
+
+
+def refuse_ros1(file: Path) -> None:
+    """BagError naming ``rosbags-convert`` if ``file`` is a ROS 1 bag (suffix or magic)."""
+    with file.open('rb') as stream:
+        head = stream.read(len(ROS1_MAGIC))
+    if file.suffix == '.bag' or head == ROS1_MAGIC:
+        msg = (f'{file} is a ROS 1 bag, not a rosbag2 one; convert it with rosbags (installed '
+               f'with this package): {ros1_command(file)}')
+        raise BagError(msg)
 
 
 def check_magic(file: Path, storage: str) -> None:
@@ -82,6 +102,9 @@ def check_magic(file: Path, storage: str) -> None:
 def _from_folder(path: Path) -> BagSource:
     """A folder without metadata.yaml (e.g. a recording that died): read its single bag file."""
     files = sorted(f for f in path.iterdir() if f.is_file() and f.suffix in STORAGE_SUFFIX)
+    ros1 = sorted(f for f in path.iterdir() if f.is_file() and f.suffix == '.bag')
+    if not files and len(ros1) == 1:
+        refuse_ros1(ros1[0])
     if len(files) != 1:
         found = [f.name for f in sorted(path.iterdir())][:10]
         msg = (
