@@ -252,12 +252,14 @@ def test_play_waits_for_its_subscribers_so_a_node_up_before_it_gets_every_messag
     # no --delay: play itself waits until each topic's subscription is matched
     out, err = finish(play(small_bag, collector, strict=False))
     assert 'warning' not in err, err
+    def missing() -> list[int]:
+        return sorted(set(range(N_STATES)) - {(t - T0) // DT for t, _ in collector.states})
+
     wait_for(lambda: len(collector.states) == N_STATES
              and len(collector.commands) == N_STATES // COMMAND_EVERY,
              lambda: f'every message (got {len(collector.states)} of {N_STATES} joint states, '
-                     f'{len(collector.commands)} commands; missing '
-                     f'{sorted(set(range(N_STATES)) - {(t - T0) // DT for t, _ in collector.states})}'
-                     f' {collector.commands[:3]}); play said:\n{out}')
+                     f'{len(collector.commands)} commands; missing {missing()}); play said:\n'
+                     f'{out}')
     assert [s for s, _ in collector.states] == [T0 + k * DT for k in range(N_STATES)]
     assert collector.commands == [float(k) for k in range(0, N_STATES, COMMAND_EVERY)]
     assert collector.clock[0] == T0

@@ -19,7 +19,7 @@ import pytest
 import yaml
 from ros_fixtures import wait_for
 
-from joint_observer.bags import read_messages
+from joint_observer.bags import read_messages_tolerant
 from joint_observer.cli import main
 from joint_observer.core.config import ANY_JOINT, load
 
@@ -76,19 +76,15 @@ def test_both_console_scripts_start_on_the_tuned_file_and_publish(tmp_path, ros)
         probe.create_subscription(JointState, f'{ns}/{topic}', got[name].append, 100)
     procs = {name: _console(name, params, ns, 'joint_states:=robot/joint_states')
              for name in NODES}
-    sent = list(read_messages(ARM, ['/joint_states']))
+    sent = [m.raw for m in read_messages_tolerant(ARM, ['/joint_states'])[0]]  # CDR as recorded
     try:
         def fed() -> bool:
             for name, proc in procs.items():
                 assert proc.poll() is None, f'{name} exited:\n{proc.communicate()[0]}'
             if samples.get_subscription_count() < len(procs):  # not matched: nothing lost
                 return False
-            for m in sent[:10]:
-                msg = JointState(name=list(m.msg.name), position=list(m.msg.position),
-                                 velocity=list(m.msg.velocity), effort=list(m.msg.effort))
-                msg.header.stamp.sec = m.msg.header.stamp.sec
-                msg.header.stamp.nanosec = m.msg.header.stamp.nanosec
-                samples.publish(msg)
+            for raw in sent[:10]:
+                samples.publish(raw)  # serialized: published as it is
             del sent[:10]
             return all(len(v) > 20 for v in got.values())
 

@@ -10,8 +10,12 @@ Ctrl-C stops at once and prints what was played.
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from joint_observer.cli import CliError
+
+if TYPE_CHECKING:
+    from joint_observer.live.player import Player
 
 HELP = 'publish a rosbag2 bag live at its recorded pace (scaled by --rate), with /clock'
 
@@ -44,6 +48,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--wait-for-subscribers', action='store_true',
                         help='refuse to play (exit 2) if a played topic still has no '
                              'subscriber after --wait')
+
+
+def _wait(player: Player, seconds: float, *, strict: bool) -> None:
+    """Wait up to ``seconds`` for the played topics' subscribers, saying so; warn of those none."""
+    import sys
+
+    if seconds > 0 and player.unmatched():
+        print(f'waiting up to {seconds:g} s for subscribers of {", ".join(player.unmatched())} '
+              '(--wait)', flush=True)
+    missing = player.wait_for_subscribers(seconds, strict=strict)
+    if missing and seconds > 0:  # --wait 0: the user's choice, no warning
+        print(f'warning: no subscriber for {", ".join(missing)} after {seconds:g} s; '
+              'playing anyway', file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,13 +98,7 @@ def run(args: argparse.Namespace) -> int:
                         clock_rate=args.clock_rate, stop=stop)
         for topic, why in player.skipped.items():
             print(f'skipped {topic}: {why}', file=sys.stderr)
-        if args.wait > 0 and player.unmatched():
-            print(f'waiting up to {args.wait:g} s for subscribers of '
-                  f'{", ".join(player.unmatched())} (--wait)', flush=True)
-        missing = player.wait_for_subscribers(args.wait, strict=args.wait_for_subscribers)
-        if missing and args.wait > 0:  # --wait 0: the user's choice, no warning
-            print(f'warning: no subscriber for {", ".join(missing)} after {args.wait:g} s; '
-                  'playing anyway', file=sys.stderr)
+        _wait(player, args.wait, strict=args.wait_for_subscribers)
         print(f'playing {args.bag}: {", ".join(stream.topics) or "no topics"} at {args.rate:g}x'
               f'{" with " + CLOCK_TOPIC if args.clock else ""}'
               f'{", looping until Ctrl-C" if args.loop else ""}', flush=True)

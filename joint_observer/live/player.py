@@ -201,6 +201,15 @@ class Pacer:
             self.stop.wait(left / NS_PER_S)
 
 
+def _installed(msgtype: str) -> type | PlayError:
+    """The rclpy class of ``msgtype``, or the PlayError saying it is not installed here."""
+    try:
+        return message_type(msgtype, PlayError, 'publish it',
+                            ', or leave the topic out with --topics')
+    except PlayError as err:
+        return err
+
+
 def clock_message(ns: int) -> Clock:
     """A rosgraph_msgs/Clock of ``ns`` nanoseconds."""
     from rosgraph_msgs.msg import Clock
@@ -227,17 +236,13 @@ class Player:
         self.stop = stop or threading.Event()
         self.pacer = Pacer(rate, self.stop)
         self.clock_period = round(NS_PER_S / clock_rate) if clock else 0
+        found = {topic: _installed(msgtype) for topic, msgtype in stream.topics.items()}
+        types = {topic: cls for topic, cls in found.items() if isinstance(cls, type)}
+        errors = {topic: err for topic, err in found.items() if isinstance(err, PlayError)}
+        if errors and stream.named:  # asked for by name: refused, not skipped
+            raise next(iter(errors.values()))
         #: the topics left out, each with why: a message type not installed here
-        self.skipped: dict[str, str] = {}
-        types = {}
-        for topic, msgtype in stream.topics.items():
-            try:
-                types[topic] = message_type(msgtype, PlayError, 'publish it',
-                                            ', or leave the topic out with --topics')
-            except PlayError as err:
-                if stream.named:  # asked for by name: refused, not skipped
-                    raise
-                self.skipped[topic] = str(err)
+        self.skipped = {topic: str(err) for topic, err in errors.items()}
         stream.leave_out(self.skipped)
         self.publishers = {topic: node.create_publisher(cls, topic, publisher_qos(topic))
                            for topic, cls in types.items()}

@@ -49,7 +49,7 @@ class Source(Protocol):
         """Estimate resets so far, by reason."""
 
     def age(self, now: int) -> float:
-        """Seconds from the last used sample's arrival to ``now`` (ns, one clock); inf before any."""
+        """Seconds from the last used sample's arrival to ``now`` (ns); inf before any."""
 
     def lag(self) -> float:
         """Seconds from the last used sample's stamp to its arrival; nan before any."""

@@ -75,8 +75,8 @@ from joint_observer.core.config import SimJointConfig, make_simulator
 from joint_observer.core.faults import FaultInjector, parse_faults
 from joint_observer.core.pipeline import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
-from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes import diagnostics
+from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
