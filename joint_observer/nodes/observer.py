@@ -25,10 +25,10 @@ Publishes (reliable, depth 10):
   upper triangle ``P_qq, P_qv, P_qa, P_vv, P_va, P_aa`` before the innovation.
 - ``/diagnostics`` every ``diagnostics_period``: one status ``<node name>: estimator``,
   hardware_id = the joints; ERROR when no usable sample came for longer than ``timeout``
-  (or ever) on the node's clock, whatever clock the stamps are in, WARN when samples were dropped in the period (outliers included), else OK.
-  Besides the counts by reason, ``outliers <joint>``: the readings of each joint the
-  outlier gate rejected. A sample with an outlier is still estimated (its joint
-  predicted only) and published.
+  (or ever) on the node's clock, whatever clock the stamps are in, WARN when samples were
+  dropped in the period (outliers included), else OK. Besides the counts by reason,
+  ``outliers <joint>``: the readings of each joint the outlier gate rejected. A sample
+  with an outlier is still estimated (its joint predicted only) and published.
 
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
