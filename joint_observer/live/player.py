@@ -60,8 +60,9 @@ DEPTH = 100
 #: s that the end of playback waits for the reliable topics' last messages to be acknowledged
 FLUSH_TIMEOUT = 5.0
 #: how the player's publishers send: in publish() itself, not from Fast DDS's own thread, so
-#: that the last messages are out before the node is destroyed (asynchronously, the last
-#: 16 of 300 joint states were lost at exit in 1 run in 5 of test_play's)
+#: that the last messages are out before the node is destroyed (asynchronously, the last 6
+#: to 16 of 300 joint states, and at times the last command, were lost at exit in 9 of 36
+#: runs of test_play's test_play_waits_for_its_subscribers...; 0 of 20 since)
 PUBLICATION_MODE = ('RMW_FASTRTPS_PUBLICATION_MODE', 'SYNCHRONOUS')
 
 
