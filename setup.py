@@ -28,10 +28,16 @@ setup(
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
         (f'share/{PACKAGE}/config/scenarios', glob('config/scenarios/*.yaml')),
-        (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
+        (f'share/{PACKAGE}/launch', sorted(glob('launch/*.launch.py'))),
         *bag_data_files(),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'rosbags', 'mcap', 'mcap-ros2-support'],
+    # package.xml's exec_depends that pip can install, by their pip names (the ROS packages
+    # come with the ROS install or the ros-jazzy-* wheels of requirements.txt); checked by
+    # test/test_packaging.py
+    install_requires=['numpy', 'scipy', 'PyYAML', 'matplotlib', 'numba', 'rosbags', 'mcap',
+                      'mcap-ros2-support'],
+    # a fleet of bags on a dask cluster (package.xml names them in a comment: no rosdep key)
+    extras_require={'fleet': ['dask', 'distributed']},
     zip_safe=True,
     maintainer='joint_observer developers',
     maintainer_email='joint-observer@example.org',

@@ -35,28 +35,20 @@ from launch.substitutions import (
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from joint_observer.live.launch_args import PACKAGE, boolean
 from joint_observer.live.launcher import NODES, write_lockstep_params
 from launch import LaunchDescription
 
-PACKAGE = 'joint_observer'
 ONE_THREAD = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS')  # 1 unless the environment says
-
-
-def _true(context: LaunchContext, name: str) -> bool:
-    value = LaunchConfiguration(name).perform(context).strip().lower()
-    if value not in ('true', 'false'):
-        msg = f'launch argument {name}:={value!r}: expected true or false'
-        raise ValueError(msg)
-    return value == 'true'
 
 
 def _nodes(context: LaunchContext) -> list[Node]:
     params_file = LaunchConfiguration('params_file').perform(context)
-    if _true(context, 'lockstep'):  # the file with each node's lockstep values over it
+    if boolean(context, 'lockstep'):  # the file with each node's lockstep values over it
         out = Path(tempfile.mkdtemp(prefix='joint_observer_lockstep_')) / 'params.yaml'
         params_file = str(write_lockstep_params(params_file, out))
     env = {name: EnvironmentVariable(name, default_value='1') for name in ONE_THREAD}
-    if _true(context, 'one_process'):
+    if boolean(context, 'one_process'):
         return [Node(package=PACKAGE, executable='loop', output='screen',
                      parameters=[params_file], additional_env=env)]
     return [Node(package=PACKAGE, executable=name, name=name, output='screen',

@@ -54,6 +54,20 @@ ROSDEP_KEYS = {
     'lz4': 'python3-rosbags-pip',
     'backports': 'python3-rosbags-pip',  # backports.zstd, Python < 3.14
 }
+#: rosdep key of an exec_depend -> the pip distribution that provides it; None: a ROS
+#: package, from the ROS install (or the ros-jazzy-* wheels of requirements.txt), never
+#: from setup.py's install_requires
+PIP_NAMES: dict[str, str | None] = {
+    **{key: None for key in ROSDEP_KEYS.values() if not key.startswith('python3-')},
+    'python3-numpy': 'numpy',
+    'python3-scipy': 'scipy',
+    'python3-yaml': 'PyYAML',
+    'python3-matplotlib': 'matplotlib',
+    'python3-numba': 'numba',
+    'python3-rosbags-pip': 'rosbags',
+    'python3-mcap-pip': 'mcap',
+    'python3-mcap-ros2-support-pip': 'mcap-ros2-support',
+}
 #: optional imports with no rosdep key (ros/rosdistro rosdep/python.yaml has none): imported
 #: only behind an ImportError that names the pip packages, which requirements.txt lists and a
 #: package.xml comment names; top-level import name -> pip packages
@@ -256,3 +270,39 @@ def test_pip_install_puts_console_scripts_on_bin() -> None:
     assert not missing, (
         f"{missing} not in {bindir}: pip took setup.cfg's lib/joint_observer script dir "
         '(legacy `setup.py develop`); reinstall with a PEP 517 pip (`pip install -e .`)')
+
+
+def _setup_keyword(name: str) -> object:
+    """The literal value of keyword ``name`` of setup.py's ``setup()`` call."""
+    tree = ast.parse((REPO_ROOT / 'setup.py').read_text(encoding='utf-8'))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, 'id', None) == 'setup':
+            for keyword in node.keywords:
+                if keyword.arg == name:
+                    return ast.literal_eval(keyword.value)
+    pytest.fail(f'setup.py calls setup() without a literal {name}=')
+
+
+def _exec_depends(root: ET.Element) -> list[str]:
+    return [(el.text or '').strip() for tag in ('depend', 'exec_depend')
+            for el in root.iter(tag)]
+
+
+def test_install_requires_agrees_with_package_xml() -> None:
+    """A pip install gets what a rosdep install gets: `pip install .` then runs every command."""
+    depends = _exec_depends(_package_xml())
+    unknown = sorted(key for key in depends if key not in PIP_NAMES)
+    assert not unknown, f'no pip name known for the exec_depends {unknown}: add them to PIP_NAMES'
+    wanted = sorted(PIP_NAMES[key] or '' for key in depends if PIP_NAMES[key])
+    requires = _setup_keyword('install_requires')
+    assert isinstance(requires, list)
+    names = sorted(re.split(r'[<>=!~;\[ ]', r, maxsplit=1)[0] for r in requires)
+    assert names == wanted, (
+        f"setup.py install_requires {names} != package.xml's exec_depends as pip names "
+        f'{wanted}: only in install_requires {sorted(set(names) - set(wanted))}, only in '
+        f'package.xml {sorted(set(wanted) - set(names))}')
+    extras = _setup_keyword('extras_require')
+    assert isinstance(extras, dict)
+    optional = sorted(p for packages in OPTIONAL_PIP.values() for p in packages)
+    assert sorted(p for ps in extras.values() for p in ps) == optional, (
+        f'setup.py extras_require {extras} should hold the optional pip packages {optional}')

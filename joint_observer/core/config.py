@@ -176,6 +176,9 @@ CONTROLLER: tuple[Param, ...] = (
     Param('reference_step_time', 'double', 1.0, 'time of the step after the first estimate',
           's', 0.0, 1e6),
     Param('feedforward', 'bool', False, "add u_ff = (q_ref'' + d q_ref') / b"),
+    Param('allow_multiple_estimators', 'bool', False, 'act on joint_states_estimated while '
+          'more than one node publishes it; false: zero torque until one is left (two '
+          'sources, e.g. a second observer, would be mixed)'),
 )
 
 #: the joints the velocity filler's per-joint values are for; this name stands for the others
@@ -342,6 +345,7 @@ class ControllerConfig(JointModelConfig):
     reference_frequency: float  # Hz
     reference_step_time: float  # s
     feedforward: bool
+    allow_multiple_estimators: bool
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -494,7 +498,8 @@ def parse_controller(raw: Mapping[str, Any], *,
                                                           'reference_amplitude', n),
                             reference_frequency=v['reference_frequency'],
                             reference_step_time=v['reference_step_time'],
-                            feedforward=v['feedforward'])
+                            feedforward=v['feedforward'],
+                            allow_multiple_estimators=v['allow_multiple_estimators'])
 
 
 def parse_velocity_filler(raw: Mapping[str, Any], *,

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from joint_observer.core.errors import ModelError
 
 Array = NDArray[np.float64]
-Status = Literal['ok', 'stale', 'non_finite', 'no_estimate']
+Status = Literal['ok', 'stale', 'non_finite', 'no_estimate', 'multiple_estimators']
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,14 @@ Every command also goes, while the topic has a subscriber, on ``effort_commands_
 (``sensor_msgs/JointState``): header.stamp = the stamp of the estimate the torque was
 computed from (0 for a watchdog command, which answers no estimate), header.frame_id = its
 source (``ok``: the control law; else why the torque is zero: ``stale``, ``no_estimate``,
-``non_finite``), ``name`` = ``joints``, ``position`` and ``velocity`` = the reference x_ref
+``non_finite``, ``multiple_estimators``), ``name`` = ``joints``, ``position`` and ``velocity`` = the reference x_ref
 the law used (rad, rad/s), ``effort`` = the torque (N m). It tells which sample a command
 answers (lockstep) and lets a bag judge tracking and the watchdog's share.
+
+More than one node publishing ``joint_states_estimated`` (a second observer launched by
+mistake) is logged once as an ERROR naming them and reported on ``/diagnostics``
+(:mod:`joint_observer.nodes.publishers`); while it lasts every estimate is answered with
+zero torque (``multiple_estimators``), unless ``allow_multiple_estimators``.
 
 The estimates are taken as serialized bytes and decoded by :mod:`joint_observer.cdr`, the
 commands published pre-serialized, without rclpy's message conversion. A message that does
@@ -52,6 +57,7 @@ from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.publishers import PublisherWatch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 STAMPED_COMMANDS = 'effort_commands_stamped'
@@ -92,6 +98,9 @@ class ControllerNode(Node):
             qos_overriding_options=OVERRIDABLE)
         self.watchdog = self.create_timer(self._watchdog_period(),
                                           quiet_at_stop(self, self._on_watchdog))
+        self.sources = PublisherWatch(
+            self, self.estimates.topic_name, what='estimates',
+            note='zero torque while they are, unless allow_multiple_estimators')
         watch(self, 'controller', lambda: self.config, self._apply)
 
     def _watchdog_period(self) -> float:
@@ -139,14 +148,22 @@ class ControllerNode(Node):
         if self.config.feedforward:
             x_ref, u_ff = self.reference.at(t, self.config.damping, self.config.gain)
             self.x_ref = x_ref
-            return self.feedback.compute(now, self.stamp, self.x_hat, x_ref, u_ff)
+            return self._sourced(self.feedback.compute(now, self.stamp, self.x_hat, x_ref,
+                                                       u_ff))
         x_ref, _ = self.reference.at(t)
         self.x_ref = x_ref
-        return self.feedback.compute(now, self.stamp, self.x_hat, x_ref)
+        return self._sourced(self.feedback.compute(now, self.stamp, self.x_hat, x_ref))
+
+    def _sourced(self, command: Command) -> Command:
+        """``command``, or zero torque while the estimates come from more than one node."""
+        if (command.status != 'ok' or not self.sources.multiple
+                or self.config.allow_multiple_estimators):
+            return command
+        return Command(np.zeros_like(command.effort), 'multiple_estimators', command.age)
 
     def _on_watchdog(self) -> None:
         command = self._compute(self._now())
-        if command.status != 'ok':
+        if command.status not in ('ok', 'multiple_estimators'):  # those answer estimates
             self._send(command, 0)
 
     def _send(self, command: Command, answers: int) -> None:

@@ -10,6 +10,10 @@ CPU in one process than in three (docs/BENCHMARKS.md, ``bench/loop.py``), with e
 callback on one thread: an estimate is computed and its torque sent before the simulator
 takes its next sample.
 
+A publisher outside the process on one of these topics (a second observer) is still
+noticed: each node counts its input's publishers in the ROS graph, not on its subscription
+(:mod:`joint_observer.nodes.publishers`), and the controller answers with zero torque.
+
 Run it like the nodes: ``loop --ros-args --params-file config/default.yaml`` (or
 ``ros2 run joint_observer loop ...``, ``ros2 launch joint_observer demo.launch.py``). The
 nodes run separately when one of them must be restarted, killed or moved on its own.

@@ -30,6 +30,10 @@ Publishes (reliable, depth 10):
   outlier gate rejected. A sample with an outlier is still estimated (its joint
   predicted only) and published.
 
+More than one node publishing ``joint_states`` is logged once as an ERROR naming them and
+reported on ``/diagnostics`` (:mod:`joint_observer.nodes.publishers`): harmless if the
+others publish other joints only, else their samples are mixed with the driver's.
+
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
 The samples are taken as serialized bytes and decoded by :mod:`joint_observer.cdr` (no
@@ -70,6 +74,7 @@ from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.publishers import PublisherWatch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
 
 
@@ -105,6 +110,9 @@ class ObserverNode(Node):
         self.on_estimate: Callable[[Estimate], None] | None = None
         self.command_subscription = None
         self._subscribe_commands()
+        self.sources = PublisherWatch(
+            self, self.samples.topic_name, what='encoder readings',
+            note='harmless if the others publish other joints only: a gripper, a base')
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.diagnostics_timer = self.create_timer(
             self.config.diagnostics_period,

@@ -28,6 +28,10 @@ one the controller's watchdog must refuse (its stamp is older than ``estimate_ti
 catching up a lag that never shrinks would keep every estimate stale for the whole run,
 while skipping costs the observer one longer dt, which it takes from the stamps.
 
+More than one node publishing its commands (``effort_commands``, lockstep:
+``effort_commands_stamped``) is logged once as an ERROR naming them and reported on
+``/diagnostics`` (:mod:`joint_observer.nodes.publishers`).
+
 ``start_subscribers``: the first sample waits until ``joint_states_true`` has that many
 subscribers (the demo's recorder, so that its bag holds the run from the start).
 
@@ -77,6 +81,7 @@ from joint_observer.core.pipeline import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
 from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
+from joint_observer.nodes.publishers import PublisherWatch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
 
 #: s of samples a tick takes at most; a simulator further behind skips the samples it missed
@@ -141,6 +146,9 @@ class SimJointNode(Node):
                 Float64MultiArray, 'effort_commands', quiet_at_stop(self, self._on_command), 10,
                 raw=True)
             self.timer = self.create_timer(self.config.dt, quiet_at_stop(self, self._on_timer))
+        self.sources = PublisherWatch(
+            self, (self.answers if self.lockstep else self.commands).topic_name,
+            what='effort commands')
         watch(self, 'sim_joint', lambda: self.config, self._apply)
 
     def _refuse_command(self, reason: str, found: object) -> None:
