@@ -22,7 +22,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.launch_context import LaunchContext
 from launch_ros.actions import Node
 
-from joint_observer.live.launch_args import boolean, robot_node
+from joint_observer.live.launch_args import arguments, boolean, robot_node
 from launch import LaunchDescription
 
 ESTIMATES = 'joint_states_estimated'
@@ -39,22 +39,13 @@ def _nodes(context: LaunchContext) -> list[Node]:
 def generate_launch_description() -> LaunchDescription:
     """Declare the arguments; start the observer (and the controller)."""
     return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value='',
-                              description='ROS 2 params YAML with an observer section (and a '
-                                          'controller section); empty: the defaults'),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of the nodes and their relative topics'),
-        DeclareLaunchArgument('joint_states', default_value='joint_states',
-                              description='the encoder readings the observer subscribes '
-                                          '(sensor_msgs/JointState)'),
-        DeclareLaunchArgument(ESTIMATES, default_value=ESTIMATES,
-                              description='where the observer publishes its estimates'),
-        DeclareLaunchArgument('use_sim_time', default_value='false',
-                              description='run on /clock (a bag played with its clock)'),
+        *arguments('an observer section (and a controller section)', {
+            'joint_states': 'the encoder readings the observer subscribes '
+                            '(sensor_msgs/JointState)',
+            ESTIMATES: 'where the observer publishes its estimates',
+            'effort_commands': "the controller's torques (std_msgs/Float64MultiArray), "
+                               'e.g. /effort_controller/commands'}),
         DeclareLaunchArgument('controller', default_value='false',
                               description='also start the controller on the estimates'),
-        DeclareLaunchArgument('effort_commands', default_value='effort_commands',
-                              description="the controller's torques (std_msgs/"
-                                          'Float64MultiArray), e.g. /effort_controller/commands'),
         OpaqueFunction(function=_nodes),
     ])

@@ -11,11 +11,11 @@ it; the two must differ. Relative names resolve in ``namespace``.
 
 from __future__ import annotations
 
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import OpaqueFunction
 from launch.launch_context import LaunchContext
 from launch_ros.actions import Node
 
-from joint_observer.live.launch_args import robot_node
+from joint_observer.live.launch_args import arguments, robot_node
 from launch import LaunchDescription
 
 
@@ -26,16 +26,8 @@ def _nodes(context: LaunchContext) -> list[Node]:
 def generate_launch_description() -> LaunchDescription:
     """Declare the arguments; start the velocity filler."""
     return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value='',
-                              description='ROS 2 params YAML with a velocity_filler section; '
-                                          'empty: the defaults'),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of the node and its relative topics'),
-        DeclareLaunchArgument('joint_states', default_value='joint_states',
-                              description='the readings it subscribes (sensor_msgs/JointState)'),
-        DeclareLaunchArgument('joint_states_filled', default_value='joint_states_filled',
-                              description='where it republishes them with velocities'),
-        DeclareLaunchArgument('use_sim_time', default_value='false',
-                              description='run on /clock (a bag played with its clock)'),
+        *arguments('a velocity_filler section', {
+            'joint_states': 'the readings it subscribes (sensor_msgs/JointState)',
+            'joint_states_filled': 'where it republishes them with velocities'}),
         OpaqueFunction(function=_nodes),
     ])

@@ -1,4 +1,4 @@
-"""docs/foxglove/joint_observer.json: every topic and field its plots name is in the bags it is for.
+"""docs/foxglove/joint_observer.json: every topic and field its plots name is in its bags.
 
 The layout is for three kinds of bag (docs/foxglove/README.md): a run of the live graph
 recorded with the covariance topic (every plot); a bag of the demo's topics (``joint-observer

@@ -77,6 +77,16 @@ def _read_by_helper() -> set[str]:
             and isinstance(c.args[where[c.func.id]], ast.Constant)}
 
 
+def _declared_by_helper() -> list[str | None]:
+    """The launch arguments joint_observer.live.launch_args.arguments declares itself."""
+    tree = _tree(REPO_ROOT / 'joint_observer' / 'live' / 'launch_args.py')
+    function = next(n for n in tree.body
+                    if isinstance(n, ast.FunctionDef) and n.name == 'arguments')
+    return [c.args[0].value for c in ast.walk(function) if isinstance(c, ast.Call)
+            and getattr(c.func, 'id', None) == 'DeclareLaunchArgument'
+            and isinstance(c.args[0], ast.Constant)]
+
+
 def _topic_literals(module: str) -> set[str]:
     source = (REPO_ROOT / 'joint_observer' / 'nodes' / f'{module}.py').read_text(
         encoding='utf-8')
@@ -94,6 +104,10 @@ def test_every_argument_read_is_declared_and_every_declared_one_read(name: str) 
     tree = _tree(REPO_ROOT / 'launch' / name)
     names = _constants(tree)
     declared = [_string(c.args[0], names) for c in _calls(tree, 'DeclareLaunchArgument')]
+    for call in _calls(tree, 'arguments'):  # launch_args.arguments: its own and the topics
+        declared += _declared_by_helper()
+        assert isinstance(call.args[1], ast.Dict), ast.dump(call.args[1])
+        declared += [_string(k, names) for k in call.args[1].keys if k is not None]
     assert None not in declared, declared
     read = set(_read_by_helper())
     for call in _calls(tree, 'robot_node'):

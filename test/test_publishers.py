@@ -1,4 +1,4 @@
-"""More than one publisher on a node's input: logged, on /diagnostics, zero torque from the controller.
+"""Two publishers on a node's input: logged, on /diagnostics, zero torque from the controller.
 
 The three nodes run in one process on a background executor (test/ros_fixtures.py), each
 test in a namespace of its own. A second observer (a node of the same class, renamed) starts

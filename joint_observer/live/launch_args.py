@@ -3,13 +3,15 @@
 ``launch/observer.launch.py`` and ``launch/velocity_filler.launch.py`` start one node of this
 package on a robot: a params file (or none: the node's defaults), a namespace, its input
 and output topics remapped, ``use_sim_time``. :func:`robot_node` builds that node from the
-launch arguments; :func:`boolean` reads a true/false argument (``demo.launch.py`` too).
+launch arguments (:func:`arguments` declares them); :func:`boolean` reads a true/false
+argument (``demo.launch.py`` too).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
+from launch.actions import DeclareLaunchArgument
 from launch.launch_context import LaunchContext
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -38,7 +40,7 @@ def robot_node(context: LaunchContext, executable: str, topics: Sequence[str],
     value = {t: LaunchConfiguration(t).perform(context).strip() for t in topics}
     for topic, target in value.items():
         if not target:
-            msg = f'launch argument {topic}:=\'\': give a topic name (default {topic})'
+            msg = f"launch argument {topic}:='': give a topic name (default {topic})"
             raise ValueError(msg)
     remaps = [(t, value[t]) for t in topics]
     for sub in subtopics:
@@ -52,3 +54,22 @@ def robot_node(context: LaunchContext, executable: str, topics: Sequence[str],
     return Node(package=PACKAGE, executable=executable, name=executable, output='screen',
                 namespace=LaunchConfiguration('namespace').perform(context),
                 parameters=parameters, remappings=remaps)
+
+
+def arguments(sections: str, topics: Mapping[str, str]) -> list[DeclareLaunchArgument]:
+    """The arguments :func:`robot_node` reads: the params file, namespace, ``topics``, sim time.
+
+    ``sections``: what the params file holds, in words; ``topics``: each topic argument (its
+    default the node's own name) and its description.
+    """
+    return [
+        DeclareLaunchArgument('params_file', default_value='',
+                              description=f'ROS 2 params YAML with {sections}; empty: the '
+                                          "node's defaults"),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of the nodes and their relative topics'),
+        *(DeclareLaunchArgument(topic, default_value=topic, description=description)
+          for topic, description in topics.items()),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='run on /clock (a bag played with its clock)'),
+    ]

@@ -18,9 +18,10 @@ Every command also goes, while the topic has a subscriber, on ``effort_commands_
 (``sensor_msgs/JointState``): header.stamp = the stamp of the estimate the torque was
 computed from (0 for a watchdog command, which answers no estimate), header.frame_id = its
 source (``ok``: the control law; else why the torque is zero: ``stale``, ``no_estimate``,
-``non_finite``, ``multiple_estimators``), ``name`` = ``joints``, ``position`` and ``velocity`` = the reference x_ref
-the law used (rad, rad/s), ``effort`` = the torque (N m). It tells which sample a command
-answers (lockstep) and lets a bag judge tracking and the watchdog's share.
+``non_finite``, ``multiple_estimators``), ``name`` = ``joints``, ``position`` and
+``velocity`` = the reference x_ref the law used (rad, rad/s), ``effort`` = the torque
+(N m). It tells which sample a command answers (lockstep) and lets a bag judge tracking and
+the watchdog's share.
 
 More than one node publishing ``joint_states_estimated`` (a second observer launched by
 mistake) is logged once as an ERROR naming them and reported on ``/diagnostics``
