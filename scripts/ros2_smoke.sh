@@ -35,7 +35,8 @@ if [ ! -x "$HARNESS/venv/bin/ros2" ]; then
   JOBS=${JOBS:-1} nice "$TOOL/build.sh" "$TOOL/ros2-jazzy-cli-sources.tar.gz" "$HARNESS" \
     || { echo "ros2_smoke: build.sh failed" >&2; exit 2; }
 fi
-WORK=${1:-$(mktemp -d "${TMPDIR:-/tmp}/jo-ros2-smoke.XXXXXX")}
+GIVEN_WORK=${1:-}  # a WORK_DIR the user named is never deleted
+WORK=${GIVEN_WORK:-$(mktemp -d "${TMPDIR:-/tmp}/jo-ros2-smoke.XXXXXX")}
 mkdir -p "$WORK" && WORK=$(cd "$WORK" && pwd)
 LOGS=$WORK/logs; mkdir -p "$LOGS"
 
@@ -49,6 +50,7 @@ PY=$HARNESS/venv/bin/python
 echo "ros2_smoke: WORK=$WORK ROS_DOMAIN_ID=$ROS_DOMAIN_ID harness=$HARNESS"
 
 PASS=0; FAIL=0; FAILED=(); BG=()
+BG_TIMEOUT=${BG_TIMEOUT:-900}  # s: the most a background node may live (each is stopped sooner)
 result() {  # NAME OK(0/1) LOGFILE [WHAT]: one line, the log's tail on a failure
   if [ "$2" -eq 0 ]; then PASS=$((PASS + 1)); echo "PASS  $1${4:+: $4}"
   else FAIL=$((FAIL + 1)); FAILED+=("$1"); echo "FAIL  $1"; sed 's/^/      | /' "$3" | tail -15; fi
@@ -81,12 +83,13 @@ start_bg() {  # NAME TIMEOUT CMD... -> BGPID (timeout leads a process group of i
   BGPID=$!; BG+=("$BGPID")
   echo "      started: $* (pid $BGPID)"
 }
-stop_bg() {  # PID: SIGINT to its process group, SIGKILL after 10 s
-  local pid=$1 i
+stop_bg() {  # PID: SIGINT to its process group, SIGKILL after 20 s; says which it took
+  local pid=$1 i how=SIGINT
   kill -INT -- "-$pid" 2>/dev/null || kill -INT "$pid" 2>/dev/null
-  for i in $(seq 20); do kill -0 "$pid" 2>/dev/null || break; sleep 0.5; done
-  kill -0 "$pid" 2>/dev/null && kill -KILL -- "-$pid" 2>/dev/null
-  wait "$pid" 2>/dev/null
+  for i in $(seq 40); do kill -0 "$pid" 2>/dev/null || break; sleep 0.5; done
+  if kill -0 "$pid" 2>/dev/null; then how="SIGKILL after 20 s"; kill -KILL -- "-$pid" 2>/dev/null; fi
+  { wait "$pid"; } 2>/dev/null
+  echo "      stopped pid $pid ($how)"
   return 0
 }
 stop_all() { local p; for p in "${BG[@]}"; do kill -0 "$p" 2>/dev/null && stop_bg "$p"; done; BG=(); }
@@ -94,7 +97,7 @@ cleanup() {
   stop_all
   timeout -k 5 20 ros2 daemon stop > "$LOGS/daemon_stop.log" 2>&1
   if [ "${KEEP:-0}" = 1 ] || [ "$FAIL" -gt 0 ]; then echo "ros2_smoke: logs kept in $LOGS"
-  elif [ -z "${1:-}" ]; then rm -rf "$WORK"; fi
+  elif [ -z "$GIVEN_WORK" ]; then rm -rf "$WORK"; fi
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
@@ -142,7 +145,7 @@ grep -q "'joint_states_filled'" "$(logfile 'ros2 launch velocity_filler.launch.p
 
 # -------------------------------------------------------------- demo.launch.py
 echo "--- demo.launch.py (one process)"
-start_bg demo 120 ros2 launch joint_observer demo.launch.py
+start_bg demo $BG_TIMEOUT ros2 launch joint_observer demo.launch.py
 check 'demo: ros2 topic echo /joint_states_estimated --once' 40 '^velocity:' \
   ros2 topic echo /joint_states_estimated --once
 check 'demo: ros2 topic hz /joint_states' 25 'average rate: [0-9]' \
@@ -153,12 +156,12 @@ check 'demo: ros2 param get /observer estimator (default.yaml: luenberger)' 20 \
 check 'demo: ros2 param get /controller allow_multiple_estimators' 20 \
   'Boolean value is: False' ros2 param get /controller allow_multiple_estimators
 # a second observer publishing joint_states_estimated: the controller must stop
-start_bg second_observer 60 ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
+start_bg second_observer $BG_TIMEOUT ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
   -r __ns:=/second -r joint_states:=/joint_states -r joint_states_estimated:=/joint_states_estimated
+check 'demo + second observer: zero torque (frame_id)' 40 'multiple_estimators' \
+  ros2 topic echo /effort_commands_stamped --once --field header.frame_id
 check 'demo + second observer: ros2 topic info /joint_states_estimated' 30 'Publisher count: 2' \
   ros2 topic info /joint_states_estimated
-check 'demo + second observer: zero torque (frame_id)' 30 'multiple_estimators' \
-  ros2 topic echo /effort_commands_stamped --once --field header.frame_id
 check 'demo + second observer: /diagnostics ERROR names both' 30 'second/observer' \
   ros2 topic echo /diagnostics --once --filter \
   "'publishers of /joint_states_estimated' in m.status[0].name and m.status[0].level == b'\\x02'"
@@ -168,7 +171,7 @@ check 'demo, second observer stopped: torque from the law again' 30 '^ok$' \
 stop_all
 
 echo "--- demo.launch.py one_process:=false"
-start_bg demo_separate 120 ros2 launch joint_observer demo.launch.py one_process:=false
+start_bg demo_separate $BG_TIMEOUT ros2 launch joint_observer demo.launch.py one_process:=false
 check 'demo separate: ros2 node list' 30 '^/controller$' ros2 node list
 check 'demo separate: ros2 topic echo /effort_commands --once' 40 '^data:' \
   ros2 topic echo /effort_commands --once
@@ -177,9 +180,9 @@ stop_all
 # -------------------------------------------------------------- on a robot (ros2_control)
 echo "--- the README's ros2_control case: a driver on /joint_states, /effort_controller/commands"
 # the driver: sim_joint publishing /joint_states, taking the effort forward-command topic
-start_bg driver 150 ros2 run joint_observer sim_joint --ros-args --params-file "$DEFAULT" \
+start_bg driver $BG_TIMEOUT ros2 run joint_observer sim_joint --ros-args --params-file "$DEFAULT" \
   -r effort_commands:=/effort_controller/commands
-start_bg robot 150 ros2 launch joint_observer observer.launch.py params_file:="$DEFAULT" \
+start_bg robot $BG_TIMEOUT ros2 launch joint_observer observer.launch.py params_file:="$DEFAULT" \
   namespace:=arm joint_states:=/joint_states controller:=true \
   effort_commands:=/effort_controller/commands
 check 'robot: ros2 topic echo /arm/joint_states_estimated --once' 40 '^velocity:' \
@@ -195,13 +198,13 @@ check 'robot: ros2 param get /arm/observer use_sim_time' 20 'Boolean value is: F
 check 'robot: ros2 param list /arm/controller' 20 'feedback_gain' ros2 param list /arm/controller
 stop_bg "$BGPID"
 # the README's ros2 run of the observer on the same driver
-start_bg run_observer 60 ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
+start_bg run_observer $BG_TIMEOUT ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
   -r joint_states:=/joint_states -r __ns:=/arm
 check 'ros2 run observer -r __ns:=/arm: /arm/joint_states_estimated' 40 '^velocity:' \
   ros2 topic echo /arm/joint_states_estimated --once
 stop_bg "$BGPID"
 # use_sim_time:=true: the parameter is set (no /clock: no estimate is expected)
-start_bg sim_time 60 ros2 launch joint_observer observer.launch.py use_sim_time:=true \
+start_bg sim_time $BG_TIMEOUT ros2 launch joint_observer observer.launch.py use_sim_time:=true \
   namespace:=simtime
 check 'observer.launch.py use_sim_time:=true' 30 'Boolean value is: True' \
   ros2 param get /simtime/observer use_sim_time
@@ -215,7 +218,7 @@ cat > "$WORK/filler.yaml" <<'EOF'
     keep_reported_velocity: true
     encoder_noise: [0.002]
 EOF
-start_bg filler 60 ros2 launch joint_observer velocity_filler.launch.py \
+start_bg filler $BG_TIMEOUT ros2 launch joint_observer velocity_filler.launch.py \
   params_file:="$WORK/filler.yaml" joint_states:=/joint_states joint_states_filled:=/joint_states_filled
 check 'filler: ros2 topic echo /joint_states_filled --once' 40 '^velocity:' \
   ros2 topic echo /joint_states_filled --once
