@@ -79,7 +79,7 @@ refuse() {
 start_bg() {  # NAME TIMEOUT CMD... -> BGPID (timeout leads a process group of its own)
   local lf; lf=$(logfile "bg_$1"); shift
   local t=$1; shift
-  timeout -k 5 "$t" "$@" > "$lf" 2>&1 &
+  timeout -k 25 "$t" "$@" > "$lf" 2>&1 &  # -k: ros2 launch's own teardown takes its time
   BGPID=$!; BG+=("$BGPID")
   echo "      started: $* (pid $BGPID)"
 }
@@ -158,16 +158,17 @@ check 'demo: ros2 param get /controller allow_multiple_estimators' 20 \
 # a second observer publishing joint_states_estimated: the controller must stop
 start_bg second_observer $BG_TIMEOUT ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
   -r __ns:=/second -r joint_states:=/joint_states -r joint_states_estimated:=/joint_states_estimated
-check 'demo + second observer: zero torque (frame_id)' 40 'multiple_estimators' \
-  ros2 topic echo /effort_commands_stamped --once --field header.frame_id
+# 15 s of frame_ids (a loaded machine also sends the watchdog's 'stale' among them)
+check 'demo + second observer: zero torque (frame_id)' 15 '^multiple_estimators$' \
+  ros2 topic echo /effort_commands_stamped --field header.frame_id
 check 'demo + second observer: ros2 topic info /joint_states_estimated' 30 'Publisher count: 2' \
   ros2 topic info /joint_states_estimated
 check 'demo + second observer: /diagnostics ERROR names both' 30 'second/observer' \
   ros2 topic echo /diagnostics --once --filter \
   "'publishers of /joint_states_estimated' in m.status[0].name and m.status[0].level == b'\\x02'"
 stop_bg "$BGPID"
-check 'demo, second observer stopped: torque from the law again' 30 '^ok$' \
-  ros2 topic echo /effort_commands_stamped --once --field header.frame_id
+check 'demo, second observer stopped: torque from the law again' 15 '^ok$' \
+  ros2 topic echo /effort_commands_stamped --field header.frame_id
 stop_all
 
 echo "--- demo.launch.py one_process:=false"
