@@ -76,6 +76,17 @@ refuse() {
   [ "$rc" -ne 0 ] && grep -Eq -- "$re" "$lf"
   result "$name" $? "$lf" "exit $rc, $(grep -Em1 -- "$re" "$lf" | cut -c1-120)"
 }
+# await WHAT TIMEOUT REGEX CMD...: run CMD every 2 s until it prints REGEX (a node coming up
+# on a loaded machine: imports, the numba cache); says how long it took, or fails
+await() {
+  local what=$1 t=$2 re=$3 start=$SECONDS lf; shift 3; lf=$(logfile "await $what")
+  while [ $((SECONDS - start)) -lt "$t" ]; do
+    timeout -k 5 30 "$@" > "$lf" 2>&1
+    if grep -Eq -- "$re" "$lf"; then echo "      up after $((SECONDS - start)) s: $what"; return 0; fi
+    sleep 2
+  done
+  result "$what within $t s" 1 "$lf"
+}
 start_bg() {  # NAME TIMEOUT CMD... -> BGPID (timeout leads a process group of its own)
   local lf; lf=$(logfile "bg_$1"); shift
   local t=$1; shift
@@ -146,6 +157,7 @@ grep -q "'joint_states_filled'" "$(logfile 'ros2 launch velocity_filler.launch.p
 # -------------------------------------------------------------- demo.launch.py
 echo "--- demo.launch.py (one process)"
 start_bg demo $BG_TIMEOUT ros2 launch joint_observer demo.launch.py
+await 'demo: /joint_states_estimated published' 240 '^/joint_states_estimated$' ros2 topic list
 check 'demo: ros2 topic echo /joint_states_estimated --once' 40 '^velocity:' \
   ros2 topic echo /joint_states_estimated --once
 check 'demo: ros2 topic hz /joint_states' 25 'average rate: [0-9]' \
@@ -158,6 +170,7 @@ check 'demo: ros2 param get /controller allow_multiple_estimators' 20 \
 # a second observer publishing joint_states_estimated: the controller must stop
 start_bg second_observer $BG_TIMEOUT ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
   -r __ns:=/second -r joint_states:=/joint_states -r joint_states_estimated:=/joint_states_estimated
+await 'the second observer' 240 '^/second/observer$' ros2 node list
 # 15 s of frame_ids (a loaded machine also sends the watchdog's 'stale' among them)
 check 'demo + second observer: zero torque (frame_id)' 15 '^multiple_estimators$' \
   ros2 topic echo /effort_commands_stamped --field header.frame_id
@@ -173,6 +186,7 @@ stop_all
 
 echo "--- demo.launch.py one_process:=false"
 start_bg demo_separate $BG_TIMEOUT ros2 launch joint_observer demo.launch.py one_process:=false
+await 'demo separate: /controller' 240 '^/controller$' ros2 node list
 check 'demo separate: ros2 node list' 30 '^/controller$' ros2 node list
 check 'demo separate: ros2 topic echo /effort_commands --once' 40 '^data:' \
   ros2 topic echo /effort_commands --once
@@ -186,6 +200,7 @@ start_bg driver $BG_TIMEOUT ros2 run joint_observer sim_joint --ros-args --param
 start_bg robot $BG_TIMEOUT ros2 launch joint_observer observer.launch.py params_file:="$DEFAULT" \
   namespace:=arm joint_states:=/joint_states controller:=true \
   effort_commands:=/effort_controller/commands
+await 'robot: /arm/controller' 240 '^/arm/controller$' ros2 node list
 check 'robot: ros2 topic echo /arm/joint_states_estimated --once' 40 '^velocity:' \
   ros2 topic echo /arm/joint_states_estimated --once
 check 'robot: ros2 topic echo /effort_controller/commands --once' 40 '^data:' \
@@ -201,12 +216,14 @@ stop_bg "$BGPID"
 # the README's ros2 run of the observer on the same driver
 start_bg run_observer $BG_TIMEOUT ros2 run joint_observer observer --ros-args --params-file "$DEFAULT" \
   -r joint_states:=/joint_states -r __ns:=/arm
+await 'ros2 run observer in /arm' 240 '^/arm/observer$' ros2 node list
 check 'ros2 run observer -r __ns:=/arm: /arm/joint_states_estimated' 40 '^velocity:' \
   ros2 topic echo /arm/joint_states_estimated --once
 stop_bg "$BGPID"
 # use_sim_time:=true: the parameter is set (no /clock: no estimate is expected)
 start_bg sim_time $BG_TIMEOUT ros2 launch joint_observer observer.launch.py use_sim_time:=true \
   namespace:=simtime
+await 'the observer in /simtime' 240 '^/simtime/observer$' ros2 node list
 check 'observer.launch.py use_sim_time:=true' 30 'Boolean value is: True' \
   ros2 param get /simtime/observer use_sim_time
 stop_bg "$BGPID"
@@ -221,6 +238,7 @@ cat > "$WORK/filler.yaml" <<'EOF'
 EOF
 start_bg filler $BG_TIMEOUT ros2 launch joint_observer velocity_filler.launch.py \
   params_file:="$WORK/filler.yaml" joint_states:=/joint_states joint_states_filled:=/joint_states_filled
+await 'the velocity filler' 240 '^/velocity_filler$' ros2 node list
 check 'filler: ros2 topic echo /joint_states_filled --once' 40 '^velocity:' \
   ros2 topic echo /joint_states_filled --once
 check 'filler: ros2 param get /velocity_filler keep_reported_velocity (the file: true)' 20 \
