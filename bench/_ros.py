@@ -143,7 +143,10 @@ class Burst:
 
 def _publish_burst(publisher: Publisher, msg: JointState, rate: float, count: int,
                    stamping: str) -> Burst:
+    """Publish ``count`` messages at ``rate``: positions ``0.5 sin(k 1e-3 + i)``, joint i."""
     import math
+
+    joints = range(len(msg.name))
 
     period = round(NS_PER_S / rate)
     start = time.time_ns() + 2_000_000
@@ -158,14 +161,18 @@ def _publish_burst(publisher: Publisher, msg: JointState, rate: float, count: in
             now = time.time_ns()
         t = now if stamping == 'clock' else due
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, NS_PER_S)
-        msg.position = [0.5 * math.sin(k * 1e-3)]
+        msg.position = [0.5 * math.sin(k * 1e-3 + i) for i in joints]
         publisher.publish(msg)
         stamps[k], sends[k] = t, now
     return Burst(stamps, sends, (sends[-1] - sends[0]) / NS_PER_S)
 
 
 def publisher_main(conn: Connection, namespaces: list[str]) -> None:
-    """Serve burst requests: ('burst', namespace, rate, count, stamping) -> Burst."""
+    """Serve burst requests: ('burst', namespace, rate, count, stamping[, joints]) -> Burst.
+
+    ``joints`` (default 1): the messages name joint1 ... joint<joints>, with a position and
+    an effort (0) each.
+    """
     private_ros_graph()
     import rclpy
     from rclpy.node import Node
@@ -176,7 +183,6 @@ def publisher_main(conn: Connection, namespaces: list[str]) -> None:
     node = Node('bench_publisher')
     pubs = {ns: node.create_publisher(JointState, f'{ns}/{INPUT}', qos_profile_sensor_data)
             for ns in namespaces}
-    msg = JointState(name=['joint1'], position=[0.0], effort=[0.0])
     conn.send('ready')
     try:
         while True:
@@ -186,7 +192,10 @@ def publisher_main(conn: Connection, namespaces: list[str]) -> None:
             if request[0] == 'matched':
                 conn.send(pubs[request[1]].get_subscription_count())
             elif request[0] == 'burst':
-                _, ns, rate, count, stamping = request
+                _, ns, rate, count, stamping, *more = request
+                n = more[0] if more else 1
+                msg = JointState(name=[f'joint{i + 1}' for i in range(n)], position=[0.0] * n,
+                                 effort=[0.0] * n)
                 conn.send(_publish_burst(pubs[ns], msg, rate, count, stamping))
     finally:
         node.destroy_node()
@@ -244,6 +253,95 @@ def receiver_main(conn: Connection, namespaces: list[str]) -> None:
                 got[ns][1].clear()
     finally:
         node.destroy_node()
+        rclpy.try_shutdown()
+
+
+# -- probe -------------------------------------------------------------------------------------
+Summary = Callable[[dict[str, list[Any]], int, int], object]
+
+
+class Probe:
+    """A node, in a process of its own, whose raw readers keep (message, info) tuples.
+
+    One reliable reader (a deep queue) per topic of ``kinds`` (topic without its leading
+    slash -> message type), on rclpy's EventsExecutor. rclpy 7.1's EventsExecutor hands a
+    WithMessageInfo callback (message, info) as one argument, so each reader's callback is
+    ``list.append`` marked WithMessageInfo: one C call per message, decoding after the
+    window. ``summarize(kept, t0, t1)`` makes the answer to 'take' from what was kept.
+    """
+
+    def __init__(self, kinds: dict[str, type], summarize: Summary) -> None:
+        """A probe of these topics; nothing subscribed until 'subscribe'."""
+        import gc
+
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+        from rclpy.task import Future
+
+        gc.disable()  # the kept tuples and dicts make no cycles; collections would only cost
+        rclpy.init()
+        self.kinds = kinds
+        self.summarize = summarize
+        self.node = rclpy.create_node('bench_probe')
+        self.kept: dict[str, list[Any]] = {topic: [] for topic in kinds}
+        self.subs: list[Any] = []
+        self.executor = EventsExecutor()
+        self.executor.add_node(self.node)
+        self.never: Future = Future()
+
+    def spin(self, seconds: float) -> None:
+        """Take messages for ``seconds`` s."""
+        self.executor.spin_until_future_complete(self.never, timeout_sec=seconds)
+
+    def subscribe(self, on: bool) -> None:
+        """Create (or with ``on`` False, only destroy) the readers."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.subscription import Subscription
+
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        while self.subs:
+            self.node.destroy_subscription(self.subs.pop())
+        for topic, kind in self.kinds.items() if on else ():
+            sub = self.node.create_subscription(kind, f'/{topic}', self.kept[topic].append, qos,
+                                                raw=True)
+            sub._callback_type = Subscription.CallbackType.WithMessageInfo  # noqa: SLF001 - doc
+            self.subs.append(sub)
+
+    def serve(self, request: tuple[Any, ...]) -> object:
+        """Answer 'reset', 'subscribe', 'unsubscribe' (all three forget), 'first', 'take'."""
+        what = request[0]
+        if what in ('reset', 'subscribe', 'unsubscribe'):
+            for messages in self.kept.values():
+                messages.clear()
+            if what != 'reset':
+                self.subscribe(what == 'subscribe')
+            return None
+        if what == 'first':
+            return {t: m[0][1]['source_timestamp'] if m else None for t, m in self.kept.items()}
+        t0, t1 = request[1:]  # 'take', once a message sent after t1 came on every stream
+        deadline = time.monotonic() + 5.0
+        while (any(not m or m[-1][1]['source_timestamp'] < t1 for m in self.kept.values())
+               and time.monotonic() < deadline):
+            self.spin(0.01)
+        return self.summarize(self.kept, t0, t1)
+
+
+def serve_probe(conn: Connection, probe: Probe) -> None:
+    """Serve ``probe``'s requests that come over ``conn`` until 'stop', spinning between."""
+    import rclpy
+
+    conn.send('ready')
+    try:
+        while True:
+            probe.spin(0.02)
+            if conn.poll():
+                request = conn.recv()
+                if request[0] == 'stop':
+                    break
+                conn.send(probe.serve(request))
+    finally:
+        probe.node.destroy_node()
         rclpy.try_shutdown()
 
 

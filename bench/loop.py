@@ -25,7 +25,6 @@ Targets (the issue's, never checked): nodes <= 60 % of one core, node / relay pe
 
 from __future__ import annotations
 
-import gc
 import os
 import signal
 import struct
@@ -41,7 +40,7 @@ import numpy as np
 import psutil
 import yaml
 from _common import REPO_ROOT, figure, header, parser, private_ros_graph
-from _ros import EXECUTOR_ENV, Helper, stop_system
+from _ros import EXECUTOR_ENV, Helper, Probe, serve_probe, stop_system
 
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.launcher import NODES, Graph, GraphError
@@ -79,79 +78,13 @@ def _window(kept: dict[str, list[Any]], t0: int, t1: int) -> dict[str, Any]:
     return out
 
 
-class Probe:
-    """The probe, in its own process: a node whose raw readers keep (message, info) tuples."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.experimental import EventsExecutor
-        from rclpy.task import Future
-
-        gc.disable()  # the kept tuples and dicts make no cycles; collections would only cost
-        rclpy.init()
-        self.node = rclpy.create_node('bench_loop_probe')
-        self.kept: dict[str, list[Any]] = {topic: [] for topic in TOPICS}
-        self.subs: list[Any] = []
-        self.executor = EventsExecutor()
-        self.executor.add_node(self.node)
-        self.never: Future = Future()
-
-    def spin(self, seconds: float) -> None:
-        self.executor.spin_until_future_complete(self.never, timeout_sec=seconds)
-
-    def subscribe(self, on: bool) -> None:
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.subscription import Subscription
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000,
-                         reliability=ReliabilityPolicy.RELIABLE)
-        while self.subs:
-            self.node.destroy_subscription(self.subs.pop())
-        for topic in TOPICS if on else ():
-            kind = Float64MultiArray if topic == COMMANDS else JointState
-            sub = self.node.create_subscription(kind, f'/{topic}', self.kept[topic].append, qos,
-                                                raw=True)
-            sub._callback_type = Subscription.CallbackType.WithMessageInfo  # noqa: SLF001 - doc
-            self.subs.append(sub)
-
-    def serve(self, request: tuple[Any, ...]) -> object:
-        """Answer 'reset', 'subscribe', 'unsubscribe' (all three forget), 'first', 'take'."""
-        what = request[0]
-        if what in ('reset', 'subscribe', 'unsubscribe'):
-            for messages in self.kept.values():
-                messages.clear()
-            if what != 'reset':
-                self.subscribe(what == 'subscribe')
-            return None
-        if what == 'first':
-            return {t: m[0][1]['source_timestamp'] if m else None for t, m in self.kept.items()}
-        t0, t1 = request[1:]  # 'take', once a message sent after t1 came on every stream
-        deadline = time.monotonic() + 5.0
-        while (any(not m or m[-1][1]['source_timestamp'] < t1 for m in self.kept.values())
-               and time.monotonic() < deadline):
-            self.spin(0.01)
-        return _window(self.kept, t0, t1)
-
-
 def probe_main(conn: Connection, _: list[str]) -> None:
-    """Run a :class:`Probe`, serving the requests that come over ``conn`` until 'stop'."""
-    import rclpy
+    """Run a :class:`_ros.Probe` of the four topics until 'stop' (:func:`_ros.serve_probe`)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
-    probe = Probe()
-    conn.send('ready')
-    try:
-        while True:
-            probe.spin(0.02)
-            if conn.poll():
-                request = conn.recv()
-                if request[0] == 'stop':
-                    break
-                conn.send(probe.serve(request))
-    finally:
-        probe.node.destroy_node()
-        rclpy.try_shutdown()
+    kinds = {topic: Float64MultiArray if topic == COMMANDS else JointState for topic in TOPICS}
+    serve_probe(conn, Probe(kinds, _window))
 
 
 def cpu(pid: int) -> float:
