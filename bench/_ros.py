@@ -86,6 +86,9 @@ def relay_main(namespace: str, executor: str | None = None) -> None:
         spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:  # a SIGINT while rclpy's C++ converted a message (nodes.runtime)
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

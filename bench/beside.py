@@ -12,7 +12,7 @@ writer's send time).
 Per joint count, after ``--warmup`` s of flow, ``--repeats`` windows of ``--seconds`` s.
 The three systems run in every window side by side, so they share its load: each
 process's CPU time (psutil: user + system, all threads) over the window divided by the
-messages the driver sent gives the CPU per message, and node / relay compares the two of
+driver's messages it answered gives the CPU per message, and node / relay compares the two of
 the same window. Latency: the send time of the output with a message's stamp minus the
 driver's send time of that message, p50 and p99; lost: the driver's messages with no
 output. The targets (the issue's): node / relay CPU per message <= 1, p99 / relay's
@@ -120,7 +120,8 @@ def window(driver: Helper, probe: Helper, pids: dict[str, int], joints: int, rat
         latency = np.array([sent[s] - t for s, t in zip(burst.stamps, burst.send_times,
                                                           strict=True) if s in sent]) / 1e3
         p50, p99 = np.percentile(latency, [50, 99]) if len(latency) else (np.nan, np.nan)
-        out[name] = {'cpu': used[name] / count * 1e6, 'p50': float(p50), 'p99': float(p99),
+        handled = max(len(latency), 1)  # per message handled: a starved system loses some
+        out[name] = {'cpu': used[name] / handled * 1e6, 'p50': float(p50), 'p99': float(p99),
                      'lost': count - len(latency), 'rate': burst.rate}
     return out
 

@@ -16,7 +16,7 @@ import math
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -120,9 +120,11 @@ def covariance_rows(estimate: Estimate, layout: StateLayout, out: Array | None =
     return rows
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One usable measurement: stamp (ns), position (N,) rad, effort (N,) N m or None."""
+class Sample(NamedTuple):
+    """One usable measurement: stamp (ns), position (N,) rad, effort (N,) N m or None.
+
+    A named tuple: built once per message, at a third of a frozen dataclass's cost.
+    """
 
     stamp: int
     position: Array
@@ -213,13 +215,13 @@ class MessageReader:
         if isinstance(idx, str):
             return idx
         q = position[idx]
-        # one reduction for the common case: the peak is NaN if any value is NaN
-        if not np.abs(q).max() <= self.max_position:
+        # one compiled pass for the common case: the peak is NaN if any value is NaN
+        if not peak(q) <= self.max_position:
             return 'non_finite' if not np.isfinite(q).all() else 'out_of_range'
         effort = None
         if self.use_effort and len(msg.effort):
             effort = _values(msg.effort)[idx]
-            if not np.abs(effort).max() <= self.max_effort:
+            if not peak(effort) <= self.max_effort:
                 finite = np.isfinite(effort).all()
                 return 'effort_out_of_range' if finite else 'non_finite_effort'
         t = stamp_ns(msg.header.stamp)
@@ -245,8 +247,7 @@ class InnovationStats:
     def add(self, innovation: Array) -> None:
         """Add one innovation vector (N,), rad."""
         self.count += 1
-        self.total += innovation
-        self.total_sq += innovation * innovation
+        accumulate(self.total, self.total_sq, innovation)
 
     def take(self) -> tuple[int, Array, Array]:
         """Return (count, mean, rms) since the last take, and start again."""
@@ -376,7 +377,7 @@ class ObserverPipeline:
             self.reset('estimator_error')
             self.last_event = f'reset (estimator_error: {error})'
             return None
-        if not (np.isfinite(estimate.state).all() and _finite_or_none(estimate.covariance)):
+        if not (all_finite(estimate.state) and _finite_or_none(estimate.covariance)):
             self._drop('non_finite_estimate')
             self.reset('non_finite_estimate')
             return None
@@ -660,7 +661,42 @@ class StreamEstimates:
 
 
 def _finite_or_none(a: Array | None) -> bool:
-    return a is None or bool(np.isfinite(a).all())
+    return a is None or all_finite(a)
+
+
+@njit
+def peak(values: Array) -> float:
+    """max |v| over ``values`` (1-D), NaN if any is NaN; 0 for none. One compiled pass.
+
+    What ``np.abs(values).max()`` gives (NaN propagated), without its two temporaries
+    and two calls: a few microseconds per message on the node's path.
+    """
+    top = 0.0
+    for v in values:
+        a = abs(v)
+        if not a <= top:  # larger, or NaN
+            if a != a:
+                return a
+            top = a
+    return top
+
+
+@njit
+def accumulate(total: Array, total_sq: Array, values: Array) -> None:
+    """``total += values; total_sq += values * values`` in one compiled pass, (N,) each."""
+    for i in range(values.shape[0]):
+        v = values[i]
+        total[i] += v
+        total_sq[i] += v * v
+
+
+@njit
+def all_finite(values: Array) -> bool:
+    """Whether every value of ``values`` (any shape) is finite: ``np.isfinite(a).all()``."""
+    for v in values.flat:
+        if not abs(v) <= LARGEST:  # inf and NaN
+            return False
+    return True
 
 
 def _usable(command: Array | None, n: int, limit: float) -> bool:

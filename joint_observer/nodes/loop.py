@@ -18,9 +18,13 @@ nodes run separately when one of them must be restarted, killed or moved on its 
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
+import numpy as np
+from numpy.typing import NDArray
 from rclpy.node import Node
+
+from joint_observer.core.estimators import Estimate
 
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
@@ -53,7 +57,7 @@ def hand_over(nodes: Sequence[Node]) -> list[str]:
         order = controller.index.lookup(tuple(observer.names))
         if not isinstance(order, str):  # the controller's joints among the observer's
             controller.destroy_subscription(controller.estimates)
-            observer.on_estimate = lambda e: controller.take(e.stamp, e.state[order, :2])
+            observer.on_estimate = _estimates_to(controller, order, len(observer.names))
             wired.append(observer.estimates.topic_name)
     same_order = tuple(controller.config.joints) == tuple(sim.names)  # effort_commands'
     if controller.efforts.topic_name == sim.commands.topic_name and same_order:
@@ -63,6 +67,17 @@ def hand_over(nodes: Sequence[Node]) -> list[str]:
     sim.get_logger().info(f'in one process: {", ".join(wired) or "nothing"} handed over '
                           'directly')
     return wired
+
+
+def _estimates_to(controller: ControllerNode, order: NDArray[np.intp], n: int
+                  ) -> Callable[[Estimate], None]:
+    """The handoff of each estimate to ``controller``: its (q_hat, qdot_hat) of the joints
+    at ``order`` among the observer's ``n``; a slice, not a copy, when they are all of
+    them in the same order (each estimate's state is its own array)."""
+    take = controller.take
+    if len(order) == n and bool(np.all(order == np.arange(n))):
+        return lambda e: take(e.stamp, e.state[:, :2])
+    return lambda e: take(e.stamp, e.state[order, :2])
 
 
 def main(argv: Sequence[str] | None = None) -> int:

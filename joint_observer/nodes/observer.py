@@ -70,7 +70,7 @@ from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
-from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
+from joint_observer.nodes.runtime import Throttle, clock_reader, quiet_at_stop, retime, run
 
 
 class ObserverNode(Node):
@@ -85,6 +85,7 @@ class ObserverNode(Node):
         self.command: np.ndarray | None = None
         self.throttle = Throttle()
         self._clock = self.get_clock()
+        self._now = clock_reader(self._clock)  # the per-message read of the clock
         self.period = diagnostics.Period(self._clock.now().nanoseconds)
         self.estimates = self.create_publisher(JointState, 'joint_states_estimated', 10,
                                                qos_overriding_options=OVERRIDABLE)
@@ -150,7 +151,7 @@ class ObserverNode(Node):
         samples here directly (:mod:`joint_observer.nodes.loop`).
         """
         resets = self.pipeline.resets.total()
-        estimate = self.pipeline.process(msg, self._clock.now().nanoseconds, self.command)
+        estimate = self.pipeline.process(msg, self._now(), self.command)
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
             self.get_logger().warn(f'estimate {self.pipeline.last_event}; resets so far: '
                                    f'{dict(self.pipeline.resets)}')
@@ -186,9 +187,10 @@ class ObserverNode(Node):
         # covariance is not finite, the effort it used is a reading or command it checked
         # (or zeros), and a finite posterior state implies a finite innovation.
         sec, nanosec = divmod(estimate.stamp, NS_PER_S)
-        self.estimates.publish(self._estimate_codec.encode(
-            sec, nanosec, position=estimate.position, velocity=estimate.velocity,
-            effort=estimate.effort))
+        if self.estimates.get_subscription_count():  # none: nothing to encode (the loop's)
+            self.estimates.publish(self._estimate_codec.encode(
+                sec, nanosec, position=estimate.position, velocity=estimate.velocity,
+                effort=estimate.effort))
         acceleration = estimate.acceleration
         if (self.acceleration is not None and acceleration is not None
                 and self.acceleration.get_subscription_count()):

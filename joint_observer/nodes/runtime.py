@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.clock import Clock
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.task import Future
@@ -113,6 +114,20 @@ def retime(node: Node, timer: Timer, callback: Callable[[], None], period: float
         return timer
     node.destroy_timer(timer)
     return node.create_timer(period, quiet_at_stop(node, callback))
+
+
+def clock_reader(clock: Clock) -> Callable[[], int]:
+    """A function that reads ``clock`` (its ROS time when overridden) in integer ns.
+
+    ``clock.now().nanoseconds`` builds two rclpy Time objects per call (5 us, a tenth of a
+    node's callback); this reads the rcl clock underneath directly (1 us).
+    """
+    get_now = clock.handle.get_now
+
+    def now() -> int:
+        return int(get_now().nanoseconds)
+
+    return now
 
 
 class Throttle:

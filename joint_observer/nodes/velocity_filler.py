@@ -41,7 +41,7 @@ from joint_observer.core.filler import VelocityFiller
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
-from joint_observer.nodes.runtime import Throttle, quiet_at_stop, retime, run
+from joint_observer.nodes.runtime import Throttle, clock_reader, quiet_at_stop, retime, run
 
 INPUT, OUTPUT = 'joint_states', 'joint_states_filled'
 
@@ -61,6 +61,7 @@ class VelocityFillerNode(Node):
         self.filler = VelocityFiller(self.config)
         self.throttle = Throttle()
         self._clock = self.get_clock()
+        self._now = clock_reader(self._clock)  # the per-message read of the clock
         self.period = diagnostics.Period(self._clock.now().nanoseconds)
         self.filled = self.create_publisher(JointState, OUTPUT, 10,
                                             qos_overriding_options=OVERRIDABLE)
@@ -82,7 +83,7 @@ class VelocityFillerNode(Node):
             self.filler.count_drop(exc.reason)
             self._log_drop(f'{exc.reason}: {exc}')
             return
-        velocity = self.filler.fill(msg, self._clock.now().nanoseconds)
+        velocity = self.filler.fill(msg, self._now())
         if velocity is None:
             self._log_drop(str(self.filler.last_event))
             return
