@@ -59,13 +59,21 @@ def output_topic(namespace: str) -> str:
     return RELAY_OUTPUT if is_relay(namespace) else OBSERVER_OUTPUT
 
 
-def relay_main(namespace: str, executor: str | None = None) -> None:
+#: what a relay does with each message (the floors of bench/beside.py): ``deserialize``
+#: (rclpy's message in and out: the relay the nodes are measured against), ``raw`` (the
+#: serialized bytes in and out unchanged on joint_states_raw_relayed: the least a node that
+#: takes and publishes bytes costs), ``bare`` (the bytes in, a callback that does nothing)
+RELAY_MODES = ('deserialize', 'raw', 'bare')
+RAW_RELAY_OUTPUT = 'joint_states_raw_relayed'
+
+
+def relay_main(namespace: str, executor: str | None = None, mode: str = 'deserialize') -> None:
     """Spin the bare relay: joint_states in, the same message out on joint_states_relayed.
 
     The observer's QoS on both sides: its encoder QoS in (sensor data with the queue the
     observer has at its default rate, taken from the observer module so that the two never
     differ), reliable keep last 10 out; spun by the nodes' ``spin`` on ``executor`` (None:
-    as the nodes choose).
+    as the nodes choose). ``mode``: one of :data:`RELAY_MODES`.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -79,9 +87,12 @@ def relay_main(namespace: str, executor: str | None = None) -> None:
 
     rclpy.init()
     node = Node('relay', namespace=namespace)
-    out = node.create_publisher(JointState, RELAY_OUTPUT, 10)  # reliable, as the observer's
-    node.create_subscription(JointState, INPUT, out.publish,
-                             qos_profile(qos.encoder_qos(parse_observer({}).rate)))
+    topic = RAW_RELAY_OUTPUT if mode == 'raw' else RELAY_OUTPUT
+    out = node.create_publisher(JointState, topic, 10)  # reliable, as the observer's
+    callback = out.publish if mode != 'bare' else (lambda _data: None)
+    node.create_subscription(JointState, INPUT, callback,
+                             qos_profile(qos.encoder_qos(parse_observer({}).rate)),
+                             raw=mode != 'deserialize')
     try:
         spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -425,5 +436,6 @@ if __name__ == '__main__':
     cli.add_argument('--ns', default=RELAY_NS)
     cli.add_argument('--executor', choices=['single', 'events'],
                      help=f'default: ${EXECUTOR_ENV}, else events')
+    cli.add_argument('--mode', choices=RELAY_MODES, default='deserialize')
     cli_args = cli.parse_args()
-    relay_main(cli_args.ns, cli_args.executor)
+    relay_main(cli_args.ns, cli_args.executor, cli_args.mode)

@@ -15,7 +15,9 @@ process's CPU time (psutil: user + system, all threads) over the window divided 
 driver's messages it answered gives the CPU per message, and node / relay compares the two of
 the same window. Latency: the send time of the output with a message's stamp minus the
 driver's send time of that message, p50 and p99; lost: the driver's messages with no
-output. The targets (the issue's): node / relay CPU per message <= 1, p99 / relay's
+output. ``--floors`` adds a relay of the serialized bytes (raw in, the same bytes out)
+and a bare raw callback that does nothing: what any Python node costs at least. The
+targets (the issue's): node / relay CPU per message <= 1, p99 / relay's
 p99 <= 1.2, 0 lost. ``--busy N`` (default 1) runs N busy loops beside it all, the loaded
 machine.
 """
@@ -33,7 +35,15 @@ from typing import Any
 import numpy as np
 import psutil
 from _common import REPO_ROOT, figure, header, parser, private_ros_graph
-from _ros import EXECUTOR_ENV, Helper, Probe, publisher_main, serve_probe, stop_system
+from _ros import (
+    EXECUTOR_ENV,
+    RAW_RELAY_OUTPUT,
+    Helper,
+    Probe,
+    publisher_main,
+    serve_probe,
+    stop_system,
+)
 
 from joint_observer.core.units import NS_PER_S
 
@@ -41,6 +51,9 @@ from joint_observer.core.units import NS_PER_S
 OUTPUTS = {'relay': 'joint_states_relayed', 'observer': 'joint_states_estimated',
            'filler': 'joint_states_filled'}
 NODES = ('observer', 'filler')
+#: with --floors, two more relays (bench/_ros.py's modes): the bytes relayed unchanged, and
+#: a callback that does nothing (no output: its CPU is per message the driver sent)
+FLOORS = {'raw relay': RAW_RELAY_OUTPUT, 'bare callback': None}
 INPUT_NS = ''  # the driver publishes /joint_states
 
 
@@ -64,14 +77,16 @@ def probe_main(conn: Connection, _: list[str]) -> None:
     """Run a :class:`_ros.Probe` of the three outputs until 'stop'."""
     from sensor_msgs.msg import JointState
 
-    serve_probe(conn, Probe(dict.fromkeys(OUTPUTS.values(), JointState), _summary))
+    topics = [*OUTPUTS.values(), *(t for t in FLOORS.values() if t)]
+    serve_probe(conn, Probe(dict.fromkeys(topics, JointState), _summary))
 
 
 def command(system: str, joints: int, executor: str) -> list[str]:
     """The command line of a system under test."""
-    if system == 'relay':
+    if system in ('relay', *FLOORS):
+        mode = {'relay': 'deserialize', 'raw relay': 'raw', 'bare callback': 'bare'}[system]
         return [sys.executable, str(REPO_ROOT / 'bench' / '_ros.py'), 'relay', '--ns', '/',
-                '--executor', executor]
+                '--executor', executor, '--mode', mode]
     names = ','.join(f'joint{i + 1}' for i in range(joints))
     module = {'observer': 'observer', 'filler': 'velocity_filler'}[system]
     extra = ['-p', f'joints:=[{names}]'] if system == 'observer' else []
@@ -86,7 +101,7 @@ def cpu(pid: int) -> float:
 
 
 def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.Popen[bytes]],
-                 joints: int, timeout: float = 90.0) -> None:
+                 outputs: dict[str, str | None], joints: int, timeout: float = 90.0) -> None:
     """Wait until every system takes the driver's messages and its output reaches the probe."""
     deadline = time.monotonic() + timeout
     while True:
@@ -97,7 +112,8 @@ def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.
         if driver.ask('matched', INPUT_NS) >= len(processes):
             driver.ask('burst', INPUT_NS, 100.0, 5, 'clock', joints)
             time.sleep(0.3)
-            if all(f is not None for f in probe.ask('first').values()):
+            first = probe.ask('first')
+            if all(first[t] is not None for t in outputs.values() if t):
                 return
         if time.monotonic() > deadline:
             msg = f'not every system answered within {timeout} s'
@@ -105,8 +121,8 @@ def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.
         time.sleep(0.2)
 
 
-def window(driver: Helper, probe: Helper, pids: dict[str, int], joints: int, rate: float,
-           seconds: float) -> dict[str, dict[str, float]]:
+def window(driver: Helper, probe: Helper, pids: dict[str, int], outputs: dict[str, str | None],
+           joints: int, rate: float, seconds: float) -> dict[str, dict[str, float]]:
     """One window: CPU per message, latencies and losses of each system."""
     probe.ask('reset')
     count = round(rate * seconds)
@@ -115,7 +131,11 @@ def window(driver: Helper, probe: Helper, pids: dict[str, int], joints: int, rat
     used = {name: cpu(pid) - before[name] for name, pid in pids.items()}
     got = probe.ask('take', burst.send_times[0], burst.send_times[-1] + 1)
     out = {}
-    for name, topic in OUTPUTS.items():
+    for name, topic in outputs.items():
+        if topic is None:  # the bare callback: per message sent
+            out[name] = {'cpu': used[name] / count * 1e6, 'p50': np.nan, 'p99': np.nan,
+                         'lost': 0, 'rate': burst.rate}
+            continue
         sent = dict(got[topic])
         latency = np.array([sent[s] - t for s, t in zip(burst.stamps, burst.send_times,
                                                           strict=True) if s in sent]) / 1e3
@@ -129,31 +149,33 @@ def window(driver: Helper, probe: Helper, pids: dict[str, int], joints: int, rat
 def measure(driver: Helper, probe: Helper, joints: int, args: Any) -> list[dict[str, Any]]:  # noqa: ANN401 - argparse
     """Start the three systems for ``joints``; print and return each window's figures."""
     env = {**os.environ, EXECUTOR_ENV: args.executor}
+    outputs: dict[str, str | None] = {**OUTPUTS, **(FLOORS if args.floors else {})}
     processes = {name: subprocess.Popen(command(name, joints, args.executor), cwd=REPO_ROOT,  # noqa: S603
                                         env=env, stdout=subprocess.DEVNULL)
-                 for name in OUTPUTS}
+                 for name in outputs}
     results = []
     try:
         probe.ask('subscribe')
-        wait_flowing(driver, probe, processes, joints)
+        wait_flowing(driver, probe, processes, outputs, joints)
         driver.ask('burst', INPUT_NS, args.rate, round(args.rate * args.warmup), 'clock', joints,
                    timeout=args.warmup + 120)
         pids = {name: p.pid for name, p in processes.items()}
         for r in range(args.repeats):
-            w = window(driver, probe, pids, joints, args.rate, args.seconds)
+            w = window(driver, probe, pids, outputs, joints, args.rate, args.seconds)
             load = os.getloadavg()[0]
             label = f'{joints} joints, window {r + 1}'
             print(f'-- {label} (driver at {w["relay"]["rate"]:.0f} Hz, load {load:.2f}) --')
-            for name in OUTPUTS:
+            for name in outputs:
                 f = w[name]
                 figure(f'{name} CPU per message', f['cpu'], 'us')
                 figure(f'{name} latency p50 / p99', f['p50'], 'us', f'p99 {f["p99"]:.0f} us')
                 figure(f'{name} lost', f['lost'], 'messages')
-            for name in NODES:
+            for name in (*NODES, *(FLOORS if args.floors else ())):
                 figure(f'{name} / relay CPU per message', w[name]['cpu'] / w['relay']['cpu'], '',
-                       'target <= 1')
-                figure(f'{name} / relay p99', w[name]['p99'] / w['relay']['p99'], '',
-                       'target <= 1.2')
+                       'target <= 1' if name in NODES else 'a floor')
+                if name in NODES:
+                    figure(f'{name} / relay p99', w[name]['p99'] / w['relay']['p99'], '',
+                           'target <= 1.2')
             results.append({'joints': joints, 'load': load, **w})
     finally:
         probe.ask('unsubscribe')
@@ -176,7 +198,9 @@ def summary(results: list[dict[str, Any]]) -> None:
                        f'{max(loads):.1f}')
             figure(f'{joints} joints {name} lost', sum(r[name]['lost'] for r in rows),
                    'messages', f'relay {sum(r["relay"]["lost"] for r in rows)}')
-        for name in OUTPUTS:
+        for name in rows[0]:
+            if name in ('joints', 'load'):
+                continue
             figure(f'{joints} joints {name} CPU per message',
                    float(np.median([r[name]['cpu'] for r in rows])), 'us', 'median')
 
@@ -190,6 +214,8 @@ def main() -> None:
     p.add_argument('--warmup', type=float, help='s of flow first (default 3, quick 1)')
     p.add_argument('--repeats', type=int, help='windows per joint count (default 3, quick 1)')
     p.add_argument('--busy', type=int, default=1, help='busy loops beside it all (default 1)')
+    p.add_argument('--floors', action='store_true',
+                   help='also a raw relay and a bare callback (bench/_ros.py --mode raw, bare)')
     p.add_argument('--executor', choices=['events', 'single'],
                    default=os.environ.get(EXECUTOR_ENV) or 'events')
     args = p.parse_args()
