@@ -666,7 +666,7 @@ def _finite_or_none(a: Array | None) -> bool:
 
 @njit
 def peak(values: Array) -> float:
-    """max |v| over ``values`` (1-D), NaN if any is NaN; 0 for none. One compiled pass.
+    """The largest |v| of ``values`` (1-D), NaN if any is NaN; 0 for none. One compiled pass.
 
     What ``np.abs(values).max()`` gives (NaN propagated), without its two temporaries
     and two calls: a few microseconds per message on the node's path.
@@ -675,10 +675,10 @@ def peak(values: Array) -> float:
     for v in values:
         a = abs(v)
         if not a <= top:  # larger, or NaN
-            if a != a:
-                return a
+            if math.isnan(a):
+                return float(a)
             top = a
-    return top
+    return float(top)
 
 
 @njit
@@ -693,7 +693,7 @@ def accumulate(total: Array, total_sq: Array, values: Array) -> None:
 @njit
 def all_finite(values: Array) -> bool:
     """Whether every value of ``values`` (any shape) is finite: ``np.isfinite(a).all()``."""
-    for v in values.flat:
+    for v in values.flat:  # noqa: SIM110 - a compiled loop, no generator
         if not abs(v) <= LARGEST:  # inf and NaN
             return False
     return True

@@ -25,7 +25,6 @@ from numpy.typing import NDArray
 from rclpy.node import Node
 
 from joint_observer.core.estimators import Estimate
-
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode
 from joint_observer.nodes.runtime import LOOP, run
@@ -71,9 +70,12 @@ def hand_over(nodes: Sequence[Node]) -> list[str]:
 
 def _estimates_to(controller: ControllerNode, order: NDArray[np.intp], n: int
                   ) -> Callable[[Estimate], None]:
-    """The handoff of each estimate to ``controller``: its (q_hat, qdot_hat) of the joints
-    at ``order`` among the observer's ``n``; a slice, not a copy, when they are all of
-    them in the same order (each estimate's state is its own array)."""
+    """The handoff of each estimate to ``controller``: (q_hat, qdot_hat) of its joints.
+
+    The controller's joints are at ``order`` among the observer's ``n``; a slice, not a
+    copy, when they are all of them in the same order (each estimate's state is its own
+    array, never written after).
+    """
     take = controller.take
     if len(order) == n and bool(np.all(order == np.arange(n))):
         return lambda e: take(e.stamp, e.state[:, :2])
