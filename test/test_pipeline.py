@@ -19,6 +19,9 @@ from joint_observer.core.pipeline import (
     DROP_REASONS,
     InnovationStats,
     ObserverPipeline,
+    accumulate,
+    all_finite,
+    peak,
     split_ns,
     stamp_ns,
 )
@@ -409,3 +412,31 @@ def test_joints_by_index_reads_a_stream_without_names_and_refuses_another_length
     named = ObserverPipeline(observer_config())
     assert named.process(joint_state(T0, names=())) is None
     assert named.drops == {'empty': 1}
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf, None])
+@pytest.mark.parametrize('where', [0, 3, 6])
+def test_compiled_checks_agree_with_numpy_wherever_the_bad_value_sits(bad, where):
+    """The compiled peak and all_finite give what numpy does, NaN and inf anywhere."""
+    rng = np.random.default_rng(22)
+    values = rng.normal(0.0, 2.0, 7)
+    if bad is not None:
+        values[where] = bad
+    expected = np.abs(values).max()
+    got = peak(values)
+    assert (math.isnan(got) and math.isnan(expected)) or got == expected
+    assert all_finite(values) == bool(np.isfinite(values).all())
+    P = rng.normal(size=(7, 2, 2))
+    if bad is not None:
+        P[where, 1, 0] = bad
+    assert all_finite(P) == bool(np.isfinite(P).all())
+    assert peak(np.empty(0)) == 0.0
+
+
+def test_accumulate_adds_the_values_and_their_squares():
+    """The compiled accumulate is total += v, total_sq += v * v."""
+    v = np.array([0.5, -2.0, 3.0])
+    total, total_sq = np.ones(3), np.full(3, 2.0)
+    accumulate(total, total_sq, v)
+    assert total.tolist() == (1.0 + v).tolist()
+    assert total_sq.tolist() == (2.0 + v * v).tolist()
