@@ -62,11 +62,13 @@ class Motion(NamedTuple):
 def min_jerk(t: np.ndarray, t0: float, duration: float) -> Motion:
     """The quintic blend s = 10 tau^3 - 15 tau^4 + 6 tau^5 from 0 at t0 to 1 at t0 + duration."""
     tau = np.clip((t - t0) / duration, 0.0, 1.0)
-    s = tau**3 * (10 - 15 * tau + 6 * tau**2)
-    ds = 30 * tau**2 * (1 - tau) ** 2 / duration
-    dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / duration**2
+    # products, never numpy's power (its loops are dispatched per CPU: see the module docstring)
+    tau2 = tau * tau
+    s = tau2 * tau * (10 - 15 * tau + 6 * tau2)
+    ds = 30 * tau2 * ((1 - tau) * (1 - tau)) / duration
+    dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / (duration * duration)
     # int_t0^t s dt' = duration (2.5 tau^4 - 3 tau^5 + tau^6), then 1 per second after the end
-    area = duration * tau**4 * (2.5 - 3 * tau + tau**2) + np.maximum(t - t0 - duration, 0.0)
+    area = duration * (tau2 * tau2) * (2.5 - 3 * tau + tau2) + np.maximum(t - t0 - duration, 0.0)
     return Motion(s, ds, dds, area)
 
 
@@ -89,9 +91,9 @@ def sample_times(rng: np.random.Generator, rate: float, duration: float,
     return (k + 0.5 + rng.uniform(-jitter, jitter, k.size)) * period
 
 
-def stamps_ns(t: np.ndarray) -> np.ndarray:
-    """Times (s from the bag's start) as ns since the epoch."""
-    return EPOCH_NS + np.round(t * NS_PER_S).astype(np.int64)
+def stamps_ns(t: np.ndarray, start_ns: int = EPOCH_NS) -> np.ndarray:
+    """Times (s from the bag's start) as ns since ``start_ns`` (default the epoch)."""
+    return start_ns + np.round(t * NS_PER_S).astype(np.int64)
 
 
 def arrivals(rng: np.random.Generator, stamps: np.ndarray, base_s: float,
@@ -104,9 +106,18 @@ def arrivals(rng: np.random.Generator, stamps: np.ndarray, base_s: float,
 def encoder(rng: np.random.Generator, position: np.ndarray, counts: int,
             noise_counts: float) -> np.ndarray:
     """The encoder's reading (rad): true position plus N(0, noise) counts, on the count lattice."""
-    step = 2 * np.pi / counts
-    noisy = position + rng.normal(0.0, noise_counts * step, position.shape)
-    return quantize(noisy, np.full(position.shape[-1], counts))
+    return reading(rng, position, noise_counts * (2 * np.pi / counts),
+                   np.full(position.shape[-1], counts))
+
+
+def reading(rng: np.random.Generator, position: np.ndarray, sigma: float | np.ndarray,
+            counts: np.ndarray) -> np.ndarray:
+    """A sensor's reading (rad): position plus N(0, sigma) rad, on the lattice of ``counts``.
+
+    ``sigma`` and ``counts`` (per revolution, 0 for no lattice) per joint or one for all.
+    """
+    noisy = position + rng.normal(0.0, sigma, position.shape)
+    return quantize(noisy, np.broadcast_to(counts, position.shape[-1:]))
 
 
 def driver_velocity(position: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -125,7 +136,8 @@ def header(stamp_ns: int, frame_id: str = '') -> object:
 def joint_state(stamp_ns: int, names: list[str], *columns: np.ndarray) -> bytes:
     """CDR of a JointState; ``columns`` are position, velocity, effort, each empty or per name."""
     empty = np.zeros(0)
-    values = [np.asarray(c, dtype=np.float64) for c in columns] + [empty] * (3 - len(columns))
+    values = [np.ascontiguousarray(c, dtype=np.float64) for c in columns]
+    values += [empty] * (3 - len(columns))
     msg = msg_class(JOINT_STATE)(header(stamp_ns), names, *values)
     return bytes(TYPESTORE.serialize_cdr(msg, JOINT_STATE))
 
@@ -398,25 +410,208 @@ def wheel_bag(seed: int = 2) -> dict[str, Topic]:
     stamps = stamps_ns(t)
     angle, rate = wheel_truth(t)
     position = encoder(rng, angle, WHEEL_COUNTS, WHEEL_NOISE_COUNTS)
+    return with_truth(rng, stamps, WHEELS, [position], angle, rate, (5e-4, 1e-3, 5e-3))
+
+
+def with_truth(rng: np.random.Generator, stamps: np.ndarray, names: list[str],
+               columns: list[np.ndarray], position: np.ndarray, velocity: np.ndarray,
+               delay: tuple[float, float, float], *, clock: np.ndarray | None = None,
+               truth_names: list[str] | None = None) -> dict[str, Topic]:
+    """``/joint_states`` and ``/joint_states_true`` at ``stamps``.
+
+    ``columns``: position[, velocity[, effort]], (samples, joints) in ``names`` order; the
+    truth: ``position``, ``velocity`` in ``truth_names`` order (default ``names``). Log
+    times: ``clock`` (ns, default the stamps) plus the transport delay (base, mean, cap s)
+    of :func:`arrivals`, drawn per topic.
+    """
+    clock = stamps if clock is None else clock
     topics = {'/joint_states': Topic(JOINT_STATE), '/joint_states_true': Topic(JOINT_STATE)}
-    logs = arrivals(rng, stamps, 5e-4, 1e-3, 5e-3)
-    for i in range(t.size):
+    logs = arrivals(rng, clock, *delay)
+    for i in range(stamps.size):
         topics['/joint_states'].messages.append((logs[i], joint_state(
-            stamps[i], WHEELS, position[i])))
-    logs = arrivals(rng, stamps, 5e-4, 1e-3, 5e-3)
-    for i in range(t.size):
+            stamps[i], names, *(c[i] for c in columns))))
+    logs = arrivals(rng, clock, *delay)
+    for i in range(stamps.size):
         topics['/joint_states_true'].messages.append((logs[i], joint_state(
-            stamps[i], WHEELS, angle[i], rate[i])))
+            stamps[i], names if truth_names is None else truth_names, position[i],
+            velocity[i])))
     return topics
 
 
-BAGS = {'arm_6dof_500hz': (arm_bag, 6), 'wheel_base_50hz': (wheel_bag, 2)}
+def per_joint(t: np.ndarray, plan: list[tuple[float, list[tuple[float, float, float]]]]
+              ) -> Motion:
+    """(samples, joints) Motion of point-to-point moves, one (start, moves) per joint."""
+    each = [moves(t, start, steps) for start, steps in plan]
+    return Motion(*(np.stack(f, axis=1) for f in zip(*each, strict=True)))
+
+
+# --- a differential-drive robot at 30 Hz: constant speed, turns, stops ---------------------
+
+DIFF_WHEELS = ['wheel_left_joint', 'wheel_right_joint']  # TurtleBot3's names
+DIFF_RATES = [  # per wheel: (t0 s, duration s, target wheel rate rad/s)
+    [(2.0, 1.0, 1.3), (40.0, 1.0, 0.8), (55.0, 1.0, 1.3), (80.0, 0.5, 0.0), (85.0, 0.5, -1.0),
+     (92.0, 0.5, 0.0), (95.0, 1.0, 1.3), (115.0, 1.0, 0.0)],
+    [(2.0, 1.0, 1.3), (40.0, 1.0, 1.8), (55.0, 1.0, 1.3), (80.0, 0.5, 0.0), (85.0, 0.5, 1.0),
+     (92.0, 0.5, 0.0), (95.0, 1.0, 1.3), (115.0, 1.0, 0.0)],
+]
+DIFF_COUNTS = 4096  # per revolution (a Dynamixel XL430)
+DIFF_NOISE_COUNTS = 0.1  # below the quantization (step / sqrt(12) = 0.29 counts)
+DIFF_VELOCITY_UNIT = 0.229 * 2 * np.pi / 60  # rad/s: the Dynamixel's velocity register, 0.229 rpm
+
+
+def diff_drive_bag(seed: int = 30) -> dict[str, Topic]:
+    """Two wheels, 120 s at 30 Hz: 1.3 rad/s for long stretches, a turn, stops, a spin."""
+    rng = np.random.default_rng(seed)
+    t = sample_times(rng, 30.0, 120.0, jitter=0.1)
+    stamps = stamps_ns(t)
+    wheels = [moves(t, 0.0, steps) for steps in DIFF_RATES]  # the rate is the moved quantity
+    angle = np.stack([w.integral for w in wheels], axis=1)
+    rate = np.stack([w.position for w in wheels], axis=1)
+    position = encoder(rng, angle, DIFF_COUNTS, DIFF_NOISE_COUNTS)
+    velocity = reading(rng, rate, 0.5 * DIFF_VELOCITY_UNIT, np.zeros(2)) / DIFF_VELOCITY_UNIT
+    velocity = np.round(velocity) * DIFF_VELOCITY_UNIT
+    return with_truth(rng, stamps, DIFF_WHEELS, [position, velocity], angle, rate,
+                      (1e-3, 2e-3, 1e-2))
+
+
+# --- a joint that moves and stops, with long still periods, 100 Hz ------------------------
+
+STILL_JOINTS = ['lift_joint', 'pan_joint']
+STILL_PLAN = [
+    (0.0, [(5.0, 1.5, 0.8), (25.0, 2.0, 0.2), (45.0, 1.0, 0.9), (70.0, 2.5, 0.0)]),
+    (0.0, [(8.0, 1.0, -0.5), (20.0, 1.5, 0.6), (50.0, 2.0, -0.3), (60.0, 1.0, 0.4),
+           (80.0, 1.5, 0.0)]),
+]
+STILL_COUNTS = np.array([2**14, 2**12])  # an incremental encoder, a potentiometer's 12-bit ADC
+STILL_NOISE_COUNTS = np.array([0.1, 1.5])  # below, above the quantization (0.29 counts)
+
+
+def moves_and_stops_bag(seed: int = 100) -> dict[str, Topic]:
+    """Two joints, 90 s at 100 Hz: a few moves of 1 to 2.5 s, still for 5 to 20 s between."""
+    rng = np.random.default_rng(seed)
+    t = sample_times(rng, 100.0, 90.0, jitter=0.05)
+    stamps = stamps_ns(t)
+    truth = per_joint(t, STILL_PLAN)
+    position = reading(rng, truth.position, STILL_NOISE_COUNTS * (2 * np.pi / STILL_COUNTS),
+                       STILL_COUNTS)
+    return with_truth(rng, stamps, STILL_JOINTS, [position], truth.position, truth.velocity,
+                      (2e-4, 5e-4, 3e-3))
+
+
+# --- held samples: a servo read at 3.8 Hz, republished at 25 Hz, names empty --------------
+
+SERVO_PLAN = [
+    (0.0, [(3.0, 2.0, 0.8), (12.0, 1.5, -0.4), (25.0, 2.0, 0.5), (40.0, 1.5, 0.0),
+           (50.0, 2.0, 0.6)]),
+    (0.2, [(5.0, 1.5, -0.5), (18.0, 2.0, 0.4), (30.0, 1.0, -0.2), (45.0, 2.0, 0.3)]),
+    (-0.3, [(4.0, 1.0, 0.3), (15.0, 2.5, -0.6), (35.0, 1.5, 0.2), (52.0, 2.0, -0.3)]),
+]
+SERVO_COUNTS = 4096  # per revolution
+SERVO_NOISE_COUNTS = 0.15  # below the quantization
+SERVO_READ_HZ = 3.8  # the servo bus is polled this often ...
+SERVO_TOPIC_HZ = 25.0  # ... and the last reading republished this often
+SERVO_LATENCY = 0.01  # s from a read to its value being published
+SERVO_GLITCH = (1, 1.43274, 16)  # joint, the wrong value a bad packet reads, how many times
+
+
+def servo_bag(seed: int = 25) -> dict[str, Topic]:
+    """Three servos, 60 s: each published value the last 3.8 Hz reading, held 6 or 7 samples."""
+    rng = np.random.default_rng(seed)
+    t = sample_times(rng, SERVO_TOPIC_HZ, 60.0, jitter=0.1)
+    reads = sample_times(rng, SERVO_READ_HZ, 61.0, jitter=0.05) - 0.5 / SERVO_READ_HZ
+    measured = encoder(rng, per_joint(reads, SERVO_PLAN).position, SERVO_COUNTS,
+                       SERVO_NOISE_COUNTS)
+    last = np.searchsorted(reads + SERVO_LATENCY, t, side='right') - 1
+    position = measured[np.maximum(last, 0)]
+    joint, value, count = SERVO_GLITCH
+    bad = np.sort(rng.choice(np.arange(round(2 * SERVO_TOPIC_HZ), t.size), count, replace=False))
+    position[bad, joint] = value
+    truth = per_joint(t, SERVO_PLAN)
+    return with_truth(rng, stamps_ns(t), [], [position], truth.position, truth.velocity,
+                      (2e-3, 3e-3, 2e-2))
+
+
+# --- ros2_control in Gazebo: 14 joints, NaN effort, mixed order, sim-time stamps from 8 s --
+
+HUSKY_WHEELS = ['front_left_wheel_joint', 'front_right_wheel_joint', 'rear_left_wheel_joint',
+                'rear_right_wheel_joint']
+UR_JOINTS = [f'ur_{n}' for n in ARM_JOINTS]
+GRIPPER = ['robotiq_85_left_knuckle_joint', 'robotiq_85_right_knuckle_joint',
+           'robotiq_85_left_inner_knuckle_joint', 'robotiq_85_right_inner_knuckle_joint']
+MANIPULATOR_JOINTS = HUSKY_WHEELS + UR_JOINTS + GRIPPER
+#: the broadcaster's order: its interfaces' order as the hardware exported them, not sorted
+MANIPULATOR_ORDER = [12, 4, 0, 7, 10, 2, 5, 13, 9, 1, 6, 11, 3, 8]
+HUSKY_RADIUS, HUSKY_TRACK = 0.1651, 0.555  # m
+HUSKY_SPEED = [(5.0, 2.0, 0.5), (20.0, 2.0, 0.0), (40.0, 1.5, -0.3), (48.0, 1.5, 0.0),
+               (60.0, 2.0, 0.8), (72.0, 2.0, 0.0)]  # (t0 s, duration s, target m/s)
+HUSKY_TURN = [(12.0, 1.0, 0.5), (17.0, 1.0, 0.0), (62.0, 1.0, -0.4), (68.0, 1.0, 0.0)]  # rad/s
+UR_PLAN = [
+    (0.0, [(22.0, 3.0, 1.0), (50.0, 3.0, 0.0)]),
+    (-1.57, [(23.0, 2.5, -1.1), (45.0, 2.0, -1.57)]),
+    (1.57, [(23.0, 2.5, 1.9), (45.0, 2.0, 1.57)]),
+    (-1.57, [(25.0, 2.0, -2.0), (46.0, 2.0, -1.57)]),
+    (-1.57, [(26.0, 1.5, -1.2), (47.0, 1.5, -1.57)]),
+    (0.0, [(27.0, 2.0, 1.5), (48.0, 2.0, 0.0)]),
+]
+GRIPPER_CLOSE = [(30.0, 1.0, 0.7), (42.0, 1.0, 0.0)]  # (t0 s, duration s, knuckle rad)
+GRIPPER_MIMIC = np.array([1.0, -1.0, 1.0, -1.0])  # the mimic joints' multipliers
+MANIPULATOR_NOISE = np.array([2e-4] * 4 + [5e-5] * 6 + [1e-3] * 4)  # rad: the physics' jitter
+SIM_START_NS = 8 * NS_PER_S  # sim time when the broadcaster's first message is stamped
+REAL_TIME_FACTOR = 0.97
+
+
+def manipulator_truth(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 14 joints' true angle (rad) and rate (rad/s), in MANIPULATOR_JOINTS order.
+
+    Skid-steer wheels, the arm's moves, the gripper's knuckles mimicking one another.
+    """
+    speed, turn = moves(t, 0.0, HUSKY_SPEED), moves(t, 0.0, HUSKY_TURN)
+    side = np.array([-1.0, 1.0, -1.0, 1.0]) * HUSKY_TRACK / 2
+
+    def wheels(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return (v[:, None] + w[:, None] * side) / HUSKY_RADIUS
+
+    arm = per_joint(t, UR_PLAN)
+    grip = moves(t, 0.0, GRIPPER_CLOSE)
+    return (np.concatenate([wheels(speed.integral, turn.integral), arm.position,
+                            grip.position[:, None] * GRIPPER_MIMIC], axis=1),
+            np.concatenate([wheels(speed.position, turn.position), arm.velocity,
+                            grip.velocity[:, None] * GRIPPER_MIMIC], axis=1))
+
+
+def manipulator_bag(seed: int = 14) -> dict[str, Topic]:
+    """A Husky with a UR arm and a gripper in Gazebo, 80 s of sim time at 10 Hz."""
+    rng = np.random.default_rng(seed)
+    # the controller manager's 10 Hz on the simulator's 1 ms steps: stamps on the ms grid
+    t = np.round(sample_times(rng, 10.0, 80.0, jitter=0.02) * 1000.0) / 1000.0
+    stamps = stamps_ns(t, SIM_START_NS)
+    wall = stamps_ns(t / REAL_TIME_FACTOR)  # recorded without use_sim_time: log time is wall time
+    angle, rate = manipulator_truth(t)
+    position = reading(rng, angle, MANIPULATOR_NOISE, np.zeros(14))
+    velocity = rate + rng.normal(0.0, 1e-3, rate.shape)  # the physics' joint velocity
+    effort = np.full(angle.shape, np.nan)  # no effort interface on any joint
+    order = MANIPULATOR_ORDER
+    return with_truth(rng, stamps, [MANIPULATOR_JOINTS[j] for j in order],
+                      [position[:, order], velocity[:, order], effort], angle, rate,
+                      (1e-3, 2e-3, 1e-2), clock=wall, truth_names=MANIPULATOR_JOINTS)
+
+
+#: bag: (builder, seed, the joints whose encoder noise is above the quantization, sigma >
+#: step / sqrt(12), or that have no quantization: test/test_robot_bags.py's bound is 0.5x there)
+BAGS = {
+    'arm_6dof_500hz': (arm_bag, 6, ARM_JOINTS),  # 0.5 counts
+    'wheel_base_50hz': (wheel_bag, 2, []),  # 0.2 counts
+    'diff_drive_30hz': (diff_drive_bag, 30, []),  # 0.1 counts
+    'moves_and_stops_100hz': (moves_and_stops_bag, 100, ['pan_joint']),  # 1.5 counts; 0.1
+    'servo_held_25hz': (servo_bag, 25, []),  # 0.15 counts
+    'ros2_control_sim_10hz': (manipulator_bag, 14, MANIPULATOR_JOINTS),  # no quantization
+}
 
 
 def make_bags(out: Path, *, force: bool = False) -> list[Path]:
     """Write every bag of BAGS into ``out``; refuses an existing bag unless ``force``."""
     paths = []
-    for name, (build, seed) in BAGS.items():
+    for name, (build, seed, above) in BAGS.items():
         path = out / name
         if path.exists():
             if not force:
@@ -424,7 +619,8 @@ def make_bags(out: Path, *, force: bool = False) -> list[Path]:
                 raise FileExistsError(msg)
             remove_bag(path)
         write_bag(path, build(seed), {'generator': 'scripts/make_robot_bags.py',
-                                      'seed': str(seed)})
+                                      'seed': str(seed),
+                                      'noise_above_quantization': ','.join(above)})
         paths.append(path)
     return paths
 

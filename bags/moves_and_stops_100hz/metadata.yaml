@@ -1,0 +1,69 @@
+rosbag2_bagfile_information:
+  compression_format: ''
+  compression_mode: ''
+  custom_data:
+    generator: scripts/make_robot_bags.py
+    noise_above_quantization: pan_joint
+    seed: '100'
+  duration:
+    nanoseconds: 89989491043
+  files:
+  - duration:
+      nanoseconds: 89989491043
+    message_count: 18000
+    path: moves_and_stops_100hz.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1767225600005595138
+  message_count: 18000
+  relative_file_paths:
+  - moves_and_stops_100hz.mcap
+  ros_distro: jazzy
+  starting_time:
+    nanoseconds_since_epoch: 1767225600005595138
+  storage_identifier: mcap
+  topics_with_message_count:
+  - message_count: 9000
+    topic_metadata:
+      name: /joint_states
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 10
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 9000
+    topic_metadata:
+      name: /joint_states_true
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 10
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  version: 9

@@ -1,0 +1,132 @@
+#!/usr/bin/env python3
+"""Print the table of docs/TUNING.md: model-free velocity RMSE over finite differences'.
+
+Per joint of every bag with truth.
+
+Usage: ``python scripts/truth_table.py [BAG ...]`` (default: every bag of bags/ with a
+``/joint_states_true``).
+
+Each bag goes through what ``joint-observer replay BAG`` does with no ``--config``: its
+noise tuned from its own samples (:func:`joint_observer.offline.tuning.model_free_config`),
+then replayed; the figures are ``replay``'s own against the truth
+(:func:`joint_observer.offline.figures.evaluate`, 1 s transient left out): velocity RMSE of the
+estimate and of finite differences of the encoder over the header stamps, on the same
+samples. The bound per joint (test/test_robot_bags.py asserts it): the ratio at most 1.0, and
+at most 0.5 where the bag's encoder noise is above its quantization (sigma above
+step / sqrt(12), or no quantization at all); which one holds is read from the bag's
+``custom_data`` (``noise_above_quantization``, written by scripts/make_robot_bags.py).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+BAGS = REPO_ROOT / 'bags'
+BOUND_BELOW, BOUND_ABOVE = 1.0, 0.5  # estimate / finite differences, velocity RMSE
+
+
+@dataclass(frozen=True)
+class JointRow:
+    """One joint of one bag: the velocity RMSE of the estimate and of finite differences."""
+
+    bag: str
+    joint: str
+    estimate: float  # rad/s
+    finite_differences: float  # rad/s
+    noise_above_quantization: bool
+
+    @property
+    def ratio(self) -> float:
+        """Estimate over finite differences (inf if finite differences are exact)."""
+        return self.estimate / self.finite_differences if self.finite_differences > 0 \
+            else float('inf') if self.estimate > 0 else 0.0
+
+    @property
+    def bound(self) -> float:
+        """The most ``ratio`` may be."""
+        return BOUND_ABOVE if self.noise_above_quantization else BOUND_BELOW
+
+    @property
+    def passes(self) -> bool:
+        """Whether the ratio is within the bound (NaN never is)."""
+        return bool(self.ratio <= self.bound)
+
+
+def custom_data(bag: Path) -> dict[str, str]:
+    """The bag's metadata.yaml ``custom_data`` (empty if none)."""
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text(encoding='utf-8'))
+    return dict(info['rosbag2_bagfile_information'].get('custom_data') or {})
+
+
+def bags_with_truth(folder: Path = BAGS) -> list[Path]:
+    """The bags of ``folder`` that hold ``/joint_states_true`` and no observer's estimates.
+
+    The recorded scenarios (they have ``joint_states_estimated``: their observer has a
+    config, see bags/README.md) are left out: the table is of model-free replays.
+    """
+    from joint_observer.bags import readable_topics
+
+    out = []
+    for bag in sorted(p for p in folder.iterdir() if (p / 'metadata.yaml').is_file()):
+        topics = {t.lstrip('/') for t in readable_topics(bag)}
+        if 'joint_states_true' in topics and 'joint_states_estimated' not in topics:
+            out.append(bag)
+    return out
+
+
+def above_quantization(bag: Path, joints: tuple[str, ...]) -> list[bool]:
+    """Per joint, whether its encoder noise is above the quantization (bag's custom_data)."""
+    text = custom_data(bag).get('noise_above_quantization', '')
+    marked = set(filter(None, text.split(',')))
+    return [j in marked for j in joints]
+
+
+def bag_rows(bag: Path) -> list[JointRow]:
+    """Tune ``bag`` from its own samples, replay it, and compare with its truth per joint."""
+    from joint_observer.offline.figures import Series, evaluate, load_run
+    from joint_observer.offline.replay import replay
+    from joint_observer.offline.streams import joint_stream, read_joint_states
+    from joint_observer.offline.tuning import model_free_config
+
+    topic, arrays, report = read_joint_states(bag)
+    config, _ = model_free_config(joint_stream(topic, arrays, report))
+    result = replay(bag, config, topic=topic, read=(arrays, report))
+    data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
+    estimated = Series(result.stamps, result.position, result.velocity, result.effort)
+    ev = evaluate(replace(data, estimated=estimated), sigma=np.sqrt(config.measurement_variance),
+                  Ts=1.0 / config.rate)
+    above = above_quantization(bag, result.joints)
+    return [JointRow(bag.name, f.name, f.velocity_rmse, f.fd_velocity_rmse, a)
+            for f, a in zip(ev.joints, above, strict=True)]
+
+
+def markdown(rows: list[JointRow]) -> list[str]:
+    """The table as markdown lines."""
+    lines = [('| bag | joint | noise vs quantization | velocity RMSE estimate (rad/s) | '
+              'finite differences (rad/s) | ratio | bound | |'),
+             '|---|---|---|---|---|---|---|---|']
+    lines += [(f'| `{r.bag}` | `{r.joint}` | {"above" if r.noise_above_quantization else "below"}'
+               f' | {r.estimate:.4g} | {r.finite_differences:.4g} | {r.ratio:.3g} | '
+               f'{r.bound:g} | {"ok" if r.passes else "**fails**"} |') for r in rows]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table; exit 1 if a joint is over its bound."""
+    args = sys.argv[1:] if argv is None else argv
+    bags = [Path(a) for a in args] or bags_with_truth()
+    rows = [row for bag in bags for row in bag_rows(bag)]
+    print('\n'.join(markdown(rows)))
+    failing = [r for r in rows if not r.passes]
+    print(f'\n{len(rows) - len(failing)} of {len(rows)} joints within their bound')
+    return 1 if failing else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
