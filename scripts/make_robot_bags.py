@@ -10,8 +10,12 @@ typestore does not know. Each is written as Jazzy's rosbag2 writes MCAP with its
 name-only for a type whose definition the recorder could not find), channel metadata
 ``offered_qos_profiles`` and ``topic_type_hash``, and a metadata.yaml of version 9.
 
-Deterministic: every random draw comes from a numpy Generator seeded per bag, so a
-re-run writes the same messages, byte for byte. ``/joint_states_true`` holds the true
+Deterministic on every machine: every random draw comes from a numpy Generator seeded per
+bag, and every float is computed with IEEE basic operations (``+ - * /``, each its own
+rounding) in a fixed order, never with numpy's transcendental or power loops (numpy picks
+them per CPU at import: AVX2, AVX-512, ..., and their last bits differ) nor libm: sin, cos
+and tanh are :mod:`joint_observer.core.fixed_math`'s, powers are products. So a re-run
+writes the same messages, byte for byte, on any CPU. ``/joint_states_true`` holds the true
 position (rad) and velocity (rad/s) at the measurement's stamps.
 """
 
@@ -32,6 +36,7 @@ from rosbags.typesys.store import Typestore
 
 from joint_observer.bags import QOS_PRESETS, TYPESTORE, msg_class
 from joint_observer.bags.writer import remove_bag
+from joint_observer.core import fixed_math
 from joint_observer.core.simulation import quantize
 from joint_observer.core.units import NS_PER_S
 
@@ -270,9 +275,9 @@ def arm_truth(t: np.ndarray) -> Motion:
     truth = Motion(*(np.stack(f, axis=1) for f in zip(*per_joint, strict=True)))
     joint, amplitude, hz = ARM_SINE
     j, w = ARM_JOINTS.index(joint), 2 * np.pi * hz
-    truth.position[:, j] += amplitude * np.sin(w * t)
-    truth.velocity[:, j] += amplitude * w * np.cos(w * t)
-    truth.acceleration[:, j] -= amplitude * w**2 * np.sin(w * t)
+    truth.position[:, j] += amplitude * fixed_math.sin(w * t)
+    truth.velocity[:, j] += amplitude * w * fixed_math.cos(w * t)
+    truth.acceleration[:, j] -= amplitude * (w * w) * fixed_math.sin(w * t)
     return truth
 
 
@@ -280,10 +285,11 @@ def arm_effort(rng: np.random.Generator, truth: Motion) -> np.ndarray:
     """Joint torque (N m): inertia, viscous and Coulomb friction, gravity, current-sensor noise."""
     q, qd = truth.position, truth.velocity
     gravity = np.zeros_like(q)
-    gravity[:, 1] = -30.0 * np.cos(q[:, 1]) - 10.0 * np.cos(q[:, 1] + q[:, 2])
-    gravity[:, 2] = -10.0 * np.cos(q[:, 1] + q[:, 2])
-    gravity[:, 3] = -1.2 * np.cos(q[:, 1] + q[:, 2] + q[:, 3])
-    friction = ARM_VISCOUS * qd + ARM_COULOMB * np.tanh(qd / 0.02)
+    cos = fixed_math.cos
+    gravity[:, 1] = -30.0 * cos(q[:, 1]) - 10.0 * cos(q[:, 1] + q[:, 2])
+    gravity[:, 2] = -10.0 * cos(q[:, 1] + q[:, 2])
+    gravity[:, 3] = -1.2 * cos(q[:, 1] + q[:, 2] + q[:, 3])
+    friction = ARM_VISCOUS * qd + ARM_COULOMB * fixed_math.tanh(qd / 0.02)
     noise = rng.normal(0.0, 1.0, q.shape) * ARM_EFFORT_NOISE
     return ARM_INERTIA * truth.acceleration + friction + gravity + noise
 
@@ -309,8 +315,8 @@ def name_orders(rng: np.random.Generator, t: np.ndarray) -> list[np.ndarray]:
 def quaternion(angle: np.ndarray, axis: int) -> np.ndarray:
     """Unit quaternions (x, y, z, w) of rotations by ``angle`` (rad) about x, y or z."""
     q = np.zeros((angle.size, 4))
-    q[:, axis] = np.sin(angle / 2)
-    q[:, 3] = np.cos(angle / 2)
+    q[:, axis] = fixed_math.sin(angle / 2)
+    q[:, 3] = fixed_math.cos(angle / 2)
     return q
 
 
