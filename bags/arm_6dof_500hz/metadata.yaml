@@ -3,6 +3,7 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     generator: scripts/make_robot_bags.py
+    noise_above_quantization: shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint
     seed: '6'
   duration:
     nanoseconds: 19997918190

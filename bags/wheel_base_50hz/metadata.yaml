@@ -3,6 +3,7 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     generator: scripts/make_robot_bags.py
+    noise_above_quantization: ''
     seed: '2'
   duration:
     nanoseconds: 59986703089
