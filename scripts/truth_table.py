@@ -3,8 +3,10 @@
 
 Per joint of every bag with truth.
 
-Usage: ``python scripts/truth_table.py [BAG ...]`` (default: every bag of bags/ with a
-``/joint_states_true``).
+Usage: ``python scripts/truth_table.py [--markdown docs/TUNING.md] [BAG ...]`` (default:
+every bag of bags/ with a ``/joint_states_true`` and no recorded estimates). ``--markdown``
+writes the table into that file's section SECTION (replacing the section if it is there,
+else appended), headed by the command and the versions it ran with.
 
 Each bag goes through what ``joint-observer replay BAG`` does with no ``--config``: its
 noise tuned from its own samples (:func:`joint_observer.offline.tuning.model_free_config`),
@@ -19,6 +21,8 @@ step / sqrt(12), or no quantization at all); which one holds is read from the ba
 
 from __future__ import annotations
 
+import argparse
+import platform
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,6 +33,7 @@ import yaml
 REPO_ROOT = Path(__file__).resolve().parent.parent
 BAGS = REPO_ROOT / 'bags'
 BOUND_BELOW, BOUND_ABOVE = 1.0, 0.5  # estimate / finite differences, velocity RMSE
+SECTION = "## Real robots' bags with no config"
 
 
 @dataclass(frozen=True)
@@ -117,14 +122,53 @@ def markdown(rows: list[JointRow]) -> list[str]:
     return lines
 
 
+def section(rows: list[JointRow]) -> list[str]:
+    """The doc's section: heading, the command, versions, the table, the count within bound."""
+    import scipy
+
+    failing = sum(not r.passes for r in rows)
+    intro = ('Produced by `python scripts/truth_table.py --markdown docs/TUNING.md` '
+             f'(python {platform.python_version()}, numpy {np.__version__}, '
+             f'scipy {scipy.__version__}). Every bag of bags/ with truth (`/joint_states_true`, '
+             "the bags of scripts/make_robot_bags.py: bags/README.md's real-robot bags), "
+             'replayed with no config (`joint-observer replay BAG`: tuned from its own '
+             'samples, then replayed), against the truth after a 1 s transient: velocity RMSE '
+             'of the estimate and of finite differences over the header stamps, on the same '
+             'samples. Bound (test/test_robot_bags.py): the ratio at most 1.0, at most 0.5 '
+             'where the encoder noise is above the quantization (sigma > step / sqrt(12), or '
+             'none).')
+    return [SECTION, '', intro, '', *markdown(rows), '',
+            f'{len(rows) - failing} of {len(rows)} joints within their bound.', '']
+
+
+def write_section(path: Path, lines: list[str]) -> None:
+    """Replace SECTION of ``path`` (up to the next ``## `` heading) by ``lines``, or append."""
+    text = path.read_text(encoding='utf-8').splitlines() if path.exists() else []
+    if SECTION in text:
+        start = text.index(SECTION)
+        end = next((i for i in range(start + 1, len(text)) if text[i].startswith('## ')),
+                   len(text))
+        text[start:end] = lines
+    else:
+        text += ['', *lines] if text else lines
+    path.write_text('\n'.join(text).rstrip('\n') + '\n', encoding='utf-8')
+    print(f'wrote {path}')
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Print the table; exit 1 if a joint is over its bound."""
-    args = sys.argv[1:] if argv is None else argv
-    bags = [Path(a) for a in args] or bags_with_truth()
-    rows = [row for bag in bags for row in bag_rows(bag)]
+    """Print the table (and write it with --markdown); exit 1 if a joint is over its bound."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('bags', nargs='*', type=Path, metavar='BAG',
+                        help='bags (default: every bag of bags/ with truth)')
+    parser.add_argument('--markdown', type=Path, metavar='FILE',
+                        help=f'write the table into FILE\'s section "{SECTION}"')
+    args = parser.parse_args(argv)
+    rows = [row for bag in args.bags or bags_with_truth() for row in bag_rows(bag)]
     print('\n'.join(markdown(rows)))
     failing = [r for r in rows if not r.passes]
     print(f'\n{len(rows) - len(failing)} of {len(rows)} joints within their bound')
+    if args.markdown:
+        write_section(args.markdown, section(rows))
     return 1 if failing else 0
 
 

@@ -1,8 +1,15 @@
 """The real-robot bags of scripts/make_robot_bags.py: reproducible, and as robots record them.
 
+The model-free estimate on every one is never worse than finite differences (issue 20).
+
 ``arm_6dof_500hz`` and ``wheel_base_50hz`` stand in for bags recorded by other people:
 jittered stamps, encoders on their count lattice, joints listed in changing order, a
-topic of a type the Jazzy typestore does not know and whose definition the bag lacks.
+topic of a type the Jazzy typestore does not know and whose definition the bag lacks. The
+four more (issue 20) have the shapes that made the model-free estimate fail on others'
+bags: constant speed then turns and stops (``diff_drive_30hz``), long still periods
+(``moves_and_stops_100hz``), held samples and a repeating glitch value without names
+(``servo_held_25hz``), ros2_control's NaN effort for 14 joints in a mixed order at 10 Hz
+with sim-time stamps from 8 s (``ros2_control_sim_10hz``).
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -26,31 +34,67 @@ from joint_observer.core.errors import BagError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = REPO_ROOT / 'scripts' / 'make_robot_bags.py'
-ARM = REPO_ROOT / 'bags' / 'arm_6dof_500hz'
-WHEELS = REPO_ROOT / 'bags' / 'wheel_base_50hz'
+BAGS = REPO_ROOT / 'bags'
+ARM = BAGS / 'arm_6dof_500hz'
+WHEELS = BAGS / 'wheel_base_50hz'
+DIFF = BAGS / 'diff_drive_30hz'
+STILL = BAGS / 'moves_and_stops_100hz'
+SERVO = BAGS / 'servo_held_25hz'
+SIM = BAGS / 'ros2_control_sim_10hz'
 UNKNOWN = '/dynamic_joint_states'
-MAX_BYTES = 2_500_000
+MAX_BYTES = 2_500_000  # the first two; the four of issue 20 are kept under 1.5 MB
+NEW_MAX_BYTES = 1_500_000
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location('make_robot_bags', SCRIPT)
+def _load_script(path: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
 
-gen = _load_script()
+gen = _load_script(SCRIPT, 'make_robot_bags')
+table = _load_script(REPO_ROOT / 'scripts' / 'truth_table.py', 'truth_table')
+ALL = [BAGS / name for name in gen.BAGS]
+NEW = [DIFF, STILL, SERVO, SIM]
+
+#: numpy's dispatch targets above its x86-64 baseline (numpy 2.4 names; older names are
+#: ignored without a word, so the subprocess checks they are off)
+NUMPY_TARGETS = ('X86_V3', 'X86_V4', 'AVX512_ICL', 'AVX512_SPR')
+#: glibc's AVX2 and FMA variants of exp, log, ... (the Generator's ziggurat tails call them)
+GLIBC_BASELINE = 'glibc.cpu.hwcaps=-AVX2,-FMA'
+BASELINE_RUN = f"""
+import runpy, sys
+from numpy._core._multiarray_umath import __cpu_features__ as features
+on = [t for t in {NUMPY_TARGETS!r} if features.get(t)]
+if on:
+    sys.exit(f'numpy still dispatches to {{on}}')
+sys.argv = ['make_robot_bags.py', '--out', sys.argv[1]]
+runpy.run_path({str(SCRIPT)!r}, run_name='__main__')
+"""
 
 
 @pytest.fixture(scope='module')
 def regenerated(tmp_path_factory):
-    """The bags as the documented command writes them now, into a fresh folder."""
+    """The bags as the documented command writes them now, into a fresh folder.
+
+    On x86-64 the script runs with numpy's SIMD loops cut to the baseline and glibc's AVX2
+    and FMA variants off, checked in the subprocess: the bags were written with this
+    machine's own (X86_V3 and more where it has them), so equal bytes show the generator
+    does not depend on them (issue 19).
+    """
     out = tmp_path_factory.mktemp('robot_bags')
     env = {**os.environ, 'PYTHONPATH': os.pathsep.join(
         [str(REPO_ROOT), *filter(None, [os.environ.get('PYTHONPATH')])])}
-    result = subprocess.run([sys.executable, str(SCRIPT), '--out', str(out)], cwd=REPO_ROOT,
-                            env=env, capture_output=True, text=True, timeout=300, check=False)
+    if platform.machine() in {'x86_64', 'AMD64'}:
+        env |= {'NPY_DISABLE_CPU_FEATURES': ' '.join(NUMPY_TARGETS),
+                'GLIBC_TUNABLES': GLIBC_BASELINE}
+        command = [sys.executable, '-c', BASELINE_RUN, str(out)]
+    else:
+        command = [sys.executable, str(SCRIPT), '--out', str(out)]
+    result = subprocess.run(command, cwd=REPO_ROOT, env=env, capture_output=True, text=True,
+                            timeout=600, check=False)
     assert result.returncode == 0, result.stderr
     return out
 
@@ -86,7 +130,7 @@ def by_name(bag: Path, topic: str, field: str, names: list[str]) -> np.ndarray:
 
 
 # -- reproducible ------------------------------------------------------------------------------
-@pytest.mark.parametrize('bag', [ARM, WHEELS], ids=lambda b: b.name)
+@pytest.mark.parametrize('bag', ALL, ids=lambda b: b.name)
 def test_committed_bag_holds_the_messages_the_script_writes_again(bag, regenerated):
     again = regenerated / bag.name
     assert raw_messages(again) == raw_messages(bag)
@@ -99,13 +143,13 @@ def test_the_script_refuses_to_overwrite_a_bag_without_force(regenerated, capsys
     assert 'exists already, not overwriting (use --force)' in capsys.readouterr().err
 
 
-@pytest.mark.parametrize('bag', [ARM, WHEELS], ids=lambda b: b.name)
+@pytest.mark.parametrize('bag', ALL, ids=lambda b: b.name)
 def test_bag_stays_small(bag):
-    assert mcap_file(bag).stat().st_size < MAX_BYTES
+    assert mcap_file(bag).stat().st_size < (NEW_MAX_BYTES if bag in NEW else MAX_BYTES)
 
 
 # -- valid rosbag2 MCAP, read from the outside ---------------------------------------------------
-@pytest.mark.parametrize('bag', [ARM, WHEELS], ids=lambda b: b.name)
+@pytest.mark.parametrize('bag', ALL, ids=lambda b: b.name)
 def test_mcap_library_decodes_every_known_topic_and_counts_agree_with_metadata(bag):
     meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     expected = {t['topic_metadata']['name']: t['message_count']
@@ -183,18 +227,19 @@ def test_stamps_jitter_around_the_nominal_rate(bag, rate, jitter):
     assert dt.min() > 0
 
 
-@pytest.mark.parametrize('bag', [ARM, WHEELS], ids=lambda b: b.name)
+@pytest.mark.parametrize('bag', [b for b in ALL if b != SIM], ids=lambda b: b.name)
 def test_log_time_is_stamp_plus_transport_delay_and_keeps_stamp_order(bag):
     for topic in ('/joint_states', '/joint_states_true'):
         log = np.array([m.log_time for m in messages(bag, topic)])
         delay = log - stamps(bag, topic)
         assert delay.min() > 0
-        assert delay.max() < 6e6  # ns
+        period = np.median(np.diff(stamps(bag, topic)))
+        assert delay.max() < 0.6 * period  # ns: well within a period, so logs keep stamp order
         assert len(np.unique(delay)) > 100
         assert np.all(np.diff(stamps(bag, topic)) > 0)
 
 
-@pytest.mark.parametrize('bag', [ARM, WHEELS], ids=lambda b: b.name)
+@pytest.mark.parametrize('bag', ALL, ids=lambda b: b.name)
 def test_truth_and_measurement_share_stamps(bag):
     assert np.array_equal(stamps(bag, '/joint_states'), stamps(bag, '/joint_states_true'))
 
@@ -260,3 +305,99 @@ def test_wheel_base_drives_accelerates_cruises_turns_and_stops():
     spin = rate[(t > 43) & (t < 43.5)]
     assert np.all(spin[:, 0] * spin[:, 1] < 0)  # in place: the wheels turn opposite ways
     assert np.abs(rate[t > 52]).max() < 1e-12
+
+
+# -- the shapes of issue 20 ----------------------------------------------------------------------
+def seconds(bag: Path, start: int = gen.EPOCH_NS) -> np.ndarray:
+    return (stamps(bag, '/joint_states_true') - start) / 1e9
+
+
+def test_diff_drive_holds_a_constant_speed_then_turns_and_stops():
+    rate = by_name(DIFF, '/joint_states_true', 'velocity', gen.DIFF_WHEELS)
+    t = seconds(DIFF)
+    assert np.diff(stamps(DIFF, '/joint_states')).mean() == pytest.approx(1e9 / 30, rel=1e-3)
+    cruise = rate[(t > 4) & (t < 39)]
+    assert len(cruise) > 1000
+    assert np.all(cruise == pytest.approx(1.3, abs=1e-12))  # 35 s at exactly 1.3 rad/s
+    turning = rate[(t > 42) & (t < 54)]
+    assert np.all(turning[:, 1] > turning[:, 0] + 0.9)  # one wheel faster: a left turn
+    assert np.all(rate[(t > 81) & (t < 84)] == 0)
+    assert np.abs(rate[t > 117]).max() == 0
+
+
+def test_moves_and_stops_is_still_most_of_the_time():
+    rate = by_name(STILL, '/joint_states_true', 'velocity', gen.STILL_JOINTS)
+    still = rate == 0
+    assert still.mean(axis=0).min() > 0.85
+    runs = np.diff(np.flatnonzero(np.diff(still[:, 0].astype(int))))  # between changes
+    assert runs.max() > 15 * 100  # a still period of more than 15 s at 100 Hz
+    assert np.abs(rate).max() > 0.5
+
+
+def test_servo_bag_has_no_names_and_holds_each_reading_for_6_or_7_samples():
+    msgs = messages(SERVO, '/joint_states')
+    assert all(len(m.msg.name) == 0 and len(m.msg.position) == 3 for m in msgs)
+    position = np.array([m.msg.position for m in msgs])
+    glitch = gen.SERVO_GLITCH[0]
+    clean = position[:, [j for j in range(3) if j != glitch]]  # the joints without glitches
+    changes = np.flatnonzero(np.any(np.diff(clean, axis=0) != 0, axis=1))
+    held = np.diff(changes)  # samples between new readings, where the joints move
+    assert np.median(held) in {6, 7}  # 25 Hz / 3.8 Hz = 6.6 samples per reading
+    assert held.min() >= 5
+    assert np.mean(np.diff(position[:, 0]) == 0) > 0.8
+
+
+def test_servo_bag_reads_the_same_glitch_value_again_and_again():
+    joint, value, count = gen.SERVO_GLITCH
+    position = np.array([m.msg.position for m in messages(SERVO, '/joint_states')])
+    truth = np.array([m.msg.position for m in messages(SERVO, '/joint_states_true')])
+    bad = position[:, joint] == value
+    assert np.count_nonzero(bad) == count
+    assert np.abs(position[bad, joint] - truth[bad, joint]).min() > 0.5  # far off
+    assert np.abs(position[~bad, joint] - truth[~bad, joint]).max() < 0.5
+
+
+def test_ros2_control_bag_has_nan_effort_14_joints_in_a_mixed_order_at_10_hz():
+    msgs = messages(SIM, '/joint_states')
+    names = tuple(msgs[0].msg.name)
+    assert len(names) == 14
+    assert names != tuple(sorted(names))
+    assert names != tuple(gen.MANIPULATOR_JOINTS)
+    assert all(tuple(m.msg.name) == names for m in msgs)
+    assert all(np.isnan(m.msg.effort).all() and len(m.msg.effort) == 14 for m in msgs)
+    assert all(np.isfinite(m.msg.position).all() for m in msgs)
+    dt = np.diff(stamps(SIM, '/joint_states')) / 1e9
+    assert dt.mean() == pytest.approx(0.1, rel=1e-3)
+
+
+def test_ros2_control_bag_is_stamped_in_sim_time_from_8_s_and_logged_in_wall_time():
+    stamp = stamps(SIM, '/joint_states')
+    assert 8e9 <= stamp[0] < 8.2e9
+    assert np.all(np.diff(stamp) > 0)
+    log = np.array([m.log_time for m in messages(SIM, '/joint_states')])
+    assert log[0] >= gen.EPOCH_NS  # wall time: the recorder did not use sim time
+    assert np.all(np.diff(log) > 0)
+
+
+# -- never worse than finite differences, with no config (issue 20) ------------------------------
+@functools.cache
+def truth_rows(bag: Path) -> tuple:
+    return tuple(table.bag_rows(bag))
+
+
+def test_every_bag_with_truth_is_in_the_table():
+    assert set(table.bags_with_truth()) == set(ALL)
+
+
+@pytest.mark.parametrize('bag', ALL, ids=lambda b: b.name)
+def test_model_free_velocity_rmse_at_most_finite_differences(bag):
+    """At most 1.0x finite differences' velocity RMSE on every joint, 0.5x above quantization.
+
+    0.5x where the encoder noise is above the quantization (scripts/truth_table.py prints
+    the table, docs/TUNING.md has it).
+    """
+    rows = truth_rows(bag)
+    assert {r.joint for r in rows} == {r.joint for r in rows if np.isfinite(r.estimate)}
+    failing = [f'{r.joint}: {r.estimate:.4g} / {r.finite_differences:.4g} rad/s = '
+               f'{r.ratio:.3g}x (bound {r.bound:g}x)' for r in rows if not r.passes]
+    assert not failing, '\n'.join(failing)
