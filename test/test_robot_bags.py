@@ -67,6 +67,8 @@ GLIBC_BASELINE = 'glibc.cpu.hwcaps=-AVX2,-FMA'
 BASELINE_RUN = f"""
 import runpy, sys
 from numpy._core._multiarray_umath import __cpu_features__ as features
+if 'X86_V3' not in features:
+    sys.exit('numpy older than 2.4: its dispatch targets have other names than X86_V3, ...')
 on = [t for t in {NUMPY_TARGETS!r} if features.get(t)]
 if on:
     sys.exit(f'numpy still dispatches to {{on}}')
