@@ -184,8 +184,8 @@ ANY_JOINT = '*'
 FILLER_PER_JOINT = tuple(p.name for p in _NOISE)
 #: the observer parameters the velocity filler takes as they are, for every name set
 _FILLER_SHARED = ('rate', 'discretization', *FILLER_PER_JOINT,
-                  *(p.name for p in Kalman.params), 'timeout', 'max_position', 'max_future',
-                  'diagnostics_period')
+                  *(p.name for p in Kalman.params), *(p.name for p in gate.PARAMS),
+                  'timeout', 'max_position', 'max_future', 'diagnostics_period')
 
 VELOCITY_FILLER: tuple[Param, ...] = (
     Param('joints', 'string_array', [ANY_JOINT], 'the joints the per-joint values '

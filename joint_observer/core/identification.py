@@ -718,3 +718,75 @@ def _predicted(q: float, sigma: float, dt: float, model: type[JointModel]
     return {'predicted_velocity_std': float(std[VELOCITY]),
             'predicted_acceleration_std': (float(std[ACCELERATION]) if len(std) > ACCELERATION
                                            else None)}
+
+
+# -- held samples: a driver slower than its topic -------------------------------------------
+#: a joint repeating at least this fraction of its readings exactly may be held
+HELD_MIN_FRACTION = 0.3
+#: ... and is, when its value changes by at least this many quantization steps (median)
+HELD_MIN_STEPS = 2.0
+
+
+@dataclass(frozen=True)
+class Holding:
+    """Whether a joint's readings are held samples (republished unchanged), and its figures.
+
+    ``repeats``: the fraction of readings exactly equal to the one before; ``update_rate``
+    (Hz): new values per second, the driver's true rate when held; ``run_length``: the mean
+    samples a value lasts, ``run_cv`` their coefficient of variation (small: periodic);
+    ``change_steps``: the median change of the value, in quantization steps (inf without a
+    lattice).
+    """
+
+    repeats: float
+    update_rate: float
+    run_length: float
+    run_cv: float
+    change_steps: float
+    held: bool
+    reason: str
+
+
+def detect_holding(stamps_ns: ArrayLike, position: ArrayLike,
+                   quantization: float | None = None) -> Holding:
+    """Tell held samples from a quantized encoder's repeats, on one joint's readings.
+
+    A sensor with noise never repeats a reading exactly; a quantized encoder does, but only
+    while the joint moves less than a step between samples, so its value then changes by
+    one step (dither, a slow crawl). A held sample repeats the reading while the joint moves
+    on: the value, when it changes, jumps by the motion of a whole update period, several
+    steps (or, off any lattice, by the noise). So a joint is held when at least
+    :data:`HELD_MIN_FRACTION` of its readings are exact repeats and its value changes by a
+    median of at least :data:`HELD_MIN_STEPS` quantization steps (any change, without a
+    lattice). Periodic run lengths (``run_cv`` small) are reported, not used: a quantized
+    joint at a constant slow speed has them too.
+    """
+    t = np.asarray(stamps_ns, dtype=np.int64)
+    y = np.asarray(position, dtype=np.float64)
+    keep = np.isfinite(y)
+    t, y = t[keep], y[keep]
+    if len(y) < MIN_SAMPLES or t[-1] <= t[0]:
+        return Holding(0.0, 0.0, 1.0, 0.0, 0.0, held=False, reason='too few samples')
+    d = np.diff(y)
+    repeat = d == 0
+    fraction = float(np.mean(repeat))
+    changes = np.abs(d[~repeat])
+    rate = len(changes) / ((t[-1] - t[0]) / NS_PER_S)
+    runs = np.diff(np.flatnonzero(np.concatenate([[True], ~repeat, [True]])))
+    length = float(np.mean(runs))
+    cv = float(np.std(runs) / length)
+    steps = (math.inf if not changes.size or not quantization
+             else float(np.median(changes)) / quantization)
+    figures = (fraction, rate, length, cv, steps)
+    if not changes.size:
+        return Holding(*figures, held=False, reason='the joint does not move')
+    if fraction < HELD_MIN_FRACTION:
+        return Holding(*figures, held=False, reason=f'{fraction:.0%} exact repeats')
+    if steps < HELD_MIN_STEPS:
+        return Holding(*figures, held=False,
+                       reason=f'{fraction:.0%} exact repeats of a quantized encoder (its value '
+                              f'changes by {steps:.2g} step(s))')
+    jump = 'by the noise' if math.isinf(steps) else f'by {steps:.3g} steps'
+    return Holding(*figures, held=True,
+                   reason=f'held samples: {fraction:.0%} exact repeats, a new value every '
+                          f'{length:.3g} samples ({rate:.3g} Hz), changing {jump}')

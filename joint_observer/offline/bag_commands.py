@@ -105,13 +105,14 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     """
     from joint_observer.core.identification import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
-    from joint_observer.offline.tuning import observer_parameters, tune_stream
+    from joint_observer.offline.tuning import holding_report, observer_parameters, tune_stream
 
     stream = read_joint_stream(bag, topic)
     tunings = tune_stream(stream, model)
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
     emit(format_report(stream.topic, tunings))
+    emit(holding_report(stream))
     if not any(t.moves for t in tunings):
         emit(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
              'positions and q is not identified (the params file uses the default q)')

@@ -19,14 +19,18 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from joint_observer.core import registry
 from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer
 from joint_observer.core.identification import (
+    Holding,
     IdentificationError,
     JointTuning,
     chain_states,
+    detect_holding,
     identify_joint,
+    quantization_step,
 )
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.schema import by_name
@@ -76,11 +80,42 @@ def tune_stream(stream: JointStream, model: str = WhiteAcceleration.name
 
     """
     cls = registry.model_class(model)
-    return tuple(
-        identify_joint(stream.stamps, stream.position[:, j],
-                       None if stream.effort is None else stream.effort[:, j], name=name,
-                       model=cls)
-        for j, name in enumerate(stream.joints))
+    tunings = []
+    for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
+        # a held joint is identified on its new values only: a repeat is no new reading
+        keep = (_new_values(stream.position[:, j]) if holding.held
+                else np.ones(len(stream.stamps), dtype=bool))
+        tunings.append(identify_joint(
+            stream.stamps[keep], stream.position[keep, j],
+            None if stream.effort is None else stream.effort[keep, j], name=name, model=cls))
+    return tuple(tunings)
+
+
+def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """The samples whose reading differs from the one before (the first one too)."""
+    return np.concatenate([[True], np.diff(position) != 0])
+
+
+def holdings(stream: JointStream) -> tuple[Holding, ...]:
+    """Each joint's held samples (:func:`~joint_observer.core.identification.detect_holding`)."""
+    found = []
+    for j in range(len(stream.joints)):
+        y = stream.position[:, j]
+        finite = y[np.isfinite(y)]
+        step = quantization_step(finite) if len(finite) > 1 else None
+        found.append(detect_holding(stream.stamps, y, step))
+    return tuple(found)
+
+
+def holding_report(stream: JointStream) -> str:
+    """One line per joint: its exact repeats, true update rate and whether they are held."""
+    lines = [f'{stream.topic}: held samples (a value republished unchanged: predicted only '
+             'with held_samples)']
+    for name, h in zip(stream.joints, holdings(stream), strict=True):
+        lines.append(f'  {name}: {"HELD" if h.held else "not held"}: {h.reason} (repeats '
+                     f'{h.repeats:.1%}, update rate {h.update_rate:.3g} Hz, run length '
+                     f'{h.run_length:.3g} samples, cv {h.run_cv:.2g})')
+    return '\n'.join(lines)
 
 
 def counts_per_revolution(step: float | None) -> int:
@@ -127,6 +162,10 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
         'counts_per_revolution': [n[1] for n in noise],
         'process_noise': [n[2] for n in noise],
         'max_position': max(by_name(OBSERVER, 'max_position').default, POSITION_MARGIN * peak),
+        # the model-free default follows motion that is not white acceleration
+        # (docs/TUNING.md, bench/modes.py), and predicts only across held samples
+        'process_noise_adaptation': True,
+        'held_samples': any(h.held for h in holdings(stream)),
     }
 
 
@@ -153,4 +192,7 @@ def summary(stream: JointStream, tunings: Sequence[JointTuning], config: Observe
         step = f', quantization {t.quantization:.3g} rad' if t.quantization else ''
         note = f' ({t.note})' if t.note else ''
         lines.append(f'  {t.name}: sigma {t.sigma:.3g} rad{step}, q {q:.3g} {unit}{note}')
+    held = [name for name, h in zip(stream.joints, holdings(stream), strict=True) if h.held]
+    if held:
+        lines.append(f'  held samples (predicted only): {", ".join(held)}')
     return '\n'.join(lines)

@@ -50,6 +50,34 @@ INITIAL_VELOCITY_STD = Param('initial_velocity_std', 'double', 1.0, 'velocity un
                              "initialization (kalman, and the luenberger outlier gate's)",
                              'rad/s', 1e-9, 1e9)
 
+PROCESS_NOISE_ADAPTATION = Param(
+    'process_noise_adaptation', 'bool', False, "scale each joint's process_noise by the "
+    'consistency of its innovations (windowed normalized innovation squared): lowered while '
+    'they are consistent (the joint holds still or a constant speed), back up at once when '
+    'not (it moves, turns), within [process_noise / adaptation_range, process_noise]; every '
+    'step exact (no steady state). What tune writes (docs/TUNING.md)')
+ADAPTATION_WINDOW = Param('adaptation_window', 'double', 10.0, 'process_noise_adaptation: '
+                          'the samples the innovations are averaged over', 'samples',
+                          2.0, 1e6)
+ADAPTATION_RANGE = Param('adaptation_range', 'double', 100.0, 'process_noise_adaptation: '
+                         'the adapted q stays within [process_noise / this, process_noise]',
+                         '', 1.0, 1e12)
+HELD_SAMPLES = Param('held_samples', 'bool', False, "a joint's reading exactly equal to its "
+                     'last one is a held sample (a driver slower than its topic republishing '
+                     'its value): predicted only, not fused, counted (held in /diagnostics). '
+                     'tune turns it on where it finds holding (docs/TUNING.md)')
+#: the adaptation's fixed rule (measured by bench/modes.py, docs/TUNING.md): the NIS band
+#: [low, high], the factors of one change up (at once back to q) and down (slowly)
+NIS_LOW, NIS_HIGH, SCALE_UP, SCALE_DOWN = 0.8, 1.5, 10.0, 1.02
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    """process_noise_adaptation's window (samples) and range (q within [q / range, q])."""
+
+    window: float = ADAPTATION_WINDOW.default
+    range: float = ADAPTATION_RANGE.default
+
 
 @dataclass(frozen=True)
 class KalmanSettings:
@@ -57,6 +85,8 @@ class KalmanSettings:
 
     steady_state: bool
     initial_velocity_std: float  # rad/s
+    adaptation: Adaptation | None = None
+    held_samples: bool = False
 
 
 def kalman_noise(config: ObserverConfig) -> tuple[Array, Array]:
@@ -97,14 +127,19 @@ class Kalman(Estimator):
 
     name: ClassVar[str] = 'kalman'
     has_covariance: ClassVar[bool] = True
-    params: ClassVar[tuple[Param, ...]] = (KALMAN_STEADY_STATE, INITIAL_VELOCITY_STD)
+    params: ClassVar[tuple[Param, ...]] = (KALMAN_STEADY_STATE, INITIAL_VELOCITY_STD,
+                                           PROCESS_NOISE_ADAPTATION, ADAPTATION_WINDOW,
+                                           ADAPTATION_RANGE, HELD_SAMPLES)
 
     @classmethod
     def settings(cls, values: Mapping[str, Any], models: Sequence[LinearModel]  # noqa: ARG003 - the interface's
                  ) -> KalmanSettings:
-        """kalman_steady_state and initial_velocity_std."""
+        """kalman_steady_state, initial_velocity_std, the adaptation and held samples."""
+        adaptation = (Adaptation(values[ADAPTATION_WINDOW.name], values[ADAPTATION_RANGE.name])
+                      if values[PROCESS_NOISE_ADAPTATION.name] else None)
         return KalmanSettings(steady_state=values[KALMAN_STEADY_STATE.name],
-                              initial_velocity_std=values[INITIAL_VELOCITY_STD.name])
+                              initial_velocity_std=values[INITIAL_VELOCITY_STD.name],
+                              adaptation=adaptation, held_samples=values[HELD_SAMPLES.name])
 
     @classmethod
     def settings_of(cls, config: ObserverConfig) -> KalmanSettings:
@@ -125,15 +160,19 @@ class Kalman(Estimator):
         Q, R = kalman_noise(config)
         return cls(config.models, Q, R, steady_state=settings.steady_state,
                    initial_velocity_std=settings.initial_velocity_std,
-                   discretization=config.discretization, gate=GateSettings.of(config))
+                   discretization=config.discretization, gate=GateSettings.of(config),
+                   adaptation=settings.adaptation, held_samples=settings.held_samples)
 
     def __init__(self, models: Sequence[LinearModel], Q: ArrayLike, R: ArrayLike, *,
                  steady_state: bool = True, initial_velocity_std: float = 1.0,
                  discretization: Discretization = 'zoh', cache_size: int = 256,
-                 gate: GateSettings | None = None) -> None:
+                 gate: GateSettings | None = None, adaptation: Adaptation | None = None,
+                 held_samples: bool = False) -> None:
         """Build with continuous Q ((n, n) or (N, n, n)) and R (rad^2, scalar or (N,)).
 
         ``gate``: the outlier gate (:mod:`.gate`) on ``S = C P- C' + R``; off if None.
+        ``adaptation``: q adapted from the innovations (process_noise_adaptation), off if
+        None; ``held_samples``: an exact repeat of a joint's reading is predicted only.
         """
         A, _, _ = stack_models(models)
         N, n = A.shape[0], A.shape[1]
@@ -158,9 +197,32 @@ class Kalman(Estimator):
         #: the kernel's per-dt tables, filled from the dt caches
         self.tables = kk.DtTables(N, n, self._cache.get, self._designs.get)
         settings = self.gate.settings
-        self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS],
-                                 dtype=np.int64)
-        self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL])
+        self.adaptation, self.held_samples = adaptation, bool(held_samples)
+        a = adaptation or Adaptation()
+        self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS,
+                                  adaptation is not None, held_samples], dtype=np.int64)
+        self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL, 1.0 / a.window,
+                                 NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN, 1.0 / a.range, 1.0])
+        #: the modes' state per joint (kalman_kernel.N_MODE): scale of q, windowed NIS, last
+        #: reading, held samples counted
+        self.mode = np.zeros((N, kk.N_MODE))
+        self._reset_mode()
+
+    def _reset_mode(self) -> None:
+        """q at its scale 1, a consistent NIS, no last reading (the held count is kept)."""
+        self.mode[:, kk.Q_SCALE] = 1.0
+        self.mode[:, kk.NIS_MEAN] = 1.0
+        self.mode[:, kk.LAST_Y] = np.nan
+
+    @property
+    def held(self) -> NDArray[np.int64]:
+        """Held samples (exact repeats, predicted only) per joint so far."""
+        return self.mode[:, kk.HELD].astype(np.int64)
+
+    @property
+    def q_scale(self) -> Array:
+        """The adapted scale of each joint's q now (1 without adaptation)."""
+        return self.mode[:, kk.Q_SCALE].copy()
 
     def _load_kernel(self) -> None:
         """Load (or compile) the kernel now, not in the first sample's callback.
@@ -174,7 +236,8 @@ class Kalman(Estimator):
         kk.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
                       *self.tables.arrays(), self.R, self._P_reset, self._options,
                       self._limits, x, P, self._flags, self.gate.runs, self._work, one.rows,
-                      one.states, one.efforts, one.innovations, one.counts, one.outliers)
+                      one.states, one.efforts, one.innovations, one.counts, one.outliers,
+                      self.mode)
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
@@ -183,6 +246,8 @@ class Kalman(Estimator):
         if hasattr(self, '_flags'):  # (reset runs once inside Estimator.__init__)
             self._flags[:] = -1  # no steady state, no steps at a dt, no last dt
             self._flags[kk.RUN] = 0
+        if hasattr(self, 'mode'):
+            self._reset_mode()
 
     @property
     def _settled(self) -> int | None:
@@ -304,7 +369,8 @@ class Kalman(Estimator):
         stop, why = kk.kalman_run(
             k0, stamps, clean, has_y, Y, U, clock, *self.tables.arrays(), self.R,
             self._P_reset, self._options, self._limits, self.x, self.P, self._flags,
-            self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers)
+            self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers,
+            self.mode)
         return self._prepare_for(stop, why, stamps, clock)
 
     def _prepare_for(self, stop: int, why: int, stamps: Ints, clock: Ints) -> tuple[int, int]:
@@ -324,10 +390,12 @@ class Kalman(Estimator):
         return (0, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
                 *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
                 self.x, self.P, self._flags, self.gate.runs, self._work, one.rows,
-                one.states, one.efforts, one.innovations, one.counts, one.outliers)
+                one.states, one.efforts, one.innovations, one.counts, one.outliers,
+                self.mode)
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
+        self.mode[:, kk.LAST_Y] = y
         self.P = (self._P0 if self._P0 is not None else self._P_reset).copy()
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
 

@@ -58,13 +58,24 @@ DESIGN_NONE = 2
 #: the first step after a reset)
 SETTLED, RUN, LAST_DT = 0, 1, 2
 N_FLAGS = 3
-#: options[] (int64): steady state, gate on, gate run limit, settle steps
-STEADY, GATE_ON, RUN_LIMIT, SETTLE_STEPS_AT = 0, 1, 2, 3
-#: limits[] (float64): threshold^2 of the gate, settle rtol
-LIMIT2, SETTLE_RTOL_AT = 0, 1
-#: counts[]: rows written, samples used, outlier samples, outlier runs (re-initializations)
-ROWS, USED, OUTLIER_SAMPLES, OUTLIER_RUNS = 0, 1, 2, 3
-N_COUNTS = 4
+#: options[] (int64): steady state, gate on, gate run limit, settle steps, q adapted from
+#: the innovations, held samples (exact repeats) predicted only
+STEADY, GATE_ON, RUN_LIMIT, SETTLE_STEPS_AT, ADAPT, HOLD = 0, 1, 2, 3, 4, 5
+N_OPTIONS = 6
+#: limits[] (float64): threshold^2 of the gate, settle rtol; the adaptation's: the window's
+#: weight 1 / window, the NIS above which q is raised and below which it is lowered, the
+#: factors of one change up and down, the lowest and the highest scale of q
+LIMIT2, SETTLE_RTOL_AT, ALPHA, NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN, SCALE_MIN, SCALE_MAX = (
+    range(9))
+N_LIMITS = 9
+#: counts[]: rows written, samples used, outlier samples, outlier runs (re-initializations),
+#: messages with a held sample (a joint's reading an exact repeat: predicted only)
+ROWS, USED, OUTLIER_SAMPLES, OUTLIER_RUNS, HELD_MESSAGES = 0, 1, 2, 3, 4
+N_COUNTS = 5
+#: mode[i, :] (float64, per joint): the scale of q (1 without adaptation), the windowed
+#: normalized innovation squared, the last reading (NaN: none), held samples so far
+Q_SCALE, NIS_MEAN, LAST_Y, HELD = 0, 1, 2, 3
+N_MODE = 4
 
 
 @njit(inline='always')
@@ -98,6 +109,35 @@ def _joseph(IGC: Array, Pi: Array, gain: Array, Ri: float, T: Array) -> None:
             Pi[r, c] = acc + gain[r] * gain[c] * Ri
 
 
+@njit(inline='always')
+def _adapt(nu: Array, S: Array, held: NDArray[np.bool_], reinitialized: NDArray[np.bool_],
+           limits: Array, gate_on: bool, mode: Array) -> None:
+    """Move each joint's scale of q by its windowed NIS (see :func:`kalman_run`).
+
+    A reading beyond the gate counts as the gate's threshold^2 (a glitch raises q by a
+    bounded amount; a real manoeuvre, rejected sample after sample, raises it until its
+    innovations are inside the gate again). A held or re-initialized joint is left as it is.
+    """
+    alpha = limits[ALPHA]
+    for i in range(nu.shape[0]):
+        if held[i]:
+            continue
+        if reinitialized[i]:
+            mode[i, Q_SCALE], mode[i, NIS_MEAN] = 1.0, 1.0
+            continue
+        e = nu[i] * nu[i] / S[i]
+        if gate_on and e > limits[LIMIT2]:
+            e = limits[LIMIT2]
+        m = mode[i, NIS_MEAN] + alpha * (e - mode[i, NIS_MEAN])
+        mode[i, NIS_MEAN] = m
+        scale = mode[i, Q_SCALE]
+        if m > limits[NIS_HIGH]:
+            scale = min(scale * limits[SCALE_UP], limits[SCALE_MAX])
+        elif m < limits[NIS_LOW]:
+            scale = max(scale / limits[SCALE_DOWN], limits[SCALE_MIN])
+        mode[i, Q_SCALE] = scale
+
+
 @njit
 def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, by position
         k0: int, stamps: Ints, clean: NDArray[np.bool_], has_y: NDArray[np.bool_], Y: Array,
@@ -108,7 +148,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         work: tuple[Array, Array, Array, NDArray[np.bool_], NDArray[np.bool_], Ints, Ints,
                     Array, Array],
         rows: Ints, states: Array, efforts: Array, innovations: Array, counts: Ints,
-        outliers: Ints) -> tuple[int, int]:
+        outliers: Ints, mode: Array) -> tuple[int, int]:
     """Step the filter over messages k0, k0 + 1, ... of a stream while each is plain.
 
     A plain message is ``clean`` (the caller's reader took it as it is) and comes
@@ -121,6 +161,15 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
     ``states``, the effort it used to ``efforts`` and its innovation to ``innovations``
     (unless that has no rows), its index to ``rows``; ``counts`` also counts the samples
     used, the outlier samples and runs, and ``outliers`` the rejections per joint.
+
+    ``mode`` (N, :data:`N_MODE`) is the state of the two options of the default filter
+    (docs/TUNING.md): with ``options[ADAPT]`` each joint's Qd is scaled by its
+    ``mode[i, Q_SCALE]``, multiplied by :data:`SCALE_UP` when the windowed normalized
+    innovation squared ``mode[i, NIS_MEAN]`` is above :data:`NIS_HIGH`, divided by
+    :data:`SCALE_DOWN` below :data:`NIS_LOW`, within [SCALE_MIN, SCALE_MAX] (every step exact: no steady state);
+    with ``options[HOLD]`` a reading equal to the joint's last one (``mode[i, LAST_Y]``) is
+    a held sample, predicted only (``G = 0``, no innovation), counted in ``mode[i, HELD]``
+    and ``counts[HELD_MESSAGES]``. Both only add arithmetic in a fixed order (+ - * /).
     Returns (k, why) at the first message it does not take, nothing changed by it;
     (len(stamps), DONE) at the end.
     """
@@ -129,6 +178,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
     steady = options[STEADY] != 0
     gate_on = options[GATE_ON] != 0
     limit2, run_limit = limits[LIMIT2], options[RUN_LIMIT]
+    adapt, hold = options[ADAPT] != 0, options[HOLD] != 0
+    held = rejected.copy()  # the joints whose reading is a held sample (this step)
     AP, IGC, T_work, gain = scratch[0], scratch[0], scratch[1], scratch[2, 0]
     slot = -1
     for k in range(k0, stamps.shape[0]):
@@ -168,8 +219,15 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
             reinitialized[i] = False
             if hy:
                 nu[i] = Y[k, i] - x_new[i, 0]  # y - C x- with C = [1, 0, ...]
+        any_held = False
+        for i in range(N):  # an exact repeat of the last reading: no new information
+            held[i] = hold and hy and Y[k, i] == mode[i, LAST_Y]
+            if held[i]:
+                nu[i] = 0.0  # not judged by the gate, not fused
+                any_held = True
         verdict = -1  # not judged
-        steady_step = steady and hy and (first or settled == key)
+        steady_step = steady and hy and (first or settled == key) and not adapt and (
+            not any_held)
         if steady_step and gate_on:
             verdict = judge_joints(nu, S_ss[slot], limit2, run_limit, runs, runs_new, rejected,
                              reinitialized)
@@ -205,7 +263,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
                         acc = AP[r, 0] * Ad[slot, i, c, 0]
                         for m in range(1, n):
                             acc += AP[r, m] * Ad[slot, i, c, m]
-                        P_new[i, r, c] = acc + Qd[slot, i, r, c]
+                        P_new[i, r, c] = acc + (Qd[slot, i, r, c] * mode[i, Q_SCALE]
+                                                if adapt else Qd[slot, i, r, c])
             settled_new = -1
             code = 0
             if hy:
@@ -214,10 +273,13 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
                 if verdict < 0 and gate_on:
                     verdict = judge_joints(nu, S, limit2, run_limit, runs, runs_new, rejected,
                                      reinitialized)
+                    for i in range(N):  # a held sample is no reading: the run goes on
+                        if held[i]:
+                            runs_new[i] = runs[i]
                 code = max(verdict, 0)
                 for i in range(N):
                     for r in range(n):  # G = P- C' S^-1, 0 for a rejected joint
-                        gain[r] = 0.0 if rejected[i] else P_new[i, r, 0] / S[i]
+                        gain[r] = 0.0 if rejected[i] or held[i] else P_new[i, r, 0] / S[i]
                     for r in range(n):  # I - G C, C = [1, 0, ...]
                         for c in range(n):
                             IGC[r, c] = (1.0 if r == c else 0.0) - (gain[r] if c == 0 else 0.0)
@@ -249,6 +311,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
             x[:] = x_new
             P[:] = P_new
             runs[:] = runs_new
+            if adapt and hy:
+                _adapt(nu, S, held, reinitialized, limits, gate_on, mode)
         flags[SETTLED], flags[RUN], flags[LAST_DT] = flags_new[0], flags_new[1], flags_new[2]
         # -- the outputs -----------------------------------------------------------------
         j = counts[ROWS]
@@ -259,7 +323,14 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
             efforts[j, i] = U[k, i]
         if innovations.shape[0]:
             for i in range(N):
-                innovations[j, i] = nu[i] if hy else np.nan
+                innovations[j, i] = nu[i] if hy and not held[i] else np.nan
+        if hy:
+            for i in range(N):
+                mode[i, LAST_Y] = Y[k, i]
+                if held[i]:
+                    mode[i, HELD] += 1.0
+            if any_held:
+                counts[HELD_MESSAGES] += 1
         counts[ROWS] = j + 1
         clock[0] = stamps[k]
         clock[1] = stamps[k]

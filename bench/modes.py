@@ -1,0 +1,212 @@
+"""Motion that is not white acceleration: candidates for the default filter, measured.
+
+Seeded test signals of the shapes real joints have (core/simulation.py's stamps and white
+acceleration path, and smooth profiles built here), each read by a noisy (and quantized)
+encoder:
+
+- ``wheel``: a wheel at a constant 1.3 rad/s that turns (smooth speed changes), 30 Hz;
+- ``move_stop``: a joint that moves (minimum-jerk strokes) and stops for long periods, 100 Hz;
+- ``white``: the model's own white-acceleration path (q = 1), 100 Hz: the case a single q
+  is right for, where a candidate must not lose.
+
+The candidates, each on the q and sigma ``identify_joint`` (what ``joint-observer tune``
+runs) finds on the stream itself:
+
+- ``single``: today's filter, the compiled Kalman kernel at the tuned q (``batch``);
+- ``adaptive``: the Kalman kernel's adaptive-q mode (``process_noise_adaptation``: q
+  lowered while a windowed normalized innovation squared is consistent, raised back when
+  not, see docs/TUNING.md);
+- ``bank``: several q at once (q x {0.01, 0.1, 1}), the estimate of the member of highest
+  log-likelihood over 20 samples, a member 2 below it restarted from its state (a prototype
+  here, plain loops compiled by numba, not the kernel);
+- ``fd``: finite differences over the stamps.
+
+Each line is velocity RMSE against the truth (rad/s) and its ratio to finite differences',
+and CPU per sample (best of 3, a 1-joint stream on a regular grid). Run: ``python bench/modes.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from _common import figure, header, markdown_table, parser
+from numpy.typing import NDArray
+
+from joint_observer.core.compiled import njit
+from joint_observer.core.estimators.kalman import Adaptation, Kalman
+from joint_observer.core.identification import identify_joint
+from joint_observer.core.models.base import continuous_process_noise
+from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.simulation import jittered_stamps, quantize, white_acceleration_path
+
+Array = NDArray[np.float64]
+BANK = (1e-2, 1e-1, 1.0)  # the bank's q, times the tuned q
+WINDOW = 20  # samples of the bank's likelihood window
+GAP = 2.0  # a member this far below the best log-likelihood restarts from its state
+
+
+def smooth_step(s: Array) -> Array:
+    """Minimum-jerk 0 -> 1 over s in [0, 1]."""
+    s = np.clip(s, 0.0, 1.0)
+    return s ** 3 * (10 - 15 * s + 6 * s ** 2)
+
+
+def wheel(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
+    """Stamps (ns), true position and velocity of a wheel at 1.3 rad/s that turns, 30 Hz."""
+    t_ns = jittered_stamps(30.0, seconds, rng, jitter=0.0)
+    t = t_ns / 1e9
+    v = np.full(len(t), 1.3045)
+    start = 8.0
+    while start < seconds - 4:
+        dur, to = rng.uniform(0.5, 1.5), rng.uniform(-1.5, 2.0)
+        hold = rng.uniform(2.0, 5.0)
+        up = smooth_step((t - start) / dur)
+        down = smooth_step((t - start - dur - hold) / dur)
+        v = v + (to - 1.3045) * (up - down)
+        start += 2 * dur + hold + rng.uniform(6.0, 12.0)
+    p = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    return t_ns, p, v
+
+
+def move_stop(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
+    """A joint that moves (minimum-jerk strokes) and stops for seconds at a time, 100 Hz."""
+    t_ns = jittered_stamps(100.0, seconds, rng, jitter=0.0)
+    t = t_ns / 1e9
+    p, v = np.zeros(len(t)), np.zeros(len(t))
+    start = 2.0
+    while start < seconds - 3:
+        dur, dist = rng.uniform(0.6, 2.0), rng.uniform(-1.5, 1.5)
+        s = (t - start) / dur
+        p = p + dist * smooth_step(s)
+        inside = (s > 0) & (s < 1)
+        v = v + np.where(inside, dist / dur * 30 * s ** 2 * (1 - s) ** 2, 0.0)
+        start += dur + rng.uniform(3.0, 8.0)
+    return t_ns, p, v
+
+
+def white(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
+    """The model's own path: white acceleration of q = 1 (rad/s^2)^2 s, 100 Hz."""
+    t_ns = jittered_stamps(100.0, seconds, rng, jitter=0.0)
+    p, v = white_acceleration_path(t_ns, 1.0, rng)
+    return t_ns, p, v
+
+
+@njit
+def bank_run(t_ns: NDArray[np.int64], y: Array, qs: Array, R: float, p0: float,
+             window: int, gap: float, out: Array) -> None:
+    """The bank: len(qs) white-acceleration Kalman filters, the likeliest one's velocity.
+
+    Each member's log-likelihood is averaged over ``window`` samples; a member ``gap``
+    below the best restarts from the best one's state (it does not lag on).
+    """
+    M = qs.shape[0]
+    x = np.zeros((M, 2))
+    P = np.zeros((M, 3))  # P00, P01, P11
+    L = np.zeros(M)
+    a = 1.0 / window
+    for m in range(M):
+        x[m, 0] = y[0]
+        P[m, 0], P[m, 1], P[m, 2] = R, 0.0, p0
+    out[0] = 0.0
+    for k in range(1, t_ns.shape[0]):
+        dt = (t_ns[k] - t_ns[k - 1]) * 1e-9
+        best, best_m = -1e300, 0
+        for m in range(M):
+            q = qs[m]
+            xp = x[m, 0] + dt * x[m, 1]
+            a00 = P[m, 0] + 2 * dt * P[m, 1] + dt * dt * P[m, 2] + q * dt * dt * dt / 3
+            a01 = P[m, 1] + dt * P[m, 2] + q * dt * dt / 2
+            a11 = P[m, 2] + q * dt
+            S = a00 + R
+            nu = y[k] - xp
+            g0, g1 = a00 / S, a01 / S
+            x[m, 0] = xp + g0 * nu
+            x[m, 1] = x[m, 1] + g1 * nu
+            P[m, 0] = (1 - g0) * a00
+            P[m, 1] = (1 - g0) * a01
+            P[m, 2] = a11 - g1 * a01
+            L[m] += a * (-(math.log(S) + nu * nu / S) - L[m])
+            if L[m] > best:
+                best, best_m = L[m], m
+        out[k] = x[best_m, 1]
+        for m in range(M):
+            if L[m] < best - gap:
+                x[m, 0], x[m, 1] = x[best_m, 0], x[best_m, 1]
+                L[m] = best - gap
+
+
+def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
+               adaptation: Adaptation | None) -> Array:
+    """Velocity of the compiled Kalman kernel at q, sigma: today's, or adapting q."""
+    model = WhiteAcceleration()
+    f = Kalman([model], continuous_process_noise(model, q), sigma ** 2,
+               steady_state=adaptation is None, adaptation=adaptation)
+    return f.batch(t_ns, y[:, None]).state[:, 0, 1]
+
+
+def rmse(a: Array, b: Array, skip: int) -> float:
+    return float(np.sqrt(np.mean((a[skip:] - b[skip:]) ** 2)))
+
+
+def best_of(fn: Callable[[], object], n: int) -> float:
+    """Best seconds per sample of fn over n samples (3 runs)."""
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times) / n
+
+
+def main() -> None:
+    args = parser(__doc__.split('\n', 1)[0]).parse_args()
+    header('modes: motion that is not white acceleration')
+    seconds = 60.0 if args.quick else 600.0
+    shapes = {'wheel': wheel, 'move_stop': move_stop, 'white': white}
+    encoders = {'noise 2e-3': (2e-3, 0), 'quantized 4096': (1e-5, 4096)}
+    rows = []
+    for shape, make in shapes.items():
+        for enc, (sigma, counts) in encoders.items():
+            rng = np.random.default_rng(7)
+            t_ns, p, v = make(seconds, rng)
+            y = p + sigma * rng.standard_normal(len(p))
+            if counts:
+                y = quantize(y[:, None], np.array([float(counts)]))[:, 0]
+            tuning = identify_joint(t_ns, y)
+            q, s = max(tuning.q, 1e-12), max(tuning.sigma, 1e-9)
+            skip = 30
+            fd = np.concatenate([[0.0], np.diff(y) / (np.diff(t_ns) / 1e9)])
+            single = run_kalman(t_ns, y, q, s, adaptation=None)
+            adaptive = run_kalman(t_ns, y, q, s, adaptation=Adaptation())
+            bank = np.empty(len(y))
+            qs = q * np.asarray(BANK)
+            bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank)
+            e = {name: rmse(est, v, skip) for name, est in
+                 (('fd', fd), ('single', single), ('adaptive', adaptive), ('bank', bank))}
+            label = f'{shape}, {enc}'
+            for name in ('single', 'adaptive', 'bank'):
+                figure(f'{shape}/{enc.split()[0]}/{name}', e[name] / e['fd'], 'x fd',
+                       f'velocity RMSE {e[name]:.4g} rad/s; x single {e[name] / e["single"]:.3f}')
+            rows.append((label, f'{q:.3g}', f'{e["fd"]:.4g}',
+                         *(f'{e[k] / e["fd"]:.3f}' for k in ('single', 'adaptive', 'bank')),
+                         f'{e["adaptive"] / e["single"]:.3f}', f'{e["bank"] / e["single"]:.3f}'))
+    n = len(y)
+    cpu = {'single': best_of(lambda: run_kalman(t_ns, y, q, s, adaptation=None), n),
+           'adaptive': best_of(lambda: run_kalman(t_ns, y, q, s, adaptation=Adaptation()), n),
+           'bank': best_of(lambda: bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank), n)}
+    for name, sec in cpu.items():
+        figure(f'cpu/{name}', sec * 1e9, 'ns/sample', 'one joint, best of 3')
+    print()
+    print('\n'.join(markdown_table(
+        ('signal', 'tuned q', 'fd RMSE (rad/s)', 'single / fd', 'adaptive / fd', 'bank / fd',
+         'adaptive / single', 'bank / single'), rows)))
+    print()
+    print('\n'.join(markdown_table(('candidate', 'CPU (ns/sample, one joint)'),
+                                   [(k, f'{v * 1e9:.0f}') for k, v in cpu.items()])))
+
+
+if __name__ == '__main__':
+    main()
