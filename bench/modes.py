@@ -30,9 +30,10 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
-from _common import figure, header, markdown_table, parser
+from _common import figure, header, machine, markdown_table, parser
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
@@ -45,6 +46,48 @@ from joint_observer.core.simulation import jittered_stamps, quantize, white_acce
 Array = NDArray[np.float64]
 BANK = (1e-2, 1e-1, 1.0)  # the bank's q, times the tuned q
 WINDOW = 20  # samples of the bank's likelihood window
+BEGIN, END = '<!-- bench/modes.py -->', '<!-- /bench/modes.py -->'
+DOC_HEAD = ['## Motion that is not white acceleration, held samples', '']
+DOC_TAIL = [
+    'What it shows and what was chosen. Real joints move and stop, hold a constant speed, '
+    'then turn: one q (what `identify_joint` finds by maximum likelihood over the whole bag) '
+    'is a compromise between the still or constant-speed stretches, where a small q averages '
+    'the noise longer, and the manoeuvres, where it must be large. Three candidates were '
+    'measured on the signals above, each on the tuned q: the kernel\'s adaptive q, a bank of '
+    'q and (not above) an interacting multiple model, left out because its mode '
+    'probabilities need exp() in floats that reach the estimate (not bit-exact on every CPU).',
+    '',
+    '- An adaptive q that may rise above the tuned q (NIS band [0.5, 2], q within [q/100, '
+    '100 q]) was worse than the single q on every shape (x1.1 to x2.1 on move-and-stop and '
+    'wheel signals, the `/tmp` trials of this bench\'s first version): raising q at a turn '
+    'adds more noise than the lag it saves.',
+    '- The shipped rule, `process_noise_adaptation`: q never above the tuned one, lowered '
+    '(/1.02 a sample) while the windowed (`adaptation_window`, 10 samples) normalized '
+    'innovation squared is below 0.8, back up x10 a sample while it is above 1.5, down to '
+    'q / `adaptation_range` (100). It is in the compiled kernel (the node\'s and replay\'s '
+    'one step, + - * / in a fixed order), 0.86-0.95 of the single q\'s RMSE on the wheel and '
+    'move-and-stop signals and within 0.5 % of it on the white-acceleration path.',
+    '- The bank (q x {0.01, 0.1, 1}, likeliest over 20 samples, laggards restarted) does '
+    'better still (0.72-0.82 of the single q), at three filters per joint: it is a '
+    'prototype in this bench, not in the kernel (its log-likelihoods decide only, but the '
+    'kernel keeps one state per joint). The next step if the adaptation is not enough.',
+    '',
+    '`joint-observer tune` writes `process_noise_adaptation: true` (the model-free default '
+    'of replay and smooth as well); configs without it (config/, bags/) replay as before, '
+    'bit for bit.',
+    '',
+    'Held samples: a driver slower than its topic republishes its last value. '
+    '`identification.detect_holding` calls a joint held when at least 30 % of its readings '
+    'repeat the one before exactly and its value, when it changes, changes by a median of 2 '
+    'quantization steps or more (any change off a lattice): a quantized encoder repeats too, '
+    'but only while the joint moves less than a step a sample, so its value then changes by '
+    'one step; a sensor with noise never repeats. Run lengths (their mean and coefficient of '
+    'variation) and the true update rate are reported, not used: a quantized joint at a '
+    'constant slow speed has periodic runs too. tune prints the verdict per joint, '
+    'identifies a held joint on its new values only and writes `held_samples: true` when '
+    'any joint is held; the filter then predicts an exact repeat (no update), counts it '
+    '(`held <joint>` in /diagnostics) and fuses the next new value.',
+]
 GAP = 2.0  # a member this far below the best log-likelihood restarts from its state
 
 
@@ -147,6 +190,50 @@ def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
     return f.batch(t_ns, y[:, None]).state[:, 0, 1]
 
 
+def held_servo(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
+    """Stamps, readings (sigma 1e-3 rad) and true velocity of a servo updating at 3.8 Hz on 25 Hz."""
+    t_ns = jittered_stamps(25.0, seconds, rng, jitter=0.0)
+    t = t_ns / 1e9
+    p, v = 0.8 * np.sin(0.4 * t), 0.32 * np.cos(0.4 * t)
+    fresh = np.concatenate([[True], np.diff(np.floor(t * 3.8)) > 0])
+    y = p + 1e-3 * rng.standard_normal(len(p))
+    return t_ns, y[np.maximum.accumulate(np.where(fresh, np.arange(len(p)), 0))], v
+
+
+def held_rows(seconds: float) -> list[tuple[str, ...]]:
+    """The held servo: each sample fused (today) against held_samples, tuned as tune does."""
+    from joint_observer.core.identification import detect_holding
+
+    t_ns, y, v = held_servo(seconds, np.random.default_rng(11))
+    holding = detect_holding(t_ns, y)
+    new = np.concatenate([[True], np.diff(y) != 0])
+    tuned = identify_joint(t_ns[new], y[new])  # tune identifies a held joint on its new values
+    model = WhiteAcceleration()
+    fd = rmse(np.concatenate([[0.0], np.diff(y) / (np.diff(t_ns) / 1e9)]), v, 30)
+    rows = []
+    for label, hold in (('every sample fused', False), ('held_samples', True)):
+        f = Kalman([model], continuous_process_noise(model, tuned.q), tuned.sigma ** 2,
+                   held_samples=hold)
+        e = rmse(f.batch(t_ns, y[:, None]).state[:, 0, 1], v, 30)
+        figure(f'held/{label.split()[0]}', e / fd, 'x fd', f'velocity RMSE {e:.4g} rad/s, '
+               f'held {int(f.held[0])}')
+        rows.append((label, f'{holding.repeats:.1%}', f'{holding.update_rate:.3g}',
+                     f'{fd:.4g}', f'{e:.4g}', f'{e / fd:.3f}', str(int(f.held[0]))))
+    return rows
+
+
+def write_section(path: Path, lines: list[str]) -> None:
+    """Replace this bench's section of ``path`` (between its markers), or append it."""
+    text = path.read_text(encoding='utf-8') if path.exists() else ''
+    block = '\n'.join([BEGIN, *lines, END]) + '\n'
+    if BEGIN in text and END in text:
+        head, rest = text.split(BEGIN, 1)
+        text = head + block + rest.split(END, 1)[1].lstrip('\n')
+    else:
+        text = text.rstrip('\n') + '\n\n' + block
+    path.write_text(text, encoding='utf-8')
+
+
 def rmse(a: Array, b: Array, skip: int) -> float:
     return float(np.sqrt(np.mean((a[skip:] - b[skip:]) ** 2)))
 
@@ -162,7 +249,10 @@ def best_of(fn: Callable[[], object], n: int) -> float:
 
 
 def main() -> None:
-    args = parser(__doc__.split('\n', 1)[0]).parse_args()
+    p = parser(__doc__.split('\n', 1)[0])
+    p.add_argument('--doc', type=Path, help='write the tables into this markdown file '
+                   '(docs/TUNING.md) between its markers')
+    args = p.parse_args()
     header('modes: motion that is not white acceleration')
     seconds = 60.0 if args.quick else 600.0
     shapes = {'wheel': wheel, 'move_stop': move_stop, 'white': white}
@@ -199,13 +289,20 @@ def main() -> None:
            'bank': best_of(lambda: bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank), n)}
     for name, sec in cpu.items():
         figure(f'cpu/{name}', sec * 1e9, 'ns/sample', 'one joint, best of 3')
-    print()
-    print('\n'.join(markdown_table(
+    held = held_rows(seconds)
+    tables = ['', *markdown_table(
         ('signal', 'tuned q', 'fd RMSE (rad/s)', 'single / fd', 'adaptive / fd', 'bank / fd',
-         'adaptive / single', 'bank / single'), rows)))
-    print()
-    print('\n'.join(markdown_table(('candidate', 'CPU (ns/sample, one joint)'),
-                                   [(k, f'{v * 1e9:.0f}') for k, v in cpu.items()])))
+         'adaptive / single', 'bank / single'), rows), '',
+        *markdown_table(('candidate', 'CPU (ns/sample, one joint)'),
+                        [(k, f'{v * 1e9:.0f}') for k, v in cpu.items()]), '',
+        *markdown_table(('held servo (3.8 Hz on 25 Hz)', 'exact repeats', 'update rate (Hz)',
+                         'fd RMSE (rad/s)', 'RMSE (rad/s)', '/ fd', 'held counted'), held), '']
+    print('\n'.join(tables))
+    if args.doc is not None:
+        write_section(args.doc, [*DOC_HEAD, f'Produced by `python bench/modes.py --doc '
+                                 f'{args.doc}` ({seconds:g} s per signal).', '', machine(),
+                                 *tables, *DOC_TAIL])
+        print(f'written to {args.doc}')
 
 
 if __name__ == '__main__':

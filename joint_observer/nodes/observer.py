@@ -28,7 +28,8 @@ Publishes (reliable, depth 10):
   (or ever), WARN when samples were dropped in the period (outliers included), else OK.
   Besides the counts by reason, ``outliers <joint>``: the readings of each joint the
   outlier gate rejected. A sample with an outlier is still estimated (its joint
-  predicted only) and published.
+  predicted only) and published. With ``held_samples``, ``held <joint>``: the readings of
+  each joint that repeated the last one exactly (predicted only).
 
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
@@ -213,6 +214,10 @@ class ObserverNode(Node):
             tail[f'innovation mean {name} (rad)'] = f'{m:.6g}'
             tail[f'innovation rms {name} (rad)'] = f'{r:.6g}'
             tail[f'outliers {name}'] = str(o)
+        held = getattr(self.pipeline.estimator, 'held', None)  # held_samples: repeats
+        if getattr(self.pipeline.estimator, 'held_samples', False) and held is not None:
+            tail.update({f'held {name}': str(h) for name, h in zip(self.names, held,
+                                                                   strict=True)})
         diagnostics.report(self.diagnostics, self._clock, self.period, self.pipeline,
                            name=f'{self.get_name()}: estimator', hardware_id=','.join(self.names),
                            timeout=self.config.timeout,
