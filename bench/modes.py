@@ -16,6 +16,8 @@ runs) finds on the stream itself:
 - ``adaptive``: the Kalman kernel's adaptive-q mode (``process_noise_adaptation``: q
   lowered while a windowed normalized innovation squared is consistent, raised back when
   not, see docs/TUNING.md);
+- ``both ways``: the first rule tried, q also raised above the tuned one (within
+  [q / 100, 100 q], NIS band [0.5, 2]; the ``both ways / single`` column);
 - ``bank``: several q at once (q x {0.01, 0.1, 1}), the estimate of the member of highest
   log-likelihood over 20 samples, a member 2 below it restarted from its state (a prototype
   here, plain loops compiled by numba, not the kernel);
@@ -37,6 +39,7 @@ from _common import figure, header, machine, markdown_table, parser
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
+from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
 from joint_observer.core.identification import identify_joint
 from joint_observer.core.models.base import continuous_process_noise
@@ -57,20 +60,24 @@ DOC_TAIL = [
     'q and (not above) an interacting multiple model, left out because its mode '
     'probabilities need exp() in floats that reach the estimate (not bit-exact on every CPU).',
     '',
-    '- An adaptive q that may rise above the tuned q (NIS band [0.5, 2], q within [q/100, '
-    '100 q]) was worse than the single q on every shape (x1.1 to x2.1 on move-and-stop and '
-    'wheel signals, the `/tmp` trials of this bench\'s first version): raising q at a turn '
-    'adds more noise than the lag it saves.',
+    '- An adaptive q that may rise above the tuned q (column `both ways`: NIS band [0.5, '
+    '2], q within [q/100, 100 q]) is worse than the single q on the wheel and '
+    'move-and-stop signals: raising q at a turn adds more noise than the lag it saves.',
     '- The shipped rule, `process_noise_adaptation`: q never above the tuned one, lowered '
     '(/1.02 a sample) while the windowed (`adaptation_window`, 10 samples) normalized '
     'innovation squared is below 0.8, back up x10 a sample while it is above 1.5, down to '
     'q / `adaptation_range` (100). It is in the compiled kernel (the node\'s and replay\'s '
-    'one step, + - * / in a fixed order), 0.86-0.95 of the single q\'s RMSE on the wheel and '
-    'move-and-stop signals and within 0.5 % of it on the white-acceleration path.',
+    'one step, + - * / in a fixed order): column `adaptive / single`, better on the wheel '
+    'and the noisy move-and-stop, even on the quantized one, within 0.5 % of it on the '
+    'white-acceleration path (where one q is right).',
     '- The bank (q x {0.01, 0.1, 1}, likeliest over 20 samples, laggards restarted) does '
-    'better still (0.72-0.82 of the single q), at three filters per joint: it is a '
+    'better still (column `bank / single`), at three filters per joint: it is a '
     'prototype in this bench, not in the kernel (its log-likelihoods decide only, but the '
     'kernel keeps one state per joint). The next step if the adaptation is not enough.',
+    '- CPU: the adaptive filter takes the exact (Joseph) step every sample, where the single '
+    'q takes the steady-state gain; the bank\'s figure is its 2-state prototype, not the '
+    'kernel. The machine was loaded (see its load average): the CPU column is an order of '
+    'magnitude, not a ranking to the percent.',
     '',
     '`joint-observer tune` writes `process_noise_adaptation: true` (the model-free default '
     'of replay and smooth as well); configs without it (config/, bags/) replay as before, '
@@ -182,11 +189,18 @@ def bank_run(t_ns: NDArray[np.int64], y: Array, qs: Array, R: float, p0: float,
 
 
 def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
-               adaptation: Adaptation | None) -> Array:
-    """Velocity of the compiled Kalman kernel at q, sigma: today's, or adapting q."""
+               adaptation: Adaptation | None, *, both_ways: bool = False) -> Array:
+    """Velocity of the compiled Kalman kernel at q, sigma: today's, or adapting q.
+
+    ``both_ways``: the first rule tried, q within [q / 100, 100 q], NIS band [0.5, 2],
+    x1.25 a step either way, window 20 (the kernel's limits set by hand).
+    """
     model = WhiteAcceleration()
     f = Kalman([model], continuous_process_noise(model, q), sigma ** 2,
                steady_state=adaptation is None, adaptation=adaptation)
+    if both_ways:
+        f._limits[[kk.ALPHA, kk.NIS_HIGH, kk.NIS_LOW, kk.SCALE_UP, kk.SCALE_DOWN, kk.SCALE_MIN,
+                   kk.SCALE_MAX]] = (1 / 20, 2.0, 0.5, 1.25, 1.25, 0.01, 100.0)
     return f.batch(t_ns, y[:, None]).state[:, 0, 1]
 
 
@@ -238,14 +252,26 @@ def rmse(a: Array, b: Array, skip: int) -> float:
     return float(np.sqrt(np.mean((a[skip:] - b[skip:]) ** 2)))
 
 
-def best_of(fn: Callable[[], object], n: int) -> float:
-    """Best seconds per sample of fn over n samples (3 runs)."""
+def best_of(fn: Callable[[], object], n: int, before: Callable[[], object] = lambda: None
+            ) -> float:
+    """Best seconds per sample of fn over n samples (3 runs, ``before`` untimed each)."""
     times = []
     for _ in range(3):
+        before()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
     return min(times) / n
+
+
+def kernel_cost(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
+                adaptation: Adaptation | None) -> float:
+    """Seconds per sample of the kernel's batch, its tables built (a warm run first)."""
+    model = WhiteAcceleration()
+    f = Kalman([model], continuous_process_noise(model, q), sigma ** 2,
+               steady_state=adaptation is None, adaptation=adaptation)
+    f.batch(t_ns, y[:, None])
+    return best_of(lambda: f.batch(t_ns, y[:, None]), len(y), f.reset)
 
 
 def main() -> None:
@@ -271,28 +297,30 @@ def main() -> None:
             fd = np.concatenate([[0.0], np.diff(y) / (np.diff(t_ns) / 1e9)])
             single = run_kalman(t_ns, y, q, s, adaptation=None)
             adaptive = run_kalman(t_ns, y, q, s, adaptation=Adaptation())
+            both = run_kalman(t_ns, y, q, s, adaptation=Adaptation(), both_ways=True)
             bank = np.empty(len(y))
             qs = q * np.asarray(BANK)
             bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank)
             e = {name: rmse(est, v, skip) for name, est in
-                 (('fd', fd), ('single', single), ('adaptive', adaptive), ('bank', bank))}
+                 (('fd', fd), ('single', single), ('adaptive', adaptive), ('both', both),
+                  ('bank', bank))}
             label = f'{shape}, {enc}'
-            for name in ('single', 'adaptive', 'bank'):
+            for name in ('single', 'adaptive', 'both', 'bank'):
                 figure(f'{shape}/{enc.split()[0]}/{name}', e[name] / e['fd'], 'x fd',
                        f'velocity RMSE {e[name]:.4g} rad/s; x single {e[name] / e["single"]:.3f}')
             rows.append((label, f'{q:.3g}', f'{e["fd"]:.4g}',
                          *(f'{e[k] / e["fd"]:.3f}' for k in ('single', 'adaptive', 'bank')),
-                         f'{e["adaptive"] / e["single"]:.3f}', f'{e["bank"] / e["single"]:.3f}'))
+                         *(f'{e[k] / e["single"]:.3f}' for k in ('adaptive', 'both', 'bank'))))
     n = len(y)
-    cpu = {'single': best_of(lambda: run_kalman(t_ns, y, q, s, adaptation=None), n),
-           'adaptive': best_of(lambda: run_kalman(t_ns, y, q, s, adaptation=Adaptation()), n),
+    cpu = {'single': kernel_cost(t_ns, y, q, s, None),
+           'adaptive': kernel_cost(t_ns, y, q, s, Adaptation()),
            'bank': best_of(lambda: bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank), n)}
     for name, sec in cpu.items():
         figure(f'cpu/{name}', sec * 1e9, 'ns/sample', 'one joint, best of 3')
     held = held_rows(seconds)
     tables = ['', *markdown_table(
         ('signal', 'tuned q', 'fd RMSE (rad/s)', 'single / fd', 'adaptive / fd', 'bank / fd',
-         'adaptive / single', 'bank / single'), rows), '',
+         'adaptive / single', 'both ways / single', 'bank / single'), rows), '',
         *markdown_table(('candidate', 'CPU (ns/sample, one joint)'),
                         [(k, f'{v * 1e9:.0f}') for k, v in cpu.items()]), '',
         *markdown_table(('held servo (3.8 Hz on 25 Hz)', 'exact repeats', 'update rate (Hz)',
