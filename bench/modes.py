@@ -24,7 +24,8 @@ runs) finds on the stream itself:
 - ``fd``: finite differences over the stamps.
 
 Each line is velocity RMSE against the truth (rad/s) and its ratio to finite differences',
-and CPU per sample (best of 3, a 1-joint stream on a regular grid). Run: ``python bench/modes.py [--quick]``.
+and CPU per sample (best of 3, a 1-joint stream on a regular grid).
+Run: ``python bench/modes.py [--quick] [--doc docs/TUNING.md]``.
 """
 
 from __future__ import annotations
@@ -52,48 +53,50 @@ WINDOW = 20  # samples of the bank's likelihood window
 BEGIN, END = '<!-- bench/modes.py -->', '<!-- /bench/modes.py -->'
 DOC_HEAD = ['## Motion that is not white acceleration, held samples', '']
 DOC_TAIL = [
-    'What it shows and what was chosen. Real joints move and stop, hold a constant speed, '
-    'then turn: one q (what `identify_joint` finds by maximum likelihood over the whole bag) '
-    'is a compromise between the still or constant-speed stretches, where a small q averages '
-    'the noise longer, and the manoeuvres, where it must be large. Three candidates were '
-    'measured on the signals above, each on the tuned q: the kernel\'s adaptive q, a bank of '
-    'q and (not above) an interacting multiple model, left out because its mode '
-    'probabilities need exp() in floats that reach the estimate (not bit-exact on every CPU).',
+    ('What it shows and what was chosen. Real joints move and stop, hold a constant speed,'
+     ' then turn: one q (what `identify_joint` finds by maximum likelihood over the whole '
+     'bag) is a compromise between the still or constant-speed stretches, where a small q '
+     'averages the noise longer, and the manoeuvres, where it must be large. Three '
+     "candidates were measured on the signals above, each on the tuned q: the kernel's "
+     'adaptive q, a bank of q and (not above) an interacting multiple model, left out '
+     'because its mode probabilities need exp() in floats that reach the estimate (not '
+     'bit-exact on every CPU).'),
     '',
-    '- An adaptive q that may rise above the tuned q (column `both ways`: NIS band [0.5, '
-    '2], q within [q/100, 100 q]) is worse than the single q on the wheel and '
-    'move-and-stop signals: raising q at a turn adds more noise than the lag it saves.',
-    '- The shipped rule, `process_noise_adaptation`: q never above the tuned one, lowered '
-    '(/1.02 a sample) while the windowed (`adaptation_window`, 10 samples) normalized '
-    'innovation squared is below 0.8, back up x10 a sample while it is above 1.5, down to '
-    'q / `adaptation_range` (100). It is in the compiled kernel (the node\'s and replay\'s '
-    'one step, + - * / in a fixed order): column `adaptive / single`, better on the wheel '
-    'and the noisy move-and-stop, even on the quantized one, within 0.5 % of it on the '
-    'white-acceleration path (where one q is right).',
-    '- The bank (q x {0.01, 0.1, 1}, likeliest over 20 samples, laggards restarted) does '
-    'better still (column `bank / single`), at three filters per joint: it is a '
-    'prototype in this bench, not in the kernel (its log-likelihoods decide only, but the '
-    'kernel keeps one state per joint). The next step if the adaptation is not enough.',
-    '- CPU: the adaptive filter takes the exact (Joseph) step every sample, where the single '
-    'q takes the steady-state gain; the bank\'s figure is its 2-state prototype, not the '
-    'kernel. The machine was loaded (see its load average): the CPU column is an order of '
-    'magnitude, not a ranking to the percent.',
+    ('- An adaptive q that may rise above the tuned q (column `both ways`: NIS band [0.5, '
+     '2], q within [q/100, 100 q]) is worse than the single q on the wheel and '
+     'move-and-stop signals: raising q at a turn adds more noise than the lag it saves.'),
+    ('- The shipped rule, `process_noise_adaptation`: q never above the tuned one, lowered'
+     ' (/1.02 a sample) while the windowed (`adaptation_window`, 10 samples) normalized '
+     'innovation squared is below 0.8, back up x10 a sample while it is above 1.5, down to'
+     " q / `adaptation_range` (100). It is in the compiled kernel (the node's and replay's"
+     ' one step, + - * / in a fixed order): column `adaptive / single`, better on the '
+     'wheel and the noisy move-and-stop, even on the quantized one, within 0.5 % of it on '
+     'the white-acceleration path (where one q is right).'),
+    ('- The bank (q x {0.01, 0.1, 1}, likeliest over 20 samples, laggards restarted) does '
+     'better still (column `bank / single`), at three filters per joint: it is a prototype'
+     ' in this bench, not in the kernel (its log-likelihoods decide only, but the kernel '
+     'keeps one state per joint). The next step if the adaptation is not enough.'),
+    ('- CPU: the adaptive filter takes the exact (Joseph) step every sample, where the '
+     "single q takes the steady-state gain; the bank's figure is its 2-state prototype, "
+     'not the kernel. The machine was loaded (see its load average): the CPU column is an '
+     'order of magnitude, not a ranking to the percent.'),
     '',
-    '`joint-observer tune` writes `process_noise_adaptation: true` (the model-free default '
-    'of replay and smooth as well); configs without it (config/, bags/) replay as before, '
-    'bit for bit.',
+    ('`joint-observer tune` writes `process_noise_adaptation: true` (the model-free '
+     'default of replay and smooth as well); configs without it (config/, bags/) replay as'
+     ' before, bit for bit.'),
     '',
-    'Held samples: a driver slower than its topic republishes its last value. '
-    '`identification.detect_holding` calls a joint held when at least 30 % of its readings '
-    'repeat the one before exactly and its value, when it changes, changes by a median of 2 '
-    'quantization steps or more (any change off a lattice): a quantized encoder repeats too, '
-    'but only while the joint moves less than a step a sample, so its value then changes by '
-    'one step; a sensor with noise never repeats. Run lengths (their mean and coefficient of '
-    'variation) and the true update rate are reported, not used: a quantized joint at a '
-    'constant slow speed has periodic runs too. tune prints the verdict per joint, '
-    'identifies a held joint on its new values only and writes `held_samples: true` when '
-    'any joint is held; the filter then predicts an exact repeat (no update), counts it '
-    '(`held <joint>` in /diagnostics) and fuses the next new value.',
+    ('Held samples: a driver slower than its topic republishes its last value. '
+     '`identification.detect_holding` calls a joint held when at least 30 % of its '
+     'readings repeat the one before exactly and its value, when it changes, changes by a '
+     'median of 2 quantization steps or more (any change off a lattice): a quantized '
+     'encoder repeats too, but only while the joint moves less than a step a sample, so '
+     'its value then changes by one step; a sensor with noise never repeats. Run lengths '
+     '(their mean and coefficient of variation) and the true update rate are reported, not'
+     ' used: a quantized joint at a constant slow speed has periodic runs too. tune prints'
+     ' the verdict per joint, identifies a held joint on its new values only and writes '
+     '`held_samples: true` when any joint is held; the filter then predicts an exact '
+     'repeat (no update), counts it (`held <joint>` in /diagnostics) and fuses the next '
+     'new value.'),
 ]
 GAP = 2.0  # a member this far below the best log-likelihood restarts from its state
 
@@ -199,13 +202,14 @@ def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
     f = Kalman([model], continuous_process_noise(model, q), sigma ** 2,
                steady_state=adaptation is None, adaptation=adaptation)
     if both_ways:
-        f._limits[[kk.ALPHA, kk.NIS_HIGH, kk.NIS_LOW, kk.SCALE_UP, kk.SCALE_DOWN, kk.SCALE_MIN,
+        f._limits[  # noqa: SLF001 - the bench's variant of the kernel's limits
+[kk.ALPHA, kk.NIS_HIGH, kk.NIS_LOW, kk.SCALE_UP, kk.SCALE_DOWN, kk.SCALE_MIN,
                    kk.SCALE_MAX]] = (1 / 20, 2.0, 0.5, 1.25, 1.25, 0.01, 100.0)
     return f.batch(t_ns, y[:, None]).state[:, 0, 1]
 
 
 def held_servo(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
-    """Stamps, readings (sigma 1e-3 rad) and true velocity of a servo updating at 3.8 Hz on 25 Hz."""
+    """Stamps, readings (sigma 1e-3 rad), true velocity: a servo at 3.8 Hz on 25 Hz."""
     t_ns = jittered_stamps(25.0, seconds, rng, jitter=0.0)
     t = t_ns / 1e9
     p, v = 0.8 * np.sin(0.4 * t), 0.32 * np.cos(0.4 * t)
@@ -327,8 +331,9 @@ def main() -> None:
                          'fd RMSE (rad/s)', 'RMSE (rad/s)', '/ fd', 'held counted'), held), '']
     print('\n'.join(tables))
     if args.doc is not None:
-        write_section(args.doc, [*DOC_HEAD, f'Produced by `python bench/modes.py --doc '
-                                 f'{args.doc}` ({seconds:g} s per signal).', '', machine(),
+        produced = (f'Produced by `python bench/modes.py --doc {args.doc}` ({seconds:g} s per '
+                    'signal).')
+        write_section(args.doc, [*DOC_HEAD, produced, '', machine(),
                                  *tables, *DOC_TAIL])
         print(f'written to {args.doc}')
 

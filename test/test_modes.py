@@ -102,7 +102,7 @@ def test_the_scale_goes_down_while_still_and_back_to_one_when_the_joint_moves():
 
 
 def test_the_node_and_replay_paths_give_the_same_floats_with_both_options():
-    t, p, v, rng = wheel(seconds=30.0)
+    t, p, _, rng = wheel(seconds=30.0)
     y = held(t, p, 3.8 * 30 / 25, rng, 1e-3)
     kw = {'steady_state': True, 'adaptation': Adaptation(), 'held_samples': True}
     batch = kalman(0.05, 1e-3, **kw)
@@ -115,7 +115,7 @@ def test_the_node_and_replay_paths_give_the_same_floats_with_both_options():
 
 
 def test_without_the_options_the_estimate_is_todays():
-    t, p, v, rng = wheel(seconds=30.0)
+    t, p, _, rng = wheel(seconds=30.0)
     y = p + 2e-3 * rng.standard_normal(len(p))
     plain = kalman(0.05, 2e-3).batch(t, y[:, None]).state
     off = kalman(0.05, 2e-3, adaptation=None, held_samples=False)
@@ -244,7 +244,7 @@ def test_the_filler_takes_the_observers_gate_default_and_counts_outliers():
         cfg.by_name(cfg.OBSERVER, 'outlier_threshold').default)
     with pytest.raises(ConfigError, match='outlier_threshold'):
         cfg.parse_velocity_filler({'outlier_threshold': -1.0})
-    t, y, v = servo(glitch=True)
+    t, y, _ = servo(glitch=True)
 
     def run(**raw):
         f = VelocityFiller(cfg.parse_velocity_filler({'encoder_noise': [1e-3],

@@ -109,8 +109,8 @@ def holdings(stream: JointStream) -> tuple[Holding, ...]:
 
 def holding_report(stream: JointStream) -> str:
     """One line per joint: its exact repeats, true update rate and whether they are held."""
-    lines = [f'{stream.topic}: held samples (a value republished unchanged: predicted only '
-             'with held_samples)']
+    lines = [(f'{stream.topic}: held samples (a value republished unchanged: predicted only '
+              'with held_samples)')]
     for name, h in zip(stream.joints, holdings(stream), strict=True):
         lines.append(f'  {name}: {"HELD" if h.held else "not held"}: {h.reason} (repeats '
                      f'{h.repeats:.1%}, update rate {h.update_rate:.3g} Hz, run length '

@@ -209,7 +209,7 @@ class Kalman(Estimator):
         self._reset_mode()
 
     def _reset_mode(self) -> None:
-        """q at its scale 1, a consistent NIS, no last reading (the held count is kept)."""
+        """Scale 1 of q, a consistent NIS, no last reading (the held count is kept)."""
         self.mode[:, kk.Q_SCALE] = 1.0
         self.mode[:, kk.NIS_MEAN] = 1.0
         self.mode[:, kk.LAST_Y] = np.nan

@@ -166,7 +166,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
     (docs/TUNING.md): with ``options[ADAPT]`` each joint's Qd is scaled by its
     ``mode[i, Q_SCALE]``, multiplied by :data:`SCALE_UP` when the windowed normalized
     innovation squared ``mode[i, NIS_MEAN]`` is above :data:`NIS_HIGH`, divided by
-    :data:`SCALE_DOWN` below :data:`NIS_LOW`, within [SCALE_MIN, SCALE_MAX] (every step exact: no steady state);
+    :data:`SCALE_DOWN` below :data:`NIS_LOW`, within [SCALE_MIN, SCALE_MAX] (every step
+    exact: no steady state);
     with ``options[HOLD]`` a reading equal to the joint's last one (``mode[i, LAST_Y]``) is
     a held sample, predicted only (``G = 0``, no innovation), counted in ``mode[i, HELD]``
     and ``counts[HELD_MESSAGES]``. Both only add arithmetic in a fixed order (+ - * /).
