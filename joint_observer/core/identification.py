@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
 from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
-from joint_observer.core.dynamics_fit import identify_dynamics
+from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.model import discretize_process_noise
 from joint_observer.core.models.base import JointModel
@@ -62,6 +62,11 @@ RHO_BOUNDS = (1e-14, 1e14)
 LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
 #: a rise of -ln L below this is a plateau to the search (0.02 in deviance)
 FLAT = 0.01
+#: a q the data do not identify is raised to at least the q whose filter's bandwidth is
+#: 1 / FOLLOW_SAMPLES rad per sample: rho = q T^(2n-1) / sigma^2 >= FOLLOW_SAMPLES^(-2n)
+#: (see :func:`_used_noise`; white acceleration: a velocity step followed within 5 % after
+#: 3 FOLLOW_SAMPLES samples, at 4 % of finite differences' noise: bench/identification_rule.py)
+FOLLOW_SAMPLES = 5.0
 #: the lags of the innovation autocorrelation reported
 WHITENESS_LAGS = 20
 #: the NIS is checked over this many consecutive windows
@@ -134,6 +139,11 @@ class JointTuning:
         model: the name of the identified model (its q is the noise on its last state).
         predicted_acceleration_std: sqrt(P[2, 2]) (rad/s^2) as predicted_velocity_std, for
             a model with an acceleration state; None otherwise.
+        q_used, sigma_used: what a filter and a params file take: q and sigma where the
+            data identify them; where they cannot be told from 0, the values of
+            :func:`_used_noise` (``used_note`` says which and why). predicted_*_std and
+            whiteness are those of the filter with q_used and sigma_used.
+        used_note: the parameters not identified and what was used instead ('' when none).
 
     """
 
@@ -160,6 +170,9 @@ class JointTuning:
     whiteness: Whiteness | None
     model: str = WhiteAcceleration.name
     predicted_acceleration_std: float | None = None
+    q_used: float = 0.0
+    sigma_used: float = 0.0
+    used_note: str = ''
 
 
 # -- the filter -----------------------------------------------------------------------------
@@ -567,7 +580,13 @@ def chain_states(model: type[JointModel]) -> int:
 # -- the whole joint -------------------------------------------------------------------------
 def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None, *,
             n: int = 2) -> tuple[_Stream, Array | None]:
-    """The finite samples in stamp order, each stamp after the previous one."""
+    """The samples with a finite position in stamp order, each stamp after the previous one.
+
+    The effort, in the same order, plays no part in which samples are kept: q and sigma
+    are identified from the positions alone, and a NaN effort (ros2_control's for a joint
+    without an effort interface) leaves the sample in (the dynamics fit takes the
+    samples whose effort is finite).
+    """
     stamps = np.asarray(stamps_ns)
     y = np.asarray(position, dtype=np.float64)
     if stamps.ndim != 1 or y.shape != stamps.shape:
@@ -583,8 +602,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64)
     order = np.argsort(stamps, kind='stable')
-    keep = np.isfinite(y[order]) & (np.isfinite(u[order]) if u is not None else True)
-    order = order[keep]
+    order = order[np.isfinite(y[order])]
     order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
     t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
     dt = np.diff(t)
@@ -605,7 +623,7 @@ def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: st
         q=0.0, se_log_q=None, se_log_sigma=None, separable=False, note=reason,
         damping=None, gain=None, se_damping=None, se_gain=None, dynamics_r2=None,
         dynamics_note='the joint does not move enough', predicted_velocity_std=None,
-        whiteness=None)
+        whiteness=None, q_used=0.0, sigma_used=sigma)
 
 
 def _separability_note(profile: _Profile, u: float, se_q: float | None,
@@ -633,6 +651,53 @@ def _separability_note(profile: _Profile, u: float, se_q: float | None,
     if q_lost and not sigma_lost:
         notes.append('sigma is identified')
     return not notes, '; '.join(notes)
+
+
+def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float | None,
+                D: float | None) -> tuple[float, float, str]:
+    """(q, sigma, note) a filter takes: the estimates at u, or the rule's where not identified.
+
+    Not identified is what :func:`_separability_note` calls not identifiable: the standard
+    error of ln q above MAX_SE_LOG_Q (of ln sigma above MAX_SE_LOG_SIGMA), or none (a flat
+    likelihood). The estimate is then any value in a wide interval, down to the search
+    range's end (q = 2e-23 on a wheel at constant speed), and no filter should run on it:
+
+    - sigma not identified (hidden under the motion): the upper end of its 95 % profile
+      likelihood interval, with the q of that point of the profile (the largest encoder
+      noise the data do not refuse), at least D / sqrt(12) on a lattice of step D;
+    - q not identified (hidden under the encoder noise): the upper end of its 95 %
+      interval (the largest q the data do not refuse), and at least the q of
+      rho = q T^(2n-1) / sigma^2 = FOLLOW_SAMPLES^(-2n): a chain of n integrators with noise
+      ratio rho has its bandwidth at rho^(1/(2n)) rad per sample, so with 1 / FOLLOW_SAMPLES
+      rad per sample a change of velocity of any size is followed within a few
+      FOLLOW_SAMPLES samples (the filter is linear: the fraction of a change still missing
+      after k samples does not depend on its size).
+    """
+    lo, hi = LOG_RHO_BOUNDS
+    q, sigma2 = profile.estimates(u)
+    q_lost = se_q is None or se_q > MAX_SE_LOG_Q
+    sigma_lost = se_sigma is None or se_sigma > MAX_SE_LOG_SIGMA
+    n = profile.stream.n
+    unit = f'(rad/s^{n})^2 s'
+    notes = []
+    if sigma_lost:
+        q, sigma2 = profile.estimates(_deviance_bound(profile, u, lo))
+        how = 'the upper end of its 95 % interval'
+        if D is not None and D * D / 12.0 > sigma2:
+            sigma2, how = D * D / 12.0, f'the quantization D / sqrt(12) (D {D:.3g} rad)'
+        notes.append(f'sigma not identified: uses sigma {math.sqrt(sigma2):.3g} rad, {how}')
+    elif q_lost:
+        q, sigma2 = profile.estimates(_deviance_bound(profile, u, hi))
+    if q_lost:
+        floor = FOLLOW_SAMPLES ** (-2 * n) * sigma2 / profile.stream.scale
+        how = 'the upper end of its 95 % interval'
+        if floor > q:
+            q, how = floor, (f'the floor of a filter that follows a change of velocity '
+                             f'(bandwidth 1/{FOLLOW_SAMPLES:g} rad per sample)')
+        notes.append(f'q not identified: uses q {q:.3g} {unit}, {how}')
+    elif sigma_lost:
+        notes.append(f'with q {q:.3g} {unit} (that end\'s)')
+    return q, math.sqrt(sigma2), '; '.join(notes)
 
 
 def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
@@ -676,10 +741,9 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     se_q, se_sigma = _standard_errors(profile, u_best)
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
-    nu = _innovations_of(stream, q, sigma)
-    dynamics, dynamics_note = (None, 'no effort in the bag') if u is None else (
-        identify_dynamics(stream.t, stream.y, u) if moves
-        else (None, 'the joint does not move enough'))
+    q_used, sigma_used, used_note = _used_noise(profile, u_best, se_q, se_sigma, D)
+    nu = _innovations_of(stream, q_used, sigma_used)
+    dynamics, dynamics_note = _dynamics(stream, u, moves=moves)
     return JointTuning(
         name=name, samples=len(stream.y), dropped=dropped, rate=1.0 / stream.T, moves=moves,
         sigma=sigma, quantization=D,
@@ -691,8 +755,20 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
         se_damping=None if dynamics is None else dynamics.se_damping,
         se_gain=None if dynamics is None else dynamics.se_gain,
         dynamics_r2=None if dynamics is None else dynamics.r2, dynamics_note=dynamics_note,
-        **_predicted(q, sigma, stream.T, model),
-        whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name)
+        **_predicted(q_used, sigma_used, stream.T, model),
+        whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name,
+        q_used=q_used, sigma_used=sigma_used, used_note=used_note)
+
+
+def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
+              ) -> tuple[Dynamics | None, str]:
+    """d and b from the samples whose effort is finite, or None and why not."""
+    finite = np.zeros(0, dtype=np.bool_) if u is None else np.isfinite(u)
+    if u is None or not finite.any():
+        return None, 'no effort in the bag' if u is None else 'no finite effort in the bag'
+    if not moves:
+        return None, 'the joint does not move enough'
+    return identify_dynamics(stream.t[finite], stream.y[finite], u[finite])
 
 
 def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
