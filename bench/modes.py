@@ -85,6 +85,15 @@ DOC_TAIL = [
      'default of replay and smooth as well); configs without it (config/, bags/) replay as'
      ' before, bit for bit.'),
     '',
+    ('On the bags of bags/ with truth (the table "Real robots\' bags with no config", '
+     '`python scripts/truth_table.py`, run on this branch: both options on, as tune '
+     'writes them): the wheels of diff_drive_30hz 0.594 and 0.607 of finite differences '
+     '(0.707 and 0.714 with one q, the table as branch robotbags recorded it), '
+     'wheel_base_50hz 0.724 and 0.674 (0.782, 0.730), the held servo 0.239, 0.038 and 0.355 '
+     '(0.270, 0.045, 0.288). Its index_2 is not held (a slow quantized joint: its value '
+     'changes by one step) and loses with both options on: held_samples is one switch for '
+     'every joint, and the adaptation costs this quantized crawl a little.'),
+    '',
     ('Held samples: a driver slower than its topic republishes its last value. '
      '`identification.detect_holding` calls a joint held when at least 30 % of its '
      'readings repeat the one before exactly and its value, when it changes, changes by a '
