@@ -158,9 +158,12 @@ def test_sine_reference_and_its_derivative(t):
     ref = Reference('sine', offset, amplitude, frequency=f)
     x_ref, _ = ref.at(t)
     w = 2 * np.pi * f
+    # the reference takes sin and cos of the phase within one period, 2 pi frac(f t): it
+    # differs from np.sin(w t) by the rounding of w t, up to ulp(w t) / 2 (1.8e-15 at 7 s)
+    atol = 1e-15 + 0.5 * np.spacing(w * t) * np.abs(amplitude).max() * max(w, 1.0)
     np.testing.assert_allclose(x_ref[:, 0], offset + amplitude * np.sin(w * t), rtol=1e-14,
-                               atol=1e-15)
-    np.testing.assert_allclose(x_ref[:, 1], amplitude * w * np.cos(w * t), rtol=1e-14, atol=1e-15)
+                               atol=atol)
+    np.testing.assert_allclose(x_ref[:, 1], amplitude * w * np.cos(w * t), rtol=1e-14, atol=atol)
 
 
 def test_constant_reference():

@@ -268,8 +268,9 @@ def test_steady_state_kalman_refuses_a_riccati_solution_that_does_not_stabilize(
 
 def test_steady_state_kalman_turns_a_riccati_failure_into_a_model_error():
     d = discretize(joint_model(0.5, 1.0), 1e-3)
+    # an indefinite Qd: the doubling iteration (core/exact.py) does not settle
     with pytest.raises(ModelError, match='kalman: the Riccati equation has no stabilizing '
-                       'solution: The associated symplectic pencil'):
+                       'solution: the doubling iteration did not converge'):
         steady_state_kalman(d, np.diag([0.0, -1.0]), [[1e-4]])
 
 

@@ -8,12 +8,14 @@ future by more than it, or not finite: no torque is ever computed from a stale e
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core import exact
 from joint_observer.core.errors import ModelError
 
 Array = NDArray[np.float64]
@@ -73,7 +75,7 @@ class StateFeedback:
             return Command(self.zero.copy(), 'stale', age)
         x = np.asarray(x_hat, dtype=np.float64)
         error = x if x_ref is None else x - np.asarray(x_ref, dtype=np.float64)
-        u = -np.einsum('na,na->n', self.K, error)  # u = -K (x_hat - x_ref)
+        u = -exact.rowdot(self.K, error)  # u = -K (x_hat - x_ref), summed in one order
         if u_ff is not None:
             u = u + np.asarray(u_ff, dtype=np.float64)  # + u_ff
         if not np.all(np.isfinite(u)):
@@ -106,10 +108,15 @@ class Reference:
         if self.kind == 'step':
             x_ref[:, 0] = self.offset + self.amplitude * (t >= self.step_time)
         elif self.kind == 'sine':
+            # sin and cos of exact (basic operations: libm's differ in the last bit between
+            # machines), of the phase reduced to one period: 2 pi (f t - floor(f t))
+            phase = self.frequency * t
+            angle = 2.0 * math.pi * (phase - math.floor(phase))
             w = 2 * np.pi * self.frequency
-            x_ref[:, 0] = self.offset + self.amplitude * np.sin(w * t)
-            x_ref[:, 1] = self.amplitude * w * np.cos(w * t)
-            acc = -self.amplitude * w * w * np.sin(w * t)
+            sin, cos = exact.sin(angle), exact.cos(angle)
+            x_ref[:, 0] = self.offset + self.amplitude * sin
+            x_ref[:, 1] = self.amplitude * w * cos
+            acc = -self.amplitude * w * w * sin
         else:
             x_ref[:, 0] = self.offset
         if damping is None or gain is None:

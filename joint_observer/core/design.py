@@ -14,6 +14,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from joint_observer.core import exact
 from joint_observer.core.errors import ModelError
 from joint_observer.core.model import (
     DiscreteModel,
@@ -44,24 +45,25 @@ def _as_poles(poles: ArrayLike, n: int, name: str) -> np.ndarray:
 def ackermann(A: Matrix, B: Matrix, coeffs: ArrayLike) -> Matrix:
     """Return K for one input with ``det(s I - (A - B K)) = s^n + c1 s^(n-1) + ... + cn``.
 
-    Ackermann's formula ``K = e_n' Ctrb^-1 phi(A)``, ``coeffs = [1, c1, ..., cn]``: exact for
-    repeated poles, which eigenvalue-based placement refuses.
+    Ackermann's formula ``K = e_n' Ctrb^-1 phi(A)``, ``coeffs = [1, c1, ..., cn]``, in the
+    fixed-order arithmetic of :mod:`~joint_observer.core.exact`: exact for repeated poles,
+    which eigenvalue-based placement refuses, and the same bits on every machine.
     """
-    n = A.shape[0]
-    coeffs = np.real(np.asarray(coeffs, dtype=np.complex128))
-    phi = np.zeros_like(A)
-    for c in coeffs:
-        phi = phi @ A + c * np.eye(n)
-    e_n = np.zeros((1, n))
-    e_n[0, -1] = 1.0
-    return np.asarray(e_n @ np.linalg.solve(controllability_matrix(A, B), phi))
+    c = [float(v) for v in np.real(np.asarray(coeffs, dtype=np.complex128))]
+    try:
+        return exact.array(exact.ackermann(exact.mat(A), exact.mat(B), c))
+    except ModelError:  # a singular controllability matrix
+        msg = 'cannot place poles, (A, B) is not controllable'
+        raise ModelError(msg) from None
 
 
 def place(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, name: str = 'poles') -> Matrix:
     """Return K such that the eigenvalues of ``A - B K`` are ``poles``.
 
-    Uses scipy's ``place_poles``; for a single input with a pole repeated more often than
-    scipy allows, Ackermann's formula (exact for any multiplicity when (A, B) is controllable).
+    One input: Ackermann's formula on the poles' polynomial (:func:`ackermann`,
+    :func:`~joint_observer.core.exact.poly_from_roots`), fixed-order arithmetic, the same
+    bits on every machine. Several inputs: scipy's ``place_poles`` (no configuration of
+    the package places with more than one input per joint).
     """
     A = as_matrix(A, 'A', (None, None))
     B = as_matrix(B, 'B', (A.shape[0], None))
@@ -69,9 +71,12 @@ def place(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, name: str = 'poles') 
     if np.linalg.matrix_rank(controllability_matrix(A, B)) < A.shape[0]:
         msg = f'{name}: cannot place poles, (A, B) is not controllable'
         raise ModelError(msg)
-    _, counts = np.unique(np.round(p, 9), return_counts=True)
-    if B.shape[1] == 1 and counts.max() > 1:
-        return ackermann(A, B, np.poly(p))
+    if B.shape[1] == 1:
+        try:
+            return ackermann(A, B, exact.poly_from_roots(p.tolist()))
+        except ModelError as exc:
+            msg = f'{name}: {exc}'
+            raise ModelError(msg) from None
     try:
         import scipy.signal  # here: importing scipy.signal costs 0.7 s of every start-up
 
@@ -143,26 +148,29 @@ def steady_state_kalman(dmodel: DiscreteModel, Qd: ArrayLike, R: ArrayLike) -> K
         msg = f'R must be positive definite (rad^2); found {R.tolist()}'
         raise ModelError(msg)
     require_observable(dmodel.Ad, dmodel.C, 'kalman')
-    try:
-        P_pred = np.asarray(scipy.linalg.solve_discrete_are(dmodel.Ad.T, dmodel.C.T, Qd, R),
-                            dtype=np.float64)
-    except (ValueError, np.linalg.LinAlgError) as exc:
+    Ad, C = exact.mat(dmodel.Ad), exact.mat(dmodel.C)
+    Ct = exact.transpose(C)
+    try:  # scipy's control form: a = Ad', b = C'
+        P_pred = exact.dare(exact.transpose(Ad), Ct, exact.mat(Qd), exact.mat(R))
+        S = exact.add(exact.matmul(C, exact.matmul(P_pred, Ct)), exact.mat(R))  # C P- C' + R
+        # G = P- C' S^-1, as G' = S'^-1 (P- C')'
+        G = exact.transpose(exact.solve(exact.transpose(S),
+                                        exact.transpose(exact.matmul(P_pred, Ct))))
+    except ModelError as exc:
         msg = f'kalman: the Riccati equation has no stabilizing solution: {exc}'
         raise ModelError(msg) from None
-    S = dmodel.C @ P_pred @ dmodel.C.T + R  # S = C P- C' + R
-    G = np.asarray(np.linalg.solve(S.T, (P_pred @ dmodel.C.T).T).T,
-                   dtype=np.float64)  # G = P- C' S^-1
-    I_GC = np.eye(n) - G @ dmodel.C
-    F = I_GC @ dmodel.Ad
-    # scipy can return a wrong P, or a NaN one (R of 3e-318, a denormal, with Qd = 0)
-    finite = bool(np.all(np.isfinite(P_pred)) and np.all(np.isfinite(F)))
-    radius = float(np.max(np.abs(np.linalg.eigvals(F)))) if finite else math.nan
+    I_GC = exact.sub(exact.eye(n), exact.matmul(G, C))
+    F = exact.matmul(I_GC, Ad)  # decides only: its spectral radius (numpy's)
+    finite = exact.finite(F) and exact.finite(P_pred)
+    radius = float(np.max(np.abs(np.linalg.eigvals(exact.array(F))))) if finite else math.nan
     if not (finite and radius < 1.0):
         msg = (f'kalman: the Riccati solution at dt = {dmodel.dt:g} s is not stabilizing '
                f'(error spectral radius {radius:.6g}); the model is too stiff for this dt')
         raise ModelError(msg)
-    P = I_GC @ P_pred @ I_GC.T + G @ R @ G.T  # Joseph form
-    return KalmanDesign(gain=G, P_pred=P_pred, P=0.5 * (P + P.T))
+    P = exact.add(exact.matmul(exact.matmul(I_GC, P_pred), exact.transpose(I_GC)),
+                  exact.matmul(exact.matmul(G, exact.mat(R)), exact.transpose(G)))  # Joseph
+    return KalmanDesign(gain=exact.array(G), P_pred=exact.array(P_pred),
+                        P=exact.array(exact.symmetric(P)))
 
 
 def lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> Matrix:

@@ -14,7 +14,6 @@ the exact zero-order hold (``[[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] dt)``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -23,6 +22,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
+from joint_observer.core import exact
 from joint_observer.core.errors import ModelError
 
 Matrix = NDArray[np.float64]
@@ -130,12 +130,9 @@ def discretize(model: LinearModel, dt: float, method: Discretization = 'zoh') ->
     if method == 'euler':
         Ad = np.eye(n) + dt * model.A
         Bd = dt * model.B
-    else:  # 'zoh'
-        block = np.zeros((n + m, n + m))
-        block[:n, :n] = model.A
-        block[:n, n:] = model.B
-        E = scipy.linalg.expm(block * dt)
-        Ad, Bd = E[:n, :n], E[:n, n:]
+    else:  # 'zoh', in the fixed-order arithmetic of exact: the same bits everywhere
+        Ad_, Bd_ = exact.zoh(exact.mat(model.A), exact.mat(model.B), float(dt))
+        Ad, Bd = exact.array(Ad_).reshape(n, n), exact.array(Bd_).reshape(n, m)
     return DiscreteModel(Ad=Ad, Bd=Bd, C=model.C, dt=float(dt))
 
 
@@ -151,21 +148,19 @@ def discretize_process_noise(A: Matrix, Q: Matrix, dt: float) -> Matrix:
     ``Ad(2h) = Ad(h)^2``, every term bounded when A is stable or marginally so.
     """
     check_dt(dt)
-    n = A.shape[0]
-    norm = float(np.linalg.norm(A, 1)) * dt
-    halvings = max(0, math.ceil(math.log2(norm))) if norm > 1.0 else 0
-    h = dt / 2.0 ** halvings
-    block = np.zeros((2 * n, 2 * n))
-    block[:n, :n] = -A
-    block[:n, n:] = Q
-    block[n:, n:] = A.T
-    E = scipy.linalg.expm(block * h)
-    Phi = E[n:, n:].T  # expm(A h)
-    Qd = Phi @ E[:n, n:]
+    A_ = exact.mat(A)
+    norm, halvings = exact.norm1(A_) * dt, 0
+    while norm > 1.0:
+        norm *= 0.5
+        halvings += 1
+    h = float(dt)
     for _ in range(halvings):
-        Qd = Qd + Phi @ Qd @ Phi.T
-        Phi = Phi @ Phi
-    Qd = 0.5 * (Qd + Qd.T)
+        h *= 0.5
+    Phi, Qd_ = exact.van_loan(A_, exact.mat(Q), h)  # over h = dt / 2^s
+    for _ in range(halvings):
+        Qd_ = exact.add(Qd_, exact.matmul(exact.matmul(Phi, Qd_), exact.transpose(Phi)))
+        Phi = exact.matmul(Phi, Phi)
+    Qd = exact.array(exact.symmetric(Qd_))
     if not np.all(np.isfinite(Qd)):
         msg = (f'the process noise of the model does not discretize at dt = {dt:g} s: Qd is '
                'not finite (a model unstable over this dt)')

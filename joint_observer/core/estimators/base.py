@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core import exact
 from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
@@ -189,14 +189,13 @@ def check_noise(N: int, n: int, Q: ArrayLike, R: ArrayLike, velocity_std: float,
         raise ModelError(msg)
     P0 = np.zeros((N, n, n))
     P0[:, POSITION, POSITION] = Rv
-    P0[:, VELOCITY, VELOCITY] = float(velocity_std) ** 2
+    P0[:, VELOCITY, VELOCITY] = float(velocity_std) * float(velocity_std)  # not libm's pow
     return Qc, Rv, P0
 
 
 def _mv(M: Array, v: Array) -> Array:
-    """Batched matrix-vector product: (N, a, b) @ (N, b) -> (N, a)."""
-    product: Array = np.einsum('nab,nb->na', M, v)
-    return product
+    """Batched matrix-vector product: (N, a, b) @ (N, b) -> (N, a), summed in one order."""
+    return exact.bmv(M, v)
 
 
 class _DtCache:
@@ -220,14 +219,6 @@ class _DtCache:
 
     def clear(self) -> None:
         self._items.clear()
-
-
-def _expm_blocks(top: Array, dt: float) -> Array:
-    """Return expm([[top], [0]] dt) for a batch of (N, n, n + k) top blocks: (N, n + k, n + k)."""
-    N, n, width = top.shape
-    block = np.zeros((N, width, width))
-    block[:, :n, :] = top
-    return np.asarray(scipy.linalg.expm(block * dt))
 
 
 def _distinct_joints(arrays: Sequence[Array]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -401,10 +392,12 @@ class Estimator:
         if self.discretization == 'euler':
             Ad = np.eye(self.n_states)[None] + dt * self.A
             return Ad, dt * self.B
-        top = np.concatenate([self.A, self.B], axis=2)
-        E = _expm_blocks(top[self._unique], dt)[self._inverse]  # expm is per matrix
-        n = self.n_states
-        return E[:, :n, :n], E[:, :n, n:]
+        # the zero-order hold in exact's fixed-order arithmetic, once per joint group
+        blocks = [exact.zoh(exact.mat(self.A[i]), exact.mat(self.B[i]), float(dt))
+                  for i in self._unique]
+        Ad = np.stack([exact.array(a) for a, _ in blocks])[self._inverse]
+        Bd = np.stack([exact.array(b) for _, b in blocks])[self._inverse]
+        return Ad, Bd
 
     def _discrete_process_noise(self, Q: Array, dt: float) -> Array:
         """Qd (N, n, n) at dt (s) of the continuous Q (N, n, n), by Van Loan once per joint group.

@@ -128,7 +128,7 @@ class OutlierGate:
             raise ModelError(msg)
         self.settings = settings
         self.on = settings.threshold > 0
-        self._limit2 = settings.threshold ** 2
+        self._limit2 = settings.threshold * settings.threshold
         self.runs = np.zeros(n_joints, dtype=np.int64)  # rejections in a row, per joint
         self._runs_new = np.zeros(n_joints, dtype=np.int64)  # judge_joints' work arrays
         self._rejected = np.zeros(n_joints, dtype=np.bool_)

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core import exact
 from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.base import (
@@ -160,7 +161,7 @@ class Kalman(Estimator):
         settings = self.gate.settings
         self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS],
                                  dtype=np.int64)
-        self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL])
+        self._limits = np.array([settings.threshold * settings.threshold, SETTLE_RTOL])
 
     def _load_kernel(self) -> None:
         """Load (or compile) the kernel now, not in the first sample's callback.
@@ -222,7 +223,7 @@ class Kalman(Estimator):
         """
         Ad, Bd, Qd = self._cache.get(round(dt * NS_PER_S))
         G, P = self._steady_state(Ad, Bd, Qd, dt)
-        S = (Ad @ P @ Ad.swapaxes(1, 2) + Qd)[:, POSITION, POSITION] + self.R
+        S = (exact.bmm(exact.bmm(Ad, P), Ad.swapaxes(1, 2)) + Qd)[:, POSITION, POSITION] + self.R
         return G, P, S
 
     def prepare(self, dts_ns: Iterable[int]) -> None:

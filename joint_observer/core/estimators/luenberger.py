@@ -8,10 +8,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from joint_observer.core.design import ackermann, place_each
+from joint_observer.core import exact
+from joint_observer.core.design import place_each
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import (
     Array,
@@ -255,11 +255,13 @@ class Luenberger(Estimator):
         assert self._Sigma is not None  # noqa: S101 - _initialize sets both with the gate on
         assert self._fused is not None  # noqa: S101
         Ad, LRLt_Qd, Qd = self._noise.get(dt_ns)
-        Sigma = F @ self._Sigma @ F.swapaxes(1, 2) + LRLt_Qd  # F Sigma F' + Ld R Ld' + Qd
+        # F Sigma F' + Ld R Ld' + Qd
+        Sigma = exact.bmm(exact.bmm(F, self._Sigma), F.swapaxes(1, 2)) + LRLt_Qd
         fused = bool(self._fused.all())
         if not fused:  # joints whose last reading was not used: Ad Sigma Ad' + Qd
             off = ~self._fused
-            Sigma[off] = Ad[off] @ self._Sigma[off] @ Ad[off].swapaxes(1, 2) + Qd[off]
+            Sigma[off] = exact.bmm(exact.bmm(Ad[off], self._Sigma[off]),
+                                   Ad[off].swapaxes(1, 2)) + Qd[off]
             self._fused[:] = True  # this step's verdict marks the ones it rejects
         S: Array = Sigma[:, POSITION, POSITION] + self.R
         still = fused and self._sigma_dt == dt_ns and (
@@ -272,13 +274,14 @@ class Luenberger(Estimator):
         """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt (s)."""
         F, _, Gy = self._cache.get(round(dt * NS_PER_S))
         Qd = self._discrete_process_noise(self.Q, dt)
-        LRLt = (Gy @ Gy.swapaxes(1, 2)) * self.R[:, None, None]
-        return F + Gy @ self.C, LRLt + Qd, Qd
+        LRLt = exact.bmm(Gy, Gy.swapaxes(1, 2)) * self.R[:, None, None]
+        return F + exact.bmm(Gy, self.C), LRLt + Qd, Qd
 
     def _guard(self, F: Array, dt_ns: int) -> Array:
         """The growth product after a step with F, refused if it passes GROWTH_LIMIT."""
-        M = F @ self._growth
-        squared = np.einsum('nab,nab->n', M, M)  # |M|^2, Frobenius: one reduction
+        M = exact.bmm(F, self._growth)
+        flat = M.reshape(M.shape[0], -1)
+        squared = exact.rowdot(flat, flat)  # |M|^2, Frobenius
         if squared.max() > GROWTH_LIMIT ** 2:
             msg = (f'the {self.discretization} observer may have amplified its error '
                    f'{float(np.sqrt(squared.max())):.3g}x since its last reset under this '
@@ -310,14 +313,21 @@ class Luenberger(Estimator):
     def _discretize(self, dt: float) -> tuple[Array, ...]:
         """Return (F, Gu, Gy) for dt (s)."""
         if self.discretization == 'euler':
-            Fo = self.A - self.L @ self.C  # A - L C
+            Fo = self.A - exact.bmm(self.L, self.C)  # A - L C
             return np.eye(self.n_states)[None] + dt * Fo, dt * self.B, dt * self.L
         Ad, Bd = super()._discretize(dt)
-        # det(z I - (Ad - Ld C)) = det(z I - expm((A - L C) dt)), by Ackermann on the dual
-        target = scipy.linalg.expm(((self.A - self.L @ self.C) * dt)[self._unique])
-        Ld = np.stack([ackermann(Ad[i].T, self.C[i].T, np.poly(target[k])).T
-                       for k, i in enumerate(self._unique)])[self._inverse]
-        return Ad - Ld @ self.C, Bd, Ld
+        # det(z I - (Ad - Ld C)) = det(z I - expm((A - L C) dt)), by Ackermann on the dual,
+        # all in exact's fixed-order arithmetic
+        Ld = np.stack([self._discrete_gain(Ad[i], i, dt) for i in self._unique])[self._inverse]
+        return Ad - exact.bmm(Ld, self.C), Bd, Ld
+
+    def _discrete_gain(self, Ad: Array, i: int, dt: float) -> Array:
+        """Ld (n, 1) of joint i: eig(Ad - Ld C) = eig(expm((A - L C) dt))."""
+        A, L, C = exact.mat(self.A[i]), exact.mat(self.L[i]), exact.mat(self.C[i])
+        target = exact.expm(exact.scale(float(dt), exact.sub(A, exact.matmul(L, C))))
+        Ct = exact.transpose(C)
+        return exact.array(exact.transpose(exact.ackermann(exact.transpose(exact.mat(Ad)), Ct,
+                                                           exact.charpoly(target))))
 
     def _joint_definition(self) -> list[Array]:
         # with the gate, a joint's noise (Q, R) sets its innovation variance too
