@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1999000000
+    nanoseconds: 2000000000
   files:
   - duration:
-      nanoseconds: 1999000000
+      nanoseconds: 2000000000
     message_count: 8006
     path: arm_7dof.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797276645618000000
+      nanoseconds_since_epoch: 1798172367015000000
   message_count: 8006
   relative_file_paths:
   - arm_7dof.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797276645618000000
+    nanoseconds_since_epoch: 1798172367015000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 2001

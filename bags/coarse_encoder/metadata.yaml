@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 2999000000
+    nanoseconds: 3000000000
   files:
   - duration:
-      nanoseconds: 2999000000
+      nanoseconds: 3000000000
     message_count: 12007
     path: coarse_encoder.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797276592366000000
+      nanoseconds_since_epoch: 1798172203540000000
   message_count: 12007
   relative_file_paths:
   - coarse_encoder.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797276592366000000
+    nanoseconds_since_epoch: 1798172203540000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 3001

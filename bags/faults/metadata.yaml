@@ -7,16 +7,16 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 3000000000
-    message_count: 11183
+    message_count: 11191
     path: faults.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797459210337000000
-  message_count: 11183
+      nanoseconds_since_epoch: 1798172278516000000
+  message_count: 11191
   relative_file_paths:
   - faults.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797459210337000000
+    nanoseconds_since_epoch: 1798172278516000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 2702
@@ -88,7 +88,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 2778
+  - message_count: 2786
     topic_metadata:
       name: /effort_commands
       offered_qos_profiles:

@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 2999000000
+    nanoseconds: 3000000000
   files:
   - duration:
-      nanoseconds: 2999000000
+      nanoseconds: 3000000000
     message_count: 12007
     path: lesson_1dof.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797276523750000000
+      nanoseconds_since_epoch: 1798171980683000000
   message_count: 12007
   relative_file_paths:
   - lesson_1dof.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797276523750000000
+    nanoseconds_since_epoch: 1798171980683000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 3001

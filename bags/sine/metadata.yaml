@@ -10,13 +10,13 @@ rosbag2_bagfile_information:
     message_count: 12007
     path: sine.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797276569592000000
+      nanoseconds_since_epoch: 1798172442420000000
   message_count: 12007
   relative_file_paths:
   - sine.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797276569592000000
+    nanoseconds_since_epoch: 1798172442420000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 3001
