@@ -260,6 +260,7 @@ def test_sin_and_cos_are_within_two_ulp_of_libm(x):
     """|error| <= 2 ulp(1) = 4.4e-16 absolute against glibc's (itself within 1 ulp)."""
     assert abs(exact.sin(x) - math.sin(x)) <= 2 * math.ulp(1.0)
     assert abs(exact.cos(x) - math.cos(x)) <= 2 * math.ulp(1.0)
+    assert exact.sincos(x) == (exact.sin(x), exact.cos(x))
 
 
 def test_sin_is_relative_accurate_near_zero_and_refuses_a_huge_angle():

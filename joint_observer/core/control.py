@@ -113,7 +113,7 @@ class Reference:
             phase = self.frequency * t
             angle = 2.0 * math.pi * (phase - math.floor(phase))
             w = 2 * np.pi * self.frequency
-            sin, cos = exact.sin(angle), exact.cos(angle)
+            sin, cos = exact.sincos(angle)
             x_ref[:, 0] = self.offset + self.amplitude * sin
             x_ref[:, 1] = self.amplitude * w * cos
             acc = -self.amplitude * w * w * sin

@@ -401,6 +401,13 @@ def _cos_r(r: float) -> float:
     return _series(_COS, r * r)
 
 
+def sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) of one reduction: the values of :func:`sin` and :func:`cos`."""
+    k, r = _reduce(x)
+    s, c = _sin_r(r), _cos_r(r)
+    return ((s, c), (c, -s), (-s, -c), (-c, s))[k]
+
+
 def sin(x: float) -> float:
     """Sin x from basic operations: within 2 ulp of 1 of math.sin for |x| < TRIG_LIMIT."""
     k, r = _reduce(x)

@@ -279,9 +279,9 @@ class Luenberger(Estimator):
 
     def _guard(self, F: Array, dt_ns: int) -> Array:
         """The growth product after a step with F, refused if it passes GROWTH_LIMIT."""
-        M = exact.bmm(F, self._growth)
-        flat = M.reshape(M.shape[0], -1)
-        squared = exact.rowdot(flat, flat)  # |M|^2, Frobenius
+        # decides only (whether to refuse the step): numpy's products, not exact's
+        M = F @ self._growth
+        squared = np.einsum('nab,nab->n', M, M)  # |M|^2, Frobenius: one reduction
         if squared.max() > GROWTH_LIMIT ** 2:
             msg = (f'the {self.discretization} observer may have amplified its error '
                    f'{float(np.sqrt(squared.max())):.3g}x since its last reset under this '
