@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core import exact
 from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.base import (
@@ -205,7 +206,7 @@ class Kalman(Estimator):
         a = adaptation or Adaptation()
         self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS,
                                   adaptation is not None, held_samples], dtype=np.int64)
-        self._limits = np.array([settings.threshold ** 2, SETTLE_RTOL, 1.0 / a.window,
+        self._limits = np.array([settings.threshold * settings.threshold, SETTLE_RTOL, 1.0 / a.window,
                                  NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN, 1.0 / a.range, 1.0])
         #: the modes' state per joint (kalman_kernel.N_MODE): scale of q, windowed NIS, last
         #: reading, held samples counted
@@ -291,7 +292,7 @@ class Kalman(Estimator):
         """
         Ad, Bd, Qd = self._cache.get(round(dt * NS_PER_S))
         G, P = self._steady_state(Ad, Bd, Qd, dt)
-        S = (Ad @ P @ Ad.swapaxes(1, 2) + Qd)[:, POSITION, POSITION] + self.R
+        S = (exact.bmm(exact.bmm(Ad, P), Ad.swapaxes(1, 2)) + Qd)[:, POSITION, POSITION] + self.R
         return G, P, S
 
     def prepare(self, dts_ns: Iterable[int]) -> None:
