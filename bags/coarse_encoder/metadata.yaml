@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 3000000000
+    nanoseconds: 2999000000
   files:
   - duration:
-      nanoseconds: 3000000000
-    message_count: 12007
+      nanoseconds: 2999000000
+    message_count: 12024
     path: coarse_encoder.mcap
     starting_time:
-      nanoseconds_since_epoch: 1798172203540000000
-  message_count: 12007
+      nanoseconds_since_epoch: 1798174334712000000
+  message_count: 12024
   relative_file_paths:
   - coarse_encoder.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1798172203540000000
+    nanoseconds_since_epoch: 1798174334712000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 3001
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/Float64MultiArray
       type_description_hash: 
         RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
-  - message_count: 3
+  - message_count: 20
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:

@@ -7,16 +7,16 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 3000000000
-    message_count: 11191
+    message_count: 11206
     path: faults.mcap
     starting_time:
-      nanoseconds_since_epoch: 1798172278516000000
-  message_count: 11191
+      nanoseconds_since_epoch: 1798174348485000000
+  message_count: 11206
   relative_file_paths:
   - faults.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1798172278516000000
+    nanoseconds_since_epoch: 1798174348485000000
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 2702
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/Float64MultiArray
       type_description_hash: 
         RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
-  - message_count: 3
+  - message_count: 18
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
