@@ -6,9 +6,12 @@
 #   - creates it, if missing or broken, with the first of $JOINT_OBSERVER_PYTHON,
 #     python3.12, python3.11, python3 that actually runs and is >= 3.10;
 #   - installs requirements.txt (+ requirements-test.txt with --test) and the package
-#     itself, editable, only when those files (or setup.py / setup.cfg / the interpreter)
-#     changed since the last install: a hash of them is kept in .venv/.stamp-*, so the
-#     second run costs well under a second;
+#     itself, editable, at the exact versions of requirements-lock.txt (pip's constraints,
+#     `-c`; pip itself too), only when those files (or setup.py / setup.cfg / the
+#     interpreter) changed since the last install: a hash of them is kept in
+#     .venv/.stamp-*, so the second run costs well under a second, and a new lock
+#     reinstalls. scripts/lock.sh writes the lock; a checkout without one installs the
+#     newest versions pip finds;
 #   - exports ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_DOMAIN_ID.
 #
 # Editable (`pip install -e .`): the tests and the demo then always run the working
@@ -112,13 +115,14 @@ _jo_venv_main() {
         fi
         _jo_log "creating $venv with $("$python" -c 'import sys; print(sys.executable, sys.version.split()[0])')"
         "$python" -m venv "$venv" || return 1
-        "$venv/bin/python" -m pip install --quiet --upgrade pip || return 1
     fi
+    local -a constraints=()
+    [[ -f "$JO_ROOT/requirements-lock.txt" ]] && constraints=(-c requirements-lock.txt)
 
     # Stamps: .stamp-runtime covers requirements.txt + the package, .stamp-test adds
     # requirements-test.txt. Each holds the hash of what was installed.
-    local -a runtime_files=(requirements.txt setup.py setup.cfg)
-    local -a pip_args=(-r requirements.txt)
+    local -a runtime_files=(requirements.txt requirements-lock.txt setup.py setup.cfg)
+    local -a pip_args=(${constraints[@]+"${constraints[@]}"} -r requirements.txt)
     local -a stamps=(runtime)
     local want_runtime want_test='' stale=0 name want
     want_runtime=$(cd "$JO_ROOT" && _jo_hash "${runtime_files[@]}")
@@ -134,7 +138,10 @@ _jo_venv_main() {
     done
     if (( stale )); then
         _jo_log "installing ${stamps[*]} requirements and joint_observer (editable) ..."
-        if ! (cd "$JO_ROOT" && "$venv/bin/python" -m pip install --quiet "${pip_args[@]}" -e .)
+        if ! (cd "$JO_ROOT" &&
+              "$venv/bin/python" -m pip install --quiet \
+                  ${constraints[@]+"${constraints[@]}"} --upgrade pip &&
+              "$venv/bin/python" -m pip install --quiet "${pip_args[@]}" -e .)
         then
             _jo_log 'pip install failed; nothing stamped, the next run tries again'
             return 1
@@ -150,7 +157,7 @@ _jo_venv_main() {
     # (about 10 s): again whenever a kernel's source or the interpreter changed.
     local -a kernels
     mapfile -t kernels < <(cd "$JO_ROOT" && grep -rl --include='*.py' '^@njit' joint_observer | sort)
-    want=$(cd "$JO_ROOT" && _jo_hash "${kernels[@]}" requirements.txt)
+    want=$(cd "$JO_ROOT" && _jo_hash "${kernels[@]}" requirements.txt requirements-lock.txt)
     if [[ "$(cat "$venv/.stamp-kernels" 2>/dev/null)" != "$want" ]]; then
         _jo_log 'compiling the filter kernels (numba, once) ...'
         if (cd "$JO_ROOT" && "$venv/bin/python" -m joint_observer.cli compile >/dev/null); then

@@ -322,8 +322,8 @@ class ObserverConfig(JointModelConfig):
     @property
     def measurement_variance(self) -> Array:
         """R per joint (rad^2): sigma^2 plus the quantization variance delta^2 / 12."""
-        delta = np.where(self.counts_per_revolution > 0,
-                         2 * np.pi / np.maximum(self.counts_per_revolution, 1), 0.0)
+        delta: Array = np.where(self.counts_per_revolution > 0,
+                                2 * np.pi / np.maximum(self.counts_per_revolution, 1), 0.0)
         return self.encoder_noise ** 2 + delta ** 2 / 12.0
 
 
