@@ -228,7 +228,8 @@ def test_package_xml_declares_every_third_party_import() -> None:
         imports.pop(top, None)
         comments = ' '.join(re.findall(r'<!--(.*?)-->', (REPO_ROOT / 'package.xml').read_text(
             encoding='utf-8'), flags=re.DOTALL))
-        requirements = (REPO_ROOT / 'requirements.txt').read_text(encoding='utf-8').split()
+        requirements = [re.split(r'[\[<>=!~;]', word)[0] for word in (
+            REPO_ROOT / 'requirements.txt').read_text(encoding='utf-8').split()]
         for package in packages:
             assert package in comments.split(), f'no package.xml comment names {package}'
             assert package in requirements, f'requirements.txt lacks {package}'
