@@ -117,7 +117,7 @@ for minor in "${minors[@]}"; do
     log "python$minor: $suite (log: $work/suite-$minor.log) ..."
     if (cd "$copy" && JOINT_OBSERVER_PYTHON=${interpreter[$minor]} \
             ./scripts/test.sh "$@" >"$work/suite-$minor.log" 2>&1); then
-        log "python$minor: passed: $(grep -E '^=+ .* in [0-9.]+s' "$work/suite-$minor.log" | tail -1)"
+        log "python$minor: passed: $(grep -E '^=* ?[0-9]+ (passed|failed).* in [0-9.]+s' "$work/suite-$minor.log" | tail -1)"
     else
         log "python$minor: FAILED: $(tail -1 "$work/suite-$minor.log")"
         failed+=("$minor")

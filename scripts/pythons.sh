@@ -69,7 +69,7 @@ for minor in "${minors[@]}"; do
             verdict=FAILED
             failed=1
         fi
-        tally=$(grep -E '^=+ .*(passed|failed|error).* in [0-9.]+s' "$work/suite-$minor.log" |
+        tally=$(grep -E '^=* ?[0-9]+ (passed|failed|error).* in [0-9.]+s' "$work/suite-$minor.log" |
                 tail -1 | tr -d '=' | sed 's/^ *//; s/ *$//')
         line+="; suite${*:+ ($*)} $verdict: ${tally:-no pytest summary, see the log} ($(( SECONDS - started )) s)"
     fi
