@@ -209,7 +209,8 @@ class Luenberger(Estimator):
             poles = np.linalg.eigvals(A[i] - gain[i] @ C[i])
             if not np.all(poles.real < 0):
                 msg = (f'joint {i}: observer gain L = {gain[i].ravel().tolist()} is unstable: '
-                       f'eig(A - L C) = {np.round(poles, 6).tolist()} must have real parts < 0')
+                       f'eig(A - L C) = {np.round(np.real_if_close(poles), 6).tolist()} '
+                       'must have real parts < 0')
                 raise ModelError(msg)
         self.L = gain
         self._eye = np.eye(A.shape[1])
