@@ -530,7 +530,8 @@ class EstimateCollector:
             qos)
         self.node.create_subscription(
             DiagnosticArray, f'{namespace}/diagnostics', lambda m: self.diagnostics.append(
-                {kv.key: kv.value for kv in m.status[0].values}), qos)
+                {kv.key: kv.value for kv in m.status[0].values})
+            if ': publishers of ' not in m.status[0].name else None, qos)  # the estimator's
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -170,8 +170,9 @@ def test_dare_agrees_with_scipy_solve_discrete_are(system, data):
     Qd = Q * dt + 1e-12 * np.eye(n)  # positive definite: the DARE has a stabilizing solution
     theirs = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, R)
     design = steady_state_kalman(DiscreteModel(Ad, np.zeros((n, 1)), C, dt), Qd, R)
+    # the floor: the residual's own rounding (a dozen products and sums of magnitude |X|)
     assert residual(Ad, C, Qd, R, design.P_pred) <= max(2 * residual(Ad, C, Qd, R, theirs),
-                                                        1e-15)
+                                                        64 * np.finfo(np.float64).eps)
     S = C @ theirs @ C.T + R
     F = Ad - Ad @ theirs @ C.T / S @ C
     obs = np.vstack([C @ np.linalg.matrix_power(Ad, k) for k in range(n)])

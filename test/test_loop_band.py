@@ -162,8 +162,10 @@ def test_the_linear_loop_is_the_classes_loop_sample_by_sample(estimator, discret
     plant = config.make_simulator(sim)
     est = config.make_estimator(observer)
     law = config.make_feedback(controller)
-    est.reset(x0=np.zeros((2, 2)))
     T, dt_ns = 1500, round(sim.dt * NS_PER_S)
+    # the linear loop is the steady state's: a Kalman filter starts at its steady-state P
+    P0 = est.steady_state_design(sim.dt)[1] if estimator == 'kalman' else None
+    est.reset(x0=np.zeros((2, 2)), P0=P0)
     x, x_hat = np.empty((T, 2, 2)), np.empty((T, 2, 2))
     v, w = np.empty((T, 2)), np.empty((T, 2, 2))
     u = np.zeros(2)

@@ -52,6 +52,14 @@ START_TIMEOUT = 90.0  # s: up to seven interpreters importing rclpy, numpy and s
 EXIT_TIMEOUT = 20.0  # s
 
 
+
+def _estimators(into):
+    """A /diagnostics callback keeping the nodes' estimator reports, not their watch's."""
+    def keep(message):
+        if message.status and ': publishers of ' not in message.status[0].name:
+            into.append(message)
+    return keep
+
 def _env(executor: str | None = None) -> dict[str, str]:
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join([str(REPO_ROOT), env.get('PYTHONPATH', '')])
@@ -133,7 +141,7 @@ def test_closed_loop_processes_publish_estimates_and_efforts_then_stop_on_sigint
     estimates, efforts, diagnostics = [], [], []
     probe.create_subscription(JointState, 'joint_states_estimated', estimates.append, 100)
     probe.create_subscription(Float64MultiArray, 'effort_commands', efforts.append, 100)
-    probe.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, 10)
+    probe.create_subscription(DiagnosticArray, 'diagnostics', _estimators(diagnostics), 10)
     logs = {name: tmp_path / f'{name}.log' for name in NODES}
     procs = {name: _node(name, '--ros-args', '--params-file', str(params),
                          '-r', f'__ns:={ros.namespace}',
@@ -186,7 +194,7 @@ def test_observer_process_on_sim_time_serves_reset_and_parameters_then_stops_on_
     samples = probe.create_publisher(JointState, 'joint_states', 10)
     estimates, diagnostics = [], []
     probe.create_subscription(JointState, 'joint_states_estimated', estimates.append, 100)
-    probe.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, 10)
+    probe.create_subscription(DiagnosticArray, 'diagnostics', _estimators(diagnostics), 10)
     log = tmp_path / 'observer.log'
     proc = _node('observer', '--ros-args', '-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock',
                  '-r', f'/diagnostics:={ns}/diagnostics', '-p', 'use_sim_time:=true',

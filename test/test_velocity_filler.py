@@ -230,7 +230,6 @@ def test_keep_reported_velocity_keeps_finite_entries_bit_for_bit():
     ({'position': [math.nan, 0.0]}, 'non_finite'),
     ({'position': [0.0]}, 'length_mismatch'),
     ({'velocity': [0.0]}, 'velocity_length'),
-    ({'effort': [0.0, 0.0, 0.0]}, 'effort_length'),
     ({'names': ['a', 'a']}, 'duplicate_name'),
     ({'dt': -10 ** 6}, 'stamp_not_increasing'),
     ({'names': [], 'position': []}, 'empty'),
@@ -244,6 +243,19 @@ def test_a_bad_message_is_dropped_counted_by_reason(bad, reason):
     assert f.fill(decode_joint_state(msg)) is None
     assert f.drops == {reason: 1}
     assert f.last_event == f'dropped ({reason})'
+
+
+@pytest.mark.parametrize('effort', [[0.0, 0.0, 0.0], [math.nan, 0.0], [1e300, 0.0]],
+                         ids=['long', 'nan', 'huge'])
+def test_the_effort_it_does_not_use_drops_nothing(effort):
+    """The filler has no input: a short, long, NaN or huge effort is ignored (issue 20)."""
+    f = filler()
+    t0 = 1_700_000_000 * 10 ** 9
+    assert f.fill(decode_joint_state(encode(['a', 'b'], t0, [0.0, 0.0]))) is not None
+    v = f.fill(decode_joint_state(encode(['a', 'b'], t0 + 10 ** 6, [0.0, 0.0], None, effort)))
+    assert v is not None
+    assert np.isfinite(v).all()
+    assert f.drops == {}
 
 
 def test_a_joint_appearing_later_is_filled_too():

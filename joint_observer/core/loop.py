@@ -141,9 +141,10 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
     The plant is :func:`make_simulator` of ``sim`` with encoder noise, process noise and
     quantization off (quantization counts as noise in :func:`loop_noise_std`); the
     observer is :func:`make_estimator` of ``observer`` reset to ``x_hat0`` (a Kalman filter
-    also to its steady-state covariance, so that it starts at its steady state even with
-    ``kalman_steady_state: false``); the law is :func:`make_feedback` of ``controller``,
-    called with ``now == stamp`` (no estimate is ever stale), its effort limits applied.
+    from its reset covariance, as the node starts: its gain is a function of time, not of
+    the data, so the noise-free loop carries the same start as the noisy one); the law
+    is :func:`make_feedback` of ``controller``, called with ``now == stamp`` (no estimate
+    is ever stale), its effort limits applied.
     The observer is told the torque the plant applied over the interval ending at each
     sample, as the sim's ``joint_states`` report it.
 
@@ -198,10 +199,7 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
                                    counts_per_revolution=quiet, x0=x_start))
     estimator = make_estimator(observer)
     dt_ns = _period_ns(sim)
-    P0 = None
-    if isinstance(estimator, Kalman):
-        P0 = estimator.steady_state_design(_estimator_dt(estimator, dt_ns))[1]
-    estimator.reset(x0=estimate_start, P0=P0)
+    estimator.reset(x0=estimate_start)  # a Kalman filter from its reset covariance, as a node
     law = make_feedback(controller)
 
     x, x_hat, u = np.empty((T, N, 2)), np.empty((T, N, 2)), np.empty((T, N))

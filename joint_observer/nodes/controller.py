@@ -57,7 +57,6 @@ from joint_observer.core.pipeline import JointIndex, split_ns, stamp_ns
 from joint_observer.core.state import POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
-from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.publishers import PublisherWatch
 from joint_observer.nodes.runtime import Throttle, quiet_at_stop, run
@@ -104,7 +103,6 @@ class ControllerNode(Node):
             self, self.estimates.topic_name, what='estimates',
             note='zero torque while they are, unless allow_multiple_estimators')
         watch(self, 'controller', lambda: self.config, self._apply)
-        diagnostics.log_topics(self)
 
     def _watchdog_period(self) -> float:
         return min(self.config.estimate_timeout / 2.0, 0.01)

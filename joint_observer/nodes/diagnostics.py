@@ -151,13 +151,15 @@ def _type_name(cls: type) -> str:
 def log_topics(node: Node) -> str:
     """Log (info) the topics ``node`` subscribes and publishes, as resolved; the line logged.
 
-    Called once at the end of each node's ``__init__``: what a user checks first when
-    nothing arrives (a namespace or a remap that sent a topic elsewhere).
+    Called once per node by :func:`~joint_observer.nodes.runtime.run` once it is built and
+    its params file checked: what a user checks first when nothing arrives (a namespace or
+    a remap that sent a topic elsewhere). A topic two publishers share (``/diagnostics``:
+    the node's and its publisher watch's) is listed once.
     """
     def listed(endpoints: object) -> str:
         names = [f'{e.topic_name} ({_type_name(e.msg_type)})' for e in endpoints  # type: ignore[attr-defined]
                  if e.topic_name not in ROS_OWN_TOPICS]
-        return ', '.join(names) or 'none'
+        return ', '.join(dict.fromkeys(names)) or 'none'
 
     line = f'topics: in {listed(node.subscriptions)}; out {listed(node.publishers)}'
     node.get_logger().info(line)

@@ -121,7 +121,6 @@ class ObserverNode(Node):
             self.config.diagnostics_period,
             quiet_at_stop(self, self._publish_diagnostics))
         watch(self, 'observer', lambda: self.config, self._apply)
-        diagnostics.log_topics(self)
 
     # -- input -----------------------------------------------------------------------------
     def _subscribe_commands(self) -> None:

@@ -33,6 +33,7 @@ from rclpy.utilities import remove_ros_args
 from joint_observer.core import config
 from joint_observer.core.errors import ConfigError
 from joint_observer.live.teardown import bounded_teardown
+from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import check_section, params_files
 
 EXIT_CONFIG = 2
@@ -227,11 +228,17 @@ def spin(node: Node | Sequence[Node], kind: str | None = None) -> None:
 
 def _build(classes: Sequence[Callable[[], Node]], args: Sequence[str], nodes: list[Node]
            ) -> None:
-    """Build a node of each class into ``nodes``; refuse a params file for none of them."""
+    """Build a node of each class into ``nodes``; refuse a params file for none of them.
+
+    Each node then logs its resolved topics once (:func:`diagnostics.log_topics`): after
+    the checks, so that a refused start prints its one line and nothing else.
+    """
     nodes.extend(cls() for cls in classes)
     for path in params_files(args):
         for node in nodes:
             check_section(path, node)  # a file for other nodes only is a mistake
+    for node in nodes:
+        diagnostics.log_topics(node)
 
 
 def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str,

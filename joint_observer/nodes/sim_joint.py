@@ -79,7 +79,6 @@ from joint_observer.core.config import SimJointConfig, make_simulator
 from joint_observer.core.faults import FaultInjector, parse_faults
 from joint_observer.core.pipeline import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
-from joint_observer.nodes import diagnostics
 from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
 from joint_observer.nodes.publishers import PublisherWatch
@@ -151,7 +150,6 @@ class SimJointNode(Node):
             self, (self.answers if self.lockstep else self.commands).topic_name,
             what='effort commands')
         watch(self, 'sim_joint', lambda: self.config, self._apply)
-        diagnostics.log_topics(self)
 
     def _refuse_command(self, reason: str, found: object) -> None:
         self.rejected[reason] += 1

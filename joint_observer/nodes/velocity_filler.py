@@ -74,7 +74,6 @@ class VelocityFillerNode(Node):
         self.diagnostics_timer = self.create_timer(
             self.config.diagnostics_period, quiet_at_stop(self, self._publish_diagnostics))
         watch(self, 'velocity_filler', lambda: self.config, self._apply)
-        diagnostics.log_topics(self)
 
     def _on_joint_state(self, data: bytes) -> None:
         self.period.received += 1

@@ -206,8 +206,9 @@ class Kalman(Estimator):
         a = adaptation or Adaptation()
         self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS,
                                   adaptation is not None, held_samples], dtype=np.int64)
-        self._limits = np.array([settings.threshold * settings.threshold, SETTLE_RTOL, 1.0 / a.window,
-                                 NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN, 1.0 / a.range, 1.0])
+        self._limits = np.array([settings.threshold * settings.threshold, SETTLE_RTOL,
+                                 1.0 / a.window, NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN,
+                                 1.0 / a.range, 1.0])
         #: the modes' state per joint (kalman_kernel.N_MODE): scale of q, windowed NIS, last
         #: reading, held samples counted
         self.mode = np.zeros((N, kk.N_MODE))
