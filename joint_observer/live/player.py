@@ -319,7 +319,8 @@ class Player:
             self.stats.wall_ns = time.monotonic_ns() - first_deadline
             if not self.loop or self.stats.warning:
                 break
-        self.flush()
+        if not self.stop.is_set():  # stopped (Ctrl-C): stop now, not after the acknowledgements
+            self.flush()
         return self.stats
 
     def _pass(self, start: int, messages: Iterator[RawMessage]) -> int:
