@@ -30,6 +30,11 @@ def test_ruff_finds_nothing() -> None:
 
 
 def test_mypy_strict_on_core() -> None:
+    import numpy as np
+
+    if tuple(int(part) for part in np.__version__.split('.')[:2]) < (2, 4):
+        pytest.skip(f'core is typed against numpy >= 2.4 and its stubs (the lock on Python '
+                    f'3.11+); numpy {np.__version__} here')
     result = _run_tool('mypy', 'joint_observer/core')
     assert result.returncode == 0, (
         f'mypy (strict) joint_observer/core:\n{result.stdout}{result.stderr}')
