@@ -254,6 +254,25 @@ def _frame_and_names(data: bytes, kind: int) -> tuple[str, tuple[str, ...], int]
     return frame_id, tuple(names), pos
 
 
+def prefix_end(data: Buffer) -> tuple[int, tuple[str, ...], int]:
+    """Where a JointState's frame_id and names end, its names and its position count.
+
+    The bytes from 12 (the frame_id's length) to that offset (the position count) are
+    what the decoder compares with the last message's to skip decoding the names again
+    (:mod:`joint_observer.fused` compares them too).
+
+    Raises:
+        CdrError: the bytes are no JointState up to the position count.
+    """
+    data = _as_bytes(data)
+    try:
+        kind = data[1]
+        _, names, pos = _frame_and_names(data, kind)
+        return pos, names, _count(data, pos, kind)
+    except struct.error:
+        raise CdrError(TRUNCATED, f'a field runs past the end ({len(data)} bytes)') from None
+
+
 def _decode_joint_state(data: bytes) -> tuple[JointStateView, int]:
     """The message and the offset of its velocity count."""
     kind = data[1]

@@ -73,6 +73,7 @@ from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.pipeline import JointStateLike, ObserverPipeline, covariance_rows
 from joint_observer.core.units import NS_PER_S
+from joint_observer.fused import OUTLIER, TAKEN, FusedStep, fused_step
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
@@ -144,6 +145,19 @@ class ObserverNode(Node):
 
     def _on_joint_state(self, data: bytes) -> None:
         self.period.received += 1
+        now = self._now()
+        fused = self._fused
+        if fused is not None:  # the common message: one compiled call (joint_observer.fused)
+            code = fused(data, now)
+            if code == TAKEN:
+                self._publish_taken(fused)
+                return
+            if code == OUTLIER:  # committed; counted and logged as process() would
+                estimate = fused.estimate()
+                resets = self.pipeline.resets.total()
+                self.pipeline._count_used(estimate)  # noqa: SLF001 - process()'s own count
+                self._after(estimate, resets)
+                return
         try:
             msg = decode_joint_state(data)
         except CdrError as exc:
@@ -152,16 +166,24 @@ class ObserverNode(Node):
                 self.get_logger().warn(f'sample dropped ({exc.reason}: {exc}); dropped so far: '
                                        f'{dict(self.pipeline.drops)}')
             return
-        self.take(msg)
+        if self.take(msg, now) is not None and fused is not None:
+            fused.learn(data)  # its names (and frame_id) are the next message's fast path
 
-    def take(self, msg: JointStateLike) -> None:
-        """Estimate from one JointState-like sample and publish the estimate.
+    def take(self, msg: JointStateLike, now: int | None = None) -> Estimate | None:
+        """Estimate from one JointState-like sample and publish the estimate; return it.
 
-        The subscription's path after decoding; the loop process's simulator hands its
-        samples here directly (:mod:`joint_observer.nodes.loop`).
+        The subscription's path after decoding (``now``: its receive time, ns; None: the
+        clock now); the loop process's simulator hands its samples here directly
+        (:mod:`joint_observer.nodes.loop`).
         """
         resets = self.pipeline.resets.total()
-        estimate = self.pipeline.process(msg, self._now(), self.command)
+        estimate = self.pipeline.process(msg, self._now() if now is None else now,
+                                         self.command)
+        self._after(estimate, resets)
+        return estimate
+
+    def _after(self, estimate: Estimate | None, resets: int) -> None:
+        """Log what the sample did (``resets``: the count before it), publish its estimate."""
         if self.pipeline.resets.total() != resets and self.throttle('reset'):
             self.get_logger().warn(f'estimate {self.pipeline.last_event}; resets so far: '
                                    f'{dict(self.pipeline.resets)}')
@@ -179,6 +201,18 @@ class ObserverNode(Node):
         if self.on_estimate is not None:
             self.on_estimate(estimate)
 
+    def _publish_taken(self, fused: FusedStep) -> None:
+        """Publish a step the compiled call took: its encoded estimate, the rest as usual."""
+        if self.estimates.get_subscription_count():
+            self.estimates.publish(fused.output)
+        if (self.on_estimate is not None or self.covariance.get_subscription_count()
+                or (self.acceleration is not None
+                    and self.acceleration.get_subscription_count())):
+            estimate = fused.estimate()
+            self._publish(estimate, estimated=False)
+            if self.on_estimate is not None:
+                self.on_estimate(estimate)
+
     # -- output ----------------------------------------------------------------------------
     def _build_messages(self) -> None:
         """The encoders of the outputs (names and layout serialized once)."""
@@ -191,13 +225,15 @@ class ObserverNode(Node):
             len(fields) * n, dims=(('joints', n, len(fields) * n),
                                    (','.join(fields), len(fields), len(fields))))
         self._covariance_data = np.zeros((n, len(fields)))
+        self._fused = fused_step(self.pipeline, self._estimate_codec.template())
 
-    def _publish(self, estimate: Estimate) -> None:
+    def _publish(self, estimate: Estimate, *, estimated: bool = True) -> None:
+        """Publish the outputs of ``estimate`` that have subscribers (``estimated``: its own)."""
         # No finiteness check here: the pipeline drops every estimate whose state or
         # covariance is not finite, the effort it used is a reading or command it checked
         # (or zeros), and a finite posterior state implies a finite innovation.
         sec, nanosec = divmod(estimate.stamp, NS_PER_S)
-        if self.estimates.get_subscription_count():  # none: nothing to encode (the loop's)
+        if estimated and self.estimates.get_subscription_count():  # none: nothing to encode (the loop's)
             self.estimates.publish(self._estimate_codec.encode(
                 sec, nanosec, position=estimate.position, velocity=estimate.velocity,
                 effort=estimate.effort))
@@ -241,6 +277,7 @@ class ObserverNode(Node):
         self.pipeline.configure(new)
         if self.pipeline.covariance_fields != self._covariance_fields:
             self._build_messages()
+        self._fused = fused_step(self.pipeline, self._estimate_codec.template())
         self._subscribe_commands()
         self.diagnostics_timer = retime(self, self.diagnostics_timer, self._publish_diagnostics,
                                         new.diagnostics_period, was=period)
