@@ -37,7 +37,8 @@ from joint_observer import qos
 from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
 from joint_observer.core.config import VelocityFillerConfig
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.filler import VelocityFiller
+from joint_observer.core.filler import SetKey, VelocityFiller
+from joint_observer.fused import OUTLIER, FusedStep, fused_step
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
@@ -59,6 +60,8 @@ class VelocityFillerNode(Node):
                    f'republish its own output; remap one (-r {OUTPUT}:=...)')
             raise ConfigError(msg)
         self.filler = VelocityFiller(self.config)
+        #: the last name set filled and its compiled call (joint_observer.fused)
+        self._fast: tuple[SetKey, FusedStep] | None = None
         self.throttle = Throttle()
         self._clock = self.get_clock()
         self._now = clock_reader(self._clock)  # the per-message read of the clock
@@ -77,17 +80,44 @@ class VelocityFillerNode(Node):
 
     def _on_joint_state(self, data: bytes) -> None:
         self.period.received += 1
+        now = self._now()
+        fast = self._fast
+        if fast is not None:  # the common message: one compiled call (joint_observer.fused)
+            key, fused = fast
+            pipelines = self.filler.pipelines
+            if pipelines.get(key) is fused.pipeline:
+                code = fused(data, now)
+                if code >= 0:
+                    pipelines.move_to_end(key)  # as fill() does
+                    if code == OUTLIER:  # committed; counted as process() would
+                        fused.pipeline._count_used(fused.estimate())  # noqa: SLF001
+                    self.filler.last_event = fused.pipeline.last_event
+                    self.filled.publish(fused.output)
+                    return
         try:
             data, msg, velocity_at = decode_joint_state_at(data)
         except CdrError as exc:
             self.filler.count_drop(exc.reason)
             self._log_drop(f'{exc.reason}: {exc}')
             return
-        velocity = self.filler.fill(msg, self._now())
+        velocity = self.filler.fill(msg, now)
         if velocity is None:
             self._log_drop(str(self.filler.last_event))
             return
         self.filled.publish(replace_velocity(data, velocity_at, velocity, msg.effort))
+        self._learn(data)
+
+    def _learn(self, data: bytes) -> None:
+        """The compiled call for the pipeline that just filled ``data``, its names learned."""
+        pipelines = self.filler.pipelines
+        key = next(reversed(pipelines))  # fill() moved (or put) the set it used last
+        fast = self._fast
+        if fast is None or fast[0] != key or fast[1].pipeline is not pipelines[key]:
+            fused = fused_step(pipelines[key], keep_velocity=self.config.keep_reported_velocity)
+            if fused is None:
+                return
+            self._fast = fast = (key, fused)
+        fast[1].learn(data)
 
     def _log_drop(self, event: str) -> None:
         if self.throttle('drop'):
@@ -112,6 +142,7 @@ class VelocityFillerNode(Node):
         period = self.config.diagnostics_period
         self.config = new
         self.filler.configure(new)
+        self._fast = None  # keep_reported_velocity may have changed: learned again
         self.diagnostics_timer = retime(self, self.diagnostics_timer, self._publish_diagnostics,
                                         new.diagnostics_period, was=period)
         self.get_logger().info('parameters changed')
