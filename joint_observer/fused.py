@@ -257,6 +257,19 @@ class FusedStep:
         self._outliers = np.zeros(N, dtype=np.int64)  # the kernel's; the pipeline counts
         self._key: tuple[object, ...] = ()
         self._args: tuple[object, ...] = ()
+        self._load()
+
+    def _load(self) -> None:
+        """Load (or compile) the compiled step now, not in the first message's callback.
+
+        numba loads a cached function on its first call (a second or more on a loaded
+        machine, for this one with the kernel inlined): a call on no bytes, which it
+        refuses at once, with arguments of the real calls' types, loads it ahead.
+        """
+        est = self.pipeline.estimator
+        if _STEP is not None and isinstance(est, Kalman):
+            x, P = est._work[0], est._work[1]  # noqa: SLF001 - stand-ins of the state's types
+            _STEP(b'', 0, 0, 0, 0, *self._tuple(est, x, P))
 
     def learn(self, data: bytes) -> None:
         """Take the frame_id and names of ``data``, a message the Python path just used."""
@@ -288,19 +301,24 @@ class FusedStep:
         if len(key) == len(self._key) and all(a is b for a, b in zip(key, self._key,
                                                                      strict=True)):
             return self._args
-        reader = p.reader
+        self._args = self._tuple(est, est.x, est.P)
+        self._key = key
+        return self._args
+
+    def _tuple(self, est: Kalman, x: Array | None, P: Array | None) -> tuple[object, ...]:
+        """The call's arrays after the scalars, on the filter's state ``x``, ``P``."""
+        reader = self.pipeline.reader
+        innovations = self.pipeline.innovations
         one = est._one  # noqa: SLF001 - the filter's one-message stream, reused here
-        self._args = (
+        return (
             self._prefix, self._where, self._width, reader.use_effort,
             np.array([reader.max_position, reader.max_effort]), reader.max_future_ns,
             self.keep_velocity, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
             *est.tables.arrays(), est.R, est._P_reset, est._options,  # noqa: SLF001
-            est._limits, est.x, est.P, est._flags, est.gate.runs, est._work,  # noqa: SLF001
+            est._limits, x, P, est._flags, est.gate.runs, est._work,  # noqa: SLF001
             one.rows, one.states, one.efforts, one.innovations, one.counts, self._outliers,
-            est.mode, p.innovations.total, p.innovations.total_sq, self._out, self._at,
+            est.mode, innovations.total, innovations.total_sq, self._out, self._at,
             self._shape, self._raw, self._value)
-        self._key = key
-        return self._args
 
     def __call__(self, data: bytes, now: int) -> int:
         """Step on ``data`` (received at ``now``, ns): :data:`TAKEN`, :data:`OUTLIER` or not.
@@ -353,3 +371,11 @@ def fused_step(pipeline: ObserverPipeline,
     if _STEP is None:
         return None
     return FusedStep(pipeline, encoder_template, keep_velocity=keep_velocity)
+
+
+def warm_fused() -> None:
+    """Load (or compile into the on-disk cache) the compiled step, on a one-joint filter."""
+    from joint_observer.core.config import parse_observer
+
+    if _STEP is not None:
+        fused_step(ObserverPipeline(parse_observer({'joints': ['warm']})))

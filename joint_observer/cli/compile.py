@@ -24,9 +24,21 @@ def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
         print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '
               'Python, nothing to compile')
         return 0
-    for name, seconds in {**warm(), 'bag reading and writing': _bags()}.items():
+    for name, seconds in {**warm(), 'bag reading and writing': _bags(),
+                          "the nodes' fused step": _fused()}.items():
         print(f'{name}: ready in {seconds:.2f} s')
     return 0
+
+
+def _fused() -> float:
+    """The observer's and the filler's one compiled call (joint_observer.fused); seconds."""
+    import time
+
+    from joint_observer.fused import warm_fused
+
+    start = time.perf_counter()
+    warm_fused()
+    return time.perf_counter() - start
 
 
 def _bags() -> float:

@@ -38,7 +38,7 @@ from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
 from joint_observer.core.config import VelocityFillerConfig
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.filler import SetKey, VelocityFiller
-from joint_observer.fused import OUTLIER, FusedStep, fused_step
+from joint_observer.fused import OUTLIER, FusedStep, fused_step, warm_fused
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch
@@ -62,6 +62,7 @@ class VelocityFillerNode(Node):
         self.filler = VelocityFiller(self.config)
         #: the last name set filled and its compiled call (joint_observer.fused)
         self._fast: tuple[SetKey, FusedStep] | None = None
+        warm_fused()  # loaded now, not in the first message's callback
         self.throttle = Throttle()
         self._clock = self.get_clock()
         self._now = clock_reader(self._clock)  # the per-message read of the clock
