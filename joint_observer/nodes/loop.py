@@ -43,8 +43,10 @@ def hand_over(nodes: Sequence[Node]) -> list[str]:
     Each edge whose publisher and subscription are on the same topic (so a remap that
     separates them keeps them separate) is handed over in the publishing callback, and the
     receiving node's own subscription to it is destroyed: one callback per sample instead
-    of four, no decoding, the torque of sample k applied from sample k + 1 as in the
-    lesson's lab. Every topic is still published for everyone else. Lockstep keeps its
+    of four, the torque of sample k applied from sample k + 1 as in the lesson's lab. An
+    observer with a fused step (:mod:`joint_observer.fused`, the Kalman filter) gets each
+    sample's bytes as published, one compiled call each; another gets the decoded sample
+    (no decoding). Every topic is still published for everyone else. Lockstep keeps its
     topics (its simulator steps on the answers it receives). Returns the edges wired.
     """
     sim, observer, controller = nodes
@@ -54,7 +56,10 @@ def hand_over(nodes: Sequence[Node]) -> list[str]:
     wired = []
     if sim.states.topic_name == observer.samples.topic_name:
         observer.destroy_subscription(observer.samples)
-        sim.on_sample = observer.take
+        if observer.fused is not None:  # the bytes as published: one compiled call each
+            sim.on_sample_data = observer.receive
+        else:
+            sim.on_sample = observer.take
         wired.append(sim.states.topic_name)
     if observer.estimates.topic_name == controller.estimates.topic_name:
         order = controller.index.lookup(tuple(observer.names))

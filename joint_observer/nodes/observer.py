@@ -38,10 +38,13 @@ others publish other joints only, else their samples are mixed with the driver's
 
 Service ``~/reset`` (``std_srvs/Trigger``) forgets the estimate; the next sample starts it.
 
-The samples are taken as serialized bytes and decoded by :mod:`joint_observer.cdr` (no
-rclpy message is built), the estimates published pre-serialized (docs/BENCHMARKS.md,
-the live loop). A sample that does not
-decode is a counted drop (``cdr_truncated``, ``cdr_encoding``, ``cdr_malformed``). The
+The samples are taken as serialized bytes, the estimates published pre-serialized
+(docs/BENCHMARKS.md, the live loop). With the Kalman filter (inputs from the JointState or
+none) the common sample is one compiled call (:mod:`joint_observer.fused`: the bytes read,
+checked and stepped, the estimate's bytes written); any other sample, and every sample of
+the other estimators, is decoded by :mod:`joint_observer.cdr` (no rclpy message is built)
+and goes through the pipeline, with the same floats and counts either way. A sample that
+does not decode is a counted drop (``cdr_truncated``, ``cdr_encoding``, ``cdr_malformed``). The
 ``joint_states`` subscription takes ROS 2's QoS overrides
 (``qos_overrides./joint_states.subscription.reliability: reliable`` for lockstep).
 """
@@ -142,6 +145,15 @@ class ObserverNode(Node):
             self.command = None  # the prediction takes zero torque, as for a bad command
             if self.throttle('command'):
                 self.get_logger().warn(f'effort command not decoded ({exc.reason}): {exc}')
+
+    @property
+    def fused(self) -> FusedStep | None:
+        """The compiled call that takes the common sample (None: every one in Python)."""
+        return self._fused
+
+    def receive(self, data: bytes) -> None:
+        """Take one sample's CDR bytes, as the subscription does (the loop's handoff)."""
+        self._on_joint_state(data)
 
     def _on_joint_state(self, data: bytes) -> None:
         self.period.received += 1

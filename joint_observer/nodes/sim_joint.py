@@ -125,6 +125,8 @@ class SimJointNode(Node):
         self._effort = np.zeros(n)  # the torque applied during the interval that ended now
         #: called with each published reading (the loop process's handoff to its observer)
         self.on_sample: Callable[[JointStateView], None] | None = None
+        #: or called with each published reading's CDR bytes (an observer's fused step)
+        self.on_sample_data: Callable[[bytes], None] | None = None
         self.states = self.create_publisher(JointState, 'joint_states', 10,
                                             qos_overriding_options=OVERRIDABLE)
         self.truth = self.create_publisher(JointState, 'joint_states_true', 10,
@@ -268,6 +270,10 @@ class SimJointNode(Node):
             publisher.publish(data)  # type: ignore[attr-defined]
         if self.lockstep:
             self._last_sent = sent  # repeated while sample 0 waits for its answer
+        elif self.on_sample_data is not None:  # the readings' bytes, as published
+            for publisher, data in sent:
+                if publisher is self.states:
+                    self.on_sample_data(data)
         elif self.on_sample is not None:  # after the publishing: the handoff sends a command
             for stamp, position in readings:
                 self.on_sample(JointStateView(Header(Time(*split_ns(stamp)), ''), self._names,
