@@ -1,7 +1,8 @@
 """Beside: the observer and the velocity filler, each a process of its own, beside a driver.
 
 The case of a robot: a driver publishes ``/joint_states`` (``--joints`` joints, 1 kHz by
-default, sensor-data QoS, the stamp its clock right before publish) and three systems
+default, sensor-data QoS, the stamp its clock right before publish, or with ``--stamping
+grid`` the nominal time of its schedule) and three systems
 take it at once, each in its own process on ``--executor``: the observer node
 (``python -m joint_observer.nodes.observer`` with ``joints`` set, every other parameter
 its default: kalman), the velocity filler (``python -m joint_observer.nodes.velocity_filler``)
@@ -101,7 +102,8 @@ def cpu(pid: int) -> float:
 
 
 def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.Popen[bytes]],
-                 outputs: dict[str, str | None], joints: int, timeout: float = 90.0) -> None:
+                 outputs: dict[str, str | None], joints: int, stamping: str,
+                 timeout: float = 90.0) -> None:
     """Wait until every system takes the driver's messages and its output reaches the probe."""
     deadline = time.monotonic() + timeout
     while True:
@@ -110,7 +112,7 @@ def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.
                 msg = f'{name} exited with code {process.returncode}'
                 raise RuntimeError(msg)
         if driver.ask('matched', INPUT_NS) >= len(processes):
-            driver.ask('burst', INPUT_NS, 100.0, 5, 'clock', joints)
+            driver.ask('burst', INPUT_NS, 100.0, 5, stamping, joints)
             time.sleep(0.3)
             first = probe.ask('first')
             if all(first[t] is not None for t in outputs.values() if t):
@@ -122,12 +124,13 @@ def wait_flowing(driver: Helper, probe: Helper, processes: dict[str, subprocess.
 
 
 def window(driver: Helper, probe: Helper, pids: dict[str, int], outputs: dict[str, str | None],
-           joints: int, rate: float, seconds: float) -> dict[str, dict[str, float]]:
+           joints: int, rate: float, seconds: float, stamping: str
+           ) -> dict[str, dict[str, float]]:
     """One window: CPU per message, latencies and losses of each system."""
     probe.ask('reset')
     count = round(rate * seconds)
     before = {name: cpu(pid) for name, pid in pids.items()}
-    burst = driver.ask('burst', INPUT_NS, rate, count, 'clock', joints, timeout=seconds + 120)
+    burst = driver.ask('burst', INPUT_NS, rate, count, stamping, joints, timeout=seconds + 120)
     used = {name: cpu(pid) - before[name] for name, pid in pids.items()}
     got = probe.ask('take', burst.send_times[0], burst.send_times[-1] + 1)
     out = {}
@@ -156,12 +159,13 @@ def measure(driver: Helper, probe: Helper, joints: int, args: Any) -> list[dict[
     results = []
     try:
         probe.ask('subscribe')
-        wait_flowing(driver, probe, processes, outputs, joints)
-        driver.ask('burst', INPUT_NS, args.rate, round(args.rate * args.warmup), 'clock', joints,
-                   timeout=args.warmup + 120)
+        wait_flowing(driver, probe, processes, outputs, joints, args.stamping)
+        driver.ask('burst', INPUT_NS, args.rate, round(args.rate * args.warmup), args.stamping,
+                   joints, timeout=args.warmup + 120)
         pids = {name: p.pid for name, p in processes.items()}
         for r in range(args.repeats):
-            w = window(driver, probe, pids, outputs, joints, args.rate, args.seconds)
+            w = window(driver, probe, pids, outputs, joints, args.rate, args.seconds,
+                       args.stamping)
             load = os.getloadavg()[0]
             label = f'{joints} joints, window {r + 1}'
             print(f'-- {label} (driver at {w["relay"]["rate"]:.0f} Hz, load {load:.2f}) --')
@@ -216,6 +220,9 @@ def main() -> None:
     p.add_argument('--busy', type=int, default=1, help='busy loops beside it all (default 1)')
     p.add_argument('--floors', action='store_true',
                    help='also a raw relay and a bare callback (bench/_ros.py --mode raw, bare)')
+    p.add_argument('--stamping', choices=['clock', 'grid'], default='clock',
+                   help="the driver's stamps: its clock right before publish (default), or "
+                        'the nominal 1/rate grid of its schedule')
     p.add_argument('--executor', choices=['events', 'single'],
                    default=os.environ.get(EXECUTOR_ENV) or 'events')
     args = p.parse_args()
@@ -227,7 +234,7 @@ def main() -> None:
     header('beside: the observer and the filler beside a driver, against a relay')
     print(f'ROS_DOMAIN_ID {domain}, localhost discovery; {args.rate:g} Hz; windows of '
           f'{args.seconds:g} s after {args.warmup:g} s; executor {args.executor}; busy loops '
-          f'{args.busy}')
+          f'{args.busy}; stamps: {args.stamping}')
     busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
             for _ in range(args.busy)]
     helpers: list[Helper] = []

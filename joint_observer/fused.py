@@ -43,6 +43,8 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.pipeline import ObserverPipeline
 
 Array = NDArray[np.float64]
+Ints = NDArray[np.int64]
+Bools = NDArray[np.bool_]
 
 #: the call's results: a step taken (no outlier), one taken with an outlier event (rejected
 #: reading or re-initialized joint), a message not taken (nothing changed)
@@ -86,22 +88,24 @@ def _put(out: NDArray[np.uint8], pos: int, v: float, raw: NDArray[np.uint8],
         out[pos + b] = raw[b]
 
 
-def _build() -> Any:  # noqa: ANN401, C901, PLR0915 - a numba dispatcher; one flat kernel
+def _build() -> Any:  # noqa: ANN401, C901, PLR0915 - a numba dispatcher; its one flat kernel
     """The compiled step, its cache key holding the kernel's hash."""
     source_hash = _kernel_hash()
 
     @njit
-    def step(  # noqa: PLR0911, PLR0912, PLR0913, PLR0917 - the kernel's arrays, by position
+    def step(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - one flat kernel
             data: bytes, now: int, last_stamp: int, est_stamp: int, timeout: int,
-            prefix: NDArray[np.uint8], where: NDArray[np.int64], width: int, use_effort: bool,
+            prefix: NDArray[np.uint8], where: Ints, width: int, use_effort: bool,
             bounds: Array, max_future: int, keep_velocity: bool,
-            stamps: Any, clean: Any, has_y: Any, Y: Array, U: Array, clock: Any, dts: Any,
-            n_slots: int, Ad: Array, Bd: Array, Qd: Array, G: Array, P_ss: Array, S_ss: Array,
-            design: Any, R: Array, P_reset: Array, options: Any, limits: Array, x: Array,
-            P: Array, flags: Any, runs: Any, work: Any, rows: Any, states: Array,
-            efforts: Array, innovations: Array, counts: Any, outliers: Any, mode: Array,
-            total: Array, total_sq: Array, out: NDArray[np.uint8], at: Any, shape: Any,
-            raw: NDArray[np.uint8], value: Array) -> int:
+            stamps: Ints, clean: Bools, has_y: Bools, Y: Array, U: Array, clock: Ints,
+            dts: Ints, n_slots: int, Ad: Array, Bd: Array, Qd: Array, G: Array, P_ss: Array,
+            S_ss: Array, design: Ints, R: Array, P_reset: Array, options: Ints,
+            limits: Array, x: Array, P: Array, flags: Ints, runs: Ints,
+            work: tuple[Array, Array, Array, Bools, Bools, Ints, Ints, Array, Array],
+            rows: Ints, states: Array, efforts: Array, innovations: Array, counts: Ints,
+            outliers: Ints, mode: Array, total: Array, total_sq: Array,
+            out: NDArray[np.uint8], at: Ints, shape: Ints, raw: NDArray[np.uint8],
+            value: Array) -> int:
         """Take one message; see the module docstring. ``shape`` gets (output length,)."""
         if not source_hash:  # the kernel's hash: in the cache key, never empty
             return NOT_TAKEN
@@ -252,6 +256,7 @@ class FusedStep:
         self._value = np.zeros(1)
         self._raw = self._value.view(np.uint8)
         self._prefix = np.zeros(0, dtype=np.uint8)
+        self._known = b''  # the prefix as bytes
         self._where = np.zeros(N, dtype=np.int64)
         self._width = 0
         self._outliers = np.zeros(N, dtype=np.int64)  # the kernel's; the pipeline counts
@@ -275,6 +280,8 @@ class FusedStep:
         """Take the frame_id and names of ``data``, a message the Python path just used."""
         if type(data) is not bytes or len(data) < 16 or data[:2] != b'\x00\x01':
             return
+        if self._known and data[12:12 + len(self._known)] == self._known:
+            return  # the names it knows (the sample went to Python for another reason)
         try:
             end, names, n_values = prefix_end(data)
         except CdrError:
@@ -283,6 +290,7 @@ class FusedStep:
         idx = index.lookup(index.names(names, n_values))
         if isinstance(idx, str):
             return
+        self._known = data[12:end]
         self._prefix = np.frombuffer(data, dtype=np.uint8, count=end - 12, offset=12).copy()
         self._where = np.asarray(idx, dtype=np.int64)
         self._width = len(names) if names else len(self._where)

@@ -32,7 +32,7 @@ MS = 1_000_000
 T0 = 5_000_000_000
 
 
-def stream(seed: int, count: int = 3000) -> list[tuple[bytes, int]]:
+def stream(seed: int, count: int = 3000) -> list[tuple[bytes, int]]:  # noqa: C901, PLR0912, PLR0915
     """(message bytes, receive time ns): mostly clean 1 kHz samples, with troubles."""
     rng = np.random.default_rng(seed)
     clean = JointStateEncoder(NAMES)
@@ -40,7 +40,7 @@ def stream(seed: int, count: int = 3000) -> list[tuple[bytes, int]]:
     t = T0
     q = rng.uniform(-1, 1, J)
     spike_run = 0
-    for k in range(count):
+    for _ in range(count):
         t += MS
         q = q + 1e-3 * rng.standard_normal(J)
         position, effort = q.copy(), rng.uniform(-5, 5, J)
@@ -161,7 +161,7 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
             got = step.output
         elif code == OUTLIER:
             estimate = step.estimate()
-            nodes._count_used(estimate)  # noqa: SLF001 - what the node does
+            nodes._count_used(estimate)
             got = step.output
             assert got == estimate_bytes(encoder, estimate)
         else:
@@ -183,7 +183,7 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
 
 
 @pytest.mark.parametrize('keep', [False, True])
-def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:  # noqa: FBT001
+def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:  # noqa: C901
     config = parse_velocity_filler({'keep_reported_velocity': keep})
     python, nodes = VelocityFiller(config), VelocityFiller(config)
     fast = None
@@ -205,7 +205,7 @@ def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:  # n
             assert fast is not None
             nodes.pipelines.move_to_end(fast[0])
             if code == OUTLIER:
-                fast[1].pipeline._count_used(fast[1].estimate())  # noqa: SLF001
+                fast[1].pipeline._count_used(fast[1].estimate())
             got = fast[1].output
             taken += 1
         else:

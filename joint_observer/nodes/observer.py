@@ -245,7 +245,8 @@ class ObserverNode(Node):
         # covariance is not finite, the effort it used is a reading or command it checked
         # (or zeros), and a finite posterior state implies a finite innovation.
         sec, nanosec = divmod(estimate.stamp, NS_PER_S)
-        if estimated and self.estimates.get_subscription_count():  # none: nothing to encode (the loop's)
+        # none subscribed: nothing to encode (the loop's)
+        if estimated and self.estimates.get_subscription_count():
             self.estimates.publish(self._estimate_codec.encode(
                 sec, nanosec, position=estimate.position, velocity=estimate.velocity,
                 effort=estimate.effort))

@@ -270,11 +270,17 @@ class SimJointNode(Node):
             publisher.publish(data)  # type: ignore[attr-defined]
         if self.lockstep:
             self._last_sent = sent  # repeated while sample 0 waits for its answer
-        elif self.on_sample_data is not None:  # the readings' bytes, as published
+        else:  # after the publishing: the handoff sends a command
+            self._hand_over(sent, readings)
+
+    def _hand_over(self, sent: list[tuple[object, bytes]],
+                   readings: list[tuple[int, np.ndarray]]) -> None:
+        """The loop's handoff of the readings just published: their bytes, or decoded."""
+        if self.on_sample_data is not None:
             for publisher, data in sent:
                 if publisher is self.states:
                     self.on_sample_data(data)
-        elif self.on_sample is not None:  # after the publishing: the handoff sends a command
+        elif self.on_sample is not None:
             for stamp, position in readings:
                 self.on_sample(JointStateView(Header(Time(*split_ns(stamp)), ''), self._names,
                                               position.copy(), EMPTY, self._effort.copy()))

@@ -6,9 +6,9 @@ same message with ``velocity`` = the estimate qdot_hat (rad/s) of every joint, o
 ``name``, in its order. Every other field (header, names, position, effort) is the input's,
 bit for bit: the bytes are decoded by :mod:`joint_observer.cdr` and re-encoded from the
 velocity on (:func:`~joint_observer.cdr.replace_velocity`); a message of the name set filled
-last is one compiled call (:mod:`joint_observer.fused`) that writes the same bytes. The joints are learned from the
-messages, a Kalman filter per set of names (:mod:`joint_observer.core.filler`); a message
-without names is estimated by index. With ``keep_reported_velocity`` the finite velocities
+last is one compiled call (:mod:`joint_observer.fused`) that writes the same bytes. The
+joints are learned from the messages, a Kalman filter per set of names
+(:mod:`joint_observer.core.filler`); a message without names is estimated by index. With ``keep_reported_velocity`` the finite velocities
 the robot reports are kept and only the missing or non-finite ones filled.
 
 A message the filler cannot estimate (NaN or out-of-range position, wrong lengths, repeated
