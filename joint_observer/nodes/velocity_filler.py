@@ -8,8 +8,9 @@ bit for bit: the bytes are decoded by :mod:`joint_observer.cdr` and re-encoded f
 velocity on (:func:`~joint_observer.cdr.replace_velocity`); a message of the name set filled
 last is one compiled call (:mod:`joint_observer.fused`) that writes the same bytes. The
 joints are learned from the messages, a Kalman filter per set of names
-(:mod:`joint_observer.core.filler`); a message without names is estimated by index. With ``keep_reported_velocity`` the finite velocities
-the robot reports are kept and only the missing or non-finite ones filled.
+(:mod:`joint_observer.core.filler`); a message without names is estimated by index. With
+``keep_reported_velocity`` the finite velocities the robot reports are kept and only the
+missing or non-finite ones filled.
 
 A message the filler cannot estimate (NaN or out-of-range position, wrong lengths, repeated
 names, a stamp not after the last one, bytes that do not decode) is dropped, not passed on:
