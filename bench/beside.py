@@ -46,6 +46,7 @@ from _ros import (
     stop_system,
 )
 
+from joint_observer.core.estimators.base import DT_QUANTUM_FROM_NS, dt_key
 from joint_observer.core.units import NS_PER_S
 
 #: the systems under test and the topic each publishes
@@ -133,7 +134,10 @@ def window(driver: Helper, probe: Helper, pids: dict[str, int], outputs: dict[st
     burst = driver.ask('burst', INPUT_NS, rate, count, stamping, joints, timeout=seconds + 120)
     used = {name: cpu(pid) - before[name] for name, pid in pids.items()}
     got = probe.ask('take', burst.send_times[0], burst.send_times[-1] + 1)
-    out = {}
+    dts = np.diff(np.asarray(burst.stamps, dtype=np.int64))
+    out: dict[str, dict[str, float]] = {'stamps': {
+        'exact': float(np.mean(dts < DT_QUANTUM_FROM_NS)),
+        'keys': float(len({dt_key(int(d)) for d in dts}))}}
     for name, topic in outputs.items():
         if topic is None:  # the bare callback: per message sent
             out[name] = {'cpu': used[name] / count * 1e6, 'p50': np.nan, 'p99': np.nan,
@@ -169,6 +173,8 @@ def measure(driver: Helper, probe: Helper, joints: int, args: Any) -> list[dict[
             load = os.getloadavg()[0]
             label = f'{joints} joints, window {r + 1}'
             print(f'-- {label} (driver at {w["relay"]["rate"]:.0f} Hz, load {load:.2f}) --')
+            figure("driver's dts below the dt quantum's start (exact: each a new dt)",
+                   100 * w['stamps']['exact'], '%', f'{w["stamps"]["keys"]:.0f} distinct dts')
             for name in outputs:
                 f = w[name]
                 figure(f'{name} CPU per message', f['cpu'], 'us')
@@ -203,7 +209,7 @@ def summary(results: list[dict[str, Any]]) -> None:
             figure(f'{joints} joints {name} lost', sum(r[name]['lost'] for r in rows),
                    'messages', f'relay {sum(r["relay"]["lost"] for r in rows)}')
         for name in rows[0]:
-            if name in ('joints', 'load'):
+            if name in ('joints', 'load', 'stamps'):
                 continue
             figure(f'{joints} joints {name} CPU per message',
                    float(np.median([r[name]['cpu'] for r in rows])), 'us', 'median')
