@@ -35,6 +35,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+try:
+    from numba import carray, types
+    from numba.extending import intrinsic
+except ImportError:  # the book is used only where numba compiles
+    def intrinsic(f: Any) -> Any:  # noqa: ANN401, D103
+        return f
+
 from joint_observer.cdr import MAX_LENGTH, CdrError, prefix_end
 from joint_observer.core.compiled import COMPILED, njit
 from joint_observer.core.estimators import Estimate
@@ -222,10 +229,119 @@ def _build() -> Any:  # noqa: ANN401, C901, PLR0915 - a numba dispatcher; its on
             return OUTLIER
         return TAKEN
 
-    return step
+    @njit
+    def step_book(data: bytes, now: int, last_stamp: int, est_stamp: int, timeout: int,
+                  ints: Ints, book: Ints) -> int:
+        """``step`` on the arrays at the addresses of ``book`` (see :func:`_book`)."""
+        b = book
+        return step(  # type: ignore[no-any-return]
+            data, now, last_stamp, est_stamp, timeout, _u8(b, 0), _i1(b, 2), ints[0],
+            ints[1] != 0, _f1(b, 4), ints[2], ints[3] != 0, _i1(b, 6), _b1(b, 8), _b1(b, 10),
+            _f2(b, 12), _f2(b, 15), _i1(b, 18), _i1(b, 20), ints[4], _f4(b, 22), _f3(b, 27),
+            _f4(b, 31), _f3(b, 36), _f4(b, 40), _f2(b, 45), _i1(b, 48), _f1(b, 50),
+            _f3(b, 52), _i1(b, 56), _f1(b, 58), _f2(b, 60), _f3(b, 63), _i1(b, 67),
+            _i1(b, 69),
+            (_f2(b, 71), _f3(b, 74), _f1(b, 78), _b1(b, 80), _b1(b, 82), _i1(b, 84),
+             _i1(b, 86), _f1(b, 88), _f3(b, 90)),
+            _i1(b, 94), _f3(b, 96), _f2(b, 100), _f2(b, 103), _i1(b, 106), _i1(b, 108),
+            _f2(b, 110), _f1(b, 113), _f1(b, 115), _u8(b, 117), _i1(b, 119), _i1(b, 121),
+            _u8(b, 123), _f1(b, 125))
+
+    return step, step_book
 
 
-_STEP: Any = _build() if COMPILED else None
+@intrinsic  # type: ignore[misc]
+def _pointer(_typingctx: Any, address: Any, like: Any) -> Any:  # noqa: ANN401 - numba's
+    """The int64 ``address`` as a pointer to ``like``'s type."""
+    pointer = types.CPointer(like)
+
+    def codegen(context: Any, builder: Any, _signature: Any, args: Any) -> Any:  # noqa: ANN401
+        return builder.inttoptr(args[0], context.get_value_type(pointer))
+
+    return pointer(address, like), codegen
+
+
+@njit(inline='always')
+def _f1(b: Ints, i: int) -> Array:
+    return carray(_pointer(b[i], 0.0), (b[i + 1],))  # type: ignore[no-any-return]
+
+
+@njit(inline='always')
+def _f2(b: Ints, i: int) -> Array:
+    return carray(_pointer(b[i], 0.0), (b[i + 1], b[i + 2]))  # type: ignore[no-any-return]
+
+
+@njit(inline='always')
+def _f3(b: Ints, i: int) -> Array:
+    return carray(_pointer(b[i], 0.0),  # type: ignore[no-any-return]
+                  (b[i + 1], b[i + 2], b[i + 3]))
+
+
+@njit(inline='always')
+def _f4(b: Ints, i: int) -> Array:
+    return carray(_pointer(b[i], 0.0),  # type: ignore[no-any-return]
+                  (b[i + 1], b[i + 2], b[i + 3], b[i + 4]))
+
+
+@njit(inline='always')
+def _i1(b: Ints, i: int) -> Ints:
+    return carray(_pointer(b[i], np.int64(0)), (b[i + 1],))  # type: ignore[no-any-return]
+
+
+@njit(inline='always')
+def _b1(b: Ints, i: int) -> Bools:
+    return carray(_pointer(b[i], False), (b[i + 1],))  # type: ignore[no-any-return]
+
+
+@njit(inline='always')
+def _u8(b: Ints, i: int) -> NDArray[np.uint8]:
+    return carray(_pointer(b[i], np.uint8(0)), (b[i + 1],))  # type: ignore[no-any-return]
+
+
+#: the dtypes and dimensions of step_book's arrays, in the order of its book
+_BOOK = ((np.uint8, 1), (np.int64, 1), (np.float64, 1), (np.int64, 1), (np.bool_, 1),
+         (np.bool_, 1), (np.float64, 2), (np.float64, 2), (np.int64, 1), (np.int64, 1),
+         (np.float64, 4), (np.float64, 3), (np.float64, 4), (np.float64, 3), (np.float64, 4),
+         (np.float64, 2), (np.int64, 1), (np.float64, 1), (np.float64, 3), (np.int64, 1),
+         (np.float64, 1), (np.float64, 2), (np.float64, 3), (np.int64, 1), (np.int64, 1),
+         (np.float64, 2), (np.float64, 3), (np.float64, 1), (np.bool_, 1), (np.bool_, 1),
+         (np.int64, 1), (np.int64, 1), (np.float64, 1), (np.float64, 3),
+         (np.int64, 1), (np.float64, 3), (np.float64, 2), (np.float64, 2), (np.int64, 1),
+         (np.int64, 1), (np.float64, 2), (np.float64, 1), (np.float64, 1), (np.uint8, 1),
+         (np.int64, 1), (np.int64, 1), (np.uint8, 1), (np.float64, 1))
+
+
+def _book(arrays: list[NDArray[Any]]) -> Ints | None:
+    """[address, dims...] of each array, in :data:`_BOOK`'s order; None if one does not fit.
+
+    A call with the book passes two arrays instead of fifty (numba checks the type of each
+    argument of every call: 0.2-0.3 us an array). The arrays must stay alive and in place
+    while the book is used: the caller keeps them and builds a new book when one changes.
+    """
+    book: list[int] = []
+    for a, (dtype, ndim) in zip(arrays, _BOOK, strict=True):
+        if a.dtype != dtype or a.ndim != ndim or not a.flags.c_contiguous:
+            return None
+        book += [a.ctypes.data, *a.shape]
+    return np.array(book, dtype=np.int64)
+
+
+def _booked(args: tuple[object, ...]) -> tuple[Ints, Ints] | None:
+    """(ints, book) of the step's arguments after its five scalars, or None: not booked."""
+    flat: list[object] = []
+    for a in args:
+        flat.extend(a if isinstance(a, tuple) else (a,))
+    ints = [int(a) for a in flat if isinstance(a, (bool, int, np.integer))]
+    arrays = [a for a in flat if isinstance(a, np.ndarray)]
+    if len(ints) != 5 or len(ints) + len(arrays) != len(flat):
+        return None
+    book = _book(arrays)
+    return None if book is None else (np.array(ints, dtype=np.int64), book)
+
+
+_STEP: Any
+_STEP_BOOK: Any
+_STEP, _STEP_BOOK = _build() if COMPILED else (None, None)
 
 
 class FusedStep:
@@ -262,6 +378,7 @@ class FusedStep:
         self._outliers = np.zeros(N, dtype=np.int64)  # the kernel's; the pipeline counts
         self._key: tuple[object, ...] = ()
         self._args: tuple[object, ...] = ()
+        self._booked: tuple[Ints, Ints] | None = None  # the call's ints and book
         self._load()
 
     def _load(self) -> None:
@@ -274,7 +391,11 @@ class FusedStep:
         est = self.pipeline.estimator
         if _STEP is not None and isinstance(est, Kalman):
             x, P = est._work[0], est._work[1]  # noqa: SLF001 - stand-ins of the state's types
-            _STEP(b'', 0, 0, 0, 0, *self._tuple(est, x, P))
+            args = self._tuple(est, x, P)
+            _STEP(b'', 0, 0, 0, 0, *args)
+            booked = _booked(args)
+            if booked is not None:
+                _STEP_BOOK(b'', 0, 0, 0, 0, *booked)
 
     def learn(self, data: bytes) -> None:
         """Take the frame_id and names of ``data``, a message the Python path just used."""
@@ -311,6 +432,7 @@ class FusedStep:
             return self._args
         self._args = self._tuple(est, est.x, est.P)
         self._key = key
+        self._booked = _booked(self._args)
         return self._args
 
     def _tuple(self, est: Kalman, x: Array | None, P: Array | None) -> tuple[object, ...]:
@@ -342,7 +464,11 @@ class FusedStep:
         args = self._arguments()
         if not args:
             return NOT_TAKEN
-        code: int = _STEP(data, now, p.last_stamp, est.stamp, p.timeout_ns, *args)
+        booked = self._booked
+        if booked is not None:
+            code: int = _STEP_BOOK(data, now, p.last_stamp, est.stamp, p.timeout_ns, *booked)
+        else:
+            code = _STEP(data, now, p.last_stamp, est.stamp, p.timeout_ns, *args)
         if code < 0:
             return code
         t = int(est._one.stamps[0])  # noqa: SLF001

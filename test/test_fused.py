@@ -177,6 +177,7 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
         assert got == expected, f'message {k}'
         same(python, nodes)
     assert codes[TAKEN] > 0.6 * sum(codes.values())
+    assert step._booked is not None
     if CONFIGS[name].get('outlier_threshold'):
         assert codes[OUTLIER] > 0
         assert python.drops['outlier'] > 0
