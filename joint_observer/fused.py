@@ -35,19 +35,32 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-try:
-    from numba import carray, types
-    from numba.extending import intrinsic
-except ImportError:  # the book is used only where numba compiles
-    def intrinsic(f: Any) -> Any:  # noqa: ANN401, D103
-        return f
-
 from joint_observer.cdr import MAX_LENGTH, CdrError, prefix_end
 from joint_observer.core.compiled import COMPILED, njit
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.pipeline import ObserverPipeline
+
+try:
+    from numba import carray, types
+    from numba import njit as _numba_njit
+    from numba.extending import intrinsic
+except ImportError:  # the book is used only where numba compiles
+    def intrinsic(f: Any) -> Any:  # noqa: ANN401, D103
+        return f
+
+    _numba_njit = None
+
+
+def _uncached(f: Any) -> Any:  # noqa: ANN401 - a numba dispatcher
+    """``numba.njit`` without an on-disk cache of its own: compiled into its cached caller.
+
+    The step is cached only as part of the entry (:func:`_build`), whose cache key holds the
+    kernel's hash; a cache of its own would be keyed by this file alone, and a change of
+    the kernel would load a stale copy.
+    """
+    return f if _numba_njit is None else _numba_njit(cache=False)(f)
 
 Array = NDArray[np.float64]
 Ints = NDArray[np.int64]
@@ -95,146 +108,152 @@ def _put(out: NDArray[np.uint8], pos: int, v: float, raw: NDArray[np.uint8],
         out[pos + b] = raw[b]
 
 
-def _build() -> Any:  # noqa: ANN401, C901, PLR0915 - a numba dispatcher; its one flat kernel
-    """The compiled step, its cache key holding the kernel's hash."""
-    source_hash = _kernel_hash()
-
-    @njit
-    def step(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - one flat kernel
-            data: bytes, now: int, last_stamp: int, est_stamp: int, timeout: int,
-            prefix: NDArray[np.uint8], where: Ints, width: int, use_effort: bool,
-            bounds: Array, max_future: int, keep_velocity: bool,
-            stamps: Ints, clean: Bools, has_y: Bools, Y: Array, U: Array, clock: Ints,
-            dts: Ints, n_slots: int, Ad: Array, Bd: Array, Qd: Array, G: Array, P_ss: Array,
-            S_ss: Array, design: Ints, R: Array, P_reset: Array, options: Ints,
-            limits: Array, x: Array, P: Array, flags: Ints, runs: Ints,
-            work: tuple[Array, Array, Array, Bools, Bools, Ints, Ints, Array, Array],
-            rows: Ints, states: Array, efforts: Array, innovations: Array, counts: Ints,
-            outliers: Ints, mode: Array, total: Array, total_sq: Array,
-            out: NDArray[np.uint8], at: Ints, shape: Ints, raw: NDArray[np.uint8],
-            value: Array) -> int:
-        """Take one message; see the module docstring. ``shape`` gets (output length,)."""
-        if not source_hash:  # the kernel's hash: in the cache key, never empty
+@_uncached
+def _step(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - one flat kernel
+        data: bytes, now: int, last_stamp: int, est_stamp: int, timeout: int,
+        prefix: NDArray[np.uint8], where: Ints, width: int, use_effort: bool,
+        bounds: Array, max_future: int, keep_velocity: bool,
+        stamps: Ints, clean: Bools, has_y: Bools, Y: Array, U: Array, clock: Ints,
+        dts: Ints, n_slots: int, Ad: Array, Bd: Array, Qd: Array, G: Array, P_ss: Array,
+        S_ss: Array, design: Ints, R: Array, P_reset: Array, options: Ints,
+        limits: Array, x: Array, P: Array, flags: Ints, runs: Ints,
+        work: tuple[Array, Array, Array, Bools, Bools, Ints, Ints, Array, Array],
+        rows: Ints, states: Array, efforts: Array, innovations: Array, counts: Ints,
+        outliers: Ints, mode: Array, total: Array, total_sq: Array,
+        out: NDArray[np.uint8], at: Ints, shape: Ints, raw: NDArray[np.uint8],
+        value: Array) -> int:
+    """Take one message; see the module docstring. ``shape`` gets (output length,)."""
+    size = len(data)
+    L = prefix.shape[0]
+    if L == 0 or size < 16 + L or data[0] != 0 or data[1] != 1:
+        return NOT_TAKEN
+    for i in range(L):  # the frame_id and names of the last message used, padding too
+        if data[12 + i] != prefix[i]:
             return NOT_TAKEN
-        size = len(data)
-        L = prefix.shape[0]
-        if L == 0 or size < 16 + L or data[0] != 0 or data[1] != 1:
+    # the three float64[]: where each starts, all within the bytes (else: the decoder's)
+    pos = 12 + L
+    starts = np.empty(3, dtype=np.int64)
+    lengths = np.empty(3, dtype=np.int64)
+    for f in range(3):
+        if pos + 4 > size:
             return NOT_TAKEN
-        for i in range(L):  # the frame_id and names of the last message used, padding too
-            if data[12 + i] != prefix[i]:
-                return NOT_TAKEN
-        # the three float64[]: where each starts, all within the bytes (else: the decoder's)
-        pos = 12 + L
-        starts = np.empty(3, dtype=np.int64)
-        lengths = np.empty(3, dtype=np.int64)
-        for f in range(3):
-            if pos + 4 > size:
-                return NOT_TAKEN
-            count = _u32(data, pos)
-            if count > MAX_LENGTH:
-                return NOT_TAKEN
-            lengths[f] = count
-            start = ((pos + 7) & ~7) + 4 if count else pos + 4
-            starts[f] = start
-            pos = start + 8 * count
-            if pos > size:
-                return NOT_TAKEN
-        N = where.shape[0]
-        velocity_at = starts[0] + 8 * lengths[0]  # the velocity's count
-        if lengths[0] != width or (lengths[1] != 0 and lengths[1] != width):
+        count = _u32(data, pos)
+        if count > MAX_LENGTH:
             return NOT_TAKEN
-        with_effort = use_effort and lengths[2] > 0
-        if use_effort and lengths[2] != 0 and lengths[2] != width:
+        lengths[f] = count
+        start = ((pos + 7) & ~7) + 4 if count else pos + 4
+        starts[f] = start
+        pos = start + 8 * count
+        if pos > size:
             return NOT_TAKEN
-        # MessageReader.read's checks, in its arithmetic
+    N = where.shape[0]
+    velocity_at = starts[0] + 8 * lengths[0]  # the velocity's count
+    if lengths[0] != width or (lengths[1] != 0 and lengths[1] != width):
+        return NOT_TAKEN
+    with_effort = use_effort and lengths[2] > 0
+    if use_effort and lengths[2] != 0 and lengths[2] != width:
+        return NOT_TAKEN
+    # MessageReader.read's checks, in its arithmetic
+    for i in range(N):
+        q = _f64(data, starts[0] + 8 * where[i], raw, value)
+        if not abs(q) <= bounds[0]:  # NaN too
+            return NOT_TAKEN
+        Y[0, i] = q
+        e = 0.0
+        if with_effort:
+            e = _f64(data, starts[2] + 8 * where[i], raw, value)
+            if not abs(e) <= bounds[1]:
+                return NOT_TAKEN
+        U[0, i] = e
+    sec = np.int64(_u32(data, 4))
+    if sec > INT32_MAX:
+        sec -= np.int64(1) << 32
+    t = sec * _NS + _u32(data, 8)
+    if t == 0 or t - now > max_future:
+        return NOT_TAKEN
+    if at[3] and velocity_at + 24 + 8 * (width + lengths[2]) > out.shape[0]:
+        return NOT_TAKEN  # the filler's output would not fit: learned anew by Python
+    out_sec = t // _NS
+    if not -INT32_MAX - 1 <= out_sec <= INT32_MAX:  # the encoder refuses it: Python's
+        return NOT_TAKEN
+    # the kernel's step on the one-message stream (it refuses a time event itself)
+    stamps[0] = t
+    clean[0] = True
+    has_y[0] = True
+    clock[0], clock[1], clock[2] = last_stamp, est_stamp, timeout
+    counts[:] = 0
+    stop, _ = kk.kalman_run(0, stamps, clean, has_y, Y, U, clock, dts, n_slots, Ad, Bd,
+                            Qd, G, P_ss, S_ss, design, R, P_reset, options, limits, x, P,
+                            flags, runs, work, rows, states, efforts, innovations,
+                            counts, outliers, mode)
+    if stop != 1:  # nothing committed: the Python path steps it, the same way
+        return NOT_TAKEN
+    nu = work[2]
+    for i in range(N):  # InnovationStats.add
+        v = nu[i]
+        total[i] += v
+        total_sq[i] += v * v
+    nanosec = t - out_sec * _NS
+    if at[3] == 0:  # the observer's estimate: JointStateEncoder's layout in ``out``
+        s32 = out_sec & 0xFFFFFFFF
+        for b in range(4):
+            out[4 + b] = (s32 >> (8 * b)) & 0xFF
+            out[8 + b] = (nanosec >> (8 * b)) & 0xFF
         for i in range(N):
-            q = _f64(data, starts[0] + 8 * where[i], raw, value)
-            if not abs(q) <= bounds[0]:  # NaN too
-                return NOT_TAKEN
-            Y[0, i] = q
-            e = 0.0
-            if with_effort:
-                e = _f64(data, starts[2] + 8 * where[i], raw, value)
-                if not abs(e) <= bounds[1]:
-                    return NOT_TAKEN
-            U[0, i] = e
-        sec = np.int64(_u32(data, 4))
-        if sec > INT32_MAX:
-            sec -= np.int64(1) << 32
-        t = sec * _NS + _u32(data, 8)
-        if t == 0 or t - now > max_future:
-            return NOT_TAKEN
-        if at[3] and velocity_at + 24 + 8 * (width + lengths[2]) > out.shape[0]:
-            return NOT_TAKEN  # the filler's output would not fit: learned anew by Python
-        out_sec = t // _NS
-        if not -INT32_MAX - 1 <= out_sec <= INT32_MAX:  # the encoder refuses it: Python's
-            return NOT_TAKEN
-        # the kernel's step on the one-message stream (it refuses a time event itself)
-        stamps[0] = t
-        clean[0] = True
-        has_y[0] = True
-        clock[0], clock[1], clock[2] = last_stamp, est_stamp, timeout
-        counts[:] = 0
-        stop, _ = kk.kalman_run(0, stamps, clean, has_y, Y, U, clock, dts, n_slots, Ad, Bd,
-                                Qd, G, P_ss, S_ss, design, R, P_reset, options, limits, x, P,
-                                flags, runs, work, rows, states, efforts, innovations,
-                                counts, outliers, mode)
-        if stop != 1:  # nothing committed: the Python path steps it, the same way
-            return NOT_TAKEN
-        nu = work[2]
-        for i in range(N):  # InnovationStats.add
-            v = nu[i]
-            total[i] += v
-            total_sq[i] += v * v
-        nanosec = t - out_sec * _NS
-        if at[3] == 0:  # the observer's estimate: JointStateEncoder's layout in ``out``
-            s32 = out_sec & 0xFFFFFFFF
+            _put(out, at[0] + 8 * i, x[i, 0], raw, value)
+            _put(out, at[1] + 8 * i, x[i, 1], raw, value)
+            _put(out, at[2] + 8 * i, U[0, i], raw, value)
+        shape[0] = out.shape[0]
+    else:  # the filler's: the input up to its velocity, then velocity and effort
+        for b in range(velocity_at):
+            out[b] = data[b]
+        p = velocity_at
+        n = width
+        for f in range(2):
+            count = n if f == 0 else lengths[2]
             for b in range(4):
-                out[4 + b] = (s32 >> (8 * b)) & 0xFF
-                out[8 + b] = (nanosec >> (8 * b)) & 0xFF
-            for i in range(N):
-                _put(out, at[0] + 8 * i, x[i, 0], raw, value)
-                _put(out, at[1] + 8 * i, x[i, 1], raw, value)
-                _put(out, at[2] + 8 * i, U[0, i], raw, value)
-            shape[0] = out.shape[0]
-        else:  # the filler's: the input up to its velocity, then velocity and effort
-            for b in range(velocity_at):
-                out[b] = data[b]
-            p = velocity_at
-            n = width
-            for f in range(2):
-                count = n if f == 0 else lengths[2]
-                for b in range(4):
-                    out[p + b] = (count >> (8 * b)) & 0xFF
-                p += 4
-                if count:
-                    while (p - 4) % 8:
-                        out[p] = 0
-                        p += 1
-                if f == 0:
-                    for i in range(N):
-                        v = x[i, 1]
-                        if keep_velocity and lengths[1] == n:
-                            r = _f64(data, starts[1] + 8 * where[i], raw, value)
-                            if abs(r) <= LARGEST:  # a finite reported one is kept
-                                v = r
-                        _put(out, p + 8 * where[i], v, raw, value)
-                    p += 8 * n
-                else:
-                    for b in range(8 * count):
-                        out[p + b] = data[starts[2] + b]
-                    p += 8 * count
-            shape[0] = p
-        if counts[kk.OUTLIER_SAMPLES] or counts[kk.OUTLIER_RUNS]:
-            return OUTLIER
-        return TAKEN
+                out[p + b] = (count >> (8 * b)) & 0xFF
+            p += 4
+            if count:
+                while (p - 4) % 8:
+                    out[p] = 0
+                    p += 1
+            if f == 0:
+                for i in range(N):
+                    v = x[i, 1]
+                    if keep_velocity and lengths[1] == n:
+                        r = _f64(data, starts[1] + 8 * where[i], raw, value)
+                        if abs(r) <= LARGEST:  # a finite reported one is kept
+                            v = r
+                    _put(out, p + 8 * where[i], v, raw, value)
+                p += 8 * n
+            else:
+                for b in range(8 * count):
+                    out[p + b] = data[starts[2] + b]
+                p += 8 * count
+        shape[0] = p
+    if counts[kk.OUTLIER_SAMPLES] or counts[kk.OUTLIER_RUNS]:
+        return OUTLIER
+    return TAKEN
+
+
+def _build() -> Any:  # noqa: ANN401 - a numba dispatcher
+    """The compiled entry, its cache key holding the kernel's hash (a closure constant).
+
+    Only the entry is a closure: a closure over a dispatcher would pickle differently in
+    every process (a new cache entry each time). The step it calls is compiled into the
+    entry's cache and has none of its own (:func:`_uncached`).
+    """
+    source_hash = _kernel_hash()
 
     @njit
     def step_book(data: bytes, now: int, last_stamp: int, est_stamp: int, timeout: int,
                   ints: Ints, book: Ints) -> int:
         """``step`` on the arrays at the addresses of ``book`` (see :func:`_book`)."""
         b = book
-        return step(  # type: ignore[no-any-return]
+        if not source_hash:  # the kernel's hash: in the cache key, never empty
+            return NOT_TAKEN
+        return _step(  # type: ignore[no-any-return]
             data, now, last_stamp, est_stamp, timeout, _u8(b, 0), _i1(b, 2), ints[0],
             ints[1] != 0, _f1(b, 4), ints[2], ints[3] != 0, _i1(b, 6), _b1(b, 8), _b1(b, 10),
             _f2(b, 12), _f2(b, 15), _i1(b, 18), _i1(b, 20), ints[4], _f4(b, 22), _f3(b, 27),
@@ -247,7 +266,7 @@ def _build() -> Any:  # noqa: ANN401, C901, PLR0915 - a numba dispatcher; its on
             _f2(b, 110), _f1(b, 113), _f1(b, 115), _u8(b, 117), _i1(b, 119), _i1(b, 121),
             _u8(b, 123), _f1(b, 125))
 
-    return step, step_book
+    return step_book
 
 
 @intrinsic  # type: ignore[misc]
@@ -339,9 +358,7 @@ def _booked(args: tuple[object, ...]) -> tuple[Ints, Ints] | None:
     return None if book is None else (np.array(ints, dtype=np.int64), book)
 
 
-_STEP: Any
-_STEP_BOOK: Any
-_STEP, _STEP_BOOK = _build() if COMPILED else (None, None)
+_STEP_BOOK: Any = _build() if COMPILED else None
 
 
 class FusedStep:
@@ -389,11 +406,9 @@ class FusedStep:
         refuses at once, with arguments of the real calls' types, loads it ahead.
         """
         est = self.pipeline.estimator
-        if _STEP is not None and isinstance(est, Kalman):
+        if _STEP_BOOK is not None and isinstance(est, Kalman):
             x, P = est._work[0], est._work[1]  # noqa: SLF001 - stand-ins of the state's types
-            args = self._tuple(est, x, P)
-            _STEP(b'', 0, 0, 0, 0, *args)
-            booked = _booked(args)
+            booked = _booked(self._tuple(est, x, P))
             if booked is not None:
                 _STEP_BOOK(b'', 0, 0, 0, 0, *booked)
 
@@ -465,10 +480,9 @@ class FusedStep:
         if not args:
             return NOT_TAKEN
         booked = self._booked
-        if booked is not None:
-            code: int = _STEP_BOOK(data, now, p.last_stamp, est.stamp, p.timeout_ns, *booked)
-        else:
-            code = _STEP(data, now, p.last_stamp, est.stamp, p.timeout_ns, *args)
+        if booked is None:  # arrays the book cannot describe: every message to Python
+            return NOT_TAKEN
+        code: int = _STEP_BOOK(data, now, p.last_stamp, est.stamp, p.timeout_ns, *booked)
         if code < 0:
             return code
         t = int(est._one.stamps[0])  # noqa: SLF001
@@ -502,7 +516,7 @@ def fused_step(pipeline: ObserverPipeline,
                encoder_template: tuple[bytes, tuple[int, int, int]] | None = None, *,
                keep_velocity: bool = False) -> FusedStep | None:
     """A :class:`FusedStep` for ``pipeline``, or None where numba does not compile."""
-    if _STEP is None:
+    if _STEP_BOOK is None:
         return None
     return FusedStep(pipeline, encoder_template, keep_velocity=keep_velocity)
 
@@ -511,5 +525,5 @@ def warm_fused() -> None:
     """Load (or compile into the on-disk cache) the compiled step, on a one-joint filter."""
     from joint_observer.core.config import parse_observer
 
-    if _STEP is not None:
+    if _STEP_BOOK is not None:
         fused_step(ObserverPipeline(parse_observer({'joints': ['warm']})))
