@@ -10,8 +10,9 @@ what was in effect, and the test fails when a variation did not take effect:
 - ``OPENBLAS_CORETYPE``: each OpenBLAS kernel this CPU can run (SkylakeX only with
   AVX-512; Zen, Haswell with AVX2; Sandybridge with AVX; Nehalem, Prescott always), the
   kernel checked in both numpy's and scipy's OpenBLAS;
-- ``NPY_DISABLE_CPU_FEATURES``: numpy's dispatch cut to X86_V3 (no X86_V4, AVX512_ICL,
-  AVX512_SPR), and to the X86_V2 baseline (no X86_V3 either), checked in
+- ``NPY_DISABLE_CPU_FEATURES``: numpy's dispatch cut to x86-64-v3 (no X86_V4, AVX512_ICL,
+  AVX512_SPR), and to the x86-64-v2 baseline (no X86_V3 either), by the names of the numpy
+  that runs (test/cpu_targets.py: numpy before 2.4 names AVX2, AVX512F, ...), checked in
   ``numpy.show_runtime()``;
 - ``NUMBA_CPU_NAME=generic`` (no CPU-specific instructions in the kernels) and
   ``NUMBA_DISABLE_JIT=1`` (the kernels interpreted as Python).
@@ -28,12 +29,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cpu_targets
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 CHILD = REPO / 'test' / 'any_cpu_child.py'
-NUMPY_V3 = 'X86_V4 AVX512_ICL AVX512_SPR'
-NUMPY_V2 = 'X86_V3 X86_V4 AVX512_ICL AVX512_SPR'
+NUMPY_V3 = ' '.join(cpu_targets.above_v3())
+NUMPY_V2 = ' '.join(cpu_targets.above_v2())
 TIMEOUT = 1800.0  # s: NUMBA_DISABLE_JIT interprets every kernel; a hang is not a pass
 
 

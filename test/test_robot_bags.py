@@ -22,6 +22,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cpu_targets
 import numpy as np
 import pytest
 import yaml
@@ -59,16 +60,14 @@ table = _load_script(REPO_ROOT / 'scripts' / 'truth_table.py', 'truth_table')
 ALL = [BAGS / name for name in gen.BAGS]
 NEW = [DIFF, STILL, SERVO, SIM]
 
-#: numpy's dispatch targets above its x86-64 baseline (numpy 2.4 names; older names are
-#: ignored without a word, so the subprocess checks they are off)
-NUMPY_TARGETS = ('X86_V3', 'X86_V4', 'AVX512_ICL', 'AVX512_SPR')
+#: numpy's dispatch targets above x86-64-v2, by this numpy's names (a name numpy does not
+#: know is ignored without a word, so the subprocess checks they are off)
+NUMPY_TARGETS = tuple(cpu_targets.above_v2())
 #: glibc's AVX2 and FMA variants of exp, log, ... (the Generator's ziggurat tails call them)
 GLIBC_BASELINE = 'glibc.cpu.hwcaps=-AVX2,-FMA'
 BASELINE_RUN = f"""
 import runpy, sys
 from numpy._core._multiarray_umath import __cpu_features__ as features
-if 'X86_V3' not in features:
-    sys.exit('numpy older than 2.4: its dispatch targets have other names than X86_V3, ...')
 on = [t for t in {NUMPY_TARGETS!r} if features.get(t)]
 if on:
     sys.exit(f'numpy still dispatches to {{on}}')
