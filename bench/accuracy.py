@@ -37,13 +37,13 @@ import time
 import numpy as np
 from _common import best_time, figure, header, parser
 
-from joint_observer.core.analysis import analyze
+from joint_observer.core.closed_loop.analysis import analyze
 from joint_observer.core.config import parse_observer
-from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
 from joint_observer.core.estimators import Estimator, FiniteDifference, Kalman, Luenberger
-from joint_observer.core.model import discretize_process_noise, joint_model
+from joint_observer.core.linear.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.linear.system import discretize_process_noise, joint_model
 from joint_observer.core.models.white_jerk import WhiteJerk
-from joint_observer.core.simulation import JointSimulator, white_jerk_path
+from joint_observer.core.plant.simulation import JointSimulator, white_jerk_path
 
 DT_NS = 1_000_000
 DT = DT_NS / 1e9

@@ -15,7 +15,6 @@ import time
 import numpy as np
 from _common import best_time, figure, header, parser
 
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.estimators import (
     Estimator,
     FiniteDifference,
@@ -23,7 +22,8 @@ from joint_observer.core.estimators import (
     Luenberger,
     lti_scan,
 )
-from joint_observer.core.model import joint_model
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import joint_model
 
 DT_NS = 1_000_000
 

@@ -17,7 +17,7 @@ import numpy as np
 from _common import VARIANTS, figure, header, joint_states, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 PERIOD_NS = 1_000_000
 SIGMA = 0.01  # rad, the encoder noise of the stream and of the observer

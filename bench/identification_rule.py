@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
-from joint_observer.core import identification as ident
-from joint_observer.core.design import steady_state_kalman
-from joint_observer.core.model import DiscreteModel
+from joint_observer.core.identification import noise as ident
+from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.system import DiscreteModel
 
 SPEED, RATE, SIGMA = 1.3045, 29.0, 1e-4
 

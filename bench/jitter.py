@@ -21,7 +21,7 @@ import numpy as np
 from _common import VARIANTS, figure, header, joint_states, parser, pipeline_cost
 
 from joint_observer.core.config import parse_observer
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 PERIOD_NS = 1_000_000
 JITTERS_US = (0, 20, 100)

@@ -1,6 +1,6 @@
 """Motion that is not white acceleration: candidates for the default filter, measured.
 
-Seeded test signals of the shapes real joints have (core/simulation.py's stamps and white
+Seeded test signals of the shapes real joints have (core/plant/simulation.py's stamps and white
 acceleration path, and smooth profiles built here), each read by a noisy (and quantized)
 encoder:
 
@@ -42,10 +42,10 @@ from numpy.typing import NDArray
 from joint_observer.core.compiled import njit
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
-from joint_observer.core.identification import identify_joint
+from joint_observer.core.identification.noise import identify_joint
 from joint_observer.core.models.base import continuous_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.simulation import jittered_stamps, quantize, white_acceleration_path
+from joint_observer.core.plant.simulation import jittered_stamps, quantize, white_acceleration_path
 
 Array = NDArray[np.float64]
 BANK = (1e-2, 1e-1, 1.0)  # the bank's q, times the tuned q
@@ -229,7 +229,7 @@ def held_servo(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, 
 
 def held_rows(seconds: float) -> list[tuple[str, ...]]:
     """The held servo: each sample fused (today) against held_samples, tuned as tune does."""
-    from joint_observer.core.identification import detect_holding
+    from joint_observer.core.identification.noise import detect_holding
 
     t_ns, y, v = held_servo(seconds, np.random.default_rng(11))
     holding = detect_holding(t_ns, y)

@@ -24,7 +24,7 @@ from _common import figure, header, parser
 
 from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.core.config import ObserverConfig, parse_observer
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.pipeline import ObserverPipeline
 from joint_observer.offline.replay import replay
 
 TOPIC = '/joint_states'

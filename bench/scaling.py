@@ -22,7 +22,7 @@ import numpy as np
 from _common import figure, header, parser, private_ros_graph
 
 from joint_observer.core.config import ObserverConfig, parse_observer
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 JOINTS = (1, 7, 32, 128)
 ESTIMATORS = ('kalman', 'luenberger', 'finite_difference')

@@ -2,7 +2,7 @@
 
 Accuracy: per scenario of the tuning grid (bench/tune_accuracy.py: sigma, q, rate), one
 joint at jittered stamps (dt = T (1 + U(-0.2, 0.2)), on whole microseconds) read with
-noise sigma, smoothed by ``joint_observer.core.smoother.smooth`` with the true q and
+noise sigma, smoothed by ``joint_observer.core.smoothing.rts.smooth`` with the true q and
 sigma, for the 2-state model (white acceleration, a white-acceleration path) and the
 3-state one (white jerk, a white-jerk path, q as the jerk intensity). Each row: the
 velocity RMSE of the smoothed estimate over the forward filter's (the same pass), the
@@ -30,12 +30,12 @@ from joint_observer.core import compiled
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
-from joint_observer.core.simulation import (
+from joint_observer.core.plant.simulation import (
     jittered_stamps,
     white_acceleration_path,
     white_jerk_path,
 )
-from joint_observer.core.smoother import smooth, steady_state_smoothed
+from joint_observer.core.smoothing.rts import smooth, steady_state_smoothed
 
 QUICK = ((1e-3, 10.0, 100.0), (1e-4, 1000.0, 1000.0))
 TIMEOUT_NS = 10**9

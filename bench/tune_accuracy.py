@@ -32,8 +32,8 @@ from _common import (
 )
 
 from joint_observer.core import compiled
-from joint_observer.core.identification import JointTuning, filter_pass, identify_joint
-from joint_observer.core.simulation import jittered_stamps, white_acceleration_path
+from joint_observer.core.identification.noise import JointTuning, filter_pass, identify_joint
+from joint_observer.core.plant.simulation import jittered_stamps, white_acceleration_path
 
 #: docs/TUNING.md from this heading on is written by hand: kept when the table is rewritten
 KEPT = '## What the data cannot identify'
@@ -148,7 +148,8 @@ def write_markdown(path: Path, columns: tuple[str, ...], rows: list[tuple[tuple[
         f'{machine()}',
         '',
         ('Each row: a white-acceleration joint at jittered stamps (dt = T (1 + U(-0.2, 0.2))), '
-        'encoder noise sigma, identified by `joint_observer.core.identification.identify_joint`. '
+        'encoder noise sigma, identified by '
+        '`joint_observer.core.identification.noise.identify_joint`. '
         'RMSE ratio: velocity RMSE of the kinematic Kalman filter with the tuned (q, sigma) '
         "over the one with the true (q, sigma). separable: identify_joint's own verdict "
         '(sigma within 20 % and q within a factor 1.5 at three of its standard errors).'),

@@ -37,7 +37,7 @@ from rosbags.typesys.store import Typestore
 from joint_observer.bags import QOS_PRESETS, TYPESTORE, msg_class
 from joint_observer.bags.writer import remove_bag
 from joint_observer.core import fixed_math
-from joint_observer.core.simulation import quantize
+from joint_observer.core.plant.simulation import quantize
 from joint_observer.core.units import NS_PER_S
 
 EPOCH_NS = 1_767_225_600 * NS_PER_S  # 2026-01-01 00:00:00 UTC, where the bags' clocks start

@@ -8,7 +8,7 @@
 #   mutmut run --max-children $JOINT_OBSERVER_MUTMUT_CHILDREN (default 1)
 # and prints the score per file. Examples:
 #   ./scripts/mutate.sh                                   # the whole run, then the score
-#   ./scripts/mutate.sh run 'joint_observer.core.model.*' # (re)test some mutants only
+#   ./scripts/mutate.sh run 'joint_observer.core.linear.system.*' # (re)test some mutants only
 #   ./scripts/mutate.sh results                           # the survivors, by name
 #   ./scripts/mutate.sh show NAME                         # one mutant's diff
 #   ./scripts/mutate.sh score                             # the score of what mutants/ holds

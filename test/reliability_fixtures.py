@@ -215,7 +215,7 @@ def graph_velocity_errors(rate: float, **sections: dict[str, Any]) -> tuple[floa
     import tempfile
 
     from joint_observer.core import config
-    from joint_observer.core.loop import velocity_error_std
+    from joint_observer.core.closed_loop.band import velocity_error_std
 
     with tempfile.TemporaryDirectory() as tmp:
         path = graph_params(Path(tmp) / 'params.yaml', rate=rate, **sections)

@@ -1,4 +1,4 @@
-"""joint_observer.core.analysis: the figures ``joint-observer analyze`` prints, per joint.
+"""joint_observer.core.closed_loop.analysis: the figures ``joint-observer analyze`` prints.
 
 Ranks and eigenvalues against the designs they come from, the discrete observer at the
 configured discretization, and the predicted velocity noise of the Luenberger observer
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config
-from joint_observer.core.analysis import analyze
+from joint_observer.core.closed_loop.analysis import analyze
 from joint_observer.core.estimators import NS_PER_S, Kalman, Luenberger
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.plant.simulation import JointSimulator
 
 JOINTS = {'joints': ['shoulder', 'elbow'], 'damping': [0.5, 2.0], 'gain': [1.0, 3.0],
           'rate': 500.0}

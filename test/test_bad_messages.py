@@ -290,7 +290,7 @@ def test_observer_node_survives_a_gap_its_kalman_filter_refuses(ros):
 
     The estimator refuses that step (EstimatorError): the node counts it and lives on.
     Regression: ObserverPipeline.process let the estimator's ModelError escape into the
-    subscription callback, which ended the node (fixed in core/pipeline.py).
+    subscription callback, which ended the node (fixed in core/stream/pipeline.py).
     """
     params = {**OBSERVER, 'joints': ['stiff_j'], 'damping': [1e3], 'discretization': 'euler'}
     rig = ObserverRig(ros, params)

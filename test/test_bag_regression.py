@@ -7,8 +7,8 @@ published. Here:
 
 - the offline replay (:func:`joint_observer.offline.replay.replay`, the observer's own pipeline)
   gives the recorded ``joint_states_estimated`` bit for bit, stamps and all, in order;
-- the controller's law (:class:`~joint_observer.core.control.StateFeedback` and
-  :class:`~joint_observer.core.control.Reference` of the scenario's controller config)
+- the controller's law (:class:`~joint_observer.core.plant.control.StateFeedback` and
+  :class:`~joint_observer.core.plant.control.Reference` of the scenario's controller config)
   applied to the recorded estimates gives the recorded ``effort_commands`` bit for bit;
 - the bags open with an independent reader (mcap + mcap_ros2, not rosbags);
 - a sqlite3 copy of a bag replays to the same estimates;
@@ -53,7 +53,7 @@ from joint_observer.cli import main
 from joint_observer.core import config
 from joint_observer.core.config import make_feedback, make_reference
 from joint_observer.core.estimators import NS_PER_S
-from joint_observer.core.pipeline import JointIndex, ObserverPipeline, stamp_ns
+from joint_observer.core.stream.pipeline import JointIndex, ObserverPipeline, stamp_ns
 from joint_observer.offline.replay import replay
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config as cfg
-from joint_observer.core.control import Reference, StateFeedback
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
-from joint_observer.core.model import joint_model
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.linear.system import joint_model
+from joint_observer.core.plant.control import Reference, StateFeedback
+from joint_observer.core.plant.simulation import JointSimulator
 
 NAN, INF = math.nan, math.inf
 #: the range and unit of process_noise in a refusal

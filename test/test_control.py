@@ -1,4 +1,4 @@
-"""joint_observer.core.control: the feedback law, its limits and watchdog, the reference.
+"""joint_observer.core.plant.control: the feedback law, its limits and watchdog, the reference.
 
 ``u = -K (x_hat - x_ref) + u_ff`` clipped to [effort_min, effort_max]; zero torque with a
 status when the estimate is stale, from the future, missing or not finite. With the model
@@ -12,9 +12,9 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from joint_observer.core.control import Reference, StateFeedback
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import discretize, joint_model
+from joint_observer.core.linear.system import discretize, joint_model
+from joint_observer.core.plant.control import Reference, StateFeedback
 
 MS = 1_000_000  # ns
 K2 = np.array([[3.0, 2.0], [10.0, 1.0]])

@@ -8,19 +8,29 @@
   other way); nothing but ``cli`` imports ``cli``; ``offline`` imports neither ``live`` nor
   ``nodes``.
 
+- **Inside core**, folders by job, each a layer (:data:`CORE_LAYERS`; each folder's
+  ``__init__`` docstring states its rule): a module imports only its own folder and the
+  folders of lower layers, with every kind of import counted (module level, under
+  ``TYPE_CHECKING``, inside a function), and the import graph of core has no cycle.
+
 Two checks: a static scan of every ``import`` in every module (what each file says, nested
 and dynamic imports with a literal name included), and for each ROS-free layer a fresh
 interpreter that imports all its modules and then looks at ``sys.modules`` (what they drag
 in, transitively, e.g. through another joint_observer module).
+
+``python test/test_core_imports.py`` prints the figures of core's import graph (modules,
+edges, levels, edges against the order, cycles).
 """
 
 from __future__ import annotations
 
 import ast
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import pytest
@@ -234,3 +244,250 @@ def test_importing_a_ros_free_layer_loads_no_ros_and_nothing_uphill(layer: str) 
     uphill = sorted(name for name in loaded
                     if (other := layer_of(name)) is not None and other not in reach)
     assert not uphill, f'importing joint_observer.{layer} loads {", ".join(uphill)}'
+
+
+#: core's folders by job, bottom up: a module may import its own folder and lower layers only
+#: ('' is the ground: the modules directly in core/)
+CORE_LAYERS: dict[str, int] = {
+    '': 0,
+    'linear': 1,
+    'models': 2,
+    'estimators': 3,
+    'identification': 4,
+    'smoothing': 4,
+    'plant': 4,
+    'config': 5,
+    'stream': 6,
+    'closed_loop': 6,
+}
+CORE = 'joint_observer.core'
+#: imports against CORE_LAYERS that are still to be taken out (importer, imported)
+KNOWN_AGAINST_ORDER: frozenset[tuple[str, str]] = frozenset({
+    ('joint_observer.core.estimators.base', 'joint_observer.core.config'),
+    ('joint_observer.core.estimators.gate', 'joint_observer.core.config'),
+    ('joint_observer.core.estimators.kalman', 'joint_observer.core.config'),
+    ('joint_observer.core.estimators.luenberger', 'joint_observer.core.config'),
+    ('joint_observer.core.linear.system', 'joint_observer.core.models.damped_joint'),
+    ('joint_observer.core.models.base', 'joint_observer.core.config'),
+    ('joint_observer.core.models.damped_joint', 'joint_observer.core.config'),
+    ('joint_observer.core.models.white_acceleration', 'joint_observer.core.config'),
+    ('joint_observer.core.models.white_jerk', 'joint_observer.core.config'),
+    ('joint_observer.core.plant.simulation', 'joint_observer.core.config'),
+})
+
+
+def core_modules(root: Path = REPO_ROOT) -> dict[str, Path]:
+    """Every module of ``root/joint_observer/core`` (packages by their ``__init__``) by name."""
+    return {module_name_under(path, root): path
+            for path in sorted((root / 'joint_observer' / 'core').rglob('*.py'))}
+
+
+def module_name_under(path: Path, root: Path) -> str:
+    """Dotted module name of a file under ``root``."""
+    parts = list(path.relative_to(root).with_suffix('').parts)
+    if parts[-1] == '__init__':
+        parts.pop()
+    return '.'.join(parts)
+
+
+def core_graph(root: Path = REPO_ROOT) -> dict[str, set[str]]:
+    """The import graph of core: module -> the core modules it imports, every kind counted.
+
+    ``import a.b`` and ``from a.b import c`` are edges to ``a.b``, the latter to ``a.b.c``
+    instead where that is a module (``from package import module`` uses the module); the bare
+    ``joint_observer.core`` (an empty package) is no node.
+    """
+    modules = core_modules(root)
+    graph: dict[str, set[str]] = {name: set() for name in modules if name != CORE}
+    for name, targets in graph.items():
+        path = modules[name]
+        package = name if path.name == '__init__.py' else name.rpartition('.')[0]
+        for imported in _imports(ast.parse(path.read_text(encoding='utf-8')), package, graph):
+            parts = imported.split('.')
+            for end in range(len(parts), 2, -1):
+                target = '.'.join(parts[:end])
+                if target in graph:
+                    if target != name:
+                        targets.add(target)
+                    break
+    return graph
+
+
+def _imports(tree: ast.AST, package: str, modules: Mapping[str, object]) -> set[str]:
+    """What a module's imports name, ``from a import b`` as ``a.b`` where that is a module."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ''
+            if node.level:
+                anchor = package.split('.')[: len(package.split('.')) - node.level + 1]
+                base = '.'.join([*anchor, base] if base else anchor)
+            for alias in node.names:
+                full = f'{base}.{alias.name}'
+                names.add(full if full in modules else base)
+        elif (isinstance(node, ast.Call) and _is_dynamic_import(node.func) and node.args
+              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            names.add(node.args[0].value)
+    return names
+
+
+def core_room(module: str) -> str:
+    """The folder of core a module is in ('' for the ground, the modules directly in core/)."""
+    rest = module.removeprefix(CORE + '.').split('.')
+    return rest[0] if len(rest) > 1 or rest[0] in CORE_LAYERS else ''
+
+
+def against_order(graph: Mapping[str, Iterable[str]]) -> set[tuple[str, str]]:
+    """The edges that leave their folder for one of the same or a higher layer."""
+    bad = set()
+    for importer, targets in graph.items():
+        here = core_room(importer)
+        for target in targets:
+            there = core_room(target)
+            if there != here and CORE_LAYERS[there] >= CORE_LAYERS[here]:
+                bad.add((importer, target))
+    return bad
+
+
+def cycles(graph: Mapping[str, Iterable[str]]) -> list[list[str]]:  # noqa: C901 - Tarjan's, whole
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for target in graph.get(node, ()):
+            if target not in index:
+                visit(target)
+                low[node] = min(low[node], low[target])
+            elif target in stack:
+                low[node] = min(low[node], index[target])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in graph:
+        if node not in index:
+            visit(node)
+    return found
+
+
+def levels(graph: Mapping[str, Iterable[str]]) -> int:
+    """The number of levels: the longest chain of imports, each cycle counted as one node."""
+    members: dict[str, tuple[str, ...]] = {node: (node,) for node in graph}
+    for cycle in cycles(graph):
+        for node in cycle:
+            members[node] = tuple(cycle)
+    depth: dict[tuple[str, ...], int] = {}
+
+    def level(group: tuple[str, ...]) -> int:
+        if group not in depth:
+            below = {members[t] for node in group for t in graph.get(node, ())} - {group}
+            depth[group] = 1 + max((level(other) for other in below), default=0)
+        return depth[group]
+
+    return max((level(group) for group in set(members.values())), default=0)
+
+
+def figures(root: Path = REPO_ROOT) -> str:
+    """One line: modules, edges, levels, edges against the order, cycles of core's graph."""
+    graph = core_graph(root)
+    found = cycles(graph)
+    return (f'{len(graph)} modules, {sum(map(len, graph.values()))} edges, {levels(graph)} '
+            f'levels, {len(against_order(graph))} against the order, {len(found)} cycles'
+            + ''.join(f'; a cycle of {len(c)}: {" ".join(c)}' for c in found))
+
+
+def test_every_core_folder_is_a_layer_with_its_rule() -> None:
+    core = PACKAGE / 'core'
+    folders = {path.name for path in core.iterdir()
+               if path.is_dir() and (path / '__init__.py').is_file()}
+    assert folders == set(CORE_LAYERS) - {''}
+    for folder in folders:
+        doc = ast.get_docstring(ast.parse((core / folder / '__init__.py').read_text()))
+        assert doc, f'core/{folder}/__init__.py has no docstring'
+        assert 'Rule:' in doc, f'core/{folder}/__init__.py states no rule'
+        layer = CORE_LAYERS[folder]
+        assert f'layer {layer}' in doc, f'core/{folder}/__init__.py: not layer {layer}'
+
+
+def test_core_imports_go_down_the_layers() -> None:
+    bad = against_order(core_graph()) - KNOWN_AGAINST_ORDER
+    assert not bad, 'imports against the layer order of core: ' + ', '.join(
+        f'{a} ({core_room(a) or "ground"}) -> {b} ({core_room(b) or "ground"})'
+        for a, b in sorted(bad))
+
+
+def test_known_imports_against_the_order_are_still_there() -> None:
+    assert against_order(core_graph()) >= KNOWN_AGAINST_ORDER, 'take them out of the list'
+
+
+def test_core_has_no_import_cycle() -> None:
+    graph = core_graph()
+    for importer, target in KNOWN_AGAINST_ORDER:
+        graph[importer].discard(target)
+    found = cycles(graph)
+    assert not found, f'import cycles in core: {found}'
+
+
+def test_the_graph_checks_catch_a_synthetic_graph() -> None:
+    graph = {
+        f'{CORE}.errors': set(),
+        f'{CORE}.state': {f'{CORE}.errors'},
+        f'{CORE}.linear.system': {f'{CORE}.state', f'{CORE}.models.damped_joint'},
+        f'{CORE}.models.damped_joint': {f'{CORE}.linear.system'},
+        f'{CORE}.config.parsing': {f'{CORE}.models.damped_joint', f'{CORE}.config.registry'},
+        f'{CORE}.config.registry': set(),
+    }
+    assert against_order(graph) == {(f'{CORE}.linear.system', f'{CORE}.models.damped_joint')}
+    assert cycles(graph) == [[f'{CORE}.linear.system', f'{CORE}.models.damped_joint']]
+    assert levels(graph) == 4  # config.parsing > {system, damped_joint} > state > errors
+    graph[f'{CORE}.linear.system'].discard(f'{CORE}.models.damped_joint')
+    assert not against_order(graph)
+    assert not cycles(graph)
+
+
+PLANTS = {
+    'module level': 'from joint_observer.core.stream.pipeline import ObserverPipeline\n',
+    'TYPE_CHECKING': ('from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n'
+                      '    from joint_observer.core.stream.pipeline import ObserverPipeline\n'),
+    'in a function': 'def planted():\n    from joint_observer.core.stream import pipeline\n',
+}
+
+
+@pytest.mark.parametrize('kind', PLANTS)
+def test_a_planted_import_back_up_is_caught(tmp_path: Path, kind: str) -> None:
+    copy = tmp_path / 'joint_observer' / 'core'
+    shutil.copytree(PACKAGE / 'core', copy, ignore=shutil.ignore_patterns('__pycache__'))
+    planted = (f'{CORE}.linear.design', f'{CORE}.stream.pipeline')
+    assert planted not in against_order(core_graph(tmp_path))
+    design = copy / 'linear' / 'design.py'  # the pipeline imports it through the estimators
+    design.write_text(design.read_text() + '\n' + PLANTS[kind])
+    graph = core_graph(tmp_path)
+    assert planted in against_order(graph)
+    assert any(set(planted) <= set(c) for c in cycles(graph))
+
+
+def test_a_planted_cycle_inside_one_folder_is_caught(tmp_path: Path) -> None:
+    copy = tmp_path / 'joint_observer' / 'core'
+    shutil.copytree(PACKAGE / 'core', copy, ignore=shutil.ignore_patterns('__pycache__'))
+    errors = copy / 'errors.py'  # state.py imports errors.py: the ground folds onto itself
+    errors.write_text(errors.read_text() + '\ndef planted():\n    from . import state\n')
+    graph = core_graph(tmp_path)
+    assert not against_order(graph) - against_order(core_graph())
+    assert [f'{CORE}.errors', f'{CORE}.state'] in cycles(graph)
+
+
+if __name__ == '__main__':
+    print(figures(Path(sys.argv[1]) if len(sys.argv) > 1 else REPO_ROOT))  # noqa: T201

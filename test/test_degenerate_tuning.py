@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from joint_observer.core import identification as ident
-from joint_observer.core.simulation import jittered_stamps, white_acceleration_path
+from joint_observer.core.identification import noise as ident
+from joint_observer.core.plant.simulation import jittered_stamps, white_acceleration_path
 from joint_observer.offline.tune_report import format_report, white
 from joint_observer.offline.tuning import observer_parameters
 

@@ -1,4 +1,4 @@
-"""joint_observer.core.design against each design's defining property and closed forms.
+"""joint_observer.core.linear.design against each design's defining property and closed forms.
 
 Pole placement puts eig(A - B K) and eig(A - L C) where asked (distinct, repeated through
 Ackermann's formula, complex pairs); the steady-state Kalman design solves its DARE; the LQR
@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from joint_observer.core.design import (
+from joint_observer.core.errors import ModelError
+from joint_observer.core.linear.design import (
     ackermann,
     continuous_poles,
     lqr,
@@ -20,8 +21,7 @@ from joint_observer.core.design import (
     steady_state_kalman,
     white_acceleration_noise,
 )
-from joint_observer.core.errors import ModelError
-from joint_observer.core.model import (
+from joint_observer.core.linear.system import (
     DiscreteModel,
     LinearModel,
     discretize,

@@ -11,11 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from joint_observer.core.design import (
-    observer_gain,
-    steady_state_kalman,
-    white_acceleration_noise,
-)
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import (
     NS_PER_S,
@@ -27,13 +22,18 @@ from joint_observer.core.estimators import (
     Luenberger,
     dt_key,
 )
-from joint_observer.core.model import (
+from joint_observer.core.linear.design import (
+    observer_gain,
+    steady_state_kalman,
+    white_acceleration_noise,
+)
+from joint_observer.core.linear.system import (
     LinearModel,
     discretize,
     discretize_process_noise,
     joint_model,
 )
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.plant.simulation import JointSimulator
 
 MS = 1_000_000  # ns
 LESSON = joint_model(0.5, 1.0)
@@ -1068,7 +1068,8 @@ def test_a_step_of_one_nanosecond_is_a_step(kind):
 
 @pytest.mark.parametrize('steady_state', [True, False])
 def test_kalman_from_a_config_takes_its_steady_state_and_initial_velocity_std(steady_state):
-    from joint_observer.core import config, registry
+    from joint_observer.core import config
+    from joint_observer.core.config import registry
 
     observer = config.parse_observer({'estimator': 'kalman', 'encoder_noise': [0.01],
                                       'kalman_steady_state': steady_state,

@@ -28,9 +28,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from joint_observer.core import exact
-from joint_observer.core.design import place, steady_state_kalman
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import (
+from joint_observer.core.linear.design import place, steady_state_kalman
+from joint_observer.core.linear.system import (
     DiscreteModel,
     discretize,
     discretize_process_noise,

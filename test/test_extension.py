@@ -17,19 +17,19 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config as cfg
-from joint_observer.core import registry
-from joint_observer.core.design import observer_gain, white_acceleration_noise
+from joint_observer.core.config import registry
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
-from joint_observer.core.model import LinearModel
+from joint_observer.core.linear.design import observer_gain, white_acceleration_noise
+from joint_observer.core.linear.system import LinearModel
 from joint_observer.core.models import DampedJoint, JointModel, WhiteAcceleration, shared_layout
 from joint_observer.core.models.white_jerk import WhiteJerk
-from joint_observer.core.pipeline import (
+from joint_observer.core.state import POSITION_VELOCITY, StateLayout, derivatives
+from joint_observer.core.stream.pipeline import (
     ObserverPipeline,
     covariance_fields,
     covariance_rows,
     split_ns,
 )
-from joint_observer.core.state import POSITION_VELOCITY, StateLayout, derivatives
 
 MS = 1_000_000  # ns
 T0 = 50 * 1_000_000_000

@@ -23,7 +23,7 @@ import pytest
 
 from joint_observer.core import config as cfg
 from joint_observer.core.compiled import COMPILED
-from joint_observer.core.pipeline import ObserverPipeline, message_arrays, split_ns
+from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays, split_ns
 
 MS = 1_000_000
 T0 = 50 * 1_000_000_000
@@ -172,7 +172,7 @@ def test_kernel_interpreted_gives_the_compiled_bits():
 
 def test_compile_readies_every_kernel(capsys):
     from joint_observer.cli import main
-    from joint_observer.core.warm import KERNELS
+    from joint_observer.core.stream.warm import KERNELS
 
     assert main(['compile']) == 0
     printed = capsys.readouterr().out

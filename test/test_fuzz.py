@@ -35,11 +35,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from joint_observer.core.config import make_estimator, parse_observer
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ConfigError, JointObserverError, ModelError
 from joint_observer.core.estimators import GROWTH_LIMIT, EstimatorError, dt_key
-from joint_observer.core.model import discretize_process_noise
-from joint_observer.core.pipeline import (
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import discretize_process_noise
+from joint_observer.core.stream.pipeline import (
     DROP_REASONS,
     RESET_REASONS,
     MessageReader,

@@ -1,4 +1,4 @@
-"""joint_observer.core.identification: sigma, q (and d, b) of a joint from its own samples.
+"""joint_observer.core.identification.noise: sigma, q (and d, b) of a joint from its own samples.
 
 Simulated streams with known truth: the white-acceleration joint exactly discretized at
 jittered stamps (dt = T (1 + U(-0.2, 0.2))), read by an encoder with noise sigma, optionally
@@ -15,12 +15,12 @@ import math
 import numpy as np
 import pytest
 
-from joint_observer.core import identification as ident
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.estimators import Kalman
-from joint_observer.core.model import discretize, discretize_process_noise
+from joint_observer.core.identification import noise as ident
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import discretize, discretize_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.simulation import (
+from joint_observer.core.plant.simulation import (
     damped_joint_path,
     jittered_stamps,
     quantize,

@@ -2,7 +2,8 @@
 
 The oracle is the lesson's script, copied verbatim below and executed as it stands; a
 ``range`` in its namespace records x and x_hat at the start of every iteration, so its
-trajectories can be compared with :func:`joint_observer.core.lab.run_lab` at every step.
+trajectories can be compared with :func:`joint_observer.core.closed_loop.lab.run_lab` at every
+step.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from joint_observer.cli import main
-from joint_observer.core.lab import lesson_lines, run_lab
+from joint_observer.core.closed_loop.lab import lesson_lines, run_lab
 
 # The lesson's section 6.1 script, verbatim.
 LESSON_SCRIPT = """

@@ -15,10 +15,7 @@ import pytest
 import scipy.linalg
 
 from joint_observer.core import config
-from joint_observer.core.errors import ModelError
-from joint_observer.core.estimators import NS_PER_S
-from joint_observer.core.lab import run_lab
-from joint_observer.core.loop import (
+from joint_observer.core.closed_loop.band import (
     _loop,
     loop_noise_std,
     mean_square_spread,
@@ -26,7 +23,10 @@ from joint_observer.core.loop import (
     position_autocovariance,
     velocity_error_std,
 )
-from joint_observer.core.model import closed_loop_matrix
+from joint_observer.core.closed_loop.lab import run_lab
+from joint_observer.core.errors import ModelError
+from joint_observer.core.estimators import NS_PER_S
+from joint_observer.core.linear.system import closed_loop_matrix
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 NODES = ('sim_joint', 'observer', 'controller')

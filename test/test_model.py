@@ -1,4 +1,4 @@
-"""joint_observer.core.model against closed forms: observability, discretization, separation.
+"""joint_observer.core.linear.system against closed forms: observability, discretization.
 
 Lesson Problem 1 (the encoder-only joint is observable, O = I), Problem 5 (the closed loop's
 eigenvalues are those of A - B K and A - L C), the exact zero-order hold against expm and
@@ -12,9 +12,9 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from joint_observer.core.design import observer_gain, place
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import (
+from joint_observer.core.linear.design import observer_gain, place
+from joint_observer.core.linear.system import (
     LinearModel,
     as_matrix,
     closed_loop_matrix,
@@ -349,7 +349,7 @@ def test_separation_error_sees_a_loop_that_breaks_separation(monkeypatch):
         A, B, C = model.A, model.B, model.C
         return np.block([[A, B @ K], [L @ C, A - B @ K - L @ C]])
 
-    monkeypatch.setattr('joint_observer.core.model.closed_loop_matrix', sign_error)
+    monkeypatch.setattr('joint_observer.core.linear.system.closed_loop_matrix', sign_error)
     assert separation_error(model, LESSON_K, LESSON_L) > 0.1
 
 

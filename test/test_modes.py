@@ -18,12 +18,16 @@ from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
-from joint_observer.core.filler import VelocityFiller
-from joint_observer.core.identification import HELD_MIN_FRACTION, detect_holding, identify_joint
+from joint_observer.core.identification.noise import (
+    HELD_MIN_FRACTION,
+    detect_holding,
+    identify_joint,
+)
 from joint_observer.core.models.base import continuous_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.pipeline import ObserverPipeline
-from joint_observer.core.simulation import jittered_stamps, quantize
+from joint_observer.core.plant.simulation import jittered_stamps, quantize
+from joint_observer.core.stream.filler import VelocityFiller
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 GLITCH = 1.43274
 

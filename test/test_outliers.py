@@ -1,7 +1,7 @@
 """The outlier gate (core/estimators/gate.py) and the faults that exercise it, ROS-free.
 
 The streams come from the package's simulator with the very noise the observer assumes
-(so the innovations are what the gate predicts), the faults from core/faults.py's
+(so the innovations are what the gate predicts), the faults from core/plant/faults.py's
 FaultInjector as sim_joint injects them: a planted spike is rejected, counted and leaves
 the estimate within a few sigma of the clean run's, while without the gate it does not; a
 real step is taken after the run limit with an ``outlier_run`` reset and the estimate
@@ -22,9 +22,14 @@ from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import Kalman, Luenberger
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
-from joint_observer.core.faults import FaultInjector, parse_faults
-from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS, ObserverPipeline, split_ns
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.plant.faults import FaultInjector, parse_faults
+from joint_observer.core.plant.simulation import JointSimulator
+from joint_observer.core.stream.pipeline import (
+    DROP_REASONS,
+    RESET_REASONS,
+    ObserverPipeline,
+    split_ns,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 MS = 1_000_000  # ns

@@ -1,4 +1,4 @@
-"""joint_observer.core.pipeline with JointState-shaped messages (types.SimpleNamespace).
+"""joint_observer.core.stream.pipeline with JointState-shaped messages (types.SimpleNamespace).
 
 Joints are matched by name in any order; every drop reason is produced by a message built
 for it and counted; gaps and backward jumps reset; a stamp that does not increase is
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config as cfg
-from joint_observer.core.pipeline import (
+from joint_observer.core.stream.pipeline import (
     DROP_REASONS,
     InnovationStats,
     ObserverPipeline,

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from joint_observer.core.control import Reference
+from joint_observer.core.plant.control import Reference
 from joint_observer.offline.figures import (
     EvaluationError,
     RunData,

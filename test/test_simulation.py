@@ -1,14 +1,14 @@
-"""joint_observer.core.simulation: seeded, reproducible, quantized, independent noise streams."""
+"""joint_observer.core.plant.simulation: seeded, reproducible, quantized, independent noises."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import discretize, discretize_process_noise, joint_model
-from joint_observer.core.simulation import JointSimulator, quantize
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import discretize, discretize_process_noise, joint_model
+from joint_observer.core.plant.simulation import JointSimulator, quantize
 
 LESSON = joint_model(0.5, 1.0)
 MODELS = [LESSON, joint_model(0.0, 2.0), joint_model(3.0, 0.5)]

@@ -10,9 +10,9 @@ import pytest
 from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.cli import main
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.model import LinearModel
-from joint_observer.core.pipeline import stamp_ns
-from joint_observer.core.smoother import smooth
+from joint_observer.core.linear.system import LinearModel
+from joint_observer.core.smoothing.rts import smooth
+from joint_observer.core.stream.pipeline import stamp_ns
 from joint_observer.offline.smoothing import SmoothResult, write_bag
 
 REPO = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""The RTS smoother (core/smoother.py): against filterpy, against the truth, segments."""
+"""The RTS smoother (core/smoothing/rts.py): against filterpy, against the truth, segments."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import pytest
 from filterpy.kalman import rts_smoother
 
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.model import LinearModel
+from joint_observer.core.linear.system import LinearModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.simulation import (
+from joint_observer.core.plant.simulation import (
     jittered_stamps,
     white_acceleration_path,
     white_jerk_path,
 )
-from joint_observer.core.smoother import (
+from joint_observer.core.smoothing.rts import (
     backward_pass,
     discrete_tables,
     forward_pass,

@@ -20,24 +20,27 @@ from ros_fixtures import wait_for
 from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.cli import main
 from joint_observer.cli.tune import MODELS
-from joint_observer.core import registry
-from joint_observer.core.config import OBSERVER, make_estimator, parse, parse_observer
-from joint_observer.core.design import steady_state_kalman
+from joint_observer.core.closed_loop.band import loop_noise_std
+from joint_observer.core.config import OBSERVER, make_estimator, parse, parse_observer, registry
 from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import FiniteDifference, Kalman
-from joint_observer.core.identification import (
+from joint_observer.core.identification.noise import (
     IdentificationError,
     chain_scan,
     diffuse_start,
     identify_joint,
 )
-from joint_observer.core.loop import loop_noise_std
-from joint_observer.core.model import discretize_process_noise, require_observable
+from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.system import discretize_process_noise, require_observable
 from joint_observer.core.models import DampedJoint, WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
-from joint_observer.core.pipeline import ObserverPipeline, covariance_fields, covariance_rows
+from joint_observer.core.plant.simulation import jittered_stamps, white_jerk_path
 from joint_observer.core.schema import by_name
-from joint_observer.core.simulation import jittered_stamps, white_jerk_path
+from joint_observer.core.stream.pipeline import (
+    ObserverPipeline,
+    covariance_fields,
+    covariance_rows,
+)
 from joint_observer.offline.replay import replay, write_bag, write_csv
 from joint_observer.offline.streams import read_joint_stream
 from joint_observer.offline.tuning import KINEMATIC_MODELS, model_free_config
@@ -288,7 +291,7 @@ def test_the_observer_node_publishes_the_acceleration_only_for_a_three_state_mod
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from joint_observer.core.pipeline import stamp_ns
+    from joint_observer.core.stream.pipeline import stamp_ns
     from joint_observer.nodes.observer import ObserverNode
 
     probe = ros.probe()

@@ -22,7 +22,7 @@ def _eig(values: np.ndarray) -> str:
 def run(args: argparse.Namespace) -> int:
     """Print the analysis of every joint."""
     from joint_observer.core import config
-    from joint_observer.core.analysis import analyze
+    from joint_observer.core.closed_loop.analysis import analyze
 
     observer = config.load(args.config, 'observer')
     sections = config.read_params_file(args.config)

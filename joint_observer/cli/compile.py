@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
     """Compile, and say how long each kernel took."""
-    from joint_observer.core.warm import COMPILED, warm
+    from joint_observer.core.stream.warm import COMPILED, warm
 
     if not COMPILED:
         print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '

@@ -201,13 +201,13 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
 
 
 def lockstep_lines(bag: Path, joints: tuple[str, ...], dt: float) -> list[str]:
-    """The lab's lines (:func:`joint_observer.core.lab.lesson_lines`) of a lockstep bag.
+    """The lab's lines (:func:`~joint_observer.core.closed_loop.lab.lesson_lines`), lockstep bag.
 
     Sample k is the one stamped ``LOCKSTEP_START + k dt``; the first joint is shown.
     """
     import numpy as np
 
-    from joint_observer.core.lab import LabRun, lesson_lines
+    from joint_observer.core.closed_loop.lab import LabRun, lesson_lines
     from joint_observer.nodes.sim_joint import LOCKSTEP_START
     from joint_observer.offline.figures import load_run
 

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the lesson's five lines, then the finite-difference and observer figures."""
-    from joint_observer.core.lab import lesson_lines, run_lab
+    from joint_observer.core.closed_loop.lab import lesson_lines, run_lab
 
     lab = run_lab()
     for line in lesson_lines(lab):

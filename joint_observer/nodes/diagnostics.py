@@ -29,7 +29,7 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 
 from joint_observer.cdr import REASONS as CDR_REASONS
-from joint_observer.core.pipeline import DROP_REASONS, RESET_REASONS
+from joint_observer.core.stream.pipeline import DROP_REASONS, RESET_REASONS
 from joint_observer.core.units import NS_PER_S
 
 

@@ -2,7 +2,8 @@
 
 Subscribes ``joint_states`` (``sensor_msgs/JointState``, sensor-data QoS with a queue of 1 s
 of samples at ``rate``: :func:`joint_observer.qos.encoder_qos`); every message goes through
-``ObserverPipeline.process`` (joint_observer.core.pipeline), the code the offline replay runs,
+``ObserverPipeline.process`` (joint_observer.core.stream.pipeline), the code the offline replay
+runs,
 which matches the ``joints`` by name and counts every sample it cannot use by reason. With
 ``input_source: effort_commands`` the prediction uses the latest ``effort_commands``
 (``std_msgs/Float64MultiArray``, in this node's ``joints`` order, N m) instead of the
@@ -71,7 +72,7 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import JointStateLike, ObserverPipeline, covariance_rows
+from joint_observer.core.stream.pipeline import JointStateLike, ObserverPipeline, covariance_rows
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics

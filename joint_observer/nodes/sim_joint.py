@@ -1,7 +1,7 @@
 """sim_joint: N simulated joints read by noisy, quantized encoders, stepped at ``rate``.
 
 Per joint ``x[k+1] = Ad x[k] + Bd u[k] + w[k]``, ``y[k] = quantize(q[k] + v[k])``
-(:class:`~joint_observer.core.simulation.JointSimulator`), with the latest
+(:class:`~joint_observer.core.plant.simulation.JointSimulator`), with the latest
 ``effort_commands`` (``std_msgs/Float64MultiArray`` in ``joints`` order, N m) held over each
 period (zero-order hold) and zero torque once the newest command is older than
 ``command_timeout`` (s). A command of the wrong length or with a non-finite value is
@@ -10,7 +10,7 @@ dropped and counted.
 Publishes ``joint_states`` (``sensor_msgs/JointState``: position = the encoder reading,
 rad; effort = the torque applied during the interval that ended at this sample, N m) and,
 with ``publish_truth``, ``joint_states_true`` (true position, rad, and velocity, rad/s) with
-the same stamp. ``faults`` (``KIND@T[+ARG]``, :mod:`joint_observer.core.faults`) corrupt the
+the same stamp. ``faults`` (``KIND@T[+ARG]``, :mod:`joint_observer.core.plant.faults`) corrupt the
 ``joint_states`` stream (drop-outs, NaN/inf readings, duplicated or reordered samples, jumps
 in the stamps, position spikes and steps) t seconds after the first sample;
 ``joint_states_true`` is never corrupted.
@@ -76,8 +76,8 @@ from joint_observer.cdr import (
     encode_clock,
 )
 from joint_observer.core.config import SimJointConfig, make_simulator
-from joint_observer.core.faults import FaultInjector, parse_faults
-from joint_observer.core.pipeline import split_ns, stamp_ns
+from joint_observer.core.plant.faults import FaultInjector, parse_faults
+from joint_observer.core.stream.pipeline import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
 from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch

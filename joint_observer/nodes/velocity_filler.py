@@ -6,7 +6,7 @@ same message with ``velocity`` = the estimate qdot_hat (rad/s) of every joint, o
 ``name``, in its order. Every other field (header, names, position, effort) is the input's,
 bit for bit: the bytes are decoded by :mod:`joint_observer.cdr` and re-encoded from the
 velocity on (:func:`~joint_observer.cdr.replace_velocity`). The joints are learned from the
-messages, a Kalman filter per set of names (:mod:`joint_observer.core.filler`); a message
+messages, a Kalman filter per set of names (:mod:`joint_observer.core.stream.filler`); a message
 without names is estimated by index. With ``keep_reported_velocity`` the finite velocities
 the robot reports are kept and only the missing or non-finite ones filled.
 
@@ -37,7 +37,7 @@ from joint_observer import qos
 from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
 from joint_observer.core.config import VelocityFillerConfig
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.filler import VelocityFiller
+from joint_observer.core.stream.filler import VelocityFiller
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch

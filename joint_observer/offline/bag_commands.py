@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from joint_observer.core.config import ObserverConfig
-    from joint_observer.core.identification import JointTuning
+    from joint_observer.core.identification.noise import JointTuning
     from joint_observer.offline.replay import ReplayResult
     from joint_observer.offline.smoothing import SmoothResult
 
@@ -103,7 +103,7 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
-    from joint_observer.core.identification import innovations
+    from joint_observer.core.identification.noise import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
     from joint_observer.offline.tuning import holding_report, observer_parameters, tune_stream
 

@@ -31,11 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.pipeline import JointIndex, JointStateLike, Readings, stamp_ns
+from joint_observer.core.stream.pipeline import JointIndex, JointStateLike, Readings, stamp_ns
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
-    from joint_observer.core.control import Reference
+    from joint_observer.core.plant.control import Reference
 
 Array = NDArray[np.float64]
 Stamps = NDArray[np.int64]

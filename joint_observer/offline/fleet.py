@@ -20,8 +20,8 @@ A row holds the noise and the velocity std of the observer the command ran or tu
 - ``replay``: sigma = sqrt(R), the encoder noise with the quantization's D^2 / 12 (rad),
   and q ((rad/s^2)^2 s) of the config replayed (identified from the bag without
   ``--config``); velocity std: the steady-state std of the velocity error that estimator
-  has at that rate, from :func:`joint_observer.core.analysis.analyze` (rad/s); resets and
-  drops: the replay's totals over the bag's samples (the same on each joint's row).
+  has at that rate, from :func:`joint_observer.core.closed_loop.analysis.analyze` (rad/s);
+  resets and drops: the replay's totals over the bag's samples (the same on each joint's row).
 - ``tune``: sigma and q as identified (q the observer parameters use where none could be),
   the predicted velocity std of the tuned Kalman filter (rad/s), no resets, and as drops
   the joint's samples the identification left out.
@@ -364,7 +364,7 @@ def velocity_std(config: Any) -> list[float | None]:  # noqa: ANN401 - an Observ
 
     None for an estimator the analysis has no figure for, or a model it cannot analyze.
     """
-    from joint_observer.core.analysis import analyze
+    from joint_observer.core.closed_loop.analysis import analyze
 
     attribute = VELOCITY_STD.get(config.estimator)
     if attribute is None:

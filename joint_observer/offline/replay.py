@@ -2,7 +2,7 @@
 
 The messages are taken in the order the recorder received them (log time), which is the
 order the live observer node saw them; each is passed to
-:meth:`joint_observer.core.pipeline.ObserverPipeline.process` with its log time as the
+:meth:`joint_observer.core.stream.pipeline.ObserverPipeline.process` with its log time as the
 receiver's clock, exactly as the node passes its own clock. So replaying a bag recorded
 from the live graph gives the very floats the node published, and a bag from a real robot
 gives the estimates the node would have published there. (Sorting by header stamp instead
@@ -43,8 +43,8 @@ from joint_observer.bags.bulk import (
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, stamp_ns
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
+from joint_observer.core.stream.pipeline import MessageArrays, ObserverPipeline, stamp_ns
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'

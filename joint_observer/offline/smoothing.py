@@ -1,4 +1,4 @@
-"""A bag's JointState stream smoothed (core/smoother.py), written as MCAP, CSV and a PNG.
+"""A bag's JointState stream smoothed (core/smoothing/rts.py), written as MCAP, CSV and a PNG.
 
 :func:`smooth_bag` reads the robot's JointState topic (:mod:`.streams`), takes the observer
 config ``tune`` identifies from it (:func:`~joint_observer.offline.tuning.model_free_config`,
@@ -37,9 +37,9 @@ from joint_observer.bags.bulk import (
 )
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.pipeline import reads_effort
-from joint_observer.core.smoother import Smoothed, smooth
+from joint_observer.core.smoothing.rts import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
+from joint_observer.core.stream.pipeline import reads_effort
 from joint_observer.core.units import NS_PER_S
 from joint_observer.offline.replay import (
     JOINT_STATE,

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import yaml
 
-from joint_observer.core.identification import nis_band
+from joint_observer.core.identification.noise import nis_band
 from joint_observer.offline.tuning import q_unit
 
 if TYPE_CHECKING:
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import NDArray
 
-    from joint_observer.core.identification import JointTuning
+    from joint_observer.core.identification.noise import JointTuning
 
 #: at most this fraction of the lags outside the 95 % band counts as white (0.05 expected)
 WHITE_OUTSIDE = 0.10
@@ -155,8 +155,7 @@ def filler_parameters(parameters: dict[str, Any]) -> tuple[dict[str, Any], list[
     The filler's model is white acceleration: a q tuned for another model (white_jerk, in
     other units) is left out, and the filler's default q used.
     """
-    from joint_observer.core import registry
-    from joint_observer.core.config import ANY_JOINT, VELOCITY_FILLER
+    from joint_observer.core.config import ANY_JOINT, VELOCITY_FILLER, registry
     from joint_observer.core.schema import by_name
 
     by_index = parameters['joints_by_index']

@@ -1,7 +1,7 @@
 """The observer's parameters for a robot, identified from its own bag.
 
 :func:`tune_stream` identifies each joint of a :class:`~joint_observer.offline.streams.JointStream`
-(:func:`joint_observer.core.identification.identify_joint`: encoder noise sigma, quantization
+(:func:`joint_observer.core.identification.noise.identify_joint`: encoder noise sigma, quantization
 step D, process noise q, and d, b where the bag has effort); :func:`observer_parameters`
 turns that into the observer's raw parameters: a kinematic model (white acceleration by
 default, or white jerk: :data:`KINEMATIC_MODELS`; no input), a Kalman filter, the stream's
@@ -10,7 +10,7 @@ BAG`` with no ``--config`` runs them; ``joint-observer tune BAG -o params.yaml``
 
 Each joint's filter takes the identification's ``q_used`` and ``sigma_used``: the
 estimates where the data identify them, the rule of
-:func:`joint_observer.core.identification._used_noise` where they cannot be told from 0
+:func:`joint_observer.core.identification.noise._used_noise` where they cannot be told from 0
 (docs/TUNING.md, "What the data cannot identify"). A joint whose noise cannot be
 identified at all (it does not move, too few samples) gets the median q of the joints
 that could be, or the schema's default, and its positions' spread as sigma (at least
@@ -25,9 +25,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.core import registry
-from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer
-from joint_observer.core.identification import (
+from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer, registry
+from joint_observer.core.identification.noise import (
     Holding,
     IdentificationError,
     JointTuning,
@@ -101,7 +100,7 @@ def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
 
 
 def holdings(stream: JointStream) -> tuple[Holding, ...]:
-    """Each joint's held samples (:func:`~joint_observer.core.identification.detect_holding`)."""
+    """Each joint's held samples (:func:`~.core.identification.noise.detect_holding`)."""
     found = []
     for j in range(len(stream.joints)):
         y = stream.position[:, j]

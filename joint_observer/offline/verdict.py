@@ -8,14 +8,15 @@ A recorded run (its bag and its params file) is judged on two things:
    sent after the first estimate, at most :data:`MAX_WATCHDOG_SHARE` may be the watchdog's.
 2. **q_true follows the nominal closed-loop response.** From the first sample a law
    command answered (the recorded true state x and estimate x_hat there), the core
-   simulates the loop without noise (:func:`joint_observer.core.loop.nominal_response`:
+   simulates the loop without noise (:func:`joint_observer.core.closed_loop.band.nominal_response`:
    the same K, observer, discretization and dt, the reference the controller used, the
    delay the design adds, and the samples a simulator behind its clock skipped, skipped
    there too with the torque held). q_true must stay within ``band = N_SIGMA sigma_q +
    the largest change a delay of up to D samples makes to the nominal response``, with
    sigma_q the steady-state std of q of the noisy 4x4 loop (the discrete Lyapunov equation,
-   :func:`joint_observer.core.loop.loop_noise_std`). D is :data:`FREE_RUNNING_DELAY` for
-   the free-running graph (a command answers sample k before sample k+1 is taken, or
+   :func:`joint_observer.core.closed_loop.band.loop_noise_std`). D is
+   :data:`FREE_RUNNING_DELAY` for the free-running graph (a command answers sample k before
+   sample k+1 is taken, or
    before the one after) and 0 in lockstep, where the plant applies the command of sample k
    over [k, k+1] exactly as the lesson's lab.
 
@@ -24,7 +25,8 @@ RMS of ``q_true - q_ref`` over the last half of the judged window, beside the sa
 for the noise-free loop and the bound a run tracking as the theory says stays under: the
 mean square's expected value ``nominal^2 + sigma_q^2`` plus :data:`TRACKING_SPREADS` of its
 standard deviations, from the loop's autocovariance over the window
-(:func:`joint_observer.core.loop.mean_square_spread`; a short window of a slow loop holds few
+(:func:`joint_observer.core.closed_loop.band.mean_square_spread`; a short window of a slow loop
+holds few
 independent samples, and its RMS spreads wide). Also the simulator's largest lag behind
 its clock (with send-time log times: the publisher's send time minus the sample's stamp)
 and whether the recorder lost any sample (an estimate or answered command whose sample is
@@ -44,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.pipeline import JointIndex, stamp_ns
+from joint_observer.core.stream.pipeline import JointIndex, stamp_ns
 from joint_observer.core.units import NS_PER_S
 
 Array = NDArray[np.float64]
@@ -254,7 +256,7 @@ def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # no
 def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
           delay: int) -> _Band:
     """q_true from ``start`` against the nominal response and its band (module docstring)."""
-    from joint_observer.core.loop import (
+    from joint_observer.core.closed_loop.band import (
         loop_noise_std,
         mean_square_spread,
         nominal_response,

@@ -1,7 +1,10 @@
 """Joint state estimators: finite difference, Luenberger observer, Kalman filter.
 
 One interface for all (:class:`Estimator`, in :mod:`.base`), one file per estimator; the
-registry (:mod:`joint_observer.core.registry`) lists them by name.
+registry (:mod:`joint_observer.core.config.registry`) lists them by name.
+
+Rule: layer 3 of core; imports the ground, ``linear`` and ``models`` only, and reads no
+config class.
 """
 
 from joint_observer.core.estimators.base import (

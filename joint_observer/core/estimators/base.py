@@ -32,7 +32,7 @@ from joint_observer.core import exact
 from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
-from joint_observer.core.model import (
+from joint_observer.core.linear.system import (
     DISCRETIZATIONS,
     DiscreteModel,
     Discretization,

@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core import exact
-from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.base import (
     Array,
@@ -25,7 +24,8 @@ from joint_observer.core.estimators.base import (
     stack_models,
 )
 from joint_observer.core.estimators.gate import GateSettings
-from joint_observer.core.model import DiscreteModel, Discretization, LinearModel
+from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.system import DiscreteModel, Discretization, LinearModel
 from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
 from joint_observer.core.schema import Param, refuse
 from joint_observer.core.state import POSITION

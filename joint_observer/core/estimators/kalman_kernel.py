@@ -6,7 +6,7 @@ the exact Joseph update, the outlier gate, the return to the steady state) as pl
 over float64 arrays, compiled by numba where it is installed
 (:mod:`joint_observer.core.compiled`), in a loop over a stream's messages. The observer
 node runs it over one message per call through ``Kalman.update``; replay runs it over a
-whole stream (:meth:`~joint_observer.core.pipeline.ObserverPipeline.process_arrays`): the
+whole stream (:meth:`~joint_observer.core.stream.pipeline.ObserverPipeline.process_arrays`): the
 very same code, so a replay's floats are the node's to the bit, whatever the stream's
 length. Every sum runs in one fixed order (no BLAS, no reassociation, no fused
 multiply-add), the same compiled or interpreted and on any CPU. (The step is not a

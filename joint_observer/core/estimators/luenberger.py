@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core import exact
-from joint_observer.core.design import place_each
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import (
     Array,
@@ -26,7 +25,8 @@ from joint_observer.core.estimators.base import (
 from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD, GateSettings
 from joint_observer.core.estimators.kalman import Kalman, kalman_noise
 from joint_observer.core.estimators.scan import lti_scan_joints
-from joint_observer.core.model import (
+from joint_observer.core.linear.design import place_each
+from joint_observer.core.linear.system import (
     Discretization,
     LinearModel,
     require_observable,

@@ -3,7 +3,9 @@
 The kinematic ones: white acceleration ([q, qdot]) and white jerk ([q, qdot, qddot]).
 
 The interface and the parameters every model shares are in :mod:`.base`; the registry
-(:mod:`joint_observer.core.registry`) lists the models by name.
+(:mod:`joint_observer.core.config.registry`) lists the models by name.
+
+Rule: layer 2 of core; imports the ground and ``linear`` only, and reads no config class.
 """
 
 from joint_observer.core.models.base import (

@@ -1,14 +1,14 @@
 """A joint model: its state layout, A, B, C, process noise and discretization.
 
-Every model is a :class:`~joint_observer.core.model.LinearModel` ``x' = A x + B u + w``,
+Every model is a :class:`~joint_observer.core.linear.system.LinearModel` ``x' = A x + B u + w``,
 ``y = C x + v`` of one joint with a single input (torque, N m) and an encoder reading
 ``y = q`` (``C = [1, 0, ...]``), its state laid out as :mod:`joint_observer.core.state`
 says. A model file declares a :class:`JointModel` subclass: its ``name``, ``layout``, the
 per-joint parameters it is built from (``params``), A, B and C from them, and the
 continuous process noise Q (:meth:`JointModel.process_noise`); it is discretized by the
-package's functions (:func:`~joint_observer.core.model.discretize`, Van Loan's
-:func:`~joint_observer.core.model.discretize_process_noise`). The registry
-(:mod:`joint_observer.core.registry`) lists the models by name.
+package's functions (:func:`~joint_observer.core.linear.system.discretize`, Van Loan's
+:func:`~joint_observer.core.linear.system.discretize_process_noise`). The registry
+(:mod:`joint_observer.core.config.registry`) lists the models by name.
 
 The parameters every model shares are declared here: how it is discretized, its process
 noise intensity and the encoder that reads it.
@@ -19,9 +19,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, ClassVar
 
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import (
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import (
     DISCRETIZATIONS,
     DiscreteModel,
     Discretization,

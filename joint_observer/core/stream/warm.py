@@ -30,7 +30,7 @@ def _kalman() -> None:
 
 def _identification() -> None:
     """The maximum-likelihood scan of joint-observer tune."""
-    from joint_observer.core.identification import identify_joint
+    from joint_observer.core.identification.noise import identify_joint
 
     rng = np.random.default_rng(0)
     stamps = np.arange(1, 401, dtype=np.int64) * 1_000_000
@@ -42,7 +42,7 @@ def _pipeline() -> None:
     from types import SimpleNamespace
 
     from joint_observer.core.config import parse_observer
-    from joint_observer.core.pipeline import ObserverPipeline, message_arrays
+    from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays
 
     def message(k: int) -> SimpleNamespace:
         stamp = SimpleNamespace(sec=1, nanosec=k * 1_000_000)
@@ -59,7 +59,7 @@ def _smoother() -> None:
     from joint_observer.core.estimators.kalman import Kalman
     from joint_observer.core.models.white_acceleration import WhiteAcceleration
     from joint_observer.core.models.white_jerk import WhiteJerk
-    from joint_observer.core.smoother import smooth
+    from joint_observer.core.smoothing.rts import smooth
 
     stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
     for model in (WhiteAcceleration(), WhiteJerk()):

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import stack_models
-from joint_observer.core.model import (
+from joint_observer.core.linear.system import (
     Discretization,
     LinearModel,
     as_matrix,

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.core.control import StateFeedback
 from joint_observer.core.estimators import NS_PER_S, FiniteDifference, Luenberger
-from joint_observer.core.model import joint_model
-from joint_observer.core.simulation import JointSimulator
+from joint_observer.core.linear.system import joint_model
+from joint_observer.core.plant.control import StateFeedback
+from joint_observer.core.plant.simulation import JointSimulator
 
 Array = NDArray[np.float64]
 

@@ -4,7 +4,7 @@ Each node has a schema (:data:`SIM_JOINT`, :data:`OBSERVER`, :data:`CONTROLLER`)
 parameter names, ROS types, defaults, units, allowed ranges and descriptions, assembled
 here from the node's own parameters and those its model (:mod:`joint_observer.core.models`)
 and the estimators (:mod:`joint_observer.core.estimators`) declare, as
-:mod:`joint_observer.core.registry` lists them. The nodes declare their ROS parameters
+:mod:`joint_observer.core.config.registry` lists them. The nodes declare their ROS parameters
 from it; the CLI reads the same ROS 2 params YAML (``node_name: {ros__parameters: {...}}``).
 :func:`parse` turns raw values into a frozen config (coercion: :mod:`.schema`), and every
 refusal is a :class:`ConfigError` that names the parameter, the value given and what is
@@ -27,18 +27,17 @@ import numpy as np
 import yaml
 
 if TYPE_CHECKING:
-    from joint_observer.core.control import Reference, StateFeedback
     from joint_observer.core.estimators import Estimator
-    from joint_observer.core.simulation import JointSimulator
+    from joint_observer.core.plant.control import Reference, StateFeedback
+    from joint_observer.core.plant.simulation import JointSimulator
 
-from joint_observer.core import registry
-from joint_observer.core.design import place_each
+from joint_observer.core.config import registry
 from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import gate
 from joint_observer.core.estimators.kalman import Kalman, kalman_noise
 from joint_observer.core.estimators.luenberger import Luenberger
-from joint_observer.core.faults import parse_faults
-from joint_observer.core.model import Discretization, LinearModel, require_observable
+from joint_observer.core.linear.design import place_each
+from joint_observer.core.linear.system import Discretization, LinearModel, require_observable
 from joint_observer.core.models.base import (
     COUNTS_PER_REVOLUTION,
     DISCRETIZATION,
@@ -46,6 +45,7 @@ from joint_observer.core.models.base import (
     PROCESS_NOISE,
     JointModel,
 )
+from joint_observer.core.plant.faults import parse_faults
 from joint_observer.core.schema import (
     INF,
     Array,
@@ -629,20 +629,20 @@ def load(path: str | Path, node: str) -> JointModelConfig:
 
 
 def make_estimator(config: ObserverConfig) -> Estimator:
-    """The estimator the observer config asks for (see :func:`registry.make_estimator`)."""
-    return registry.make_estimator(config)
+    """The estimator the observer config asks for, built by its class from the config."""
+    return registry.estimator_class(config.estimator).from_config(config)
 
 
 def make_simulator(config: SimJointConfig) -> JointSimulator:
     """The simulated joints of a sim_joint config."""
-    from joint_observer.core.simulation import JointSimulator
+    from joint_observer.core.plant.simulation import JointSimulator
 
     return JointSimulator.from_config(config)
 
 
 def make_feedback(config: ControllerConfig) -> StateFeedback:
     """The control law of a controller config."""
-    from joint_observer.core.control import StateFeedback
+    from joint_observer.core.plant.control import StateFeedback
 
     return StateFeedback(config.K, effort_min=config.effort_min, effort_max=config.effort_max,
                          timeout=config.estimate_timeout)
@@ -650,7 +650,7 @@ def make_feedback(config: ControllerConfig) -> StateFeedback:
 
 def make_reference(config: ControllerConfig) -> Reference:
     """The reference trajectory of a controller config."""
-    from joint_observer.core.control import Reference
+    from joint_observer.core.plant.control import Reference
 
     return Reference(kind=config.reference, offset=config.reference_offset,
                      amplitude=config.reference_amplitude,

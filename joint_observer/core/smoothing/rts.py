@@ -41,11 +41,11 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import dt_key
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.model import DiscreteModel, LinearModel
+from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.system import DiscreteModel, LinearModel
 from joint_observer.core.state import VELOCITY
 
 Array = NDArray[np.float64]
@@ -330,7 +330,7 @@ def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: Array
 def steady_state_smoothed(Ad: ArrayLike, Qd: ArrayLike, R: float) -> tuple[Array, Array]:
     """Steady-state filtered P and smoothed Ps (n, n) of a model at one dt (no input).
 
-    P from the DARE (:func:`~joint_observer.core.design.steady_state_kalman`); ``Ps``
+    P from the DARE (:func:`~joint_observer.core.linear.design.steady_state_kalman`); ``Ps``
     solves the RTS recursion's fixed point ``Ps = P + J (Ps - P-) J'``, the discrete
     Lyapunov equation ``Ps - J Ps J' = P - J P- J'`` with ``J = P Ad' P-^-1``.
     """

@@ -10,7 +10,7 @@ parameters.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, TypeVar
+from typing import TypeVar
 
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators.base import Estimator
@@ -22,9 +22,6 @@ from joint_observer.core.models.damped_joint import DampedJoint
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.schema import Param
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import ObserverConfig
 
 T = TypeVar('T')
 
@@ -77,8 +74,3 @@ def estimator_class(name: str) -> type[Estimator]:
 def model_class(name: str) -> type[JointModel]:
     """The model registered as ``name``."""
     return _lookup(MODELS, name, 'model')
-
-
-def make_estimator(config: ObserverConfig) -> Estimator:
-    """The estimator ``config`` asks for, built by its class from the config."""
-    return estimator_class(config.estimator).from_config(config)

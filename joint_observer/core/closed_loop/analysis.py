@@ -16,10 +16,11 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from joint_observer.core.config import ControllerConfig, ObserverConfig, kalman_noise
-from joint_observer.core.design import steady_state_kalman
+from joint_observer.core.config import ControllerConfig, ObserverConfig
 from joint_observer.core.estimators import Kalman, Luenberger
-from joint_observer.core.model import (
+from joint_observer.core.estimators.kalman import kalman_noise
+from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.system import (
     LinearModel,
     closed_loop_matrix,
     controllability_matrix,

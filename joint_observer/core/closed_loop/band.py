@@ -2,7 +2,7 @@
 
 The live demo's verdict: the true position q must stay within a band around the response
 the loop would have without noise. :func:`nominal_response` runs that noise-free loop
-through the package's own classes, in the order of :mod:`joint_observer.core.lab`::
+through the package's own classes, in the order of :mod:`joint_observer.core.closed_loop.lab`::
 
     sample k:  y[k] = measure();  x_hat[k] = observer.update(k dt, y[k], u[k-1])
                u[k] = law(x_hat[k]);  plant.step(u[k])        (held over [k, k+1])
@@ -44,7 +44,6 @@ from joint_observer.core.config import (
     make_feedback,
     make_simulator,
 )
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import (
     NS_PER_S,
@@ -54,7 +53,8 @@ from joint_observer.core.estimators import (
     Luenberger,
     dt_key,
 )
-from joint_observer.core.model import as_matrix, discretize_process_noise, spectral_radius
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import as_matrix, discretize_process_noise, spectral_radius
 
 Array = NDArray[np.float64]
 

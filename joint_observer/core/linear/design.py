@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from joint_observer.core import exact
 from joint_observer.core.errors import ModelError
-from joint_observer.core.model import (
+from joint_observer.core.linear.system import (
     DiscreteModel,
     LinearModel,
     Matrix,

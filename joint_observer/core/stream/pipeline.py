@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.config import ObserverConfig
+from joint_observer.core.config import ObserverConfig, make_estimator
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators import NS_PER_S, Estimate, Estimator
 from joint_observer.core.estimators.kalman_kernel import (
@@ -34,7 +34,6 @@ from joint_observer.core.estimators.kalman_kernel import (
     ROWS,
     USED,
 )
-from joint_observer.core.registry import make_estimator
 from joint_observer.core.state import POSITION, StateLayout
 
 Array = NDArray[np.float64]

@@ -19,8 +19,8 @@ starts at rho = 1 and lets the search widen).
 
 Where effort u (N m) is recorded, damping d (1/s) and gain b (rad/s^2 per N m) of
 ``q'' = -d q' + b u + w`` are fitted by least squares on windowed integrals of positions
-(:func:`joint_observer.core.dynamics_fit.identify_dynamics`). Every figure is finite:
-what cannot be identified is None, with the reason.
+(:func:`joint_observer.core.identification.dynamics.identify_dynamics`). Every figure is
+finite: what cannot be identified is None, with the reason.
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
-from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.model import discretize_process_noise
+from joint_observer.core.identification.dynamics import Dynamics, identify_dynamics
+from joint_observer.core.linear.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.linear.system import discretize_process_noise
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.state import ACCELERATION, VELOCITY
@@ -526,7 +526,7 @@ def predicted_std(q: float, sigma: float, dt: float, model: JointModel | None = 
     """sqrt(diag(P)) (rad, rad/s, ...) of the steady-state Kalman filter at dt (s).
 
     ``model`` (default the white-acceleration one), zoh, Van Loan Qd and the DARE
-    (:func:`~joint_observer.core.design.steady_state_kalman`); q the model's noise
+    (:func:`~joint_observer.core.linear.design.steady_state_kalman`); q the model's noise
     intensity, sigma in rad, both > 0.
     """
     model = WhiteAcceleration() if model is None else model
