@@ -115,7 +115,8 @@ def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
     import yaml
 
     from joint_observer.core.config import parse_observer
-    from joint_observer.offline.replay import replay, write_bag
+    from joint_observer.offline.estimate_files import write_bag
+    from joint_observer.offline.replay import replay
 
     joints = list(arrays.name_sets[0])
     params = bag.parent / 'observer.yaml'

@@ -53,7 +53,8 @@ from joint_observer.cli import main
 from joint_observer.core import config
 from joint_observer.core.config import make_feedback, make_reference
 from joint_observer.core.estimators import NS_PER_S
-from joint_observer.core.stream.pipeline import JointIndex, ObserverPipeline, stamp_ns
+from joint_observer.core.stream.messages import JointIndex, stamp_ns
+from joint_observer.core.stream.pipeline import ObserverPipeline
 from joint_observer.offline.replay import replay
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -138,7 +139,7 @@ def test_replay_cli_says_it_reproduces_the_recorded_estimates(capsys):
 
 def test_replay_of_a_bag_that_starts_late_says_how_far_from_the_recording(tmp_path, capsys):
     """The bag misses the first 100 samples the live observer estimated from."""
-    from joint_observer.offline.replay import compare_recorded
+    from joint_observer.offline.comparison import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     late = copy_bag(bag, tmp_path / 'late', skip=('/joint_states', 100))
@@ -162,7 +163,7 @@ def test_replay_of_a_bag_that_starts_late_says_how_far_from_the_recording(tmp_pa
 
 
 def test_replay_of_a_bag_whose_estimates_were_recorded_late_matches_the_rest(tmp_path, capsys):
-    from joint_observer.offline.replay import compare_recorded
+    from joint_observer.offline.comparison import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     late = copy_bag(bag, tmp_path / 'late', skip=(ESTIMATES, 100))
@@ -179,7 +180,7 @@ def test_replay_of_a_bag_whose_estimates_were_recorded_late_matches_the_rest(tmp
 
 def test_replay_comparison_pairs_the_repeated_stamps_of_a_looped_bag(tmp_path):
     """The lesson bag twice, the second time 1 s after the first ended: stamps repeat."""
-    from joint_observer.offline.replay import compare_recorded
+    from joint_observer.offline.comparison import compare_recorded
 
     bag = REPO_ROOT / 'bags' / 'lesson_1dof'
     messages = list(read_messages(bag))

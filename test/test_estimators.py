@@ -1069,12 +1069,11 @@ def test_a_step_of_one_nanosecond_is_a_step(kind):
 @pytest.mark.parametrize('steady_state', [True, False])
 def test_kalman_from_a_config_takes_its_steady_state_and_initial_velocity_std(steady_state):
     from joint_observer.core import config
-    from joint_observer.core.config import registry
 
     observer = config.parse_observer({'estimator': 'kalman', 'encoder_noise': [0.01],
                                       'kalman_steady_state': steady_state,
                                       'initial_velocity_std': 3.0})
-    est = registry.make_estimator(observer)
+    est = config.make_estimator(observer)
     assert isinstance(est, Kalman)
     assert est.steady_state is steady_state
     assert est.initial_velocity_std == 3.0

@@ -24,11 +24,11 @@ from joint_observer.core.linear.system import LinearModel
 from joint_observer.core.models import DampedJoint, JointModel, WhiteAcceleration, shared_layout
 from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.state import POSITION_VELOCITY, StateLayout, derivatives
+from joint_observer.core.stream.messages import split_ns
 from joint_observer.core.stream.pipeline import (
     ObserverPipeline,
     covariance_fields,
     covariance_rows,
-    split_ns,
 )
 
 MS = 1_000_000  # ns
@@ -231,7 +231,7 @@ def test_a_model_registered_by_name_is_found_by_it(monkeypatch):
     model = registry.model_class('constant_acceleration')
     config = cfg.parse_observer({'joints': ['a'], 'output_matrix': [1.0, 0.0, 0.0],
                                  'observer_gain': [15.0, 74.0, 120.0]}, model=model)
-    assert registry.make_estimator(config).layout.names == ('q', 'qdot', 'qddot')
+    assert cfg.make_estimator(config).layout.names == ('q', 'qdot', 'qddot')
 
 
 # -- the registry ------------------------------------------------------------------------------
@@ -247,7 +247,7 @@ def test_the_estimator_choices_are_the_registered_names():
 @pytest.mark.parametrize('name', list(registry.ESTIMATORS))
 def test_the_registry_builds_each_estimator_by_its_name(name):
     config = cfg.parse_observer({'joints': ['a'], 'estimator': name})
-    estimator = registry.make_estimator(config)
+    estimator = cfg.make_estimator(config)
     assert type(estimator) is registry.ESTIMATORS[name]
     assert estimator.name == name
 

@@ -23,7 +23,9 @@ import pytest
 
 from joint_observer.core import config as cfg
 from joint_observer.core.compiled import COMPILED
-from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays, split_ns
+from joint_observer.core.stream.arrays import message_arrays
+from joint_observer.core.stream.messages import split_ns
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 MS = 1_000_000
 T0 = 50 * 1_000_000_000

@@ -330,7 +330,7 @@ def test_observer_takes_a_burst_of_samples_without_loss(ros, rate, burst):
     from reliability_fixtures import Tap, joint_state, reliable, wait_until
     from sensor_msgs.msg import JointState
 
-    from joint_observer.core.stream.pipeline import stamp_ns
+    from joint_observer.core.stream.messages import stamp_ns
     from joint_observer.nodes.observer import ObserverNode
 
     node = ros.start(ObserverNode, {'joints': ['burst_j'], 'rate': rate})

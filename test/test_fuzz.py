@@ -39,12 +39,8 @@ from joint_observer.core.errors import ConfigError, JointObserverError, ModelErr
 from joint_observer.core.estimators import GROWTH_LIMIT, EstimatorError, dt_key
 from joint_observer.core.linear.design import white_acceleration_noise
 from joint_observer.core.linear.system import discretize_process_noise
-from joint_observer.core.stream.pipeline import (
-    DROP_REASONS,
-    RESET_REASONS,
-    MessageReader,
-    ObserverPipeline,
-)
+from joint_observer.core.stream.messages import MessageReader
+from joint_observer.core.stream.pipeline import DROP_REASONS, RESET_REASONS, ObserverPipeline
 from joint_observer.core.units import NS_PER_S
 
 # numpy's overflow warnings are what these tests are about: the outcome is asserted instead

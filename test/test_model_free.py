@@ -23,7 +23,7 @@ from joint_observer.bags import BagWriter, msg_class, read_messages
 from joint_observer.cli import main
 from joint_observer.core.config import load
 from joint_observer.core.errors import BagError
-from joint_observer.core.stream.pipeline import stamp_ns
+from joint_observer.core.stream.messages import stamp_ns
 from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import joint_state_topic, read_joint_stream
 from joint_observer.offline.tuning import model_free_config

@@ -31,7 +31,8 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.stream.pipeline import DROP_REASONS, RESET_REASONS, stamp_ns
+from joint_observer.core.stream.messages import stamp_ns
+from joint_observer.core.stream.pipeline import DROP_REASONS, RESET_REASONS
 from joint_observer.live import launcher
 from joint_observer.nodes.controller import ControllerNode
 from joint_observer.nodes.observer import ObserverNode

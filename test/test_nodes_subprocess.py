@@ -38,7 +38,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from joint_observer.core.estimators import NS_PER_S
-from joint_observer.core.stream.pipeline import stamp_ns
+from joint_observer.core.stream.messages import stamp_ns
 from joint_observer.live.launcher import escalate
 from joint_observer.live.teardown import TEARDOWN_LIMIT
 from joint_observer.nodes.runtime import EXECUTOR_ENV, EXECUTORS

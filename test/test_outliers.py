@@ -24,12 +24,8 @@ from joint_observer.core.estimators import Kalman, Luenberger
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
 from joint_observer.core.plant.faults import FaultInjector, parse_faults
 from joint_observer.core.plant.simulation import JointSimulator
-from joint_observer.core.stream.pipeline import (
-    DROP_REASONS,
-    RESET_REASONS,
-    ObserverPipeline,
-    split_ns,
-)
+from joint_observer.core.stream.messages import split_ns
+from joint_observer.core.stream.pipeline import DROP_REASONS, RESET_REASONS, ObserverPipeline
 
 REPO = Path(__file__).resolve().parent.parent
 MS = 1_000_000  # ns

@@ -19,7 +19,7 @@ pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
-from joint_observer.core.stream.pipeline import split_ns
+from joint_observer.core.stream.messages import split_ns
 from joint_observer.nodes.observer import ObserverNode
 
 pytestmark = pytest.mark.ros

@@ -15,15 +15,13 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config as cfg
+from joint_observer.core.stream.messages import peak, split_ns, stamp_ns
 from joint_observer.core.stream.pipeline import (
     DROP_REASONS,
     InnovationStats,
     ObserverPipeline,
     accumulate,
     all_finite,
-    peak,
-    split_ns,
-    stamp_ns,
 )
 
 MS = 1_000_000  # ns

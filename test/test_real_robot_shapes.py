@@ -18,7 +18,8 @@ import pytest
 from joint_observer.bags import BagWriter, msg_class
 from joint_observer.cli import main
 from joint_observer.core import config as cfg
-from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays
+from joint_observer.core.stream.arrays import message_arrays
+from joint_observer.core.stream.pipeline import ObserverPipeline
 from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import read_joint_stream
 from joint_observer.offline.tuning import model_free_config

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from joint_observer.core import config as cfg
-from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays
+from joint_observer.core.stream.arrays import message_arrays
+from joint_observer.core.stream.pipeline import ObserverPipeline
 from joint_observer.core.units import NS_PER_S
 
 T0 = 1_767_225_600 * NS_PER_S

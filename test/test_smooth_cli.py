@@ -12,7 +12,7 @@ from joint_observer.cli import main
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.linear.system import LinearModel
 from joint_observer.core.smoothing.rts import smooth
-from joint_observer.core.stream.pipeline import stamp_ns
+from joint_observer.core.stream.messages import stamp_ns
 from joint_observer.offline.smoothing import SmoothResult, write_bag
 
 REPO = Path(__file__).resolve().parent.parent

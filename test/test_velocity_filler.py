@@ -31,7 +31,7 @@ from joint_observer.cdr import (
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.stream.filler import MAX_NAME_SETS, VelocityFiller
-from joint_observer.core.stream.pipeline import stamp_ns
+from joint_observer.core.stream.messages import stamp_ns
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ARM = REPO_ROOT / 'bags' / 'arm_7dof'

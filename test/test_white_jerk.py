@@ -41,7 +41,8 @@ from joint_observer.core.stream.pipeline import (
     covariance_fields,
     covariance_rows,
 )
-from joint_observer.offline.replay import replay, write_bag, write_csv
+from joint_observer.offline.estimate_files import write_bag, write_csv
+from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import read_joint_stream
 from joint_observer.offline.tuning import KINEMATIC_MODELS, model_free_config
 
@@ -291,7 +292,7 @@ def test_the_observer_node_publishes_the_acceleration_only_for_a_three_state_mod
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from joint_observer.core.stream.pipeline import stamp_ns
+    from joint_observer.core.stream.messages import stamp_ns
     from joint_observer.nodes.observer import ObserverNode
 
     probe = ros.probe()

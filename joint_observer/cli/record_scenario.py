@@ -130,7 +130,8 @@ def record_scenario(name: str, out: Path, *, duration: float, force: bool, timeo
 def check_replay(bag: Path, params: Path) -> tuple[bool, str]:
     """Replay the bag offline: does it give the recorded estimates, bit for bit? And why."""
     from joint_observer.core import config
-    from joint_observer.offline.replay import compare_recorded, format_comparison, replay
+    from joint_observer.offline.comparison import compare_recorded, format_comparison
+    from joint_observer.offline.replay import replay
 
     c = compare_recorded(bag, replay(bag, config.load(params, 'observer')))  # type: ignore[arg-type]
     if c is None:

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from joint_observer.core.config import ObserverConfig
     from joint_observer.offline.bag_commands import replay_bag
     from joint_observer.offline.fleet import is_fleet
-    from joint_observer.offline.replay import end_progress, print_progress
+    from joint_observer.offline.progress import end_progress, print_progress
 
     if args.config and is_fleet(args.bag):
         config.load(args.config, 'observer')  # a bad config refused once, not once per bag

@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from joint_observer.bags import refuse_existing
     from joint_observer.core import config as config_module
     from joint_observer.offline.bag_commands import smooth_bag
-    from joint_observer.offline.replay import end_progress, print_progress
+    from joint_observer.offline.progress import end_progress, print_progress
 
     out = Path(args.output) if args.output else None
     png = Path(args.png) if args.png else (out.with_suffix('.png') if out is not None else

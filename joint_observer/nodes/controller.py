@@ -54,7 +54,7 @@ from joint_observer.cdr import (
 from joint_observer.core.config import ControllerConfig, make_feedback, make_reference
 from joint_observer.core.plant.control import Command
 from joint_observer.core.state import POSITION, VELOCITY
-from joint_observer.core.stream.pipeline import JointIndex, split_ns, stamp_ns
+from joint_observer.core.stream.messages import JointIndex, split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch

@@ -72,7 +72,8 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.stream.pipeline import JointStateLike, ObserverPipeline, covariance_rows
+from joint_observer.core.stream.messages import JointStateLike
+from joint_observer.core.stream.pipeline import ObserverPipeline, covariance_rows
 from joint_observer.core.units import NS_PER_S
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics

@@ -77,7 +77,7 @@ from joint_observer.cdr import (
 )
 from joint_observer.core.config import SimJointConfig, make_simulator
 from joint_observer.core.plant.faults import FaultInjector, parse_faults
-from joint_observer.core.stream.pipeline import split_ns, stamp_ns
+from joint_observer.core.stream.messages import split_ns, stamp_ns
 from joint_observer.core.units import NS_PER_S
 from joint_observer.nodes.controller import STAMPED_COMMANDS
 from joint_observer.nodes.parameters import OVERRIDABLE, declare, watch

@@ -14,14 +14,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from joint_observer.core.config import parse_observer
-from joint_observer.offline.replay import (
-    compare_recorded,
-    format_comparison,
-    replay,
-    truth_figures,
-    write_bag,
-    write_csv,
-)
+from joint_observer.offline.comparison import compare_recorded, format_comparison, truth_figures
+from joint_observer.offline.estimate_files import write_bag, write_csv
+from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
 
 # the tuning (scipy.stats) and its report (matplotlib) are imported where they are used: a

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.stream.pipeline import JointIndex, JointStateLike, Readings, stamp_ns
+from joint_observer.core.stream.messages import JointIndex, JointStateLike, Readings, stamp_ns
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:

@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import sys
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,22 +27,17 @@ from joint_observer.bags import (
     ReadReport,
     find_topic,
     read_messages_tolerant,
-    readable_topics,
-    refuse_existing,
 )
 from joint_observer.bags.bulk import (
-    BulkBagWriter,
     JointStateArrays,
-    RawMessages,
-    encode_joint_states,
-    encode_joint_trajectory_points,
     read_joint_state_arrays,
 )
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
-from joint_observer.core.stream.pipeline import MessageArrays, ObserverPipeline, stamp_ns
+from joint_observer.core.stream.arrays import MessageArrays
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
@@ -200,226 +193,3 @@ def _replay_with_commands(pipeline: ObserverPipeline, messages: list[BagMessage]
                    np.array([e.effort for e in estimates]).reshape(-1, N), read, report)
 
 
-#: estimates encoded and written at a time: a buffer of some 17 MB (7 joints), which the
-#: allocator hands out again and again, where one for a whole hour (1.2 GB) would be fresh
-#: memory, whose first touch costs more than its encoding
-WRITE_SLICE = 50_000
-
-
-#: encodes the messages of some rows (a slice of the estimates): (CDR buffer, offsets)
-Encode = Callable[[slice], tuple[NDArray[np.uint8], NDArray[np.int64]]]
-
-
-def write_sliced(out: str | Path, topics: Mapping[str, tuple[str, Encode]],
-                 log_times: NDArray[np.int64], *, force: bool = False) -> None:
-    """A rosbag2 MCAP bag of topics with a message per row, :data:`WRITE_SLICE` rows at a time.
-
-    ``topics``: topic -> (message type, its encoder of a slice of rows); every topic has
-    a message per row, logged at ``log_times`` (ns).
-    """
-    with BulkBagWriter(out, force=force) as bag:
-        for topic, (msgtype, _) in topics.items():
-            bag.add_topic(topic, msgtype)
-        for a in range(0, max(len(log_times), 1), WRITE_SLICE):
-            rows = slice(a, a + WRITE_SLICE)
-            bag.write_bulk({topic: RawMessages(log_times[rows], *encode(rows))
-                            for topic, (_, encode) in topics.items()})
-
-
-def write_bag(result: ReplayResult, out: str | Path, *, force: bool = False,
-              topic: str = 'joint_states_estimated') -> None:
-    """Write the estimates as a rosbag2 MCAP bag, at the measurement's receive time.
-
-    In bulk (:func:`write_sliced`): the bytes the node's encoders give. With an
-    acceleration, also ``<topic>/acceleration``: the one-point JointTrajectory the observer
-    node publishes beside each estimate.
-    """
-    r = result
-    topics: dict[str, tuple[str, Encode]] = {topic: (JOINT_STATE, lambda rows: (
-        encode_joint_states(r.joints, r.stamps[rows], r.position[rows], r.velocity[rows],
-                            r.effort[rows])))}
-    if r.acceleration is not None:
-        acceleration = r.acceleration
-        topics[f'{topic}/acceleration'] = (JOINT_TRAJECTORY, lambda rows: (
-            encode_joint_trajectory_points(r.joints, r.stamps[rows], r.position[rows],
-                                           r.velocity[rows], acceleration[rows])))
-    write_sliced(out, topics, r.log_times, force=force)
-
-
-def write_csv(result: ReplayResult, out: str | Path, *, force: bool = False) -> None:
-    """Write the estimates as CSV: stamp (ns), then position, velocity, effort per joint.
-
-    With an acceleration, then ``<joint>/acceleration`` (rad/s^2) per joint.
-    """
-    fields = ['position', 'velocity', 'effort']
-    columns = [result.stamps, result.position, result.velocity, result.effort]
-    if result.acceleration is not None:
-        fields.append('acceleration')
-        columns.append(result.acceleration)
-    header = ['stamp_ns'] + [f'{j}/{f}' for f in fields for j in result.joints]
-    write_table(out, header, result.stamps[:, None], np.column_stack(columns[1:]), force=force)
-
-
-def write_table(out: str | Path, header: Sequence[str], ints: NDArray[np.integer],
-                values: Array, *, force: bool = False) -> None:
-    """Write a CSV: the header, then a row per stamp.
-
-    Each row holds its integer columns ``ints`` (T, k), then its ``values`` (T, m) as Python
-    reprs, so every float64 reads back as it was.
-    """
-    refuse_existing(out, force=force)
-    with Path(out).open('w', encoding='utf-8') as f:
-        f.write(','.join(header) + '\n')
-        for whole, row in zip(ints, values, strict=True):
-            f.write(','.join([*(str(int(i)) for i in whole), *(repr(float(v)) for v in row)])
-                    + '\n')
-
-
-def print_progress(done: int, total: int, *, label: str = 'replay', unit: str = 'messages'
-                   ) -> None:
-    """A progress line on stderr, redrawn in place on a terminal."""
-    if sys.stderr.isatty():
-        sys.stderr.write(f'\r{label} {done}/{total} {unit} ({100 * done / max(total, 1):.0f}%)')
-        sys.stderr.flush()
-
-
-def end_progress() -> None:
-    """End the line :func:`print_progress` redraws, on a terminal."""
-    if sys.stderr.isatty():
-        sys.stderr.write('\n')
-
-
-@dataclass(frozen=True)
-class RecordedComparison:
-    """A replay's estimates against the estimates a live observer recorded in the same bag.
-
-    Compared by stamp, joints by name. ``identical``: equal bit for bit in position,
-    velocity and effort. The maxima are over the stamps both have.
-    """
-
-    topic: str  # the recorded estimates' topic
-    replayed: int
-    recorded: int
-    common: int
-    identical: int
-    first_different: int  # common stamps, in order, identical before the first that is not
-    max_position: float  # rad
-    max_velocity: float  # rad/s
-    last_velocity: float  # rad/s, at the last common stamp
-    head_start: float  # s of stamps the recorded estimates begin before the replayed ones
-
-    @property
-    def bit_for_bit(self) -> bool:
-        """Every estimate of each side has its twin on the other, equal bit for bit."""
-        return self.replayed == self.recorded == self.common == self.identical
-
-
-def recorded_estimates_topic(result: ReplayResult) -> str:
-    """The topic of the live estimates of ``result.topic``: ``<topic>_estimated``."""
-    return f'{result.topic}_estimated'
-
-
-def compare_recorded(bag: str | Path, result: ReplayResult) -> RecordedComparison | None:
-    """Compare ``result`` with the bag's recorded estimates; None if it has none to compare.
-
-    Paired by stamp, the k-th estimate of a stamp with the k-th (a stream that jumped back
-    in time repeats stamps). None too when a recorded estimate does not carry exactly the
-    replayed joints, each with a position, velocity and effort (another observer
-    configuration, or not an observer's estimate: nothing to compare joint for joint).
-    "Identical" is bit for bit: the same float64 bytes.
-    """
-    topic = recorded_estimates_topic(result)
-    if topic not in readable_topics(bag):
-        return None
-    messages, _ = read_messages_tolerant(bag, [topic])
-    recorded: dict[int, list[tuple[Array, Array, Array]]] = {}
-    for m in messages:
-        msg: Any = m.msg  # a rosbags JointState
-        names = list(msg.name)
-        if sorted(names) != sorted(result.joints) or len(set(names)) != len(names) or any(
-                len(getattr(msg, f)) != len(names) for f in ('position', 'velocity', 'effort')):
-            return None
-        order = [names.index(j) for j in result.joints]
-        recorded.setdefault(stamp_ns(msg.header.stamp), []).append((
-            np.asarray(msg.position, dtype=np.float64)[order],
-            np.asarray(msg.velocity, dtype=np.float64)[order],
-            np.asarray(msg.effort, dtype=np.float64)[order]))
-    stamps = result.stamps.tolist()
-    taken: Counter[int] = Counter()
-    same, dq, dv, common = [], [0.0], [0.0], 0
-    for k, stamp in enumerate(stamps):
-        twins = recorded.get(stamp, [])
-        if taken[stamp] >= len(twins):  # no recorded twin left
-            continue
-        q, v, e = twins[taken[stamp]]
-        taken[stamp] += 1
-        common += 1
-        same.append(q.tobytes() == result.position[k].tobytes()
-                    and v.tobytes() == result.velocity[k].tobytes()
-                    and e.tobytes() == result.effort[k].tobytes())
-        dq.append(float(np.max(np.abs(q - result.position[k]), initial=0.0)))
-        dv.append(float(np.max(np.abs(v - result.velocity[k]), initial=0.0)))
-    head = (min(stamps) - min(recorded)) / 1e9 if stamps and recorded else 0.0
-    return RecordedComparison(
-        topic=topic, replayed=len(stamps), recorded=len(messages), common=common,
-        identical=sum(same), first_different=next((i for i, ok in enumerate(same) if not ok),
-                                                  len(same)),
-        max_position=max(dq), max_velocity=max(dv), last_velocity=dv[-1],
-        head_start=max(0.0, head))
-
-
-def format_comparison(c: RecordedComparison) -> str:
-    """How the replay agrees with the recorded estimates; when not exactly, by how much and why."""
-    line = (f'against the recorded {c.topic}: {c.common} of {c.replayed} replayed stamps '
-            f'recorded ({c.recorded} recorded), {c.identical} identical bit for bit')
-    if c.bit_for_bit:
-        return line + ': the replay reproduces the live observer exactly'
-    lines = [line, (f'  max |difference| position {c.max_position:.2e} rad, velocity '
-                    f'{c.max_velocity:.2e} rad/s; at the last common stamp '
-                    f'{c.last_velocity:.2e} rad/s')]
-    if c.head_start > 0:
-        lines.append(f'  the recorded estimates begin {c.head_start:.3f} s of stamps before the '
-                     "replayed ones: the live observer ran before the bag's first sample")
-    if c.replayed > c.common:
-        lines.append(f'  {c.replayed - c.common} replayed estimates were not recorded (the '
-                     'recording of the estimates began later, or lost them)')
-    if c.recorded > c.common and not c.head_start:
-        lines.append(f'  {c.recorded - c.common} recorded estimates have no replayed twin '
-                     '(samples the live observer used and this replay did not: lost from the '
-                     'bag, or dropped here)')
-    if c.first_different == 0 and c.common and not c.head_start:
-        lines.append('  the first estimate differs already: the live observer had samples '
-                     'before the bag has any, or other parameters than these (--config)')
-    return '\n'.join(lines)
-
-
-def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig, *,
-                  transient: float = 1.0) -> str:
-    """The evaluation of the replayed estimates against the bag's ground truth, as text.
-
-    Empty if the bag has no ``joint_states_true``: a real robot's bag has none.
-    """
-    from dataclasses import replace
-
-    from joint_observer.offline.figures import (
-        EvaluationError,
-        Series,
-        evaluate,
-        format_evaluation,
-        has_truth,
-        load_run,
-    )
-
-    if not has_truth(bag, result.topic):  # the bag is not read just to find none
-        return ''
-    data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
-    if len(data.true) < 2:
-        return ''
-    estimated = Series(result.stamps, result.position, result.velocity, result.effort)
-    try:
-        ev = evaluate(replace(data, estimated=estimated),
-                      sigma=np.sqrt(config.measurement_variance),
-                      Ts=1.0 / config.rate, transient=transient)
-    except EvaluationError as exc:
-        return f'no figures against ground truth: {exc}'
-    return format_evaluation(ev)

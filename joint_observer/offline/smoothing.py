@@ -39,15 +39,10 @@ from joint_observer.core.errors import BagError
 from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.smoothing.rts import Smoothed, smooth
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
-from joint_observer.core.stream.pipeline import reads_effort
+from joint_observer.core.stream.messages import reads_effort
 from joint_observer.core.units import NS_PER_S
-from joint_observer.offline.replay import (
-    JOINT_STATE,
-    JOINT_TRAJECTORY,
-    Encode,
-    write_sliced,
-    write_table,
-)
+from joint_observer.offline.estimate_files import Encode, write_sliced, write_table
+from joint_observer.offline.replay import JOINT_STATE, JOINT_TRAJECTORY
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:

@@ -21,7 +21,7 @@ from joint_observer.bags import find_topic, readable_topics
 from joint_observer.bags.bulk import JointStateArrays, read_joint_state_arrays
 from joint_observer.bags.topics import describe_topics
 from joint_observer.core.errors import BagError
-from joint_observer.core.stream.pipeline import INDEX_NAME, JointIndex
+from joint_observer.core.stream.messages import INDEX_NAME, JointIndex
 
 if TYPE_CHECKING:
     from pathlib import Path

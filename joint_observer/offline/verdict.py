@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.stream.pipeline import JointIndex, stamp_ns
+from joint_observer.core.stream.messages import JointIndex, stamp_ns
 from joint_observer.core.units import NS_PER_S
 
 Array = NDArray[np.float64]

@@ -34,7 +34,7 @@ from joint_observer.bags.source import resolve
 from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
 from joint_observer.bags.topics import resolve_topic
 from joint_observer.core.errors import BagError
-from joint_observer.core.stream.pipeline import MessageArrays, message_arrays
+from joint_observer.core.stream.arrays import MessageArrays, message_arrays
 
 if sys.version_info >= (3, 14):  # as joint_observer.bags.mcap_scan
     from compression import zstd
@@ -59,7 +59,7 @@ _U64 = struct.Struct('<Q')
 class JointStateArrays(MessageArrays):
     """The messages of one JointState topic of a bag, row ``i`` the ``i``-th message.
 
-    The fields of :class:`~joint_observer.core.stream.pipeline.MessageArrays` (log_time and stamp
+    The fields of :class:`~joint_observer.core.stream.arrays.MessageArrays` (log_time and stamp
     in ns, name_sets and name_index, position/velocity/effort (T, W) float64 NaN past each
     row's ``*_length``), where a message that does not decode has stamp 0, name_index -1
     and lengths 0, plus:

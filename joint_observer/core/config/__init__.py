@@ -11,45 +11,55 @@ This package's namespace is the config's API: its public names are re-exported h
 """
 
 
-from joint_observer.core.config.parsing import (
-    ANY_JOINT,
-    CONTROLLER,
-    FILLER_PER_JOINT,
-    INF,
-    OBSERVER,
-    PARSERS,
-    ROS_OWN,
-    ROS_OWN_PREFIX,
-    SCHEMAS,
-    SIM_JOINT,
-    VELOCITY_FILLER,
-    ControllerConfig,
-    JointModelConfig,
-    Kind,
-    ObserverConfig,
-    Param,
-    Scalar,
-    SimJointConfig,
-    VelocityFillerConfig,
-    check_values,
-    coerce,
-    kalman_noise,
-    load,
+from joint_observer.core.config.factories import (
     make_estimator,
     make_feedback,
     make_reference,
     make_simulator,
+)
+from joint_observer.core.config.params_file import (
+    ROS_OWN,
+    ROS_OWN_PREFIX,
+    load,
     node_params,
+    read_params_file,
+    ros_own,
+)
+from joint_observer.core.config.parsing import (
+    PARSERS,
+    ControllerConfig,
+    JointModelConfig,
+    ObserverConfig,
+    SimJointConfig,
+    VelocityFillerConfig,
     parse,
     parse_controller,
     parse_observer,
     parse_sim_joint,
     parse_velocity_filler,
+    updated,
+)
+from joint_observer.core.config.schemas import (
+    ANY_JOINT,
+    CONTROLLER,
+    FILLER_PER_JOINT,
+    OBSERVER,
+    SCHEMAS,
+    SIM_JOINT,
+    VELOCITY_FILLER,
+)
+from joint_observer.core.errors import ConfigError
+from joint_observer.core.estimators.kalman import kalman_noise
+from joint_observer.core.schema import (
+    INF,
+    Kind,
+    Param,
+    Scalar,
+    by_name,
+    check_values,
+    coerce,
     per_joint,
     per_joint_gain,
-    read_params_file,
-    ros_own,
-    updated,
 )
 
 __all__ = [
@@ -64,6 +74,7 @@ __all__ = [
     'SCHEMAS',
     'SIM_JOINT',
     'VELOCITY_FILLER',
+    'ConfigError',
     'ControllerConfig',
     'JointModelConfig',
     'Kind',
@@ -72,6 +83,7 @@ __all__ = [
     'Scalar',
     'SimJointConfig',
     'VelocityFillerConfig',
+    'by_name',
     'check_values',
     'coerce',
     'kalman_noise',

@@ -1,15 +1,12 @@
-"""Typed, validated configuration of the three nodes: one source of truth for every parameter.
+"""The typed, validated configs of the nodes, and the parsers that build them from raw values.
 
-Each node has a schema (:data:`SIM_JOINT`, :data:`OBSERVER`, :data:`CONTROLLER`): the
-parameter names, ROS types, defaults, units, allowed ranges and descriptions, assembled
-here from the node's own parameters and those its model (:mod:`joint_observer.core.models`)
-and the estimators (:mod:`joint_observer.core.estimators`) declare, as
-:mod:`joint_observer.core.config.registry` lists them. The nodes declare their ROS parameters
-from it; the CLI reads the same ROS 2 params YAML (``node_name: {ros__parameters: {...}}``).
-:func:`parse` turns raw values into a frozen config (coercion: :mod:`.schema`), and every
-refusal is a :class:`ConfigError` that names the parameter, the value given and what is
-allowed. The estimators and the simulator build themselves from these configs
-(``from_config``); :func:`make_estimator` and the other factories only call them.
+:func:`parse` checks raw values (a params file's section, a ROS parameter set) against the
+node's schema (:mod:`.schemas`; coercion: :mod:`joint_observer.core.schema`) and returns a
+frozen config; every refusal is a :class:`ConfigError` that names the parameter, the value
+given and what is allowed. The estimators and the models build themselves from these
+configs through the protocols they declare (``from_config``); :mod:`.factories` calls them.
+A type and its parser are one job here: the velocity filler's config parses the observer
+config of each set of joints it meets (:meth:`VelocityFillerConfig.observer`).
 
 Per-joint parameters are arrays holding one value (the same for every joint) or one per
 joint in the order of ``joints``; gain matrices and states are flat arrays of n values
@@ -20,38 +17,32 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, cast
+from typing import Any, Literal, cast
 
 import numpy as np
-import yaml
-
-if TYPE_CHECKING:
-    from joint_observer.core.estimators import Estimator
-    from joint_observer.core.plant.control import Reference, StateFeedback
-    from joint_observer.core.plant.simulation import JointSimulator
 
 from joint_observer.core.config import registry
+from joint_observer.core.config.schemas import (
+    ANY_JOINT,
+    CONTROLLER,
+    FILLER_PER_JOINT,
+    FILLER_SHARED,
+    OBSERVER,
+    SCHEMAS,
+    SIM_JOINT,
+    VELOCITY_FILLER,
+)
 from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import gate
-from joint_observer.core.estimators.kalman import Kalman, kalman_noise
+from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.linear.design import place_each
 from joint_observer.core.linear.system import Discretization, LinearModel, require_observable
-from joint_observer.core.models.base import (
-    COUNTS_PER_REVOLUTION,
-    DISCRETIZATION,
-    ENCODER_NOISE,
-    PROCESS_NOISE,
-    JointModel,
-)
+from joint_observer.core.models.base import JointModel
 from joint_observer.core.plant.faults import parse_faults
 from joint_observer.core.schema import (
-    INF,
     Array,
-    Kind,
     Param,
-    Scalar,
     by_name,
     check_values,
     coerce,
@@ -60,151 +51,6 @@ from joint_observer.core.schema import (
     refuse,
 )
 from joint_observer.core.state import POSITION, VELOCITY, StateLayout
-
-__all__ = [
-    'CONTROLLER', 'INF', 'OBSERVER', 'PARSERS', 'ROS_OWN', 'ROS_OWN_PREFIX', 'SCHEMAS',
-    'SIM_JOINT', 'VELOCITY_FILLER', 'ControllerConfig', 'JointModelConfig', 'Kind',
-    'ObserverConfig', 'Param', 'Scalar', 'SimJointConfig', 'VelocityFillerConfig',
-    'check_values', 'coerce', 'kalman_noise', 'load', 'make_estimator', 'make_feedback',
-    'make_reference', 'make_simulator', 'node_params', 'parse', 'parse_controller',
-    'parse_observer', 'parse_sim_joint', 'parse_velocity_filler', 'per_joint',
-    'per_joint_gain', 'read_params_file', 'ros_own', 'updated',
-]
-
-
-def _joints(default: tuple[str, ...] = ('joint1',)) -> Param:
-    return Param('joints', 'string_array', list(default), 'names of the joints, in the order of '
-                 'every per-joint array and of effort_commands', read_only=True)
-
-
-def _models_text() -> str:
-    """Each model of the registry: its name and its docstring's first line."""
-    texts = []
-    for cls in registry.MODELS.values():
-        line = (cls.__doc__ or '').strip().split('\n', 1)[0].rstrip('.')
-        texts.append(f'{cls.name} ({line[:1].lower()}{line[1:]})' if line else cls.name)
-    return ' or '.join(texts)
-
-
-def _model(default: type[JointModel]) -> tuple[Param, ...]:
-    """The ``model`` parameter, the parameters every model declares, the discretization."""
-    return (Param('model', 'string', default.name, f"the joints' model: {_models_text()}",
-                  choices=tuple(registry.MODELS), read_only=True),
-            *registry.model_params(), DISCRETIZATION)
-#: the encoder's noise and resolution, and the model's process noise
-_NOISE = (ENCODER_NOISE, COUNTS_PER_REVOLUTION, PROCESS_NOISE)
-
-
-SIM_JOINT: tuple[Param, ...] = (
-    _joints(),
-    Param('rate', 'double', 1000.0, 'integration and encoder sample rate', 'Hz', 1.0, 100000.0),
-    *_model(registry.PLANT_MODEL),
-    *_NOISE,
-    Param('initial_position', 'double_array', [0.5], 'initial joint position', 'rad', -1e4, 1e4),
-    Param('initial_velocity', 'double_array', [0.0], 'initial joint velocity', 'rad/s', -1e4, 1e4),
-    Param('seed', 'integer', 0, 'seed of every random draw', '', 0, 2 ** 63 - 1),
-    Param('command_timeout', 'double', 0.1, 'zero torque when effort_commands stop this long',
-          's', 1e-6, 3600.0),
-    Param('publish_truth', 'bool', True, 'publish joint_states_true (ground truth)'),
-    Param('faults', 'string_array', [], 'faults to inject, KIND@T[+ARG] (see core.faults): '
-          'dropout, nan, inf, duplicate, reorder, jump, spike, step'),
-    Param('start_subscribers', 'integer', 0, 'the first sample waits (the joint at rest) until '
-          'joint_states_true has this many subscribers: a recorder that must see the run from '
-          'its start; 0 starts at once', '', 0, 1000, read_only=True),
-    Param('lockstep', 'bool', False, 'take sample k+1 only once the command answering sample k '
-          'has come on effort_commands_stamped, and publish /clock (from 1 s): the loop runs as '
-          'fast as the machine allows and loses no sample; the observer and controller need '
-          'use_sim_time and reliable QoS', read_only=True),
-    Param('lockstep_subscribers', 'integer', 1, 'lockstep: subscribers joint_states must have '
-          'before sample 0 (the observer; 2 with a recorder that must not miss the start, '
-          'which must then also subscribe joint_states_true)', '', 1, 1000, read_only=True),
-)
-
-OBSERVER: tuple[Param, ...] = (
-    _joints(),
-    Param('estimator', 'string', registry.DEFAULT_ESTIMATOR, 'estimation algorithm',
-          choices=registry.ESTIMATOR_CHOICES),
-    Param('rate', 'double', 1000.0, "nominal encoder rate, at which the observer's "
-          'stability is checked', 'Hz', 1.0, 100000.0),
-    *_model(registry.OBSERVER_MODEL),
-    *_NOISE,
-    Param('output_matrix', 'double_array', [], 'C of y = C x: what the sensor measures, one '
-          'value per state (an encoder: [1, 0] for [q, qdot]); empty: the encoder of the '
-          "model's states, [1, 0, ...]", '', -1e9, 1e9),
-    *registry.estimator_params(),
-    Param('input_source', 'string', 'none', 'where the torque for the prediction comes '
-          'from (a model with an input: damped_joint)',
-          choices=('none', 'joint_states', 'effort_commands')),
-    Param('joints_by_index', 'bool', False, 'read joint i of joints from entry i of every '
-          'message, whatever its name list says (a driver that publishes no names); joints '
-          'then only names the outputs', read_only=True),
-    Param('timeout', 'double', 0.1, 'a gap in the samples longer than this resets the estimate',
-          's', 1e-6, 3600.0),
-    Param('max_effort', 'double', 1e6, 'efforts beyond +-this are rejected (input_source '
-          'joint_states or effort_commands)', 'N m', 0.0, 1e308),
-    Param('max_position', 'double', 1e4, 'positions beyond +-this are rejected', 'rad', 0.0, 1e12),
-    *gate.PARAMS,
-    Param('max_future', 'double', 1.0, 'stamps ahead of the node clock by more than this are '
-          'rejected', 's', 0.0, 1e9),
-    Param('diagnostics_period', 'double', 1.0, 'period of /diagnostics', 's', 0.01, 3600.0),
-    Param('initial_estimate', 'double_array', [], 'x_hat at the first sample after start, '
-          "one value per state ([q, qdot]: the lesson's lab's [0, 0]) for every joint or per "
-          'joint; empty: from the first reading. After a reset the estimate starts from the '
-          'reading', 'rad, rad/s, ...',
-          -1e4, 1e4),
-)
-
-CONTROLLER: tuple[Param, ...] = (
-    _joints(),
-    Param('feedback_gain', 'double_array', [3.0, 2.0], 'state-feedback gain K = [k1, k2], for '
-          'every joint or per joint', 'N m/rad, N m s/rad', -1e9, 1e9),
-    Param('feedback_poles', 'double_array', [], 'if set: closed-loop poles (real, 1/s) placed '
-          'instead of feedback_gain', '1/s', -1e9, 1e9),
-    *registry.PLANT_MODEL.params,
-    Param('effort_min', 'double_array', [-10.0], 'lower torque limit', 'N m', -1e9, 1e9),
-    Param('effort_max', 'double_array', [10.0], 'upper torque limit', 'N m', -1e9, 1e9),
-    Param('rate', 'double', 1000.0, 'expected estimate rate', 'Hz', 1.0, 100000.0),
-    Param('estimate_timeout', 'double', 0.05, 'zero torque when the estimate is older than '
-          'this', 's', 1e-6, 3600.0),
-    Param('reference', 'string', 'constant', 'reference position',
-          choices=('constant', 'step', 'sine')),
-    Param('reference_offset', 'double_array', [0.0], 'reference position offset', 'rad',
-          -1e4, 1e4),
-    Param('reference_amplitude', 'double_array', [0.0], 'step height or sine amplitude', 'rad',
-          -1e4, 1e4),
-    Param('reference_frequency', 'double', 0.5, 'sine frequency', 'Hz', 0.0, 1e3),
-    Param('reference_step_time', 'double', 1.0, 'time of the step after the first estimate',
-          's', 0.0, 1e6),
-    Param('feedforward', 'bool', False, "add u_ff = (q_ref'' + d q_ref') / b"),
-    Param('allow_multiple_estimators', 'bool', False, 'act on joint_states_estimated while '
-          'more than one node publishes it; false: zero torque until one is left (two '
-          'sources, e.g. a second observer, would be mixed)'),
-)
-
-#: the joints the velocity filler's per-joint values are for; this name stands for the others
-ANY_JOINT = '*'
-#: the filler's per-joint parameters: one value, or one per entry of its ``joints``
-FILLER_PER_JOINT = tuple(p.name for p in _NOISE)
-#: the observer parameters the velocity filler takes as they are, for every name set
-_FILLER_SHARED = ('rate', 'discretization', *FILLER_PER_JOINT,
-                  *(p.name for p in Kalman.params), *(p.name for p in gate.PARAMS),
-                  'timeout', 'max_position', 'max_future', 'diagnostics_period')
-
-VELOCITY_FILLER: tuple[Param, ...] = (
-    Param('joints', 'string_array', [ANY_JOINT], 'the joints the per-joint values '
-          '(encoder_noise, process_noise, counts_per_revolution) are for, in their order; '
-          f'{ANY_JOINT!r} stands for every joint not listed (and those of messages without '
-          'names); velocity is filled for every joint of each message whatever this lists',
-          read_only=True),
-    *(by_name(OBSERVER, name) for name in _FILLER_SHARED),
-    Param('keep_reported_velocity', 'bool', False, 'keep the finite velocities the message '
-          'reports and fill only the missing or non-finite ones; false fills every joint '
-          'from the estimate'),
-)
-
-SCHEMAS: dict[str, tuple[Param, ...]] = {
-    'sim_joint': SIM_JOINT, 'observer': OBSERVER, 'controller': CONTROLLER,
-    'velocity_filler': VELOCITY_FILLER}
 
 
 # -- joints ---------------------------------------------------------------------------------------
@@ -371,7 +217,7 @@ class VelocityFillerConfig(JointModelConfig):
         listed = self.joints
         fallback = listed.index(ANY_JOINT) if ANY_JOINT in listed else 0
         where = [fallback if by_index or j not in listed else listed.index(j) for j in joints]
-        raw = {name: self.values[name] for name in _FILLER_SHARED}
+        raw = {name: self.values[name] for name in FILLER_SHARED}
         for name in FILLER_PER_JOINT:
             values = self.values[name]
             raw[name] = values if len(values) == 1 else [values[i] for i in where]
@@ -562,96 +408,3 @@ def updated(config: JointModelConfig, node: str, changes: Mapping[str, Any]) -> 
     return parse(node, {**config.values, **changes}, model=config.model)
 
 
-# -- params files ---------------------------------------------------------------------------------
-def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read a ROS 2 params YAML: {node name: ros__parameters} (names without a leading '/')."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding='utf-8')
-    except OSError as exc:
-        msg = f'cannot read params file {path}: {exc.strerror or exc}'
-        raise ConfigError(msg) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        msg = f'params file {path} is not valid YAML{where}: {getattr(exc, "problem", exc)}'
-        raise ConfigError(msg) from None
-    if not isinstance(data, dict):
-        msg = f'params file {path}: expected a mapping of node names to ros__parameters'
-        raise ConfigError(msg)
-    sections: dict[str, dict[str, Any]] = {}
-    for node, body in data.items():
-        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
-            msg = f'params file {path}: section {node!r} has no ros__parameters mapping'
-            raise ConfigError(msg)
-        sections[str(node).lstrip('/')] = dict(body['ros__parameters'])
-    return sections
-
-
-#: parameters rclpy itself declares or accepts on every node, and the QoS overrides' prefix
-ROS_OWN = ('use_sim_time', 'start_type_description_service')
-ROS_OWN_PREFIX = 'qos_overrides.'
-
-
-def ros_own(name: str) -> bool:
-    """Whether parameter ``name`` is rclpy's (``use_sim_time``, a QoS override), not ours."""
-    return name in ROS_OWN or name.startswith(ROS_OWN_PREFIX)
-
-
-def node_params(path: str | Path, node: str) -> dict[str, Any]:
-    """The raw parameters for ``node`` in a params file: its section over the ``/**`` one.
-
-    A section named with a namespace (``ns/observer``) also matches. Refuses a file that
-    has neither, naming the sections it has. rclpy's own parameters (:func:`ros_own`) are
-    left out: the node's rclpy takes them.
-    """
-    sections = read_params_file(path)
-    mine = [k for k in sections if k == node or k.endswith('/' + node)]
-    if not mine and '**' not in sections:
-        msg = (f'params file {path} has no section for node {node!r} '
-               f'(found: {", ".join(sections) or "none"})')
-        raise ConfigError(msg)
-    merged = dict(sections.get('**', {}))
-    for key in mine:
-        merged.update(sections[key])
-    return {name: value for name, value in merged.items() if not ros_own(name)}
-
-
-def load(path: str | Path, node: str) -> JointModelConfig:
-    """Read and validate ``node``'s parameters from a params file."""
-    try:
-        return parse(node, node_params(path, node))
-    except ConfigError as exc:
-        msg = f'{path} [{node}]: {exc}'
-        raise ConfigError(msg) from None
-
-
-def make_estimator(config: ObserverConfig) -> Estimator:
-    """The estimator the observer config asks for, built by its class from the config."""
-    return registry.estimator_class(config.estimator).from_config(config)
-
-
-def make_simulator(config: SimJointConfig) -> JointSimulator:
-    """The simulated joints of a sim_joint config."""
-    from joint_observer.core.plant.simulation import JointSimulator
-
-    return JointSimulator.from_config(config)
-
-
-def make_feedback(config: ControllerConfig) -> StateFeedback:
-    """The control law of a controller config."""
-    from joint_observer.core.plant.control import StateFeedback
-
-    return StateFeedback(config.K, effort_min=config.effort_min, effort_max=config.effort_max,
-                         timeout=config.estimate_timeout)
-
-
-def make_reference(config: ControllerConfig) -> Reference:
-    """The reference trajectory of a controller config."""
-    from joint_observer.core.plant.control import Reference
-
-    return Reference(kind=config.reference, offset=config.reference_offset,
-                     amplitude=config.reference_amplitude,
-                     frequency=config.reference_frequency, step_time=config.reference_step_time)

@@ -34,7 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.config import VelocityFillerConfig
-from joint_observer.core.stream.pipeline import INDEX_NAME, JointStateLike, ObserverPipeline
+from joint_observer.core.stream.messages import INDEX_NAME, JointStateLike
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 Array = NDArray[np.float64]
 #: name sets (with their pipelines) remembered at once

@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from collections.abc import Callable
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
 from joint_observer.core.config import ObserverConfig, make_estimator
@@ -35,9 +33,19 @@ from joint_observer.core.estimators.kalman_kernel import (
     USED,
 )
 from joint_observer.core.state import POSITION, StateLayout
+from joint_observer.core.stream.arrays import (
+    MessageArrays,
+    StreamEstimates,
+    plain_messages,
+)
+from joint_observer.core.stream.messages import (
+    LARGEST,
+    JointStateLike,
+    MessageReader,
+    reads_effort,
+)
 
 Array = NDArray[np.float64]
-LARGEST = float(np.finfo(np.float64).max)
 
 #: why a sample was not used
 DROP_REASONS: tuple[str, ...] = (
@@ -55,60 +63,6 @@ RESET_REASONS: tuple[str, ...] = ('gap', 'time_jump_backward', 'request', 'non_f
 PREPARED_PERIODS = 4
 #: the field after the covariance entries in each joint's covariance row
 INNOVATION_FIELD = 'innovation'
-
-#: the input_source whose filter takes the JointState's effort as its input
-EFFORT_INPUT = 'joint_states'
-
-
-def reads_effort(input_source: str) -> bool:
-    """Whether a JointState's ``effort`` is read at all: only as the filter's input.
-
-    The one rule for every reader of JointState (the nodes, the filler, replay, smooth):
-    with any other ``input_source`` (``none``: every kinematic model, the no-config
-    default; ``effort_commands``) the field is never looked at, so a NaN, missing or short
-    effort (ros2_control's joint_state_broadcaster publishes NaN for a joint without an
-    effort interface) drops nothing. With ``joint_states`` it is the filter's input, and a
-    message whose effort is short, non-finite or out of range is a counted drop
-    (``effort_length``, ``non_finite_effort``, ``effort_out_of_range``).
-    """
-    return input_source == EFFORT_INPUT
-
-
-Readings = Sequence[float] | Array  # a float64[] field: a list or array.array (rclpy), numpy
-
-
-class TimeLike(Protocol):
-    """What is read of a builtin_interfaces/Time (rclpy or rosbags alike)."""
-
-    sec: int
-    nanosec: int
-
-
-class HeaderLike(Protocol):
-    """What is read of a std_msgs/Header."""
-
-    stamp: TimeLike
-
-
-class JointStateLike(Protocol):
-    """What is read of a sensor_msgs/JointState (rclpy or rosbags alike)."""
-
-    header: HeaderLike
-    name: Sequence[str]
-    position: Readings
-    velocity: Readings
-    effort: Readings
-
-
-def stamp_ns(stamp: TimeLike) -> int:
-    """A builtin_interfaces/Time-like ``stamp`` (sec, nanosec) as integer nanoseconds."""
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
-
-
-def split_ns(t: int) -> tuple[int, int]:
-    """Integer nanoseconds as (sec, nanosec) for a builtin_interfaces/Time."""
-    sec, nanosec = divmod(int(t), NS_PER_S)
-    return sec, nanosec
 
 
 def covariance_fields(layout: StateLayout) -> tuple[str, ...]:
@@ -135,120 +89,6 @@ def covariance_rows(estimate: Estimate, layout: StateLayout, out: Array | None =
         rows[:, k] = P[:, i, j]
     rows[:, len(entries)] = 0.0 if estimate.innovation is None else estimate.innovation
     return rows
-
-
-class Sample(NamedTuple):
-    """One usable measurement: stamp (ns), position (N,) rad, effort (N,) N m or None.
-
-    A named tuple: built once per message, at a third of a frozen dataclass's cost.
-    """
-
-    stamp: int
-    position: Array
-    effort: Array | None
-
-
-#: the name of joint i of a stream that names none (read by index): the outputs' names say so
-INDEX_NAME = 'index_{}'
-
-
-class JointIndex:
-    """Where each configured joint sits in a message's name list, cached per name list."""
-
-    def __init__(self, joints: tuple[str, ...], *, by_index: bool = False) -> None:
-        """Index for ``joints`` (the observer's order); ``by_index``: entry i is joint i."""
-        self.joints = joints
-        self.by_index = by_index
-        self._identity = np.arange(len(joints), dtype=np.intp)
-        self._cache: dict[tuple[str, ...], NDArray[np.intp] | str] = {}
-
-    def names(self, names: Sequence[str], n_values: int) -> tuple[str, ...]:
-        """A message's name list; by index, n_values unnamed entries if it names none."""
-        if self.by_index and not names:
-            return ('',) * n_values
-        return tuple(names)
-
-    def lookup(self, names: tuple[str, ...]) -> NDArray[np.intp] | str:
-        """Indices into ``names`` for each joint, or the drop reason for this name list."""
-        hit = self._cache.get(names)
-        if hit is None:
-            hit = self._build(names)
-            if len(self._cache) < 64:
-                self._cache[names] = hit
-        return hit
-
-    def _build(self, names: tuple[str, ...]) -> NDArray[np.intp] | str:
-        if self.by_index:
-            return self._identity if len(names) == len(self.joints) else 'length_mismatch'
-        if not names:
-            return 'empty'
-        if len(set(names)) != len(names):
-            return 'duplicate_name'
-        where = {n: i for i, n in enumerate(names)}
-        found = [where.get(j) for j in self.joints]
-        if all(i is None for i in found):
-            return 'other_joints'
-        if any(i is None for i in found):
-            return 'missing_joint'
-        return np.array(found, dtype=np.intp)
-
-
-def _values(field: ArrayLike) -> Array:
-    return np.asarray(field, dtype=np.float64)
-
-
-class MessageReader:
-    """Turns JointState-like messages into :class:`Sample` or a drop reason."""
-
-    def __init__(self, joints: tuple[str, ...], *, max_position: float,
-                 max_future: float, use_effort: bool, max_effort: float = np.inf,
-                 by_index: bool = False) -> None:
-        """Read ``joints``, in this order, from JointState-like messages.
-
-        ``by_index``: joint i is entry i of every message, whatever its names (a driver that
-        publishes an empty name list; a message must then carry exactly len(joints) values).
-        Positions beyond ``max_position`` (rad), efforts beyond ``max_effort`` (N m) and
-        stamps ahead of the receiver's clock by more than ``max_future`` (s) are refused.
-        ``use_effort`` (:func:`reads_effort`): the effort is read, its length and values
-        checked; without it the field is ignored whatever it holds.
-        """
-        self.index = JointIndex(joints, by_index=by_index)
-        # at most the largest float: with an infinite bound, |inf| <= bound would let inf in
-        self.max_effort = min(max_effort, LARGEST)
-        self.max_position = min(max_position, LARGEST)
-        self.max_future_ns = int(max_future * NS_PER_S)
-        self.use_effort = use_effort
-
-    def read(self, msg: JointStateLike, now: int | None = None) -> Sample | str:  # noqa: PLR0911 - a return per drop reason
-        """Return the sample in the configured joint order, or why it cannot be used."""
-        position = _values(msg.position)
-        names = self.index.names(msg.name, len(position))
-        n = len(names)
-        if position.shape != (n,):
-            return 'empty' if n == 0 else 'length_mismatch'
-        if len(msg.velocity) not in (0, n):
-            return 'velocity_length'
-        if self.use_effort and len(msg.effort) not in (0, n):
-            return 'effort_length'
-        idx = self.index.lookup(names)
-        if isinstance(idx, str):
-            return idx
-        q = position[idx]
-        # one compiled pass for the common case: the peak is NaN if any value is NaN
-        if not peak(q) <= self.max_position:
-            return 'non_finite' if not np.isfinite(q).all() else 'out_of_range'
-        effort = None
-        if self.use_effort and len(msg.effort):
-            effort = _values(msg.effort)[idx]
-            if not peak(effort) <= self.max_effort:
-                finite = np.isfinite(effort).all()
-                return 'effort_out_of_range' if finite else 'non_finite_effort'
-        t = stamp_ns(msg.header.stamp)
-        if t == 0:
-            return 'zero_stamp'
-        if now is not None and t - now > self.max_future_ns:
-            return 'stamp_in_future'
-        return Sample(t, q, effort)
 
 
 class InnovationStats:
@@ -559,164 +399,8 @@ class ObserverPipeline:
         return (self.last_arrival - self.last_stamp) / NS_PER_S
 
 
-@njit
-def plain_messages(  # noqa: C901, PLR0917 - a numba kernel takes its arrays by position
-        name_index: NDArray[np.int32], position: Array, effort: Array,
-        position_length: NDArray[np.int32], velocity_length: NDArray[np.int32],
-        effort_length: NDArray[np.int32], stamp: NDArray[np.int64],
-        log_time: NDArray[np.int64], where: NDArray[np.int64], width: NDArray[np.int64],
-        limits: Array, max_future_ns: int, use_effort: bool, fill: bool,
-        clean: NDArray[np.bool_], Y: Array, U: Array) -> None:
-    """Mark the messages :meth:`MessageReader.read` takes as they are; fill Y and U.
-
-    ``where[s]`` (N,) is where each joint sits in name set s (-1: the set is refused),
-    ``width[s]`` the values its messages carry; ``limits`` [max_position, max_effort];
-    ``fill``: write each clean message's readings into Y (else Y is the positions already).
-    """
-    N = Y.shape[1]
-    for k in range(name_index.shape[0]):
-        s = name_index[k]
-        if s < 0 or where[s, 0] < 0:
-            continue
-        n = width[s]
-        if position_length[k] != n or (velocity_length[k] != 0 and velocity_length[k] != n):
-            continue
-        if use_effort and effort_length[k] != 0 and effort_length[k] != n:
-            continue
-        if stamp[k] == 0 or stamp[k] - log_time[k] > max_future_ns:
-            continue
-        ok = True
-        for i in range(N):
-            q = position[k, where[s, i]]
-            if not abs(q) <= limits[0]:  # NaN too
-                ok = False
-            if fill:
-                Y[k, i] = q
-        if use_effort and effort_length[k] > 0:
-            for i in range(N):
-                e = effort[k, where[s, i]]
-                if not abs(e) <= limits[1]:
-                    ok = False
-                U[k, i] = e
-        clean[k] = ok
-
-
-@dataclass(frozen=True)
-class MessageArrays:
-    """A stream of JointState messages as arrays, in the order they were received.
-
-    Message k has receive time ``log_time[k]`` and header stamp ``stamp[k]`` (ns), the
-    names ``name_sets[name_index[k]]``, and ``position_length[k]`` positions in
-    ``position[k, :position_length[k]]`` (likewise velocity and effort; the arrays are (T, W)
-    float64, W the widest message). A bag's reader
-    (:class:`joint_observer.bags.bulk.JointStateArrays`) adds the topic and what did not
-    decode.
-    """
-
-    log_time: NDArray[np.int64]
-    stamp: NDArray[np.int64]
-    name_sets: tuple[tuple[str, ...], ...]
-    name_index: NDArray[np.int32]
-    position: Array
-    velocity: Array
-    effort: Array
-    position_length: NDArray[np.int32]
-    velocity_length: NDArray[np.int32]
-    effort_length: NDArray[np.int32]
-
-    def __len__(self) -> int:
-        """Messages in the stream."""
-        return len(self.stamp)
-
-    def message(self, k: int) -> ArrayMessage:
-        """Message k as a JointState-like object (what :meth:`ObserverPipeline.process` reads)."""
-        sec, nanosec = split_ns(int(self.stamp[k]))
-        return ArrayMessage(_Header(_Time(sec, nanosec)), self.name_sets[self.name_index[k]],
-                            self.position[k, :self.position_length[k]],
-                            self.velocity[k, :self.velocity_length[k]],
-                            self.effort[k, :self.effort_length[k]])
-
-
-def message_arrays(messages: Sequence[JointStateLike], log_times: Sequence[int]) -> MessageArrays:
-    """The :class:`MessageArrays` of JointState-like messages received at ``log_times`` (ns)."""
-    T = len(messages)
-    sets: dict[tuple[str, ...], int] = {}
-    name_index = np.empty(T, dtype=np.int32)
-    fields = [[_values(getattr(m, f)) for m in messages]
-              for f in ('position', 'velocity', 'effort')]
-    lengths = np.array([[len(v) for v in values] for values in fields],
-                       dtype=np.int32).reshape(3, T)
-    for k, m in enumerate(messages):
-        name_index[k] = sets.setdefault(tuple(m.name), len(sets))
-    width = int(lengths.max(initial=0))
-    padded = []
-    for values in fields:
-        a = np.full((T, width), np.nan)
-        for k, v in enumerate(values):
-            a[k, :len(v)] = v
-        padded.append(a)
-    return MessageArrays(
-        log_time=np.asarray(log_times, dtype=np.int64),
-        stamp=np.fromiter((stamp_ns(m.header.stamp) for m in messages), dtype=np.int64, count=T),
-        name_sets=tuple(sets), name_index=name_index, position=padded[0], velocity=padded[1],
-        effort=padded[2], position_length=lengths[0], velocity_length=lengths[1],
-        effort_length=lengths[2])
-
-
-@dataclass
-class _Time:
-    sec: int
-    nanosec: int
-
-
-@dataclass
-class _Header:
-    stamp: TimeLike
-
-
-@dataclass
-class ArrayMessage:
-    """One message of :class:`MessageArrays`, shaped like a sensor_msgs/JointState."""
-
-    header: HeaderLike
-    name: Sequence[str]
-    position: Readings
-    velocity: Readings
-    effort: Readings
-
-
-@dataclass(frozen=True)
-class StreamEstimates:
-    """The estimates of :meth:`ObserverPipeline.process_arrays`, one row per estimate.
-
-    ``rows[j]`` is the message estimate j came from, ``state[j]`` its x_hat (N, n),
-    ``effort[j]`` the input it used (N,) N m.
-    """
-
-    rows: NDArray[np.int64]
-    state: Array
-    effort: Array
-
-
 def _finite_or_none(a: Array | None) -> bool:
     return a is None or all_finite(a)
-
-
-@njit
-def peak(values: Array) -> float:
-    """The largest |v| of ``values`` (1-D), NaN if any is NaN; 0 for none. One compiled pass.
-
-    What ``np.abs(values).max()`` gives (NaN propagated), without its two temporaries
-    and two calls: a few microseconds per message on the node's path.
-    """
-    top = 0.0
-    for v in values:
-        a = abs(v)
-        if not a <= top:  # larger, or NaN
-            if math.isnan(a):
-                return float(a)
-            top = a
-    return float(top)
 
 
 @njit

@@ -42,7 +42,8 @@ def _pipeline() -> None:
     from types import SimpleNamespace
 
     from joint_observer.core.config import parse_observer
-    from joint_observer.core.stream.pipeline import ObserverPipeline, message_arrays
+    from joint_observer.core.stream.arrays import message_arrays
+    from joint_observer.core.stream.pipeline import ObserverPipeline
 
     def message(k: int) -> SimpleNamespace:
         stamp = SimpleNamespace(sec=1, nanosec=k * 1_000_000)
