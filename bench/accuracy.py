@@ -41,7 +41,8 @@ from joint_observer.core.closed_loop.analysis import analyze
 from joint_observer.core.config import parse_observer
 from joint_observer.core.estimators import Estimator, FiniteDifference, Kalman, Luenberger
 from joint_observer.core.linear.design import steady_state_kalman, white_acceleration_noise
-from joint_observer.core.linear.system import discretize_process_noise, joint_model
+from joint_observer.core.linear.system import discretize_process_noise
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.plant.simulation import JointSimulator, white_jerk_path
 

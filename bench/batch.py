@@ -23,7 +23,7 @@ from joint_observer.core.estimators import (
     lti_scan,
 )
 from joint_observer.core.linear.design import white_acceleration_noise
-from joint_observer.core.linear.system import joint_model
+from joint_observer.core.models.damped_joint import joint_model
 
 DT_NS = 1_000_000
 

@@ -40,7 +40,7 @@ from _common import figure, header, machine, markdown_table, parser
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.estimators import kalman_kernel as kk
+from joint_observer.core.estimators import kalman_kernel
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
 from joint_observer.core.identification.noise import identify_joint
 from joint_observer.core.models.base import continuous_process_noise
@@ -212,8 +212,9 @@ def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
                steady_state=adaptation is None, adaptation=adaptation)
     if both_ways:
         f._limits[  # noqa: SLF001 - the bench's variant of the kernel's limits
-[kk.ALPHA, kk.NIS_HIGH, kk.NIS_LOW, kk.SCALE_UP, kk.SCALE_DOWN, kk.SCALE_MIN,
-                   kk.SCALE_MAX]] = (1 / 20, 2.0, 0.5, 1.25, 1.25, 0.01, 100.0)
+            [kalman_kernel.ALPHA, kalman_kernel.NIS_HIGH, kalman_kernel.NIS_LOW,
+             kalman_kernel.SCALE_UP, kalman_kernel.SCALE_DOWN, kalman_kernel.SCALE_MIN,
+             kalman_kernel.SCALE_MAX]] = (1 / 20, 2.0, 0.5, 1.25, 1.25, 0.01, 100.0)
     return f.batch(t_ns, y[:, None]).state[:, 0, 1]
 
 

@@ -16,7 +16,7 @@ import pytest
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
-from joint_observer.core.linear.system import joint_model
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.control import Reference, StateFeedback
 from joint_observer.core.plant.simulation import JointSimulator
 

@@ -13,7 +13,8 @@ import scipy.integrate
 import scipy.linalg
 
 from joint_observer.core.errors import ModelError
-from joint_observer.core.linear.system import discretize, joint_model
+from joint_observer.core.linear.system import discretize
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.control import Reference, StateFeedback
 
 MS = 1_000_000  # ns

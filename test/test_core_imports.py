@@ -104,10 +104,13 @@ def layer_of(name: str) -> str | None:
     return parts[1]
 
 
-def imported_names(source: str, module: str = '', *, is_package: bool = False) -> set[str]:
+def imported_names(source: str, module: str = '', *, is_package: bool = False,
+                   modules: Mapping[str, object] | None = None) -> set[str]:
     """Absolute dotted names a source imports, relative imports resolved against ``module``.
 
     ``importlib.import_module('x')`` and ``__import__('x')`` with a literal name count too.
+    ``from a import b`` names ``a`` and ``a.b``; with ``modules``, ``a.b`` alone where that
+    is one of them (``from package import module`` uses the module), else ``a``.
     """
     names: set[str] = set()
     package = module if is_package else module.rpartition('.')[0]
@@ -119,8 +122,12 @@ def imported_names(source: str, module: str = '', *, is_package: bool = False) -
             if node.level:
                 anchor = package.split('.')[: len(package.split('.')) - node.level + 1]
                 base = '.'.join([*anchor, base] if base else anchor)
-            names.add(base)
-            names.update(f'{base}.{alias.name}' for alias in node.names)
+            if modules is None:
+                names.add(base)
+                names.update(f'{base}.{alias.name}' for alias in node.names)
+            else:
+                names.update(full if (full := f'{base}.{alias.name}') in modules else base
+                             for alias in node.names)
         elif (isinstance(node, ast.Call) and _is_dynamic_import(node.func) and node.args
               and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
             names.add(node.args[0].value)
@@ -262,18 +269,7 @@ CORE_LAYERS: dict[str, int] = {
 }
 CORE = 'joint_observer.core'
 #: imports against CORE_LAYERS that are still to be taken out (importer, imported)
-KNOWN_AGAINST_ORDER: frozenset[tuple[str, str]] = frozenset({
-    ('joint_observer.core.estimators.base', 'joint_observer.core.config'),
-    ('joint_observer.core.estimators.gate', 'joint_observer.core.config'),
-    ('joint_observer.core.estimators.kalman', 'joint_observer.core.config'),
-    ('joint_observer.core.estimators.luenberger', 'joint_observer.core.config'),
-    ('joint_observer.core.linear.system', 'joint_observer.core.models.damped_joint'),
-    ('joint_observer.core.models.base', 'joint_observer.core.config'),
-    ('joint_observer.core.models.damped_joint', 'joint_observer.core.config'),
-    ('joint_observer.core.models.white_acceleration', 'joint_observer.core.config'),
-    ('joint_observer.core.models.white_jerk', 'joint_observer.core.config'),
-    ('joint_observer.core.plant.simulation', 'joint_observer.core.config'),
-})
+KNOWN_AGAINST_ORDER: frozenset[tuple[str, str]] = frozenset()
 
 
 def core_modules(root: Path = REPO_ROOT) -> dict[str, Path]:
@@ -301,8 +297,8 @@ def core_graph(root: Path = REPO_ROOT) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {name: set() for name in modules if name != CORE}
     for name, targets in graph.items():
         path = modules[name]
-        package = name if path.name == '__init__.py' else name.rpartition('.')[0]
-        for imported in _imports(ast.parse(path.read_text(encoding='utf-8')), package, graph):
+        for imported in imported_names(path.read_text(encoding='utf-8'), name,
+                                       is_package=path.name == '__init__.py', modules=graph):
             parts = imported.split('.')
             for end in range(len(parts), 2, -1):
                 target = '.'.join(parts[:end])
@@ -311,26 +307,6 @@ def core_graph(root: Path = REPO_ROOT) -> dict[str, set[str]]:
                         targets.add(target)
                     break
     return graph
-
-
-def _imports(tree: ast.AST, package: str, modules: Mapping[str, object]) -> set[str]:
-    """What a module's imports name, ``from a import b`` as ``a.b`` where that is a module."""
-    names: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ''
-            if node.level:
-                anchor = package.split('.')[: len(package.split('.')) - node.level + 1]
-                base = '.'.join([*anchor, base] if base else anchor)
-            for alias in node.names:
-                full = f'{base}.{alias.name}'
-                names.add(full if full in modules else base)
-        elif (isinstance(node, ast.Call) and _is_dynamic_import(node.func) and node.args
-              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
-            names.add(node.args[0].value)
-    return names
 
 
 def core_room(module: str) -> str:

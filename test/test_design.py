@@ -26,9 +26,9 @@ from joint_observer.core.linear.system import (
     LinearModel,
     discretize,
     discretize_process_noise,
-    joint_model,
     spectral_radius,
 )
+from joint_observer.core.models.damped_joint import joint_model
 
 POLE_SETS = {
     'distinct': [-1.0, -2.0],

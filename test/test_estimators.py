@@ -27,12 +27,8 @@ from joint_observer.core.linear.design import (
     steady_state_kalman,
     white_acceleration_noise,
 )
-from joint_observer.core.linear.system import (
-    LinearModel,
-    discretize,
-    discretize_process_noise,
-    joint_model,
-)
+from joint_observer.core.linear.system import LinearModel, discretize, discretize_process_noise
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.simulation import JointSimulator
 
 MS = 1_000_000  # ns

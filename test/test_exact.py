@@ -30,12 +30,8 @@ from hypothesis import strategies as st
 from joint_observer.core import exact
 from joint_observer.core.errors import ModelError
 from joint_observer.core.linear.design import place, steady_state_kalman
-from joint_observer.core.linear.system import (
-    DiscreteModel,
-    discretize,
-    discretize_process_noise,
-    joint_model,
-)
+from joint_observer.core.linear.system import DiscreteModel, discretize, discretize_process_noise
+from joint_observer.core.models.damped_joint import joint_model
 
 RTOL = 1e-12
 SETTINGS = settings(max_examples=150, deadline=None, derandomize=True,

@@ -65,7 +65,7 @@ def test_lti_scan_joints_without_N_adds_the_inputs_as_they_are():
 def test_time_varying_kalman_batch_scans_once_P_settles_and_equals_the_update_loop():
     from joint_observer.core.estimators import Kalman
     from joint_observer.core.linear.design import white_acceleration_noise
-    from joint_observer.core.linear.system import joint_model
+    from joint_observer.core.models.damped_joint import joint_model
 
     models = [joint_model(0.5, 1.0), joint_model(2.0, 3.0)]
     rng = np.random.default_rng(4)

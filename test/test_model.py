@@ -23,7 +23,6 @@ from joint_observer.core.linear.system import (
     discretize_process_noise,
     is_controllable,
     is_observable,
-    joint_model,
     observability_matrix,
     rank,
     require_observable,
@@ -31,6 +30,7 @@ from joint_observer.core.linear.system import (
     spectral_radius,
     unobservable_directions,
 )
+from joint_observer.core.models.damped_joint import joint_model
 
 LESSON_K = np.array([[3.0, 2.0]])
 LESSON_L = np.array([[5.0], [6.0]])

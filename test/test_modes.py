@@ -16,7 +16,7 @@ import pytest
 
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.estimators import kalman_kernel as kk
+from joint_observer.core.estimators import kalman_kernel
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
 from joint_observer.core.identification.noise import (
     HELD_MIN_FRACTION,
@@ -147,8 +147,8 @@ def test_the_options_default_off_and_build_the_filter_they_name():
     f = Kalman.from_config(config)
     assert f.adaptation == Adaptation(5.0, 10.0)
     assert f.held_samples
-    assert f._limits[kk.ALPHA] == 0.2
-    assert f._limits[kk.SCALE_MIN] == 0.1
+    assert f._limits[kalman_kernel.ALPHA] == 0.2
+    assert f._limits[kalman_kernel.SCALE_MIN] == 0.1
 
 
 # -- held samples --------------------------------------------------------------------------

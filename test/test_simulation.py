@@ -7,7 +7,8 @@ import pytest
 
 from joint_observer.core.errors import ModelError
 from joint_observer.core.linear.design import white_acceleration_noise
-from joint_observer.core.linear.system import discretize, discretize_process_noise, joint_model
+from joint_observer.core.linear.system import discretize, discretize_process_noise
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.simulation import JointSimulator, quantize
 
 LESSON = joint_model(0.5, 1.0)

@@ -55,6 +55,7 @@ from joint_observer.core.estimators import (
 )
 from joint_observer.core.linear.design import white_acceleration_noise
 from joint_observer.core.linear.system import as_matrix, discretize_process_noise, spectral_radius
+from joint_observer.core.models.base import encoder_variance
 
 Array = NDArray[np.float64]
 
@@ -293,9 +294,7 @@ def _loop(sim: SimJointConfig, observer: ObserverConfig, controller: ControllerC
     Gv = np.concatenate([np.zeros_like(form.Ny), form.Ny], axis=1)
     Qd = np.stack([discretize_process_noise(m.A, white_acceleration_noise(q, n), sim.dt)
                    for m, q in zip(sim.models, sim.process_noise, strict=True)])
-    delta = np.where(sim.counts_per_revolution > 0,
-                     2 * np.pi / np.maximum(sim.counts_per_revolution, 1), 0.0)
-    r = sim.encoder_noise ** 2 + delta ** 2 / 12.0
+    r = encoder_variance(sim.encoder_noise, sim.counts_per_revolution)
     return _Loop(Phi, Gw, Gv, Qd, r, form.current)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.estimators import NS_PER_S, FiniteDifference, Luenberger
-from joint_observer.core.linear.system import joint_model
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.control import StateFeedback
 from joint_observer.core.plant.simulation import JointSimulator
 

@@ -38,7 +38,7 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.linear.design import place_each
 from joint_observer.core.linear.system import Discretization, LinearModel, require_observable
-from joint_observer.core.models.base import JointModel
+from joint_observer.core.models.base import JointModel, encoder_variance
 from joint_observer.core.plant.faults import parse_faults
 from joint_observer.core.schema import (
     Array,
@@ -170,10 +170,8 @@ class ObserverConfig(JointModelConfig):
 
     @property
     def measurement_variance(self) -> Array:
-        """R per joint (rad^2): sigma^2 plus the quantization variance delta^2 / 12."""
-        delta: Array = np.where(self.counts_per_revolution > 0,
-                                2 * np.pi / np.maximum(self.counts_per_revolution, 1), 0.0)
-        return self.encoder_noise ** 2 + delta ** 2 / 12.0
+        """R per joint (rad^2): sigma^2 plus the quantization variance (encoder_variance)."""
+        return encoder_variance(self.encoder_noise, self.counts_per_revolution)
 
 
 @dataclass(frozen=True, kw_only=True)

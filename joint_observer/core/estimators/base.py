@@ -23,7 +23,7 @@ import contextlib
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,10 +45,47 @@ from joint_observer.core.schema import Param
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
 
-if TYPE_CHECKING:
-    from joint_observer.core.config import ObserverConfig
-
 Array = NDArray[np.float64]
+
+
+class EstimatorConfig(Protocol):
+    """What an estimator reads of a checked observer config to build itself.
+
+    The config layer's ``ObserverConfig`` is one; an estimator declares what it reads here
+    and never imports the config classes.
+    """
+
+    @property
+    def values(self) -> Mapping[str, Any]:
+        """Every checked parameter by name, as given."""
+
+    @property
+    def settings(self) -> Mapping[str, object]:
+        """Each registered estimator's own typed settings, by its name."""
+
+    @property
+    def models(self) -> tuple[LinearModel, ...]:
+        """One continuous model per joint."""
+
+    @property
+    def discretization(self) -> Discretization:
+        """How the models are discretized."""
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """The joints, in the order of every array."""
+
+    @property
+    def rate(self) -> float:
+        """The nominal sample rate (Hz)."""
+
+    @property
+    def process_noise(self) -> Array:
+        """The process noise intensity q per joint."""
+
+    @property
+    def measurement_variance(self) -> Array:
+        """R per joint (rad^2): :func:`~joint_observer.core.models.base.encoder_variance`."""
 #: the resolution (ns) of the dt the model is discretized at, and the dt from which it applies
 DT_QUANTUM_NS = 1_000
 DT_QUANTUM_FROM_NS = 64_000
@@ -199,9 +236,9 @@ def _mv(M: Array, v: Array) -> Array:
 
 
 class _DtCache:
-    """LRU cache of per-dt matrices, keyed by the integer dt in ns."""
+    """LRU cache of per-dt matrices, keyed by the integer dt in ns, built from that dt (ns)."""
 
-    def __init__(self, build: Callable[[float], tuple[Array, ...]], size: int = 32) -> None:
+    def __init__(self, build: Callable[[int], tuple[Array, ...]], size: int = 32) -> None:
         self._build = build
         self._size = size
         self._items: OrderedDict[int, tuple[Array, ...]] = OrderedDict()
@@ -209,7 +246,7 @@ class _DtCache:
     def get(self, dt_ns: int) -> tuple[Array, ...]:
         item = self._items.get(dt_ns)
         if item is None:
-            item = self._build(dt_ns / NS_PER_S)
+            item = self._build(dt_ns)
             self._items[dt_ns] = item
             if len(self._items) > self._size:
                 self._items.popitem(last=False)
@@ -288,16 +325,16 @@ class Estimator:
         return None
 
     @classmethod
-    def settings_of(cls, config: ObserverConfig) -> object:
+    def settings_of(cls, config: EstimatorConfig) -> object:
         """The settings :meth:`settings` read from ``config`` (a subclass narrows the type)."""
         return config.settings[cls.name]
 
     @classmethod
-    def check(cls, config: ObserverConfig) -> None:
+    def check(cls, config: EstimatorConfig) -> None:
         """Refuse (ConfigError) a config the observer cannot run with this estimator."""
 
     @classmethod
-    def from_config(cls, config: ObserverConfig) -> Estimator:
+    def from_config(cls, config: EstimatorConfig) -> Estimator:
         """The estimator of ``config``, for its joints' models."""
         return cls(config.models, discretization=config.discretization)
 
@@ -383,9 +420,9 @@ class Estimator:
     def _step(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> Estimate:
         raise NotImplementedError
 
-    def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
-        """The matrices the estimator steps with at dt (s): ``_discretize``, checked."""
-        return self._discretize(dt)
+    def _discretization_in_use(self, dt_ns: int) -> tuple[Array, ...]:
+        """The matrices the estimator steps with at dt_ns (ns): ``_discretize``, checked."""
+        return self._discretize(dt_ns / NS_PER_S)
 
     def _discretize(self, dt: float) -> tuple[Array, ...]:
         """Return (Ad, Bd) for dt (s), batched over joints."""

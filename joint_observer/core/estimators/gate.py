@@ -21,8 +21,9 @@ covariance); finite differences take every reading.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,9 +31,6 @@ from numpy.typing import NDArray
 from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.schema import Param, refuse
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import ObserverConfig
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -62,9 +60,9 @@ class GateSettings:
     run_limit: int = 10
 
     @classmethod
-    def of(cls, config: ObserverConfig) -> GateSettings:
-        """outlier_threshold and outlier_run_limit of ``config``."""
-        return cls(config.values[OUTLIER_THRESHOLD.name], config.values[OUTLIER_RUN_LIMIT.name])
+    def of(cls, values: Mapping[str, Any]) -> GateSettings:
+        """outlier_threshold and outlier_run_limit of a config's checked ``values``."""
+        return cls(values[OUTLIER_THRESHOLD.name], values[OUTLIER_RUN_LIMIT.name])
 
 
 def check_gate(threshold: float) -> None:

@@ -5,18 +5,19 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core import exact
-from joint_observer.core.estimators import kalman_kernel as kk
+from joint_observer.core.estimators import kalman_kernel
 from joint_observer.core.estimators.base import (
     Array,
     BatchEstimate,
     Estimate,
     Estimator,
+    EstimatorConfig,
     EstimatorError,
     _DtCache,
     check_noise,
@@ -30,9 +31,6 @@ from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_no
 from joint_observer.core.schema import Param, refuse
 from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import ObserverConfig
 
 #: steps in a row at one dt before the steady-state Kalman filter checks whether its
 #: propagated P is back at that dt's steady state (a jittered stream never solves a DARE)
@@ -90,7 +88,7 @@ class KalmanSettings:
     held_samples: bool = False
 
 
-def kalman_noise(config: ObserverConfig) -> tuple[Array, Array]:
+def kalman_noise(config: EstimatorConfig) -> tuple[Array, Array]:
     """Continuous Q (N, n, n) of the joints' models and R (N,) rad^2 of their encoders."""
     Q = np.stack([continuous_process_noise(m, q)
                   for m, q in zip(config.models, config.process_noise, strict=True)])
@@ -147,25 +145,25 @@ class Kalman(Estimator):
                               adaptation=adaptation, held_samples=values[HELD_SAMPLES.name])
 
     @classmethod
-    def settings_of(cls, config: ObserverConfig) -> KalmanSettings:
+    def settings_of(cls, config: EstimatorConfig) -> KalmanSettings:
         """The Kalman filter's parameters of ``config``."""
         return cast('KalmanSettings', config.settings[cls.name])
 
     @classmethod
-    def check(cls, config: ObserverConfig) -> None:
+    def check(cls, config: EstimatorConfig) -> None:
         """Refuse an encoder without noise: R = 0 makes the filter's S singular."""
         if np.any(config.measurement_variance <= 0):
             raise refuse(ENCODER_NOISE, config.values[ENCODER_NOISE.name],
                          'the Kalman filter needs sigma > 0 or a quantized encoder')
 
     @classmethod
-    def from_config(cls, config: ObserverConfig) -> Kalman:
+    def from_config(cls, config: EstimatorConfig) -> Kalman:
         """The filter of ``config``: Q from its models' process noise, R from its encoders."""
         settings = cls.settings_of(config)
         Q, R = kalman_noise(config)
         return cls(config.models, Q, R, steady_state=settings.steady_state,
                    initial_velocity_std=settings.initial_velocity_std,
-                   discretization=config.discretization, gate=GateSettings.of(config),
+                   discretization=config.discretization, gate=GateSettings.of(config.values),
                    adaptation=settings.adaptation, held_samples=settings.held_samples)
 
     def __init__(self, models: Sequence[LinearModel], Q: ArrayLike, R: ArrayLike, *,
@@ -188,10 +186,10 @@ class Kalman(Estimator):
         self._designs = _DtCache(self._design_at, cache_size)
         self.initial_velocity_std = float(initial_velocity_std)
         # the kernel's state flags and work arrays (kalman_kernel)
-        self._flags = np.full(kk.N_FLAGS, -1, dtype=np.int64)
+        self._flags = np.full(kalman_kernel.N_FLAGS, -1, dtype=np.int64)
         self._work = (np.empty((N, n)), np.empty((N, n, n)), np.zeros(N),
                       np.zeros(N, dtype=np.bool_), np.zeros(N, dtype=np.bool_),
-                      np.empty(kk.N_FLAGS, dtype=np.int64), np.zeros(N, dtype=np.int64),
+                      np.empty(kalman_kernel.N_FLAGS, dtype=np.int64), np.zeros(N, dtype=np.int64),
                       np.empty(N), np.empty((3, n, n)))
         # the one-message stream update() hands the kernel, allocated once, and the
         # kernel's arguments on it: (tables version, x, P, args), rebuilt when one changes
@@ -200,7 +198,7 @@ class Kalman(Estimator):
             -1, None, None, ())
         super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
         #: the kernel's per-dt tables, filled from the dt caches
-        self.tables = kk.DtTables(N, n, self._cache.get, self._designs.get)
+        self.tables = kalman_kernel.DtTables(N, n, self._cache.get, self._designs.get)
         settings = self.gate.settings
         self.adaptation, self.held_samples = adaptation, bool(held_samples)
         a = adaptation or Adaptation()
@@ -211,24 +209,24 @@ class Kalman(Estimator):
                                  1.0 / a.range, 1.0])
         #: the modes' state per joint (kalman_kernel.N_MODE): scale of q, windowed NIS, last
         #: reading, held samples counted
-        self.mode = np.zeros((N, kk.N_MODE))
+        self.mode = np.zeros((N, kalman_kernel.N_MODE))
         self._reset_mode()
 
     def _reset_mode(self) -> None:
         """Scale 1 of q, a consistent NIS, no last reading (the held count is kept)."""
-        self.mode[:, kk.Q_SCALE] = 1.0
-        self.mode[:, kk.NIS_MEAN] = 1.0
-        self.mode[:, kk.LAST_Y] = np.nan
+        self.mode[:, kalman_kernel.Q_SCALE] = 1.0
+        self.mode[:, kalman_kernel.NIS_MEAN] = 1.0
+        self.mode[:, kalman_kernel.LAST_Y] = np.nan
 
     @property
     def held(self) -> NDArray[np.int64]:
         """Held samples (exact repeats, predicted only) per joint so far."""
-        return self.mode[:, kk.HELD].astype(np.int64)
+        return self.mode[:, kalman_kernel.HELD].astype(np.int64)
 
     @property
     def q_scale(self) -> Array:
         """The adapted scale of each joint's q now (1 without adaptation)."""
-        return self.mode[:, kk.Q_SCALE].copy()
+        return self.mode[:, kalman_kernel.Q_SCALE].copy()
 
     def _load_kernel(self) -> None:
         """Load (or compile) the kernel now, not in the first sample's callback.
@@ -239,7 +237,7 @@ class Kalman(Estimator):
         """
         x, P = self._work[0], self._work[1]  # stand-ins of the state's types
         one = self._one  # from message 1 of this one-message stream: nothing to step
-        kk.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
+        kalman_kernel.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
                       *self.tables.arrays(), self.R, self._P_reset, self._options,
                       self._limits, x, P, self._flags, self.gate.runs, self._work, one.rows,
                       one.states, one.efforts, one.innovations, one.counts, one.outliers,
@@ -251,14 +249,14 @@ class Kalman(Estimator):
         self.P: Array | None = None
         if hasattr(self, '_flags'):  # (reset runs once inside Estimator.__init__)
             self._flags[:] = -1  # no steady state, no steps at a dt, no last dt
-            self._flags[kk.RUN] = 0
+            self._flags[kalman_kernel.RUN] = 0
         if hasattr(self, 'mode'):
             self._reset_mode()
 
     @property
     def _settled(self) -> int | None:
         """The dt (ns) whose steady state P is at, None when P is propagated."""
-        settled = int(self._flags[kk.SETTLED])
+        settled = int(self._flags[kalman_kernel.SETTLED])
         return None if settled < 0 else settled
 
     def _discretize(self, dt: float) -> tuple[Array, ...]:
@@ -279,20 +277,21 @@ class Kalman(Estimator):
         """P (N, n, n) after a reset: diag(R, initial_velocity_std^2, 0, ...)."""
         return self._P_reset.copy()
 
-    def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
-        """(Ad, Bd, Qd) at dt (s), refusing a euler model unstable at dt for a stable joint."""
+    def _discretization_in_use(self, dt_ns: int) -> tuple[Array, ...]:
+        """(Ad, Bd, Qd) at dt_ns (ns), refusing a euler model unstable at dt for a stable joint."""
+        dt = dt_ns / NS_PER_S
         Ad, Bd, Qd = self._discretize(dt)
         if self.discretization == 'euler':
             _check_euler_limit(self.A[self._unique], dt)
         return Ad, Bd, Qd
 
-    def _design_at(self, dt: float) -> tuple[Array, Array, Array]:
-        """The DARE's gain (N, n, 1), filtered P (N, n, n) and innovation variance S (N,) at dt.
+    def _design_at(self, dt_ns: int) -> tuple[Array, Array, Array]:
+        """The DARE's gain (N, n, 1), filtered P (N, n, n) and innovation variance S (N,) at dt_ns.
 
         ``S = C P- C' + R`` with ``P- = Ad P Ad' + Qd`` (rad^2), for the outlier gate.
         """
-        Ad, Bd, Qd = self._cache.get(round(dt * NS_PER_S))
-        G, P = self._steady_state(Ad, Bd, Qd, dt)
+        Ad, Bd, Qd = self._cache.get(dt_ns)
+        G, P = self._steady_state(Ad, Bd, Qd, dt_ns / NS_PER_S)
         S = (exact.bmm(exact.bmm(Ad, P), Ad.swapaxes(1, 2)) + Qd)[:, POSITION, POSITION] + self.R
         return G, P, S
 
@@ -306,7 +305,7 @@ class Kalman(Estimator):
         for dt_ns in dts_ns:  # a dt refused here is refused when a sample brings it
             with contextlib.suppress(ValueError, ArithmeticError):
                 slot = self.tables.slot(self._dt_key(int(dt_ns)))
-                if self.steady_state and self.tables.design[slot] == kk.DESIGN_UNKNOWN:
+                if self.steady_state and self.tables.design[slot] == kalman_kernel.DESIGN_UNKNOWN:
                     self.tables.solve(slot)
 
     def _joint_definition(self) -> list[Array]:
@@ -346,7 +345,7 @@ class Kalman(Estimator):
                 continue
             assert self.stamp is not None  # noqa: S101 - set with x
             clock = np.array([self.stamp, self.stamp, _FOREVER], dtype=np.int64)
-            counts = np.zeros(kk.N_COUNTS, dtype=np.int64)
+            counts = np.zeros(kalman_kernel.N_COUNTS, dtype=np.int64)
             stop, why = self.run_kernel(k, t, finite, finite, Y, U, clock,
                                         np.empty(T - k, dtype=np.int64), states[k:],
                                         np.empty((T - k, N)), innovations[k:], counts,
@@ -355,7 +354,7 @@ class Kalman(Estimator):
             k = stop
             # a dt or DARE prepared: go on from k; anything else: the Python step says what
             # it is (an error, a NaN)
-            if k < T and why not in (kk.NEED_DT, kk.NEED_DESIGN):
+            if k < T and why not in (kalman_kernel.NEED_DT, kalman_kernel.NEED_DESIGN):
                 self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
                 k += 1
         return BatchEstimate(t, states, innovations)
@@ -372,7 +371,7 @@ class Kalman(Estimator):
         """
         assert self.x is not None  # noqa: S101 - the callers check
         assert self.P is not None  # noqa: S101
-        stop, why = kk.kalman_run(
+        stop, why = kalman_kernel.kalman_run(
             k0, stamps, clean, has_y, Y, U, clock, *self.tables.arrays(), self.R,
             self._P_reset, self._options, self._limits, self.x, self.P, self._flags,
             self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers,
@@ -381,13 +380,13 @@ class Kalman(Estimator):
 
     def _prepare_for(self, stop: int, why: int, stamps: Ints, clock: Ints) -> tuple[int, int]:
         """Build the table slot, or solve the DARE, the kernel stopped for at ``stop``."""
-        if why in (kk.NEED_DT, kk.NEED_DESIGN):
+        if why in (kalman_kernel.NEED_DT, kalman_kernel.NEED_DESIGN):
             key = dt_key(int(stamps[stop] - clock[1]))
             try:
                 slot = self.tables.slot(key)
             except (ValueError, ArithmeticError):  # left to update, which raises
-                return stop, kk.DESIGN_FAILED
-            if why == kk.NEED_DESIGN:
+                return stop, kalman_kernel.DESIGN_FAILED
+            if why == kalman_kernel.NEED_DESIGN:
                 self.tables.solve(slot)
         return stop, why
 
@@ -401,7 +400,7 @@ class Kalman(Estimator):
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
-        self.mode[:, kk.LAST_Y] = y
+        self.mode[:, kalman_kernel.LAST_Y] = y
         self.P = (self._P0 if self._P0 is not None else self._P_reset).copy()
         return Estimate(stamp, est.state, u, self.P.copy(), np.zeros(self.n_joints))
 
@@ -419,21 +418,21 @@ class Kalman(Estimator):
                     cached[2] is not self.P):
                 cached = self._one_args = (self.tables.version, self.x, self.P,
                                            self._kernel_args(one))
-            stop, why = kk.kalman_run(*cached[3])  # type: ignore[arg-type]
+            stop, why = kalman_kernel.kalman_run(*cached[3])  # type: ignore[arg-type]
             stop, why = self._prepare_for(stop, why, one.stamps, one.clock)
-            if why == kk.DESIGN_FAILED:
+            if why == kalman_kernel.DESIGN_FAILED:
                 raise self.tables.errors[dt_ns]
-            if stop == 1 or why == kk.NON_FINITE:
+            if stop == 1 or why == kalman_kernel.NON_FINITE:
                 break
         x_new, P_new, nu, rejected, reinitialized, flags_new, runs_new = self._work[:7]
-        if why == kk.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
+        if why == kalman_kernel.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
             self.x[:], self.P[:] = x_new, P_new
             self._flags[:], self.gate.runs[:] = flags_new, runs_new
         counts = one.counts
         return Estimate(stamp, self.x.copy(), u, self.P.copy(),
                         None if y is None else nu.copy(),
-                        rejected.copy() if counts[kk.OUTLIER_SAMPLES] else None,
-                        reinitialized.copy() if counts[kk.OUTLIER_RUNS] else None)
+                        rejected.copy() if counts[kalman_kernel.OUTLIER_SAMPLES] else None,
+                        reinitialized.copy() if counts[kalman_kernel.OUTLIER_RUNS] else None)
 
 
 class _OneMessage:
@@ -448,7 +447,7 @@ class _OneMessage:
         self.rows = np.zeros(1, dtype=np.int64)
         self.states, self.efforts = np.zeros((1, N, n)), np.zeros((1, N))
         self.innovations = np.zeros((1, N))
-        self.counts = np.zeros(kk.N_COUNTS, dtype=np.int64)
+        self.counts = np.zeros(kalman_kernel.N_COUNTS, dtype=np.int64)
         self.outliers = np.zeros(N, dtype=np.int64)
 
     def set(self, stamp: int, dt_ns: int, y: Array | None, u: Array) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -16,6 +16,7 @@ from joint_observer.core.estimators.base import (
     Array,
     Estimate,
     Estimator,
+    EstimatorConfig,
     EstimatorError,
     _DtCache,
     _mv,
@@ -36,9 +37,6 @@ from joint_observer.core.models.base import shared_layout
 from joint_observer.core.schema import Param, per_joint_gain, refuse
 from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import ObserverConfig
 
 #: how far a Luenberger observer may amplify its error under switching dts (see the class)
 GROWTH_LIMIT = 100.0
@@ -143,17 +141,17 @@ class Luenberger(Estimator):
             raise refuse(OBSERVER_POLES, poles, str(exc)) from None
 
     @classmethod
-    def settings_of(cls, config: ObserverConfig) -> LuenbergerSettings:
+    def settings_of(cls, config: EstimatorConfig) -> LuenbergerSettings:
         """The observer gain of ``config``."""
         return cast('LuenbergerSettings', config.settings[cls.name])
 
     @classmethod
-    def check(cls, config: ObserverConfig) -> None:
+    def check(cls, config: EstimatorConfig) -> None:
         """Refuse an unstable L at the nominal rate, and a gate without encoder noise.
 
         L is refused when its discrete error dynamics at ``rate`` do not decay.
         """
-        threshold = GateSettings.of(config).threshold
+        threshold = GateSettings.of(config.values).threshold
         if threshold > 0 and np.any(config.measurement_variance <= 0):
             raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
                          'the encoder noise: it needs encoder_noise > 0 or a quantized encoder')
@@ -172,13 +170,13 @@ class Luenberger(Estimator):
                              f'{config.rate:g} Hz: spectral radius {radius:.6f} >= 1')
 
     @classmethod
-    def from_config(cls, config: ObserverConfig) -> Luenberger:
+    def from_config(cls, config: EstimatorConfig) -> Luenberger:
         """The observer with the gain of ``config`` (observer_gain or observer_poles).
 
         With the outlier gate on, also the noise it judges by: Q from the models'
         process_noise, R from the encoders, initial_velocity_std.
         """
-        gate = GateSettings.of(config)
+        gate = GateSettings.of(config.values)
         L = cls.settings_of(config).gain()[:, :, None]
         if not gate.threshold:
             return cls(config.models, L, discretization=config.discretization)
@@ -271,10 +269,10 @@ class Luenberger(Estimator):
         self._settled = S if still else None
         return S
 
-    def _noise_at(self, dt: float) -> tuple[Array, ...]:
-        """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt (s)."""
-        F, _, Gy = self._cache.get(round(dt * NS_PER_S))
-        Qd = self._discrete_process_noise(self.Q, dt)
+    def _noise_at(self, dt_ns: int) -> tuple[Array, ...]:
+        """The gate's Ad, Ld R Ld' + Qd and Qd (N, n, n) at dt_ns (ns)."""
+        F, _, Gy = self._cache.get(dt_ns)
+        Qd = self._discrete_process_noise(self.Q, dt_ns / NS_PER_S)
         LRLt = exact.bmm(Gy, Gy.swapaxes(1, 2)) * self.R[:, None, None]
         return F + exact.bmm(Gy, self.C), LRLt + Qd, Qd
 
@@ -297,9 +295,9 @@ class Luenberger(Estimator):
             M[squared <= 1.0] = self._eye
         return M
 
-    def _peak_at(self, dt: float) -> tuple[Array]:
+    def _peak_at(self, dt_ns: int) -> tuple[Array]:
         """Max over k of |F(dt)^k|, up to where it falls to 1 (inf if it does not)."""
-        F = self._cache.get(round(dt * NS_PER_S))[0]
+        F = self._cache.get(dt_ns)[0]
         power, peak = F, 1.0
         for _ in range(10_000):
             norm = float(np.sqrt(np.einsum('nab,nab->n', power, power)).max())
@@ -335,8 +333,9 @@ class Luenberger(Estimator):
         noise = [self.Q, self.R[:, None]] if self._Sigma0 is not None else []
         return [*super()._joint_definition(), self.L, *noise]
 
-    def _discretization_in_use(self, dt: float) -> tuple[Array, ...]:
-        """(F, Gu, Gy) at dt (s), refusing a dt at which the error would grow (euler only)."""
+    def _discretization_in_use(self, dt_ns: int) -> tuple[Array, ...]:
+        """(F, Gu, Gy) at dt_ns (ns), refusing a dt at which the error would grow (euler only)."""
+        dt = dt_ns / NS_PER_S
         F, Gu, Gy = self._discretize(dt)
         radius = np.max(np.abs(np.linalg.eigvals(F)), axis=1)
         if not np.all(radius < 1.0):

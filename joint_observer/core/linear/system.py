@@ -104,22 +104,6 @@ class DiscreteModel:
     dt: float
 
 
-def joint_model(damping: float, gain: float) -> LinearModel:
-    """Return the lesson's linearized revolute joint, measured by its encoder.
-
-    ``A = [[0, 1], [0, -d]]``, ``B = [[0], [b]]``, ``C = [[1, 0]]``: a
-    :class:`~joint_observer.core.models.damped_joint.DampedJoint`.
-
-    Args:
-        damping: d, viscous damping over inertia (1/s), >= 0.
-        gain: b, acceleration per unit torque (rad/s^2 per N m), != 0.
-
-    """
-    from joint_observer.core.models.damped_joint import DampedJoint  # builds on this module
-
-    return DampedJoint(damping, gain)
-
-
 def discretize(model: LinearModel, dt: float, method: Discretization = 'zoh') -> DiscreteModel:
     """Discretize ``model`` for a sample period ``dt`` (s) by ``'zoh'`` or ``'euler'``."""
     check_dt(dt)

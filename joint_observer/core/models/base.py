@@ -17,7 +17,10 @@ noise intensity and the encoder that reads it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
 
 from joint_observer.core.errors import ModelError
 from joint_observer.core.linear.design import white_acceleration_noise
@@ -33,8 +36,7 @@ from joint_observer.core.linear.system import (
 from joint_observer.core.schema import Param
 from joint_observer.core.state import StateLayout, derivatives
 
-if TYPE_CHECKING:
-    from joint_observer.core.config import JointModelConfig
+Array = NDArray[np.float64]
 
 DISCRETIZATION = Param('discretization', 'string', 'zoh', 'how the continuous model is '
                        'discretized', choices=DISCRETIZATIONS)
@@ -47,6 +49,43 @@ ENCODER_NOISE = Param('encoder_noise', 'double_array', [0.01],
 COUNTS_PER_REVOLUTION = Param('counts_per_revolution', 'integer_array', [0],
                               'encoder resolution; 0 for an unquantized reading', 'counts',
                               0, 2 ** 40)
+
+
+class ModelConfig(Protocol):
+    """What a model class reads of a checked config to build one model per joint.
+
+    The config layer's ``JointModelConfig`` is one; a model never imports the config.
+    """
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """The joints, in order."""
+
+    @property
+    def damping(self) -> Array:
+        """The damping d per joint (1/s)."""
+
+    @property
+    def gain(self) -> Array:
+        """The gain b per joint (rad/s^2 per N m)."""
+
+
+def encoder_step(counts_per_revolution: Array) -> Array:
+    """The encoder's step D (rad) per joint: 2 pi / counts, 0 for an unquantized one."""
+    step: Array = np.where(counts_per_revolution > 0,
+                           2 * np.pi / np.maximum(counts_per_revolution, 1), 0.0)
+    return step
+
+
+def encoder_variance(encoder_noise: Array, counts_per_revolution: Array) -> Array:
+    """R per joint (rad^2): the noise sigma^2 plus the quantization variance D^2 / 12.
+
+    The one rule for the encoder's variance: the configs' ``measurement_variance``, the
+    loop's noise band and every filter's R take it from here.
+    """
+    delta = encoder_step(counts_per_revolution)
+    variance: Array = encoder_noise ** 2 + delta ** 2 / 12.0
+    return variance
 
 
 class JointModel(LinearModel):
@@ -84,7 +123,7 @@ class JointModel(LinearModel):
         return discretize_process_noise(self.A, self.process_noise(q), dt)
 
     @classmethod
-    def from_config(cls, config: JointModelConfig) -> tuple[JointModel, ...]:
+    def from_config(cls, config: ModelConfig) -> tuple[JointModel, ...]:
         """One model per joint of ``config``, in the order of its joints."""
         raise NotImplementedError
 

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from joint_observer.core.errors import ModelError
-from joint_observer.core.models.base import JointModel
+from joint_observer.core.linear.system import LinearModel
+from joint_observer.core.models.base import JointModel, ModelConfig
 from joint_observer.core.schema import Param
 from joint_observer.core.state import POSITION_VELOCITY, StateLayout
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import JointModelConfig
 
 DAMPING = Param('damping', 'double_array', [0.5], 'viscous damping d of each joint (model '
                 'damped_joint)', '1/s', 0.0, 1e6)
@@ -53,6 +51,20 @@ class DampedJoint(JointModel):
         object.__setattr__(self, 'gain', float(gain))
 
     @classmethod
-    def from_config(cls, config: JointModelConfig) -> tuple[JointModel, ...]:
+    def from_config(cls, config: ModelConfig) -> tuple[JointModel, ...]:
         """The joints of ``config``: its per-joint damping and gain."""
         return tuple(cls(d, b) for d, b in zip(config.damping, config.gain, strict=True))
+
+
+def joint_model(damping: float, gain: float) -> LinearModel:
+    """Return the lesson's linearized revolute joint, measured by its encoder.
+
+    ``A = [[0, 1], [0, -d]]``, ``B = [[0], [b]]``, ``C = [[1, 0]]``: a
+    :class:`DampedJoint`.
+
+    Args:
+        damping: d, viscous damping over inertia (1/s), >= 0.
+        gain: b, acceleration per unit torque (rad/s^2 per N m), != 0.
+
+    """
+    return DampedJoint(damping, gain)

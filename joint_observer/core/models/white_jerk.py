@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from joint_observer.core.models.base import JointModel
+from joint_observer.core.models.base import JointModel, ModelConfig
 from joint_observer.core.schema import Param
 from joint_observer.core.state import StateLayout, derivatives
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import JointModelConfig
 
 #: the joint's [q, qdot, qddot]
 POSITION_VELOCITY_ACCELERATION = derivatives(3)
@@ -37,6 +34,6 @@ class WhiteJerk(JointModel):
                          C=np.eye(1, n))
 
     @classmethod
-    def from_config(cls, config: JointModelConfig) -> tuple[JointModel, ...]:
+    def from_config(cls, config: ModelConfig) -> tuple[JointModel, ...]:
         """One model per joint of ``config`` (it has no parameters)."""
         return tuple(cls() for _ in config.joints)

@@ -13,7 +13,6 @@ the process noise from an independent stream ``default_rng([seed, 1])``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,14 +25,11 @@ from joint_observer.core.linear.system import (
     as_matrix,
     discretize,
     discretize_process_noise,
-    joint_model,
 )
-from joint_observer.core.models.base import continuous_process_noise
+from joint_observer.core.models.base import continuous_process_noise, encoder_step
+from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.state import POSITION, VELOCITY
-
-if TYPE_CHECKING:
-    from joint_observer.core.config import SimJointConfig
 
 Array = NDArray[np.float64]
 
@@ -52,8 +48,7 @@ def _per_joint(value: ArrayLike, n: int, name: str, *, low: float = 0.0) -> Arra
 
 def quantize(position: Array, counts_per_revolution: Array) -> Array:
     """Round each position (rad) to its encoder's step 2 pi / counts; counts 0 passes through."""
-    steps = np.where(counts_per_revolution > 0,
-                     2 * np.pi / np.maximum(counts_per_revolution, 1), 0.0)
+    steps = encoder_step(counts_per_revolution)
     quantized = np.round(position / np.where(steps > 0, steps, 1.0)) * steps
     return np.where(steps > 0, quantized, position)
 
@@ -96,14 +91,6 @@ class JointSimulator:
                   else as_matrix(x0, 'x0', (N, self.n_states)).copy())
         self._encoder_rng = np.random.default_rng(seed)
         self._process_rng = np.random.default_rng([seed, 1])
-
-    @classmethod
-    def from_config(cls, config: SimJointConfig) -> JointSimulator:
-        """The simulated joints of a sim_joint config."""
-        return cls(config.models, dt=config.dt, encoder_noise=config.encoder_noise,
-                   process_noise=config.process_noise,
-                   counts_per_revolution=config.counts_per_revolution, x0=config.x0,
-                   seed=config.seed, discretization=config.discretization)
 
     @property
     def position(self) -> Array:

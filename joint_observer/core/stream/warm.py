@@ -14,24 +14,28 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from types import SimpleNamespace
 
 import numpy as np
 
 from joint_observer.core.compiled import COMPILED
+from joint_observer.core.config import parse_observer
+from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.identification.noise import identify_joint
+from joint_observer.core.models.white_acceleration import WhiteAcceleration
+from joint_observer.core.models.white_jerk import WhiteJerk
+from joint_observer.core.smoothing.rts import smooth
+from joint_observer.core.stream.arrays import message_arrays
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 
 def _kalman() -> None:
     """The Kalman kernel: one signature serves every call (node, replay, batch)."""
-    from joint_observer.core.estimators.kalman import Kalman
-    from joint_observer.core.models.white_acceleration import WhiteAcceleration
-
     Kalman([WhiteAcceleration()], np.diag([0.0, 1.0]), 1e-6).prepare([1_000_000])
 
 
 def _identification() -> None:
     """The maximum-likelihood scan of joint-observer tune."""
-    from joint_observer.core.identification.noise import identify_joint
-
     rng = np.random.default_rng(0)
     stamps = np.arange(1, 401, dtype=np.int64) * 1_000_000
     identify_joint(stamps, np.cumsum(rng.normal(0.0, 1e-3, 400)))
@@ -39,12 +43,6 @@ def _identification() -> None:
 
 def _pipeline() -> None:
     """The reader's check of a replay's messages (ObserverPipeline.process_arrays)."""
-    from types import SimpleNamespace
-
-    from joint_observer.core.config import parse_observer
-    from joint_observer.core.stream.arrays import message_arrays
-    from joint_observer.core.stream.pipeline import ObserverPipeline
-
     def message(k: int) -> SimpleNamespace:
         stamp = SimpleNamespace(sec=1, nanosec=k * 1_000_000)
         return SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=['a'],
@@ -57,11 +55,6 @@ def _pipeline() -> None:
 
 def _smoother() -> None:
     """The forward and backward passes of joint-observer smooth, 2 and 3 states."""
-    from joint_observer.core.estimators.kalman import Kalman
-    from joint_observer.core.models.white_acceleration import WhiteAcceleration
-    from joint_observer.core.models.white_jerk import WhiteJerk
-    from joint_observer.core.smoothing.rts import smooth
-
     stamps = np.arange(1, 41, dtype=np.int64) * 1_000_000
     for model in (WhiteAcceleration(), WhiteJerk()):
         kalman = Kalman([model], model.process_noise(1.0), 1e-6, steady_state=False)
