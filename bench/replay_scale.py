@@ -147,7 +147,7 @@ def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
 def smooth_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
     """``joint-observer smooth BAG --config`` without -o: read, forward pass, RTS pass."""
     from joint_observer.core.config import parse_observer
-    from joint_observer.offline.smoothing import smooth_stream
+    from joint_observer.offline.smooth_bag import smooth_stream
     from joint_observer.offline.streams import read_joint_stream
 
     config = parse_observer({'joints': list(arrays.name_sets[0]), **PARAMS})

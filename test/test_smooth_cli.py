@@ -13,7 +13,7 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.linear.system import LinearModel
 from joint_observer.core.smoothing.rts import smooth
 from joint_observer.core.stream.messages import stamp_ns
-from joint_observer.offline.smoothing import SmoothResult, write_bag
+from joint_observer.offline.smooth_bag import SmoothResult, write_bag
 
 REPO = Path(__file__).resolve().parent.parent
 SINE = REPO / 'bags' / 'sine'  # 1 joint, 1 kHz, 3 s, with /joint_states_true

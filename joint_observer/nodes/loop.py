@@ -6,7 +6,7 @@ topics and services, so a params file, remaps and every subscriber from outside 
 same graph. What changes is the cost: a message between two nodes of this process is
 handed over inside Fast DDS's participant, without a transport, a second wake-up or a
 context switch; and :func:`hand_over` calls the hot path directly. So the three take less
-CPU in one process than in three (docs/BENCHMARKS.md, ``bench/loop.py``), with every
+CPU in one process than in three (docs/BENCHMARKS.md, ``bench/loop_cpu.py``), with every
 callback on one thread: an estimate is computed and its torque sent before the simulator
 takes its next sample.
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from joint_observer.core.config import ObserverConfig
     from joint_observer.core.identification.noise import JointTuning
     from joint_observer.offline.replay import ReplayResult
-    from joint_observer.offline.smoothing import SmoothResult
+    from joint_observer.offline.smooth_bag import SmoothResult
 
 @dataclass(frozen=True)
 class ReplayOutcome:
@@ -145,13 +145,13 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     plot; ``smoothed`` is called once the smoothing is done (the command ends its progress
     line there).
     """
-    from joint_observer.offline.smoothing import (
+    from joint_observer.offline.smooth_bag import (
         plot_smoothed,
         smooth_stream,
     )
-    from joint_observer.offline.smoothing import truth_figures as smoothed_truth
-    from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
-    from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
+    from joint_observer.offline.smooth_bag import truth_figures as smoothed_truth
+    from joint_observer.offline.smooth_bag import write_bag as write_smoothed_bag
+    from joint_observer.offline.smooth_bag import write_csv as write_smoothed_csv
     from joint_observer.offline.tuning import model_free_config, summary
 
     stream = read_joint_stream(bag, topic)
