@@ -115,7 +115,8 @@ def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
     import yaml
 
     from joint_observer.core.config import parse_observer
-    from joint_observer.offline.replay import replay, write_bag
+    from joint_observer.offline.estimate_files import write_bag
+    from joint_observer.offline.replay import replay
 
     joints = list(arrays.name_sets[0])
     params = bag.parent / 'observer.yaml'
@@ -146,7 +147,7 @@ def replay_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
 def smooth_row(bag: Path, arrays: JointStateArrays) -> tuple[str, float]:
     """``joint-observer smooth BAG --config`` without -o: read, forward pass, RTS pass."""
     from joint_observer.core.config import parse_observer
-    from joint_observer.offline.smoothing import smooth_stream
+    from joint_observer.offline.smooth_bag import smooth_stream
     from joint_observer.offline.streams import read_joint_stream
 
     config = parse_observer({'joints': list(arrays.name_sets[0]), **PARAMS})
