@@ -5,7 +5,7 @@ common message (little-endian CDR, the frame_id and names of the last message th
 used, as many positions as names, finite readings within the bounds, a stamp 0 < dt <=
 timeout after the last one, a dt whose table and DARE are ready), :class:`FusedStep` does in
 one numba call what the node's Python path does in some thirty: it reads the stamp and
-the floats from the bytes, applies :class:`~joint_observer.core.pipeline.MessageReader`'s
+the floats from the bytes, applies :class:`~joint_observer.core.stream.messages.MessageReader`'s
 checks, steps the Kalman filter's compiled kernel
 (:func:`~joint_observer.core.estimators.kalman_kernel.kalman_run`, the very function the
 pipeline and replay call, on the filter's own arrays), adds the innovation to the
@@ -40,7 +40,7 @@ from joint_observer.core.compiled import COMPILED, njit
 from joint_observer.core.estimators import Estimate
 from joint_observer.core.estimators import kalman_kernel as kk
 from joint_observer.core.estimators.kalman import Kalman
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 try:
     from numba import carray, types

@@ -20,8 +20,8 @@ import pytest
 from joint_observer.cdr import CdrError, JointStateEncoder, decode_joint_state_at, replace_velocity
 from joint_observer.core.compiled import COMPILED
 from joint_observer.core.config import parse_observer, parse_velocity_filler
-from joint_observer.core.filler import VelocityFiller
-from joint_observer.core.pipeline import ObserverPipeline
+from joint_observer.core.stream.filler import VelocityFiller
+from joint_observer.core.stream.pipeline import ObserverPipeline
 from joint_observer.fused import NOT_TAKEN, OUTLIER, TAKEN, fused_step
 
 pytestmark = pytest.mark.skipif(not COMPILED, reason='numba does not compile here')

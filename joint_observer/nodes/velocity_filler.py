@@ -8,7 +8,7 @@ bit for bit: the bytes are decoded by :mod:`joint_observer.cdr` and re-encoded f
 velocity on (:func:`~joint_observer.cdr.replace_velocity`); a message of the name set filled
 last is one compiled call (:mod:`joint_observer.fused`) that writes the same bytes. The
 joints are learned from the messages, a Kalman filter per set of names
-(:mod:`joint_observer.core.filler`); a message without names is estimated by index. With
+(:mod:`joint_observer.core.stream.filler`); a message without names is estimated by index. With
 ``keep_reported_velocity`` the finite velocities the robot reports are kept and only the
 missing or non-finite ones filled.
 
@@ -39,7 +39,7 @@ from joint_observer import qos
 from joint_observer.cdr import CdrError, decode_joint_state_at, replace_velocity
 from joint_observer.core.config import VelocityFillerConfig
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.filler import SetKey, VelocityFiller
+from joint_observer.core.stream.filler import SetKey, VelocityFiller
 from joint_observer.fused import OUTLIER, FusedStep, fused_step, warm_fused
 from joint_observer.live.rclpy_types import qos_profile
 from joint_observer.nodes import diagnostics
