@@ -139,6 +139,28 @@ def estimate_bytes(encoder: JointStateEncoder, estimate: object) -> bytes | None
                           estimate.velocity, estimate.effort)  # type: ignore[attr-defined]
 
 
+def python_estimate(pipeline: ObserverPipeline, encoder: JointStateEncoder, data: bytes,
+                    now: int) -> bytes | None:
+    """The observer's Python path: decode, ``process``, encode (None: dropped)."""
+    try:
+        _, msg, _ = decode_joint_state_at(data)
+    except CdrError as error:
+        pipeline.count_drop(error.reason)
+        return None
+    return estimate_bytes(encoder, pipeline.process(msg, now))
+
+
+def python_fill(filler: VelocityFiller, data: bytes, now: int) -> bytes | None:
+    """The filler's Python path: decode, ``fill``, the velocity replaced (None: dropped)."""
+    try:
+        raw, msg, at = decode_joint_state_at(data)
+    except CdrError as error:
+        filler.count_drop(error.reason)
+        return None
+    velocity = filler.fill(msg, now)
+    return None if velocity is None else replace_velocity(raw, at, velocity, msg.effort)
+
+
 @pytest.mark.parametrize('name', list(CONFIGS))
 def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
     config = parse_observer({'joints': NAMES, **CONFIGS[name]})
@@ -148,13 +170,7 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
     assert step is not None
     codes = {TAKEN: 0, OUTLIER: 0, NOT_TAKEN: 0}
     for k, (data, now) in enumerate(stream(seed=len(name))):
-        try:
-            _, msg, _ = decode_joint_state_at(data)
-        except CdrError as error:
-            python.count_drop(error.reason)
-            expected = None
-        else:
-            expected = estimate_bytes(encoder, python.process(msg, now))
+        expected = python_estimate(python, encoder, data, now)
         code = step(data, now)
         codes[code] += 1
         if code == TAKEN:
@@ -165,15 +181,9 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
             got = step.output
             assert got == estimate_bytes(encoder, estimate)
         else:
-            try:
-                _, msg, _ = decode_joint_state_at(data)
-            except CdrError as error:
-                nodes.count_drop(error.reason)
-                got = None
-            else:
-                got = estimate_bytes(encoder, nodes.process(msg, now))
-                if got is not None:
-                    step.learn(data)
+            got = python_estimate(nodes, encoder, data, now)
+            if got is not None:
+                step.learn(data)
         assert got == expected, f'message {k}'
         same(python, nodes)
     assert codes[TAKEN] > 0.6 * sum(codes.values())
@@ -184,21 +194,13 @@ def test_the_observer_step_is_the_python_path_to_the_bit(name: str) -> None:
 
 
 @pytest.mark.parametrize('keep', [False, True])
-def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:  # noqa: C901
+def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:
     config = parse_velocity_filler({'keep_reported_velocity': keep})
     python, nodes = VelocityFiller(config), VelocityFiller(config)
     fast = None
     taken = 0
     for k, (data, now) in enumerate(stream(seed=7 + keep)):
-        try:
-            raw, msg, at = decode_joint_state_at(data)
-        except CdrError as error:
-            python.count_drop(error.reason)
-            expected = None
-        else:
-            velocity = python.fill(msg, now)
-            expected = None if velocity is None else replace_velocity(raw, at, velocity,
-                                                                       msg.effort)
+        expected = python_fill(python, data, now)
         code = NOT_TAKEN
         if fast is not None and nodes.pipelines.get(fast[0]) is fast[1].pipeline:
             code = fast[1](data, now)
@@ -210,22 +212,14 @@ def test_the_filler_step_is_the_python_path_to_the_bit(keep: bool) -> None:  # n
             got = fast[1].output
             taken += 1
         else:
-            try:
-                raw, msg, at = decode_joint_state_at(data)
-            except CdrError as error:
-                nodes.count_drop(error.reason)
-                got = None
-            else:
-                velocity = nodes.fill(msg, now)
-                got = None if velocity is None else replace_velocity(raw, at, velocity,
-                                                                      msg.effort)
-                if got is not None:
-                    key = next(reversed(nodes.pipelines))
-                    if fast is None or fast[0] != key:
-                        step = fused_step(nodes.pipelines[key], keep_velocity=keep)
-                        assert step is not None
-                        fast = (key, step)
-                    fast[1].learn(data)
+            got = python_fill(nodes, data, now)
+            if got is not None:
+                key = next(reversed(nodes.pipelines))
+                if fast is None or fast[0] != key:
+                    step = fused_step(nodes.pipelines[key], keep_velocity=keep)
+                    assert step is not None
+                    fast = (key, step)
+                fast[1].learn(data)
         assert got == expected, f'message {k}'
         assert (python.used, python.drops, python.resets) == (nodes.used, nodes.drops,
                                                                 nodes.resets)
