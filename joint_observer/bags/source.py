@@ -49,8 +49,12 @@ class BagSource:
         return self.path if self.metadata is not None else self.files[0]
 
 
-def resolve(path: str | Path) -> BagSource:
-    """Resolve ``path`` to a :class:`BagSource`; BagError says why it is not a readable bag."""
+def resolve(path: str | Path, *, magic: bool = True) -> BagSource:
+    """Resolve ``path`` to a :class:`BagSource`; BagError says why it is not a readable bag.
+
+    ``magic=False`` leaves the storage files' magic bytes unchecked (not opened): for a
+    reader that checks them itself on the one open it reads the file through.
+    """
     path = Path(path)
     if not path.exists():
         msg = f'{path} does not exist: {EXPECTED}, found nothing at that path'
@@ -61,11 +65,12 @@ def resolve(path: str | Path) -> BagSource:
         if storage is None:
             msg = f'{path} is not a bag: {EXPECTED}, found a file with suffix {path.suffix!r}'
             raise BagError(msg)
-        check_magic(path, storage)
+        if magic:
+            check_magic(path, storage)
         return BagSource(path, storage, (path,), None)
     if (path / 'metadata.yaml').is_file():
-        return _from_metadata(path)
-    return _from_folder(path)
+        return _from_metadata(path, magic=magic)
+    return _from_folder(path, magic=magic)
 
 
 def ros1_command(file: Path) -> str:
@@ -99,7 +104,7 @@ def check_magic(file: Path, storage: str) -> None:
         raise BagError(msg)
 
 
-def _from_folder(path: Path) -> BagSource:
+def _from_folder(path: Path, *, magic: bool = True) -> BagSource:
     """A folder without metadata.yaml (e.g. a recording that died): read its single bag file."""
     files = sorted(f for f in path.iterdir() if f.is_file() and f.suffix in STORAGE_SUFFIX)
     ros1 = sorted(f for f in path.iterdir() if f.is_file() and f.suffix == '.bag')
@@ -113,11 +118,12 @@ def _from_folder(path: Path) -> BagSource:
         )
         raise BagError(msg)
     storage = STORAGE_SUFFIX[files[0].suffix]
-    check_magic(files[0], storage)
+    if magic:
+        check_magic(files[0], storage)
     return BagSource(path, storage, (files[0],), None)
 
 
-def _from_metadata(path: Path) -> BagSource:
+def _from_metadata(path: Path, *, magic: bool = True) -> BagSource:
     """Read and check metadata.yaml: storage id, version and the storage files it names."""
     meta_path = path / 'metadata.yaml'
     info = load_metadata(meta_path)
@@ -143,7 +149,7 @@ def _from_metadata(path: Path) -> BagSource:
     if missing := [f.name for f in files if not f.is_file()]:
         msg = f'{meta_path} names storage files that are missing: {missing}'
         raise BagError(msg)
-    if not info.get('compression_mode'):
+    if magic and not info.get('compression_mode'):
         for file in files:
             check_magic(file, storage)
     return BagSource(path, storage, files, info)

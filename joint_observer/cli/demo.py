@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable
 
     from joint_observer.live.recorder import Recorder, RosSession
+    from joint_observer.offline.figures import RunData
 
 HELP = 'run the three nodes on a private ROS domain, record a bag, print the figures and plot'
 ESTIMATES = '/joint_states_estimated'
@@ -200,8 +201,8 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
     return cpu
 
 
-def lockstep_lines(bag: Path, joints: tuple[str, ...], dt: float) -> list[str]:
-    """The lab's lines (:func:`joint_observer.core.lab.lesson_lines`) of a lockstep bag.
+def lockstep_lines(data: RunData, dt: float) -> list[str]:
+    """The lab's lines (:func:`joint_observer.core.lab.lesson_lines`) of a lockstep run.
 
     Sample k is the one stamped ``LOCKSTEP_START + k dt``; the first joint is shown.
     """
@@ -209,9 +210,7 @@ def lockstep_lines(bag: Path, joints: tuple[str, ...], dt: float) -> list[str]:
 
     from joint_observer.core.lab import LabRun, lesson_lines
     from joint_observer.nodes.sim_joint import LOCKSTEP_START
-    from joint_observer.offline.figures import load_run
 
-    data = load_run(bag, joints)
     t0, dt_ns = round(LOCKSTEP_START * 1e9), round(dt * 1e9)
     true, est = data.true, data.estimated
     n = int(min(true.stamp.max(), est.stamp.max()) - t0) // dt_ns + 1
@@ -277,23 +276,29 @@ def run(args: argparse.Namespace) -> int:
 
 
 def report(args: argparse.Namespace, folder: Path, params: Path, cpu: dict[str, float]) -> int:
-    """The figures, the plot, the lab's lines (lockstep) and the verdict of a recorded run."""
+    """The figures, the plot, the lab's lines (lockstep) and the verdict of a recorded run.
+
+    All from the bag's columns, read once (:func:`joint_observer.offline.demo_columns.read_demo_bag`).
+    """
     from joint_observer.core import config
-    from joint_observer.offline.figures import evaluate_config, format_evaluation, load_run
+    from joint_observer.offline.demo_columns import read_demo_bag
+    from joint_observer.offline.figures import evaluate_config, format_evaluation
     from joint_observer.offline.plotting import plot_run
     from joint_observer.offline.verdict import judge, write
 
     bag_path, png_path = folder / 'bag', folder / 'run.png'
     sim = config.load(params, 'sim_joint')
     joints = config.load(params, 'observer').joints
-    data = load_run(bag_path, joints)
+    columns = read_demo_bag(bag_path, joints)
+    data = columns.run_data()
     evaluation = evaluate_config(data, params, transient=args.transient)
     print(format_evaluation(evaluation))
     plot_run(data, png_path, evaluation=evaluation)
     if args.lockstep:
         print("the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):")
-        print('\n'.join(lockstep_lines(bag_path, joints, sim.dt)))  # type: ignore[attr-defined]
-    verdict = judge(bag_path, params, lockstep=args.lockstep, send_times=True, nodes_cpu=cpu)
+        print('\n'.join(lockstep_lines(data, sim.dt)))  # type: ignore[attr-defined]
+    verdict = judge(bag_path, params, lockstep=args.lockstep, send_times=True, nodes_cpu=cpu,
+                    columns=columns)
     print('\n'.join(verdict.lines()))
     print(f'bag  {bag_path}')
     print(f'plot {png_path}')

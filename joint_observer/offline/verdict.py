@@ -38,14 +38,17 @@ import math
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.errors import JointObserverError
-from joint_observer.core.pipeline import JointIndex, stamp_ns
 from joint_observer.core.units import NS_PER_S
+from joint_observer.offline.demo_columns import ESTIMATES, SAMPLES, STAMPED, TRUTH, Columns
+
+if TYPE_CHECKING:
+    from joint_observer.offline.demo_columns import DemoBag
 
 Array = NDArray[np.float64]
 #: the largest share of the commands after the first estimate that may be zero torque
@@ -57,8 +60,7 @@ FREE_RUNNING_DELAY = 2
 #: standard deviations of the mean square q_true - q_ref above its expected value that the
 #: tracking bound allows
 TRACKING_SPREADS = 4.0
-STAMPED = '/effort_commands_stamped'
-SAMPLES, TRUTH, ESTIMATES = '/joint_states', '/joint_states_true', '/joint_states_estimated'
+__all__ = ['ESTIMATES', 'SAMPLES', 'STAMPED', 'TRUTH', 'Verdict', 'VerdictError', 'judge', 'write']
 
 
 class VerdictError(JointObserverError):
@@ -139,44 +141,6 @@ def _finite(value: object) -> object:
     raise TypeError(type(value).__name__)
 
 
-@dataclass
-class _Joined:
-    """The samples of one JointState topic for the judged joints, by stamp."""
-
-    stamp: NDArray[np.int64]
-    position: Array
-    velocity: Array
-    effort: Array
-    log_time: NDArray[np.int64]
-    frame: list[str]
-
-
-def _series(messages: list[Any], index: JointIndex) -> _Joined:
-    rows = []
-    for m in messages:
-        idx = index.lookup(tuple(m.msg.name))
-        if isinstance(idx, str):
-            continue
-        n = len(index.joints)
-
-        def take(values: Any, idx: Any = idx, n: int = n) -> Array:  # noqa: ANN401
-            a = np.asarray(values, dtype=np.float64)
-            return a[idx] if a.shape[0] > int(idx.max()) else np.full(n, np.nan)
-
-        rows.append((stamp_ns(m.msg.header.stamp), take(m.msg.position),
-                     take(m.msg.velocity), take(m.msg.effort), int(m.log_time),
-                     str(m.msg.header.frame_id)))
-    n = len(index.joints)
-    if not rows:
-        z = np.zeros((0, n))
-        return _Joined(np.zeros(0, np.int64), z, z, z, np.zeros(0, np.int64), [])
-    return _Joined(np.array([r[0] for r in rows], np.int64),
-                   np.array([r[1] for r in rows]).reshape(-1, n),
-                   np.array([r[2] for r in rows]).reshape(-1, n),
-                   np.array([r[3] for r in rows]).reshape(-1, n),
-                   np.array([r[4] for r in rows], np.int64), [r[5] for r in rows])
-
-
 @dataclass(frozen=True)
 class _Band:
     """q_true against the band: figures per joint and where it was worst."""
@@ -197,23 +161,20 @@ class _Band:
         return cls(nan, nan, nan, tracking=nan, nominal_tracking=nan, tracking_bound=nan)
 
 
-def _read(bag: str | Path, joints: tuple[str, ...]) -> tuple[dict[str, _Joined], list[Any]]:
-    """The judged topics of ``bag`` for ``joints``, and the stamped commands as read."""
-    from joint_observer.bags import read_messages_tolerant
+def _read(bag: str | Path, joints: tuple[str, ...], columns: DemoBag | None
+          ) -> tuple[dict[str, Columns], tuple[NDArray[np.int64], NDArray[np.str_]]]:
+    """The judged topics of ``bag`` for ``joints``, and every stamped command's (log time, source)."""
+    from joint_observer.offline.demo_columns import read_demo_bag
 
-    index = JointIndex(joints)
-    by_topic: dict[str, list[Any]] = {SAMPLES: [], TRUTH: [], ESTIMATES: [], STAMPED: []}
-    for m in read_messages_tolerant(bag)[0]:
-        topic = m.topic if m.topic.startswith('/') else '/' + m.topic
-        if topic in by_topic:
-            by_topic[topic].append(m)
-    series = {topic: _series(items, index) for topic, items in by_topic.items()}
+    if columns is None or columns.joints != joints:
+        columns = read_demo_bag(bag, joints)
+    series = columns.topics
     for topic in (TRUTH, ESTIMATES):
         if len(series[topic].stamp) < 2:
             msg = (f'{topic} has {len(series[topic].stamp)} samples of joints {list(joints)}: '
                    'nothing to judge')
             raise VerdictError(msg)
-    return series, by_topic[STAMPED]
+    return series, columns.sources
 
 
 #: array parameters holding 2 values per joint, and those that are not per joint at all
@@ -251,15 +212,11 @@ def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # no
     return config.parse(node, values)
 
 
-def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
+def _band(configs: tuple[Any, Any, Any], series: dict[str, Columns], start: int,
           delay: int) -> _Band:
     """q_true from ``start`` against the nominal response and its band (module docstring)."""
-    from joint_observer.core.loop import (
-        loop_noise_std,
-        mean_square_spread,
-        nominal_response,
-        position_autocovariance,
-    )
+    from joint_observer.core.loop import loop_noise_std
+    from joint_observer.core.loop_fast import nominal_response, tracking_spread
 
     joints = tuple(configs[1].joints)  # the series are in the observer's order
     sim, observer, controller = (in_order(node, c, joints) for node, c in
@@ -299,9 +256,8 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, _Joined], start: int,
     half = k >= k[-1] // 2 if len(k) else k.astype(bool)
     q_ref = x_ref[k[half], :, 0]
     offset = q0[k[half]] - q_ref
-    r = position_autocovariance(sim, observer, controller, int(half.sum()))
-    bound = [math.sqrt(float(np.mean(offset[:, j] ** 2)) + r[j, 0]
-                       + TRACKING_SPREADS * mean_square_spread(r[j], offset[:, j]))
+    r0, spread = tracking_spread(sim, observer, controller, offset)
+    bound = [math.sqrt(float(np.mean(offset[:, j] ** 2)) + r0[j] + TRACKING_SPREADS * spread[j])
              for j in range(len(joints))]
     return _Band([float(v) for v in std], [float(v) for v in gap.max(axis=0)],
                  [float(v) for v in width[k].max(axis=0)], outside, len(k), worst,
@@ -315,12 +271,12 @@ def _rms(e: Array) -> list[float]:
     return [float(v) for v in np.sqrt(np.mean(e * e, axis=0))]
 
 
-def _law(commands: _Joined) -> NDArray[np.bool_]:
+def _law(commands: Columns) -> NDArray[np.bool_]:
     """Which stamped commands came from the law and answered an estimate."""
-    return np.array([f == 'ok' for f in commands.frame], dtype=bool) & (commands.stamp > 0)
+    return (commands.frame == 'ok') & (commands.stamp > 0)
 
 
-def _missing(series: dict[str, _Joined]) -> int:
+def _missing(series: dict[str, Columns]) -> int:
     """Answered stamps (estimates, commands) whose sample or truth the bag does not hold."""
     samples, truth = series[SAMPLES].stamp, series[TRUTH].stamp
     commands = series[STAMPED].stamp
@@ -346,8 +302,9 @@ def _watchdog_cause(sources: Counter[str], sent: int, timeout: float, lag: float
     return cause
 
 
-def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
-          send_times: bool = False, nodes_cpu: dict[str, float] | None = None) -> Verdict:
+def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,  # noqa: PLR0913 - the run's facts
+          send_times: bool = False, nodes_cpu: dict[str, float] | None = None,
+          columns: DemoBag | None = None) -> Verdict:
     """Judge the run recorded in ``bag`` with the nodes' ``params_file``.
 
     Args:
@@ -358,6 +315,8 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
         send_times: the bag's log times are the publishers' send times (the simulator's
             lag is then measured).
         nodes_cpu: CPU per process (% of one core) to carry into the verdict.
+        columns: the bag's columns for the observer's joints, if read already
+            (:func:`joint_observer.offline.demo_columns.read_demo_bag`); else read here.
 
     Raises:
         VerdictError: the bag has no truth or estimates of the observer's joints.
@@ -369,13 +328,14 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
                                      config.load(params_file, 'observer'),
                                      config.load(params_file, 'controller'))
     joints = configs[1].joints  # the estimated joints; the controller's may differ (a fault)
-    series, stamped = _read(bag, joints)
+    series, (sent_at, frames) = _read(bag, tuple(joints), columns)
     truth, estimates, commands = series[TRUTH], series[ESTIMATES], series[STAMPED]
 
     # 1. the sources of the commands sent after the first estimate, whatever their joints
     first_estimate = int(estimates.log_time.min())
-    sources = Counter(str(m.msg.header.frame_id) for m in stamped
-                      if int(m.log_time) >= first_estimate)
+    kinds, first, counts = np.unique(frames[sent_at >= first_estimate], return_index=True,
+                                     return_counts=True)
+    sources = Counter({str(kinds[i]): int(counts[i]) for i in np.argsort(first)})  # as met
     sent = sources.total()
     share = (sent - sources.get('ok', 0)) / sent if sent else 1.0
     lag = None
@@ -416,8 +376,8 @@ def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],
     return int(held.min()) if len(held) else None
 
 
-def _reference(commands: _Joined, law: NDArray[np.bool_], start: int, dt_ns: int, steps: int,
-               estimates: _Joined, controller: Any) -> tuple[Array, Array | None]:  # noqa: ANN401
+def _reference(commands: Columns, law: NDArray[np.bool_], start: int, dt_ns: int, steps: int,
+               estimates: Columns, controller: Any) -> tuple[Array, Array | None]:  # noqa: ANN401
     """x_ref (steps, N, 2) the law used at each sample (held between answers), and u_ff.
 
     u_ff is the torque the law added: ``u + K (x_hat - x_ref)`` of each law command, from
@@ -435,15 +395,17 @@ def _reference(commands: _Joined, law: NDArray[np.bool_], start: int, dt_ns: int
     x_ref[slot >= 0] = ref[slot[slot >= 0]]
     if not controller.feedforward:
         return x_ref, None
-    where = {int(s): i for i, s in enumerate(estimates.stamp.tolist())}
     stamps, efforts = commands.stamp[law][keep], commands.effort[law][keep]
+    order = np.argsort(estimates.stamp, kind='stable')
+    by_stamp = estimates.stamp[order]
+    at = np.searchsorted(by_stamp, stamps, side='right') - 1  # the last estimate of the stamp
+    found = (at >= 0) & (by_stamp[np.maximum(at, 0)] == stamps)
+    e = order[at[found]]
+    x_hat = np.stack([estimates.position[e], estimates.velocity[e]], axis=2)
+    err = x_hat - ref[found]
     u_ff_at = np.zeros((len(k), n))
-    for i, s in enumerate(stamps.tolist()):
-        e = where.get(int(s))
-        if e is not None:
-            x_hat = np.stack([estimates.position[e], estimates.velocity[e]], axis=1)
-            err = x_hat - ref[i]
-            u_ff_at[i] = efforts[i] + np.einsum('na,na->n', controller.K, err)
+    u_ff_at[found] = efforts[found] + (controller.K[None, :, 0] * err[:, :, 0]
+                                       + controller.K[None, :, 1] * err[:, :, 1])
     u_ff = np.zeros((steps, n))
     u_ff[slot >= 0] = u_ff_at[slot[slot >= 0]]
     return x_ref, u_ff

@@ -273,8 +273,14 @@ def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _
                 names: _Names) -> None:
     """Append the wanted messages of one chunk to ``rows``."""
     data = _chunk_data(stream, index)
-    status, log_times, starts, ends = kernels.index_chunk(
-        data, wanted, index.message_start_time, index.message_end_time)
+    _append_chunk(data, kernels.index_chunk(
+        data, wanted, index.message_start_time, index.message_end_time), rows, names)
+
+
+def _append_chunk(data: np.ndarray, indexed: tuple[int, np.ndarray, np.ndarray, np.ndarray],
+                  rows: _Rows, names: _Names) -> None:
+    """Append the messages ``kernels.index_chunk`` found in a chunk's ``data`` to ``rows``."""
+    status, log_times, starts, ends = indexed
     if status != kernels.CHUNK_OK:
         raise _NotBulk
     n = len(starts)
