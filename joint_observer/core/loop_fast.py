@@ -64,10 +64,13 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
     dt_ns = round(sim.dt * 1e9)
     published = np.flatnonzero(~gone)
     which = np.full(T, -1, dtype=np.int64)  # the matrices of each update, -1: none
-    keys = [dt_key(int(g) * dt_ns) for g in np.diff(published)]
-    distinct = sorted(set(keys))
+    gaps = np.sort(np.diff(published))  # samples between updates: few distinct ones
+    gaps = gaps[np.concatenate(([True], gaps[1:] != gaps[:-1]))] if len(gaps) else gaps
+    keys = np.array([dt_key(int(g) * dt_ns) for g in gaps], dtype=np.int64)
+    distinct = sorted(set(keys.tolist()))
     if distinct:
-        which[published[1:]] = np.searchsorted(distinct, keys)
+        slot = np.searchsorted(distinct, keys)  # of each distinct gap
+        which[published[1:]] = slot[np.searchsorted(gaps, np.diff(published))]
     matrices = [estimator._cache.get(key) for key in distinct]  # noqa: SLF001 - its own steps
     F = np.array([m[0] for m in matrices]).reshape(-1, N, n, n)
     Gu = np.array([m[1][:, :, 0] for m in matrices]).reshape(-1, N, n)

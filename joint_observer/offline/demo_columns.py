@@ -51,10 +51,12 @@ class Columns:
     velocity: Array
     effort: Array
     log_time: NDArray[np.int64]
-    frame: NDArray[np.str_]
+    frame: NDArray[np.object_]
 
     def series(self) -> Series:
         """The rows as a figures Series, in stamp order (ties in log-time order)."""
+        if not len(self.stamp) or bool(np.all(self.stamp[1:] >= self.stamp[:-1])):
+            return Series(self.stamp, self.position, self.velocity, self.effort)  # no copy
         order = np.argsort(self.stamp, kind='stable')
         return Series(self.stamp[order], self.position[order], self.velocity[order],
                       self.effort[order])
@@ -66,7 +68,7 @@ class DemoBag:
 
     joints: tuple[str, ...]
     topics: dict[str, Columns]
-    sources: tuple[NDArray[np.int64], NDArray[np.str_]]  # every stamped command's
+    sources: tuple[NDArray[np.int64], NDArray[np.object_]]  # every stamped command's
     commands: Series  # effort_commands by log time, the torques in joint order
 
     def run_data(self) -> RunData:
@@ -92,11 +94,15 @@ def read_demo_bag(bag: str | Path, joints: tuple[str, ...]) -> DemoBag:
                    _commands(columns.multi_arrays[COMMANDS], len(joints)))
 
 
-def _columns(arrays: JointStateArrays, index: JointIndex, frames: NDArray[np.str_] | None
+def _columns(arrays: JointStateArrays, index: JointIndex, frames: NDArray[np.object_] | None
              ) -> Columns:
     """The rows of ``arrays`` whose names hold the joints, the fields in joint order."""
     n = len(index.joints)
     rows = len(arrays)
+    whole = _as_they_are(arrays, index)
+    if whole is not None:  # every row the joints in order: the reader's arrays, not copies
+        frame = frames if frames is not None else np.full(rows, '', dtype=object)
+        return Columns(arrays.stamp, *whole, arrays.log_time, frame)
     keep = np.zeros(rows, dtype=bool)
     out = [np.full((rows, n), np.nan) for _ in range(3)]
     fields = ((arrays.position, arrays.position_length), (arrays.velocity, arrays.velocity_length),
@@ -110,9 +116,31 @@ def _columns(arrays: JointStateArrays, index: JointIndex, frames: NDArray[np.str
         for target, (values, length) in zip(out, fields, strict=True):
             full = mine & (length > int(idx.max()))
             target[full] = values[full][:, idx]
-    frame = frames[keep] if frames is not None else np.full(int(keep.sum()), '')
+    frame = frames[keep] if frames is not None else np.full(int(keep.sum()), '', dtype=object)
     return Columns(arrays.stamp[keep], out[0][keep], out[1][keep], out[2][keep],
                    arrays.log_time[keep], frame)
+
+
+def _as_they_are(arrays: JointStateArrays, index: JointIndex) -> tuple[Array, Array, Array] | None:
+    """The fields as read where every row is decoded and names the joints in order, else None."""
+    n = len(index.joints)
+    if len(arrays.name_sets) != 1 or arrays.position.shape[1] != n or not len(arrays):
+        return None
+    idx = index.lookup(tuple(arrays.name_sets[0]))
+    if (isinstance(idx, str) or not np.array_equal(idx, np.arange(n))
+            or np.any(arrays.error) or np.any(arrays.name_index)):
+        return None
+    fields = []
+    for values, length in ((arrays.position, arrays.position_length),
+                           (arrays.velocity, arrays.velocity_length),
+                           (arrays.effort, arrays.effort_length)):
+        if values.shape[1] == n and bool(np.all(length == n)):
+            fields.append(values)  # NaN past each row's length: a short field is all NaN
+        elif values.shape[1] == n and bool(np.all((length == n) | (length < n))):
+            fields.append(np.where((length == n)[:, None], values, np.nan))
+        else:
+            return None
+    return fields[0], fields[1], fields[2]
 
 
 def _commands(rows: Float64Rows, n: int) -> Series:

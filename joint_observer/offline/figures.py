@@ -271,11 +271,26 @@ def finite_difference(series: Series) -> tuple[Stamps, Array]:
     return stamp[1:], np.diff(position, axis=0) / dt[:, None]
 
 
+def unique_stamps(stamps: Stamps) -> Stamps:
+    """``np.unique`` of int64 stamps, by sorting (numpy 2.4 hashes them: 100x slower on ns)."""
+    s = np.sort(stamps)
+    return s[np.concatenate(([True], s[1:] != s[:-1]))] if len(s) else s
+
+
+def isin_stamps(stamps: Stamps, among: Stamps) -> NDArray[np.bool_]:
+    """``np.isin(stamps, among)`` for int64 stamps, by sorting (see :func:`unique_stamps`)."""
+    known = unique_stamps(among)
+    if not len(known):
+        return np.zeros(len(stamps), dtype=bool)
+    at = np.minimum(np.searchsorted(known, stamps), len(known) - 1)
+    return np.asarray(known[at] == stamps)
+
+
 def _common(*stamps: Stamps) -> tuple[Stamps, list[NDArray[np.intp]]]:
     """The stamps all series share, and where each series has them."""
-    common = stamps[0]
+    common = unique_stamps(stamps[0])
     for s in stamps[1:]:
-        common = np.intersect1d(common, s)
+        common = common[isin_stamps(common, s)]
     return common, [np.searchsorted(s, common) for s in stamps]
 
 
@@ -345,7 +360,7 @@ def evaluate(data: RunData, *, sigma: Iterable[float] | float, Ts: float,
     span = (int(in_window[-1]) - int(in_window[0])) / NS_PER_S if len(in_window) > 1 else 0.0
     rate = (len(in_window) - 1) / span if span > 0 else math.nan
     covered = meas.stamp[(meas.stamp >= start) & (meas.stamp <= est.stamp[-1])]
-    drops = int(np.count_nonzero(~np.isin(covered, est.stamp)))
+    drops = int(np.count_nonzero(~isin_stamps(covered, est.stamp)))
 
     def rel(t: int) -> float:
         return (t - start) / NS_PER_S

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.units import NS_PER_S
 from joint_observer.offline.demo_columns import ESTIMATES, SAMPLES, STAMPED, TRUTH, Columns
+from joint_observer.offline.figures import isin_stamps
 
 if TYPE_CHECKING:
     from joint_observer.offline.demo_columns import DemoBag
@@ -162,7 +163,7 @@ class _Band:
 
 
 def _read(bag: str | Path, joints: tuple[str, ...], columns: DemoBag | None
-          ) -> tuple[dict[str, Columns], tuple[NDArray[np.int64], NDArray[np.str_]]]:
+          ) -> tuple[dict[str, Columns], tuple[NDArray[np.int64], NDArray[np.object_]]]:
     """The judged topics of ``bag`` for ``joints``, and every stamped command's (log time, source)."""
     from joint_observer.offline.demo_columns import read_demo_bag
 
@@ -238,11 +239,14 @@ def _band(configs: tuple[Any, Any, Any], series: dict[str, Columns], start: int,
     k_published = (published[published >= start] - start) // dt_ns
     skipped = np.ones(steps, dtype=bool)
     skipped[k_published[k_published < steps]] = False
-    runs = [nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=steps,
-                             delay=d, x_ref=x_ref, u_ff=u_ff, skipped=skipped)
-            for d in range(delay + 1)]
-    q0 = runs[0].x[:, :, 0]
-    envelope = np.max([np.abs(r.x[:, :, 0] - q0) for r in runs], axis=0)
+    q0 = envelope = np.zeros(0)
+    for d in range(delay + 1):  # one response at a time: the envelope of the delays' changes
+        q = nominal_response(sim, observer, controller, x0=x0, x_hat0=x_hat0, steps=steps,
+                             delay=d, x_ref=x_ref, u_ff=u_ff, skipped=skipped).x[:, :, 0].copy()
+        if d == 0:
+            q0, envelope = q, np.zeros_like(q)
+        else:
+            np.maximum(envelope, np.abs(q - q0), out=envelope)
     width = N_SIGMA * std[None, :] + envelope
     k = (truth.stamp[it0:] - start) // dt_ns
     k = k[(k >= 0) & (k < steps)]
@@ -284,7 +288,7 @@ def _missing(series: dict[str, Columns]) -> int:
     streams = [series[t].stamp for t in (SAMPLES, TRUTH, ESTIMATES) if len(series[t].stamp)]
     lo, hi = max(int(s.min()) for s in streams), min(int(s.max()) for s in streams)
     answered = answered[(answered >= lo) & (answered <= hi)]  # while all three were recorded
-    return int(np.count_nonzero(~np.isin(answered, samples) | ~np.isin(answered, truth)))
+    return int(np.count_nonzero(~isin_stamps(answered, samples) | ~isin_stamps(answered, truth)))
 
 
 def _watchdog_cause(sources: Counter[str], sent: int, timeout: float, lag: float | None
@@ -333,9 +337,9 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,  
 
     # 1. the sources of the commands sent after the first estimate, whatever their joints
     first_estimate = int(estimates.log_time.min())
-    kinds, first, counts = np.unique(frames[sent_at >= first_estimate], return_index=True,
-                                     return_counts=True)
-    sources = Counter({str(kinds[i]): int(counts[i]) for i in np.argsort(first)})  # as met
+    after = frames[sent_at >= first_estimate]
+    sources = Counter({str(kind): int(np.count_nonzero(after == kind))  # in the order met
+                       for kind in dict.fromkeys(after.tolist())})
     sent = sources.total()
     share = (sent - sources.get('ok', 0)) / sent if sent else 1.0
     lag = None
@@ -372,7 +376,7 @@ def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,  
 def _first_answered(answered: NDArray[np.int64], truth: NDArray[np.int64],
                     estimates: NDArray[np.int64]) -> int | None:
     """The first stamp a law command answered that the bag holds with truth and estimate."""
-    held = answered[np.isin(answered, truth) & np.isin(answered, estimates)]
+    held = answered[isin_stamps(answered, truth) & isin_stamps(answered, estimates)]
     return int(held.min()) if len(held) else None
 
 

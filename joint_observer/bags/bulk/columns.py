@@ -47,7 +47,7 @@ if TYPE_CHECKING:
 
 MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
 #: frame_ids up to this many bytes are read in bulk; a longer one is decoded by cdr.py
-_FRAME_BYTES = 32
+_FRAME_BYTES = 16
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class BagColumns:
     """What :func:`read_columns` read, by the topic names it was asked for."""
 
     joint_states: dict[str, JointStateArrays]
-    frames: dict[str, NDArray[np.str_]]  # header.frame_id per row ('' where undecodable)
+    frames: dict[str, NDArray[np.object_]]  # header.frame_id (str) per row, '' if bad
     multi_arrays: dict[str, Float64Rows]
     bulk: bool = field(default=True)
 
@@ -104,7 +104,7 @@ class _Topic:
         self.name, self.kind, self.want_frames = name, kind, frames
         self.found = name
         self.rows, self.names = _Rows(0), _Names()
-        self.frames: list[NDArray[np.str_]] = []
+        self.frames: list[NDArray[np.object_]] = []
         self.times: list[NDArray[np.int64]] = []  # Float64MultiArray: log times, values
         self.values: list[NDArray[np.float64]] = []
         self.lengths: list[NDArray[np.int32]] = []
@@ -121,7 +121,7 @@ def _read_bulk(files: tuple[Path, ...], joint_states: Sequence[str], frames: Seq
     states = {t.name: _arrays(t.rows, t.names, t.found) for t in topics if t.kind == JOINT_STATE}
     return BagColumns(
         states,
-        {t.name: (np.concatenate(t.frames) if t.frames else np.zeros(0, '<U1'))
+        {t.name: (np.concatenate(t.frames) if t.frames else np.zeros(0, dtype=object))
          for t in topics if t.want_frames},
         {t.name: _multi_rows(t) for t in topics if t.kind == MULTI_ARRAY})
 
@@ -156,6 +156,9 @@ def _read_file(stream: BinaryIO, topics: list[_Topic]) -> None:
                 raise BagError(msg)
             ids.append(channel.id)
         topic.wanted[ids] = 1
+        if summary.statistics is not None and topic.kind == JOINT_STATE:
+            counts = summary.statistics.channel_message_counts
+            topic.rows.reserve(sum(counts.get(i, 0) for i in ids), 0)
         active.append((topic, set(ids), topic.rows.n, len(topic.times), len(topic.frames)))
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         chosen = [a for a in active if a[1] & set(index.message_index_offsets)]
@@ -201,12 +204,12 @@ def _sort_file(topic: _Topic, first: int, first_part: int, first_frames: int) ->
 
 
 def _frames(data: NDArray[np.uint8], starts: NDArray[np.int64], ends: NDArray[np.int64]
-            ) -> NDArray[np.str_]:
+            ) -> NDArray[np.object_]:
     """``header.frame_id`` of each JointState message ``data[starts[i]:ends[i]]`` ('' if bad)."""
     n = len(starts)
     out = np.full(n, '', dtype=object)
     if not n:
-        return out.astype(str)
+        return out
     size = ends - starts
     head = np.minimum(size, 16)
     ok = head >= 16
@@ -219,17 +222,19 @@ def _frames(data: NDArray[np.uint8], starts: NDArray[np.int64], ends: NDArray[np
     short = ok & (length >= 1) & (length <= _FRAME_BYTES) & (16 + length <= size)
     where = np.minimum(starts[:, None] + 16 + np.arange(_FRAME_BYTES)[None, :], len(data) - 1)
     text = np.where(np.arange(_FRAME_BYTES)[None, :] < (length - 1)[:, None], data[where], 0)
-    text = np.ascontiguousarray(text[short].astype(np.uint8))
-    if len(text):
-        keys, inverse = np.unique(text.view(f'S{_FRAME_BYTES}').ravel(), return_inverse=True)
-        names = np.array([k.decode('utf-8', errors='replace') for k in keys], dtype=object)
-        out[short] = names[inverse.ravel()]
+    text = text[short].astype(np.uint8)
+    if len(text):  # a message whose frame_id bytes are the previous one's shares its string
+        change = np.concatenate(([True], np.any(text[1:] != text[:-1], axis=1)))
+        firsts = np.flatnonzero(change)
+        names = np.array([text[i].tobytes().rstrip(b'\0').decode('utf-8', errors='replace')
+                          for i in firsts.tolist()], dtype=object)
+        out[short] = names[np.cumsum(change) - 1]
     for i in np.flatnonzero(ok & ~short & (length > _FRAME_BYTES)).tolist():
         try:
             out[i] = cdr.decode_joint_state(data[starts[i]:ends[i]].tobytes()).header.frame_id
         except cdr.CdrError:
             out[i] = ''
-    return out.astype(str)
+    return out
 
 
 def _append_multi(data: NDArray[np.uint8], indexed: tuple[int, NDArray[np.int64],
@@ -317,7 +322,7 @@ def _read_messages(bag: str | Path, joint_states: Sequence[str], frames: Sequenc
         states[name] = _from_messages(items, chosen[name] or name)
         if name in frames:
             frame_ids[name] = np.array([str(m.msg.header.frame_id) for m in items],  # type: ignore[attr-defined]
-                                       dtype=str)
+                                       dtype=object)
     for name in multi_arrays:
         items = by_topic.get(chosen[name] or '', [])
         for m in items:
