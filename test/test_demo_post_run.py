@@ -130,7 +130,8 @@ def test_the_figures_lab_lines_and_verdict_are_the_message_paths(
     new = judge(demo_bag, DEFAULT, lockstep=True)
     # the lab's lines are the lesson's (the bag holds the lab's run)
     lines = new_out.splitlines()
-    at = lines.index("the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):")
+    heading = "the lesson's lab, live through ROS in lockstep (q_true, q_hat from the bag):"
+    at = lines.index(heading)
     assert lines[at + 1:at + 6] == lesson_lines(run_lab(steps=STEPS))[:5]
     with monkeypatch.context() as patch:
         _old_path(patch)
@@ -138,8 +139,10 @@ def test_the_figures_lab_lines_and_verdict_are_the_message_paths(
         old = judge(demo_bag, DEFAULT, lockstep=True)
         old_data = load_run(demo_bag, joints)
     assert new_out == old_out  # every printed figure, line for line
-    assert new.sources == old.sources and new.sources['stale'] > 0
-    assert new.closed and old.closed
+    assert new.sources == old.sources
+    assert new.sources['stale'] > 0
+    assert new.closed
+    assert old.closed
     for f in dataclasses.fields(new):
         a, b = getattr(new, f.name), getattr(old, f.name)
         if f.name == 'tracking_bound':  # the same sums in another order

@@ -227,6 +227,12 @@ def lockstep_lines(data: RunData, dt: float) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when the loop closed and the figures and plot are written, else 1."""
+    folder, run_params, cpu = record(args)
+    return report(args, folder, run_params, cpu)
+
+
+def record(args: argparse.Namespace) -> tuple[Path, Path, dict[str, float]]:
+    """Run the nodes and record the bag: the run folder, the params the nodes ran with, CPU."""
     from joint_observer.bags import BagWriter
     from joint_observer.core import config
     from joint_observer.live.launcher import NODES, write_lockstep_params, write_params
@@ -271,14 +277,15 @@ def run(args: argparse.Namespace) -> int:
         codes = graph.stop_all()
     unclean = {n: c for n, c in codes.items() if c not in (0, None)}
     print('nodes stopped' + (f' (exit codes {unclean}; see {logs})' if unclean else ' cleanly'))
-    print('recorded ' + ', '.join(f'{t} {c}' for t, c in counts.items()))
-    return report(args, folder, run_params, cpu)
+    print('recorded ' + ', '.join(f'{t} {c}' for t, c in counts.items()), flush=True)
+    return folder, run_params, cpu
 
 
 def report(args: argparse.Namespace, folder: Path, params: Path, cpu: dict[str, float]) -> int:
     """The figures, the plot, the lab's lines (lockstep) and the verdict of a recorded run.
 
-    All from the bag's columns, read once (:func:`joint_observer.offline.demo_columns.read_demo_bag`).
+    All from the bag's columns, read once
+    (:func:`joint_observer.offline.demo_columns.read_demo_bag`).
     """
     from joint_observer.core import config
     from joint_observer.offline.demo_columns import read_demo_bag

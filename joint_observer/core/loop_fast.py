@@ -20,6 +20,7 @@ one pass over the lags.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 
 import numpy as np
@@ -79,12 +80,13 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
     ff = np.zeros((T, N)) if u_ff is None else np.asarray(u_ff, dtype=np.float64)
     held = np.zeros(N) if u0 is None else np.asarray(u0, dtype=np.float64)
     x, x_hat, u = _run(plant.Ad, plant.Bd[:, :, 0], law.K, law.effort_min, law.effort_max,
-                       plant.x.copy(), np.array(x_hat0, dtype=np.float64), refs, ff, x_ref is not None,
-                       u_ff is not None, gone, which, F, Gu, Gy, held, int(delay))
+                       plant.x.copy(), np.array(x_hat0, dtype=np.float64), refs, ff,
+                       x_ref is not None, u_ff is not None, gone, which, F, Gu, Gy, held,
+                       int(delay))
     return NominalResponse(np.arange(T, dtype=np.float64) * sim.dt, x, x_hat, u)
 
 
-def _fits(sim: SimJointConfig, n: int, args: dict[str, object]) -> bool:
+def _fits(sim: SimJointConfig, n: int, args: Mapping[str, object]) -> bool:
     """Whether the arguments are what the classes take, for a plant of n states (no error)."""
     steps, delay = args['steps'], args['delay']
     if not (isinstance(steps, (int, np.integer)) and not isinstance(steps, bool) and steps >= 1
@@ -107,7 +109,7 @@ def _fits(sim: SimJointConfig, n: int, args: dict[str, object]) -> bool:
 
 
 @njit
-def _run(Ad: Array, Bd: Array, K: Array, u_min: Array, u_max: Array,  # noqa: PLR0913, PLR0917 - the loop's matrices
+def _run(Ad: Array, Bd: Array, K: Array, u_min: Array, u_max: Array,  # noqa: C901, PLR0917 - one compiled loop
          x0: Array, x_hat0: Array, refs: Array, ff: Array, has_ref: bool, has_ff: bool,
          gone: NDArray[np.bool_], which: NDArray[np.int64], F: Array, Gu: Array, Gy: Array,
          held: Array, delay: int) -> tuple[Array, Array, Array]:

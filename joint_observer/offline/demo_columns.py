@@ -1,4 +1,4 @@
-"""A demo bag's columns, read once: what the figures, the plot, the lab's lines and the verdict use.
+"""A demo bag's columns, read once: what the figures, plot, lab's lines and verdict use.
 
 :func:`read_demo_bag` reads the contract topics of a run and ``effort_commands_stamped`` in
 one pass of the bulk reader (:func:`joint_observer.bags.bulk.columns.read_columns`) and

@@ -164,7 +164,7 @@ class _Band:
 
 def _read(bag: str | Path, joints: tuple[str, ...], columns: DemoBag | None
           ) -> tuple[dict[str, Columns], tuple[NDArray[np.int64], NDArray[np.object_]]]:
-    """The judged topics of ``bag`` for ``joints``, and every stamped command's (log time, source)."""
+    """The judged topics of ``bag`` for ``joints``; every stamped command's log time, source."""
     from joint_observer.offline.demo_columns import read_demo_bag
 
     if columns is None or columns.joints != joints:
@@ -306,7 +306,7 @@ def _watchdog_cause(sources: Counter[str], sent: int, timeout: float, lag: float
     return cause
 
 
-def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,  # noqa: PLR0913 - the run's facts
+def judge(bag: str | Path, params_file: str | Path, *, lockstep: bool = False,
           send_times: bool = False, nodes_cpu: dict[str, float] | None = None,
           columns: DemoBag | None = None) -> Verdict:
     """Judge the run recorded in ``bag`` with the nodes' ``params_file``.

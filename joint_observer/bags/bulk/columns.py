@@ -1,5 +1,4 @@
-"""Several topics of a bag as columns in one pass: each storage file opened once, each chunk
-decompressed once.
+"""Several topics of a bag as columns in one pass: each file opened once, each chunk inflated once.
 
 :func:`read_columns` gives the JointState topics as :class:`JointStateArrays` (the rows and
 bits of :func:`joint_observer.bags.bulk.read_joint_state_arrays`), the ``header.frame_id`` of
@@ -11,13 +10,10 @@ and converted: the same columns either way. A topic the bag does not hold comes 
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 
 from joint_observer import cdr
 from joint_observer.bags.bulk import kernels
@@ -31,6 +27,7 @@ from joint_observer.bags.bulk.reader import (
     _Names,
     _NotBulk,
     _Rows,
+    _summary,
 )
 from joint_observer.bags.source import resolve
 from joint_observer.bags.topics import resolve_topic
@@ -41,6 +38,8 @@ if TYPE_CHECKING:
     from pathlib import Path
     from typing import BinaryIO
 
+    from mcap.records import ChunkIndex
+    from mcap.summary import Summary
     from numpy.typing import NDArray
 
     from joint_observer.bags.reader import BagMessage
@@ -128,56 +127,60 @@ def _read_bulk(files: tuple[Path, ...], joint_states: Sequence[str], frames: Seq
 
 def _read_file(stream: BinaryIO, topics: list[_Topic]) -> None:
     """Append the file's messages of each topic, sorted by log time (ties in file order)."""
-    try:
-        reader = make_reader(stream)
-        profile = reader.get_header().profile
-        summary = reader.get_summary()
-    except (McapError, struct.error, EOFError, ValueError, KeyError) as err:
-        raise _NotBulk from err
-    if profile != 'ros2' or summary is None or not summary.chunk_indexes:
-        raise _NotBulk
+    summary = _summary(stream)
     present = {c.topic for c in summary.channels.values()}
     active = []
     for topic in topics:
-        topic.wanted[:] = 0
-        found = resolve_topic(topic.name, present)
-        if found is None:
+        ids = _channels(topic, summary, present)
+        if not ids:
             continue
-        topic.found = found
-        ids = []
-        for channel in summary.channels.values():
-            if channel.topic != found:
-                continue
-            schema = summary.schemas.get(channel.schema_id)
-            msgtype = schema.name if schema is not None else '?'
-            if msgtype != topic.kind or channel.message_encoding != 'cdr':
-                msg = (f'topic {found!r} carries {msgtype} ({channel.message_encoding}), '
-                       f'expected {topic.kind} (cdr)')
-                raise BagError(msg)
-            ids.append(channel.id)
-        topic.wanted[ids] = 1
         if summary.statistics is not None and topic.kind == JOINT_STATE:
             counts = summary.statistics.channel_message_counts
             topic.rows.reserve(sum(counts.get(i, 0) for i in ids), 0)
         active.append((topic, set(ids), topic.rows.n, len(topic.times), len(topic.frames)))
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        chosen = [a for a in active if a[1] & set(index.message_index_offsets)]
-        if not chosen:
-            continue
-        data = _chunk_data(stream, index)
-        for topic, *_ in chosen:
-            indexed = kernels.index_chunk(data, topic.wanted, index.message_start_time,
-                                          index.message_end_time)
-            if indexed[0] != kernels.CHUNK_OK:
-                raise _NotBulk
-            if topic.kind == JOINT_STATE:
-                if topic.want_frames:
-                    topic.frames.append(_frames(data, indexed[2], indexed[3]))
-                _append_chunk(data, indexed, topic.rows, topic.names)
-            else:
-                _append_multi(data, indexed, topic)
+        chosen = [a[0] for a in active if a[1] & set(index.message_index_offsets)]
+        if chosen:
+            _read_chunk(_chunk_data(stream, index), index, chosen)
     for topic, _, first, first_part, first_frames in active:
         _sort_file(topic, first, first_part, first_frames)
+
+
+def _channels(topic: _Topic, summary: Summary, present: set[str]) -> list[int]:
+    """The ids of the file's channels of ``topic`` (none: not in the file), types checked."""
+    topic.wanted[:] = 0
+    found = resolve_topic(topic.name, present)
+    if found is None:
+        return []
+    topic.found = found
+    ids = []
+    for channel in summary.channels.values():
+        if channel.topic != found:
+            continue
+        schema = summary.schemas.get(channel.schema_id)
+        msgtype = schema.name if schema is not None else '?'
+        if msgtype != topic.kind or channel.message_encoding != 'cdr':
+            msg = (f'topic {found!r} carries {msgtype} ({channel.message_encoding}), '
+                   f'expected {topic.kind} (cdr)')
+            raise BagError(msg)
+        ids.append(channel.id)
+    topic.wanted[ids] = 1
+    return ids
+
+
+def _read_chunk(data: NDArray[np.uint8], index: ChunkIndex, topics: list[_Topic]) -> None:
+    """Append one chunk's messages of each of ``topics``."""
+    for topic in topics:
+        indexed = kernels.index_chunk(data, topic.wanted, index.message_start_time,
+                                      index.message_end_time)
+        if indexed[0] != kernels.CHUNK_OK:
+            raise _NotBulk
+        if topic.kind == JOINT_STATE:
+            if topic.want_frames:
+                topic.frames.append(_frames(data, indexed[2], indexed[3]))
+            _append_chunk(data, indexed, topic.rows, topic.names)
+        else:
+            _append_multi(data, indexed, topic)
 
 
 def _sort_file(topic: _Topic, first: int, first_part: int, first_frames: int) -> None:
@@ -230,11 +233,16 @@ def _frames(data: NDArray[np.uint8], starts: NDArray[np.int64], ends: NDArray[np
                           for i in firsts.tolist()], dtype=object)
         out[short] = names[np.cumsum(change) - 1]
     for i in np.flatnonzero(ok & ~short & (length > _FRAME_BYTES)).tolist():
-        try:
-            out[i] = cdr.decode_joint_state(data[starts[i]:ends[i]].tobytes()).header.frame_id
-        except cdr.CdrError:
-            out[i] = ''
+        out[i] = _frame_of(data[starts[i]:ends[i]].tobytes())
     return out
+
+
+def _frame_of(message: bytes) -> str:
+    """The frame_id of one JointState's CDR, '' if it does not decode."""
+    try:
+        return cdr.decode_joint_state(message).header.frame_id
+    except cdr.CdrError:
+        return ''
 
 
 def _append_multi(data: NDArray[np.uint8], indexed: tuple[int, NDArray[np.int64],
@@ -265,12 +273,8 @@ def _append_multi(data: NDArray[np.uint8], indexed: tuple[int, NDArray[np.int64]
         kind = '<f8' if first[1] else '>f8'
         values[same] = np.ascontiguousarray(data[at]).view(kind).reshape(-1, width)
     lengths[same] = width
-    rest = []
-    for i in np.flatnonzero(~same).tolist():
-        try:
-            rest.append((i, cdr.decode_float64_multi_array(data[starts[i]:ends[i]].tobytes())))
-        except cdr.CdrError:
-            continue
+    rest = [(i, v) for i in np.flatnonzero(~same).tolist()
+            if (v := _multi_array_of(data[starts[i]:ends[i]].tobytes())) is not None]
     if rest:
         wide = max(width, *(len(v) for _, v in rest))
         values = _widen(values, wide)
@@ -280,6 +284,14 @@ def _append_multi(data: NDArray[np.uint8], indexed: tuple[int, NDArray[np.int64]
     topic.times.append(np.asarray(log_times, dtype=np.int64))
     topic.values.append(values)
     topic.lengths.append(lengths)
+
+
+def _multi_array_of(message: bytes) -> NDArray[np.float64] | None:
+    """The data of one Float64MultiArray's CDR, None if it does not decode."""
+    try:
+        return cdr.decode_float64_multi_array(message)
+    except cdr.CdrError:
+        return None
 
 
 def _widen(values: NDArray[np.float64], width: int) -> NDArray[np.float64]:

@@ -45,6 +45,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from mcap.records import ChunkIndex
+    from mcap.summary import Summary
     from numpy.typing import NDArray
 
     from joint_observer.bags.reader import BagMessage
@@ -204,8 +205,8 @@ def _read_bulk(files: tuple[Path, ...], path: Path, topic: str, expected: int | 
     return arrays, ReadReport(path, len(arrays), expected, status, detail)  # type: ignore[arg-type]
 
 
-def _read_file(stream: BinaryIO, topic: str, rows: _Rows, names: _Names) -> str:
-    """Append the file's messages of ``topic`` (in file order) to ``rows``; its topic name."""
+def _summary(stream: BinaryIO) -> Summary:
+    """The summary of a ros2 MCAP file with a chunk index; _NotBulk for any other file."""
     try:
         reader = make_reader(stream)
         profile = reader.get_header().profile
@@ -214,6 +215,12 @@ def _read_file(stream: BinaryIO, topic: str, rows: _Rows, names: _Names) -> str:
         raise _NotBulk from err
     if profile != 'ros2' or summary is None or not summary.chunk_indexes:
         raise _NotBulk  # rosbags scans a file without chunk index front to back
+    return summary
+
+
+def _read_file(stream: BinaryIO, topic: str, rows: _Rows, names: _Names) -> str:
+    """Append the file's messages of ``topic`` (in file order) to ``rows``; its topic name."""
+    summary = _summary(stream)
     found = resolve_topic(topic, {c.topic for c in summary.channels.values()})
     if found is None:
         raise _NotBulk  # let read_messages_tolerant name what is there
