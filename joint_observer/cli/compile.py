@@ -24,7 +24,8 @@ def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
         print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '
               'Python, nothing to compile')
         return 0
-    for name, seconds in {**warm(), 'bag reading and writing': _bags()}.items():
+    for name, seconds in {**warm(), 'bag reading and writing': _bags(),
+                          'the demo verdict': _verdict()}.items():
         print(f'{name}: ready in {seconds:.2f} s')
     return 0
 
@@ -52,4 +53,15 @@ def _bags() -> float:
         write_raw_bag(bag, {'joint_states': ('sensor_msgs/msg/JointState',
                                              RawMessages(stamps, *data))})
         read_joint_state_arrays(bag, 'joint_states')
+    return time.perf_counter() - start
+
+
+def _verdict() -> float:
+    """The demo verdict's nominal loop and tracking spread (core.loop_fast); seconds it took."""
+    import time
+
+    from joint_observer.core import loop_fast
+
+    start = time.perf_counter()
+    loop_fast.warm()
     return time.perf_counter() - start

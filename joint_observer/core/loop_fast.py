@@ -209,3 +209,17 @@ def _spread(Phi: Array, s: Array, a: Array) -> float:
     noise = 2.0 * (n * r0 * r0 + 2.0 * lagged_squares)
     cross = 4.0 * (r0 * squares + 2.0 * pairs)
     return float(np.sqrt(max(noise + cross, 0.0)) / n)
+
+
+def warm() -> None:
+    """Compile the two kernels into numba's cache on a tiny loop (``joint-observer compile``)."""
+    from joint_observer.core.config import parse
+
+    joint = {'joints': ['a'], 'model': 'damped_joint', 'damping': [0.5], 'gain': [1.0]}
+    sim = parse('sim_joint', joint)
+    observer = parse('observer', {**joint, 'estimator': 'luenberger', 'observer_gain': [5.0, 6.0]})
+    controller = parse('controller', {'joints': ['a'], 'damping': [0.5], 'gain': [1.0],
+                                      'feedback_gain': [3.0, 2.0]})
+    nominal_response(sim, observer, controller, x0=[[0.5, 0.0]], x_hat0=[[0.0, 0.0]],  # type: ignore[arg-type]
+                     steps=4, delay=1, x_ref=np.zeros((4, 1, 2)), skipped=np.zeros(4, dtype=bool))
+    tracking_spread(sim, observer, controller, np.zeros((3, 1)))  # type: ignore[arg-type]
