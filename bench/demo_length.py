@@ -10,6 +10,8 @@ launcher), with its CPU time: the figure that does not depend on the machine's l
 
 ``--folders F ...``: only :func:`post_run_of` on run folders recorded before (the live loop
 takes its duration in wall time; a folder from ``--record-only`` or from the demo itself).
+``--synthetic S ...``: :func:`post_run_of` on folders of S seconds at exactly 1 kHz written
+from the lesson's lab loop (:func:`synthetic`), no live loop at all.
 ``--record-only``: record the folders of ``--durations`` (no post-run) and print them.
 ``--code DIR``: run the post-run with the joint_observer package under DIR (e.g.
 ``git archive <commit> | tar -x -C DIR``): the same folders before and after a change.
@@ -107,6 +109,54 @@ def record(duration_s: float, out: Path) -> Path:
     return Path(lines[-1].split(' ', 1)[1])
 
 
+def synthetic(seconds: float, out: Path) -> Path:
+    """A demo folder from the lesson's lab loop at 1 kHz (``core.lab.run_lab``, seeded).
+
+    The demo's topics as its recorder logs them (send-time log times a few hundred us after
+    the stamps), every command the law's, and config/default.yaml as the params: a run of
+    exactly ``seconds`` at 1 kHz however loaded the machine is, without the live loop.
+    """
+    import shutil
+
+    import numpy as np
+
+    from joint_observer.bags.bulk import RawMessages, encode_joint_states, write_raw_bag
+    from joint_observer.cdr import Float64MultiArrayEncoder
+    from joint_observer.core.lab import run_lab
+
+    lab = run_lab(steps=round(seconds * 1000))
+    T = len(lab.t)
+    stamps = 10**9 + np.arange(T, dtype=np.int64) * 1_000_000
+    applied = np.concatenate([[0.0], lab.u[:-1]])[:, None]
+    template = np.frombuffer(Float64MultiArrayEncoder(1).encode([0.0]), np.uint8)
+    commands = np.tile(template, (T, 1))
+    commands[:, -8:] = lab.u.astype('<f8').view(np.uint8).reshape(T, 8)
+    size = template.shape[0]
+
+    def topic(log_offset: int, *data: tuple[bytes, object]) -> RawMessages:
+        return RawMessages(stamps + log_offset, *data)
+
+    folder = out / f'synthetic_{seconds:g}s'
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    shutil.copy(REPO_ROOT / 'config' / 'default.yaml', folder / 'params.yaml')
+    joint_state = 'sensor_msgs/msg/JointState'
+    write_raw_bag(folder / 'bag', {
+        '/joint_states': (joint_state, topic(200_000, *encode_joint_states(
+            ['joint1'], stamps, lab.y[:, None], None, applied))),
+        '/joint_states_true': (joint_state, topic(100_000, *encode_joint_states(
+            ['joint1'], stamps, lab.x[:, :1], lab.x[:, 1:]))),
+        '/joint_states_estimated': (joint_state, topic(400_000, *encode_joint_states(
+            ['joint1'], stamps, lab.x_hat[:, :1], lab.x_hat[:, 1:]))),
+        '/effort_commands': ('std_msgs/msg/Float64MultiArray', topic(
+            500_000, commands.reshape(-1), np.arange(T + 1, dtype=np.int64) * size)),
+        '/effort_commands_stamped': (joint_state, topic(500_001, *encode_joint_states(
+            ['joint1'], stamps, np.zeros((T, 1)), np.zeros((T, 1)), lab.u[:, None],
+            frame_id='ok')))})
+    return folder
+
+
 def demo_post_run(duration_s: float, out: Path | None = None) -> dict[str, Any]:
     """``joint-observer demo --duration duration_s`` as a user runs it: its post-run phase.
 
@@ -153,6 +203,8 @@ def main() -> None:
     p.add_argument('--durations', type=float, nargs='+', help='demo durations (s)')
     p.add_argument('--folders', type=Path, nargs='+', help='recorded run folders only')
     p.add_argument('--record-only', action='store_true', help='record the durations, no post-run')
+    p.add_argument('--synthetic', type=float, nargs='+', metavar='S',
+                   help="post-run alone on demo folders of S s from the lesson's lab at 1 kHz")
     p.add_argument('--code', type=Path, help='the joint_observer package under this directory')
     p.add_argument('--out', type=Path, default=Path('/tmp/joint_observer_demo_length'))  # noqa: S108
     args = p.parse_args()
@@ -160,6 +212,8 @@ def main() -> None:
     header('demo at length: the post-run phase (figures, PNG, verdict)')
     if args.code is not None:
         print(f'post-run code: {args.code}')
+    if args.synthetic:
+        args.folders = [synthetic(seconds, args.out) for seconds in args.synthetic]
     if args.folders:
         for folder in args.folders:
             _row(f'{folder.name} (alone)', post_run_of(folder, code=args.code))
