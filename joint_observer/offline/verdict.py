@@ -25,7 +25,11 @@ for the noise-free loop and the bound a run tracking as the theory says stays un
 mean square's expected value ``nominal^2 + sigma_q^2`` plus :data:`TRACKING_SPREADS` of its
 standard deviations, from the loop's autocovariance over the window
 (:func:`joint_observer.core.loop.mean_square_spread`; a short window of a slow loop holds few
-independent samples, and its RMS spreads wide). Also the simulator's largest lag behind
+independent samples, and its RMS spreads wide), computed in one pass over the window by
+:func:`joint_observer.core.loop_fast.tracking_spread`, the nominal loop by
+:func:`joint_observer.core.loop_fast.nominal_response`. The bag is read once, in columns
+(:func:`joint_observer.offline.demo_columns.read_demo_bag`), and the demo hands the
+columns it read for its figures to :func:`judge`. Also the simulator's largest lag behind
 its clock (with send-time log times: the publisher's send time minus the sample's stamp)
 and whether the recorder lost any sample (an estimate or answered command whose sample is
 not in the bag).
