@@ -110,7 +110,7 @@ def record(duration_s: float, out: Path) -> Path:
 
 
 def synthetic(seconds: float, out: Path) -> Path:
-    """A demo folder from the lesson's lab loop at 1 kHz (``core.lab.run_lab``, seeded).
+    """A demo folder from the lesson's lab loop at 1 kHz (``run_lab``, seeded).
 
     The demo's topics as its recorder logs them (send-time log times a few hundred us after
     the stamps), every command the law's, and config/default.yaml as the params: a run of
@@ -122,7 +122,7 @@ def synthetic(seconds: float, out: Path) -> Path:
 
     from joint_observer.bags.bulk import RawMessages, encode_joint_states, write_raw_bag
     from joint_observer.cdr import Float64MultiArrayEncoder
-    from joint_observer.core.lab import run_lab
+    from joint_observer.core.closed_loop.lab import run_lab
 
     lab = run_lab(steps=round(seconds * 1000))
     T = len(lab.t)

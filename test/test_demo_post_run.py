@@ -1,7 +1,7 @@
 """The demo's post-run phase: the bag read once, in columns, and the same figures and verdict.
 
-ROS-free: a demo-like bag is written from the lesson's lab loop (core.lab.run_lab) with the
-demo's topics (the encoder, the truth, the estimates, the commands and the stamped
+ROS-free: a demo-like bag is written from the lesson's lab loop (run_lab) with the demo's
+topics (the encoder, the truth, the estimates, the commands and the stamped
 commands, some of them the watchdog's, log times a little out of order), then judged as
 ``joint-observer demo`` judges its own bag, and compared with the message-at-a-time path
 (rosbags' deserialization, the nominal loop through the core's classes, the O(n^2) tracking
@@ -22,8 +22,10 @@ import pytest
 
 from joint_observer.bags import BagWriter
 from joint_observer.cdr import Float64MultiArrayEncoder, JointStateEncoder
-from joint_observer.core import config, loop, loop_fast
-from joint_observer.core.lab import lesson_lines, run_lab
+from joint_observer.core import config
+from joint_observer.core.closed_loop import band as loop
+from joint_observer.core.closed_loop import compiled_band as loop_fast
+from joint_observer.core.closed_loop.lab import lesson_lines, run_lab
 from joint_observer.nodes.sim_joint import LOCKSTEP_START
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
     """Compile, and say how long each kernel took."""
-    from joint_observer.core.warm import COMPILED, warm
+    from joint_observer.core.stream.warm import COMPILED, warm
 
     if not COMPILED:
         print('numba is not installed (or NUMBA_DISABLE_JIT is set): the kernels run as '
@@ -57,11 +57,11 @@ def _bags() -> float:
 
 
 def _verdict() -> float:
-    """The demo verdict's nominal loop and tracking spread (core.loop_fast); seconds it took."""
+    """The demo verdict's kernels (core.closed_loop.compiled_band); seconds it took."""
     import time
 
-    from joint_observer.core import loop_fast
+    from joint_observer.core.closed_loop import compiled_band
 
     start = time.perf_counter()
-    loop_fast.warm()
+    compiled_band.warm()
     return time.perf_counter() - start

@@ -202,13 +202,13 @@ def _record(graph: Graph, session: RosSession, recorder: Recorder, args: argpars
 
 
 def lockstep_lines(data: RunData, dt: float) -> list[str]:
-    """The lab's lines (:func:`joint_observer.core.lab.lesson_lines`) of a lockstep run.
+    """The lab's lines (:func:`~joint_observer.core.closed_loop.lab.lesson_lines`), lockstep run.
 
     Sample k is the one stamped ``LOCKSTEP_START + k dt``; the first joint is shown.
     """
     import numpy as np
 
-    from joint_observer.core.lab import LabRun, lesson_lines
+    from joint_observer.core.closed_loop.lab import LabRun, lesson_lines
     from joint_observer.nodes.sim_joint import LOCKSTEP_START
 
     t0, dt_ns = round(LOCKSTEP_START * 1e9), round(dt * 1e9)

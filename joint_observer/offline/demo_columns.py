@@ -3,7 +3,7 @@
 :func:`read_demo_bag` reads the contract topics of a run and ``effort_commands_stamped`` in
 one pass of the bulk reader (:func:`joint_observer.bags.bulk.columns.read_columns`) and
 lays them out for the joints asked for, matched by name as the message-at-a-time readers
-matched them (:class:`joint_observer.core.pipeline.JointIndex`; a field too short for the
+matched them (:class:`joint_observer.core.stream.messages.JointIndex`; a field too short for the
 joints is NaN):
 
 - :meth:`DemoBag.run_data`: the :class:`joint_observer.offline.figures.RunData` of
@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.core.pipeline import JointIndex
+from joint_observer.core.stream.messages import JointIndex
 from joint_observer.offline.figures import RunData, Series
 
 if TYPE_CHECKING:

@@ -8,14 +8,15 @@ A recorded run (its bag and its params file) is judged on two things:
    sent after the first estimate, at most :data:`MAX_WATCHDOG_SHARE` may be the watchdog's.
 2. **q_true follows the nominal closed-loop response.** From the first sample a law
    command answered (the recorded true state x and estimate x_hat there), the core
-   simulates the loop without noise (:func:`joint_observer.core.loop.nominal_response`:
+   simulates the loop without noise (:func:`joint_observer.core.closed_loop.band.nominal_response`:
    the same K, observer, discretization and dt, the reference the controller used, the
    delay the design adds, and the samples a simulator behind its clock skipped, skipped
    there too with the torque held). q_true must stay within ``band = N_SIGMA sigma_q +
    the largest change a delay of up to D samples makes to the nominal response``, with
    sigma_q the steady-state std of q of the noisy 4x4 loop (the discrete Lyapunov equation,
-   :func:`joint_observer.core.loop.loop_noise_std`). D is :data:`FREE_RUNNING_DELAY` for
-   the free-running graph (a command answers sample k before sample k+1 is taken, or
+   :func:`joint_observer.core.closed_loop.band.loop_noise_std`). D is
+   :data:`FREE_RUNNING_DELAY` for the free-running graph (a command answers sample k before
+   sample k+1 is taken, or
    before the one after) and 0 in lockstep, where the plant applies the command of sample k
    over [k, k+1] exactly as the lesson's lab.
 
@@ -24,15 +25,15 @@ RMS of ``q_true - q_ref`` over the last half of the judged window, beside the sa
 for the noise-free loop and the bound a run tracking as the theory says stays under: the
 mean square's expected value ``nominal^2 + sigma_q^2`` plus :data:`TRACKING_SPREADS` of its
 standard deviations, from the loop's autocovariance over the window
-(:func:`joint_observer.core.loop.mean_square_spread`; a short window of a slow loop holds few
-independent samples, and its RMS spreads wide), computed in one pass over the window by
-:func:`joint_observer.core.loop_fast.tracking_spread`, the nominal loop by
-:func:`joint_observer.core.loop_fast.nominal_response`. The bag is read once, in columns
-(:func:`joint_observer.offline.demo_columns.read_demo_bag`), and the demo hands the
-columns it read for its figures to :func:`judge`. Also the simulator's largest lag behind
-its clock (with send-time log times: the publisher's send time minus the sample's stamp)
-and whether the recorder lost any sample (an estimate or answered command whose sample is
-not in the bag).
+(:func:`joint_observer.core.closed_loop.band.mean_square_spread`; a short window of a slow
+loop holds few independent samples, and its RMS spreads wide), computed in one pass over the
+window by :func:`joint_observer.core.closed_loop.compiled_band.tracking_spread`, the nominal
+loop by :func:`joint_observer.core.closed_loop.compiled_band.nominal_response`. The bag is
+read once, in columns (:func:`joint_observer.offline.demo_columns.read_demo_bag`), and the
+demo hands the columns it read for its figures to :func:`judge`. Also the simulator's
+largest lag behind its clock (with send-time log times: the publisher's send time minus the
+sample's stamp) and whether the recorder lost any sample (an estimate or answered command
+whose sample is not in the bag).
 """
 
 from __future__ import annotations
@@ -220,8 +221,8 @@ def in_order(node: str, node_config: Any, joints: tuple[str, ...]) -> Any:  # no
 def _band(configs: tuple[Any, Any, Any], series: dict[str, Columns], start: int,
           delay: int) -> _Band:
     """q_true from ``start`` against the nominal response and its band (module docstring)."""
-    from joint_observer.core.loop import loop_noise_std
-    from joint_observer.core.loop_fast import nominal_response, tracking_spread
+    from joint_observer.core.closed_loop.band import loop_noise_std
+    from joint_observer.core.closed_loop.compiled_band import nominal_response, tracking_spread
 
     joints = tuple(configs[1].joints)  # the series are in the observer's order
     sim, observer, controller = (in_order(node, c, joints) for node, c in

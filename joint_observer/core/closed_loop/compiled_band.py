@@ -1,19 +1,19 @@
 """The verdict's nominal loop and tracking bound in time linear in the run, compiled.
 
-:func:`nominal_response` is :func:`joint_observer.core.loop.nominal_response` with the loop
-run by one compiled kernel (:func:`joint_observer.core.compiled.njit`) where the observer is
-a Luenberger observer without outlier gate (the demo's): the plant's ``Ad``, ``Bd``, the
+:func:`nominal_response` is :func:`.band.nominal_response` with the loop run by one
+compiled kernel (:func:`joint_observer.core.compiled.njit`) where the observer is a
+Luenberger observer without outlier gate (the demo's): the plant's ``Ad``, ``Bd``, the
 observer's ``(F, Gu, Gy)`` at each update's dt (taken from the estimator itself) and the
 law ``u = clip(-K (x_hat - x_ref) + u_ff)``, each product summed in the order the classes
 sum it, so the trajectories are those of the classes. Any other observer runs through the
-classes (:func:`joint_observer.core.loop.nominal_response`). The kernel does not apply the
-Luenberger growth guard, which only refuses a step (a jitter the observer cannot take):
-the nominal loop's samples are on the sim's grid.
+classes (:func:`.band.nominal_response`). The kernel does not apply the Luenberger growth
+guard, which only refuses a step (a jitter the observer cannot take): the nominal loop's
+samples are on the sim's grid.
 
-:func:`tracking_spread` gives what :func:`joint_observer.core.loop.position_autocovariance`
-and :func:`joint_observer.core.loop.mean_square_spread` give the verdict's tracking bound,
-without the (n, n) sums: with ``r(m) = e0' Phi^m s`` (s the first column of the loop's
-steady-state covariance), ``sum_{i<j} a_i a_j r(j - i) = sum_j a_j e0' w_j`` where
+:func:`tracking_spread` gives what :func:`.band.position_autocovariance` and
+:func:`.band.mean_square_spread` give the verdict's tracking bound, without the (n, n)
+sums: with ``r(m) = e0' Phi^m s`` (s the first column of the loop's steady-state
+covariance), ``sum_{i<j} a_i a_j r(j - i) = sum_j a_j e0' w_j`` where
 ``w_j = Phi (w_{j-1} + a_{j-1} s)``, one pass over the window, and ``sum_m (n - m) r(m)^2``
 one pass over the lags.
 """
@@ -26,6 +26,8 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core.closed_loop.band import NominalResponse, _joints, _loop, loop_covariance
+from joint_observer.core.closed_loop.band import nominal_response as nominal_response_of_classes
 from joint_observer.core.compiled import njit
 from joint_observer.core.config import (
     ControllerConfig,
@@ -34,10 +36,9 @@ from joint_observer.core.config import (
     make_estimator,
     make_feedback,
     make_simulator,
+    parse,
 )
 from joint_observer.core.estimators import Luenberger, dt_key
-from joint_observer.core.loop import NominalResponse, _joints, _loop, loop_covariance
-from joint_observer.core.loop import nominal_response as nominal_response_of_classes
 
 Array = NDArray[np.float64]
 
@@ -47,7 +48,7 @@ def nominal_response(sim: SimJointConfig, observer: ObserverConfig,
                      steps: int, delay: int = 0, x_ref: ArrayLike | None = None,
                      u_ff: ArrayLike | None = None, u0: ArrayLike | None = None,
                      skipped: ArrayLike | None = None) -> NominalResponse:
-    """:func:`joint_observer.core.loop.nominal_response`, compiled where it can be (module doc)."""
+    """:func:`.band.nominal_response`, compiled where it can be (module docstring)."""
     _joints(sim, observer, controller)  # refused as the classes refuse it
     estimator = make_estimator(observer)
     args = {'x0': x0, 'x_hat0': x_hat0, 'steps': steps, 'delay': delay, 'x_ref': x_ref,
@@ -113,7 +114,7 @@ def _run(Ad: Array, Bd: Array, K: Array, u_min: Array, u_max: Array,  # noqa: C9
          x0: Array, x_hat0: Array, refs: Array, ff: Array, has_ref: bool, has_ff: bool,
          gone: NDArray[np.bool_], which: NDArray[np.int64], F: Array, Gu: Array, Gy: Array,
          held: Array, delay: int) -> tuple[Array, Array, Array]:
-    """The loop of :func:`joint_observer.core.loop.nominal_response`, its sums in its order."""
+    """The loop of :func:`.band.nominal_response`, its sums in its order."""
     T, N, n = gone.shape[0], x0.shape[0], x0.shape[1]
     x, x_hat, u = np.empty((T, N, n)), np.empty((T, N, n)), np.empty((T, N))
     commands = np.empty((T, N))
@@ -165,8 +166,8 @@ def tracking_spread(sim: SimJointConfig, observer: ObserverConfig,
 
     ``offset`` (n, N): the nominal response's distance from the reference over the window.
     The same figures as ``position_autocovariance(..., n)[:, 0]`` and
-    ``mean_square_spread(r[j], offset[:, j])`` of :mod:`joint_observer.core.loop`, in time
-    linear in n (NaN spreads for an empty window).
+    ``mean_square_spread(r[j], offset[:, j])`` of :mod:`.band`, in time linear in n (NaN
+    spreads for an empty window).
     """
     a = np.asarray(offset, dtype=np.float64)
     Phi = _loop(sim, observer, controller).Phi
@@ -179,7 +180,7 @@ def tracking_spread(sim: SimJointConfig, observer: ObserverConfig,
 
 @njit
 def _spread(Phi: Array, s: Array, a: Array) -> float:
-    """The standard deviation of mean((a + dq)^2) (joint_observer.core.loop.mean_square_spread)."""
+    """The standard deviation of mean((a + dq)^2) (:func:`.band.mean_square_spread`)."""
     n, m = a.shape[0], s.shape[0]
     v = s.copy()
     lagged_squares = 0.0  # sum_{l >= 1} (n - l) r(l)^2
@@ -213,8 +214,6 @@ def _spread(Phi: Array, s: Array, a: Array) -> float:
 
 def warm() -> None:
     """Compile the two kernels into numba's cache on a tiny loop (``joint-observer compile``)."""
-    from joint_observer.core.config import parse
-
     joint = {'joints': ['a'], 'model': 'damped_joint', 'damping': [0.5], 'gain': [1.0]}
     sim = parse('sim_joint', joint)
     observer = parse('observer', {**joint, 'estimator': 'luenberger', 'observer_gain': [5.0, 6.0]})
