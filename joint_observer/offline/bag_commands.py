@@ -5,7 +5,9 @@
 write the outputs and hand each block of their report to ``emit`` (the single-bag command
 prints it, a fleet's per-bag job writes it to the bag's log); they return what the fleet's
 summary needs. The command checks its arguments and what it would overwrite before calling
-them.
+them. Each opens its bag once (:func:`joint_observer.bags.open_bag`) and hands the open
+bag to every reader: its metadata is parsed once, each of its files opened once, and a
+topic read once serves every figure that needs it.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from joint_observer.bags import open_bag
 from joint_observer.core.config import parse_observer
 from joint_observer.offline.replay import (
     compare_recorded,
@@ -31,6 +34,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable
     from pathlib import Path
 
+    from joint_observer.bags import BagSource
     from joint_observer.core.config import ObserverConfig
     from joint_observer.core.identification import JointTuning
     from joint_observer.offline.replay import ReplayResult
@@ -68,6 +72,15 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     before anything more is reported (the command ends its progress line there).
     ``model``: the kinematic model of a model-free replay.
     """
+    with open_bag(bag) as source:
+        return _replay_bag(source, config, emit=emit, warn=warn, topic=topic, output=output,
+                           force=force, progress=progress, replayed=replayed, model=model)
+
+
+def _replay_bag(bag: BagSource, config: ObserverConfig | None, *,
+                emit: Callable[[str], None], warn: Callable[[str], None], topic: str | None,
+                output: Path | None, force: bool, progress: Callable[[int, int], None] | None,
+                replayed: Callable[[], None] | None, model: str) -> ReplayOutcome:
     read, tunings = None, None
     if config is None:
         from joint_observer.offline.tuning import model_free_config, summary
@@ -107,7 +120,8 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
     from joint_observer.offline.tuning import holding_report, observer_parameters, tune_stream
 
-    stream = read_joint_stream(bag, topic)
+    with open_bag(bag) as source:
+        stream = read_joint_stream(source, topic)
     tunings = tune_stream(stream, model)
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
@@ -150,6 +164,17 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     plot; ``smoothed`` is called once the smoothing is done (the command ends its progress
     line there).
     """
+    with open_bag(bag) as source:
+        return _smooth_bag(source, config, emit=emit, warn=warn, png=png, topic=topic,
+                           output=output, force=force, model=model, progress=progress,
+                           smoothed=smoothed)
+
+
+def _smooth_bag(bag: BagSource, config: ObserverConfig | None, *,
+                emit: Callable[[str], None], warn: Callable[[str], None], png: Path,
+                topic: str | None, output: Path | None, force: bool, model: str,
+                progress: Callable[[int, int], None] | None,
+                smoothed: Callable[[], None] | None) -> SmoothOutcome:
     from joint_observer.offline.smoothing import (
         plot_smoothed,
         smooth_stream,

@@ -35,6 +35,7 @@ from joint_observer.core.pipeline import JointIndex, JointStateLike, Readings, s
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
+    from joint_observer.bags.bulk import JointStateArrays, RawMessages
     from joint_observer.core.control import Reference
 
 Array = NDArray[np.float64]
@@ -160,10 +161,10 @@ def run_topics(topic: str = TOPICS['measured']) -> dict[str, str]:
 
 def has_truth(bag: str | Path, topic: str = TOPICS['measured']) -> bool:
     """Whether the bag holds the ground truth of ``topic`` (``<topic>_true``; a robot's: none)."""
-    from joint_observer.bags import readable_topics
+    from joint_observer.bags import listed_topics
 
     truth = run_topics(topic)['true']
-    return any(t.lstrip('/') == truth for t in readable_topics(bag))
+    return any(t.lstrip('/') == truth for t in listed_topics(bag))
 
 
 def run_data(messages: Iterable[BagMessageLike], joints: Iterable[str] | None = None, *,
@@ -206,16 +207,149 @@ def load_run(bag: str | Path, joints: Iterable[str] | None = None, *,
     """Arrays of the run recorded in a bag: the contract topics of ``topic`` it has.
 
     Only those topics are read (another topic's type need not be known), and of them only
-    the ``roles`` of :func:`run_topics` asked for (default: all). A truncated bag gives its
-    messages up to the last complete one.
+    the ``roles`` of :func:`run_topics` asked for (default: all), each read in bulk
+    (:mod:`joint_observer.bags.bulk`): the :class:`RunData` :func:`run_data` makes of the
+    same messages. A message whose CDR does not decode is left out; of a truncated bag,
+    the messages up to the last complete one. ``bag`` may be an open
+    :class:`~joint_observer.bags.source.BagSource`: what was read of it is not read again.
     """
-    from joint_observer.bags import read_messages_tolerant, readable_topics
+    from joint_observer.bags import listed_topics
+    from joint_observer.bags.bulk import read_joint_state_arrays, read_raw_messages
 
     topics = run_topics(topic)
-    wanted = {topics[r] for r in (topics if roles is None else roles)}
-    present = [t for t in readable_topics(bag) if t.lstrip('/') in wanted]
-    messages = read_messages_tolerant(bag, present)[0] if present else []
-    return run_data(messages, joints, topic=topic, by_index=by_index)
+    keys = list(topics if roles is None else roles)
+    present = listed_topics(bag)
+    of_role = {key: [t for t in present if t.lstrip('/') == topics[key]] for key in keys}
+    if joints is None:
+        first = next((read_joint_state_arrays(bag, t)[0] for key in ('estimated', 'measured')
+                      for t in of_role.get(key, ()) if present[t].count), None)
+        names = None if first is None else next(
+            (first.name_sets[i] for i in first.name_index[first.error == 0][:1].tolist()), None)
+        if names is None:
+            msg = 'no joint_states_estimated or joint_states message: nothing to evaluate'
+            raise EvaluationError(msg)
+        joints = names
+    index = JointIndex(tuple(joints), by_index=by_index)
+    n = len(index.joints)
+    series = {key: Series.empty(n) for key in topics}
+    for key in keys:
+        if key == 'commands':
+            parts = [_commands(read_raw_messages(bag, t)[0], n) for t in of_role[key]]
+        else:
+            parts = [joint_state_series(read_joint_state_arrays(bag, t)[0], index)
+                     for t in of_role[key]]
+        series[key] = _merged(parts, n)
+    return RunData(tuple(joints), **series)
+
+
+def joint_state_series(arrays: JointStateArrays, index: JointIndex) -> Series:
+    """The messages of a JointState topic read in bulk as a :class:`Series` of ``index``'s joints.
+
+    As :func:`run_data` takes each message: matched by name (or by index), a field too
+    short for the joints NaN, a name list that does not hold them left out, and sorted by
+    stamp (stable); a message that did not decode is left out too.
+    """
+    from joint_observer.offline.streams import field_in_order
+
+    n = len(index.joints)
+    ok = arrays.error == 0
+    groups: list[tuple[NDArray[np.intp], NDArray[np.intp]]] = []
+    for s, names in enumerate(arrays.name_sets):
+        in_set = ok & (arrays.name_index == s)
+        if not in_set.any():
+            continue
+        lengths = (np.unique(arrays.position_length[in_set]).tolist()
+                   if index.by_index and not names else [-1])
+        for length in lengths:
+            rows = np.flatnonzero(in_set if length < 0
+                                  else in_set & (arrays.position_length == length))
+            idx = index.lookup(index.names(names, max(length, 0)))
+            if not isinstance(idx, str):
+                groups.append((rows, idx))
+    if not groups:
+        return Series.empty(n)
+    rows = np.sort(np.concatenate([g[0] for g in groups]))
+    order = np.empty((len(rows), n), dtype=np.intp)
+    for members, idx in groups:
+        order[np.searchsorted(rows, members)] = idx
+    fields = [field_in_order(values, lengths, rows, order) for values, lengths in (
+        (arrays.position, arrays.position_length), (arrays.velocity, arrays.velocity_length),
+        (arrays.effort, arrays.effort_length))]
+    stamp = arrays.stamp[rows]
+    by_stamp = np.argsort(stamp, kind='stable')
+    return Series(stamp[by_stamp], *(f[by_stamp] for f in fields))
+
+
+def _commands(raw: RawMessages, n: int) -> Series:
+    """Float64MultiArray messages (their CDR) as the commanded efforts of ``n`` joints.
+
+    Stamped with their log time; NaN where a message holds fewer than ``n`` values; one
+    whose CDR does not decode is left out.
+    """
+    offsets = np.asarray(raw.offsets, dtype=np.int64)
+    buffer = np.asarray(raw.buffer, dtype=np.uint8)
+    log_time = np.asarray(raw.log_times, dtype=np.int64)
+    data = _uniform_data(buffer, offsets)
+    if data is None:
+        decoded = [_decoded(buffer[a:b].tobytes())
+                   for a, b in zip(offsets[:-1].tolist(), offsets[1:].tolist(), strict=True)]
+        keep = np.array([d is not None for d in decoded], dtype=bool)
+        log_time = log_time[keep]
+        effort = np.array([d[:n] if d.shape[0] >= n else np.full(n, np.nan)
+                           for d in decoded if d is not None]).reshape(-1, n)
+    else:
+        effort = data[:, :n] if data.shape[1] >= n else np.full((len(data), n), np.nan)
+    order = np.argsort(log_time, kind='stable')
+    nan = np.full(effort.shape, np.nan)
+    return Series(log_time[order], nan, nan.copy(), np.ascontiguousarray(effort[order]))
+
+
+def _decoded(message: bytes) -> Array | None:
+    """The data of a Float64MultiArray's CDR, None if it does not decode."""
+    from joint_observer import cdr
+
+    try:
+        return cdr.decode_float64_multi_array(message)
+    except cdr.CdrError:
+        return None
+
+
+def _uniform_data(buffer: NDArray[np.uint8], offsets: NDArray[np.int64]) -> Array | None:
+    """The ``data`` (T, C) of little-endian Float64MultiArrays that differ only in it.
+
+    None unless every message has the first's size and its bytes before the data (the
+    layout), the data being its last 8 C bytes: the usual stream of one controller.
+    """
+    from joint_observer import cdr
+
+    sizes = np.diff(offsets)
+    if not len(sizes) or np.any(sizes != sizes[0]) or offsets[0] != 0:
+        return None
+    size = int(sizes[0])
+    rows = buffer[:offsets[-1]].reshape(len(sizes), size)
+    try:
+        first = cdr.decode_float64_multi_array(rows[0].tobytes())
+    except cdr.CdrError:
+        return None
+    start = size - 8 * len(first)
+    if size < 2 or rows[0, 1] != 1 or start < 8 or np.any(rows[:, :start] != rows[0, :start]):
+        return None
+    data = np.ascontiguousarray(rows[:, start:]).view('<f8').astype(np.float64)
+    if data[0].tobytes() != first.tobytes():
+        return None
+    return data
+
+
+def _merged(parts: Sequence[Series], n: int) -> Series:
+    """The series of a role's topics as one (a bag may have its topic relative and absolute)."""
+    if not parts:
+        return Series.empty(n)
+    if len(parts) == 1:
+        return parts[0]
+    stamp = np.concatenate([p.stamp for p in parts])
+    order = np.argsort(stamp, kind='stable')
+    return Series(stamp[order], *(np.concatenate([getattr(p, f) for p in parts])[order]
+                                  for f in ('position', 'velocity', 'effort')))
 
 
 # -- figures --------------------------------------------------------------------------------------

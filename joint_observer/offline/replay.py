@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,8 +27,8 @@ from joint_observer.bags import (
     BagMessage,
     ReadReport,
     find_topic,
+    listed_topics,
     read_messages_tolerant,
-    readable_topics,
     refuse_existing,
 )
 from joint_observer.bags.bulk import (
@@ -43,7 +42,7 @@ from joint_observer.bags.bulk import (
 from joint_observer.core.config import ObserverConfig
 from joint_observer.core.errors import BagError
 from joint_observer.core.estimators import Estimate
-from joint_observer.core.pipeline import MessageArrays, ObserverPipeline, stamp_ns
+from joint_observer.core.pipeline import MessageArrays, ObserverPipeline
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -326,46 +325,81 @@ def compare_recorded(bag: str | Path, result: ReplayResult) -> RecordedCompariso
     in time repeats stamps). None too when a recorded estimate does not carry exactly the
     replayed joints, each with a position, velocity and effort (another observer
     configuration, or not an observer's estimate: nothing to compare joint for joint).
-    "Identical" is bit for bit: the same float64 bytes.
+    "Identical" is bit for bit: the same float64 bytes. The recorded estimates are read
+    in bulk; one whose CDR does not decode is not counted.
     """
     topic = recorded_estimates_topic(result)
-    if topic not in readable_topics(bag):
+    if topic not in listed_topics(bag):
         return None
-    messages, _ = read_messages_tolerant(bag, [topic])
-    recorded: dict[int, list[tuple[Array, Array, Array]]] = {}
-    for m in messages:
-        msg: Any = m.msg  # a rosbags JointState
-        names = list(msg.name)
-        if sorted(names) != sorted(result.joints) or len(set(names)) != len(names) or any(
-                len(getattr(msg, f)) != len(names) for f in ('position', 'velocity', 'effort')):
-            return None
-        order = [names.index(j) for j in result.joints]
-        recorded.setdefault(stamp_ns(msg.header.stamp), []).append((
-            np.asarray(msg.position, dtype=np.float64)[order],
-            np.asarray(msg.velocity, dtype=np.float64)[order],
-            np.asarray(msg.effort, dtype=np.float64)[order]))
-    stamps = result.stamps.tolist()
-    taken: Counter[int] = Counter()
-    same, dq, dv, common = [], [0.0], [0.0], 0
-    for k, stamp in enumerate(stamps):
-        twins = recorded.get(stamp, [])
-        if taken[stamp] >= len(twins):  # no recorded twin left
-            continue
-        q, v, e = twins[taken[stamp]]
-        taken[stamp] += 1
-        common += 1
-        same.append(q.tobytes() == result.position[k].tobytes()
-                    and v.tobytes() == result.velocity[k].tobytes()
-                    and e.tobytes() == result.effort[k].tobytes())
-        dq.append(float(np.max(np.abs(q - result.position[k]), initial=0.0)))
-        dv.append(float(np.max(np.abs(v - result.velocity[k]), initial=0.0)))
-    head = (min(stamps) - min(recorded)) / 1e9 if stamps and recorded else 0.0
+    arrays, _ = read_joint_state_arrays(bag, topic)
+    recorded = _recorded_in_order(arrays, result.joints)
+    if recorded is None:
+        return None
+    rec_stamp, q, v, e = recorded
+    stamps = result.stamps
+    # the k-th replayed estimate of a stamp against the k-th recorded one of that stamp
+    by_stamp = np.argsort(rec_stamp, kind='stable')
+    sorted_stamps = rec_stamp[by_stamp]
+    first = np.searchsorted(sorted_stamps, stamps, side='left')
+    twins = np.searchsorted(sorted_stamps, stamps, side='right') - first
+    rank = _occurrence(stamps)
+    paired = np.flatnonzero(rank < twins)
+    twin = by_stamp[first[paired] + rank[paired]]
+    same = np.ones(len(paired), dtype=bool)
+    for mine, theirs in ((result.position, q), (result.velocity, v), (result.effort, e)):
+        same &= np.all(mine[paired].view(np.int64) == theirs[twin].view(np.int64), axis=1)
+    dq = np.max(np.abs(q[twin] - result.position[paired]), axis=1, initial=0.0)
+    dv = np.max(np.abs(v[twin] - result.velocity[paired]), axis=1, initial=0.0)
+    head = ((int(stamps.min()) - int(rec_stamp.min())) / 1e9
+            if len(stamps) and len(rec_stamp) else 0.0)
+    different = np.flatnonzero(~same)
     return RecordedComparison(
-        topic=topic, replayed=len(stamps), recorded=len(messages), common=common,
-        identical=sum(same), first_different=next((i for i, ok in enumerate(same) if not ok),
-                                                  len(same)),
-        max_position=max(dq), max_velocity=max(dv), last_velocity=dv[-1],
-        head_start=max(0.0, head))
+        topic=topic, replayed=len(stamps), recorded=len(rec_stamp), common=len(paired),
+        identical=int(same.sum()),
+        first_different=int(different[0]) if len(different) else len(paired),
+        max_position=_largest(dq), max_velocity=_largest(dv),
+        last_velocity=float(dv[-1]) if len(dv) else 0.0, head_start=max(0.0, head))
+
+
+def _recorded_in_order(arrays: JointStateArrays, joints: tuple[str, ...]
+                       ) -> tuple[NDArray[np.int64], Array, Array, Array] | None:
+    """The recorded estimates' stamps and position, velocity, effort in ``joints``' order.
+
+    None if a decoded message does not name exactly ``joints`` (once each) with a
+    position, velocity and effort per name.
+    """
+    ok = np.flatnonzero(arrays.error == 0)
+    order = np.empty((len(ok), len(joints)), dtype=np.intp)
+    for s, names in enumerate(arrays.name_sets):
+        members = np.flatnonzero(arrays.name_index[ok] == s)
+        if not len(members):
+            continue
+        if sorted(names) != sorted(joints) or len(set(names)) != len(names):
+            return None
+        order[members] = [names.index(j) for j in joints]
+    n = len(joints)
+    if any(np.any(getattr(arrays, f'{f}_length')[ok] != n)
+           for f in ('position', 'velocity', 'effort')):
+        return None
+    rows = ok[:, None]
+    return (arrays.stamp[ok], arrays.position[rows, order], arrays.velocity[rows, order],
+            arrays.effort[rows, order])
+
+
+def _occurrence(stamps: NDArray[np.int64]) -> NDArray[np.intp]:
+    """For each stamp, how many equal stamps come before it."""
+    order = np.argsort(stamps, kind='stable')
+    ordered = stamps[order]
+    starts = np.flatnonzero(np.concatenate(([True], ordered[1:] != ordered[:-1])))
+    counts = np.diff(np.concatenate((starts, [len(stamps)])))
+    rank = np.empty(len(stamps), dtype=np.intp)
+    rank[order] = np.arange(len(stamps)) - np.repeat(starts, counts)
+    return rank
+
+
+def _largest(per_row: Array) -> float:
+    """The largest of the rows' differences, 0 for none; a row with a NaN is passed over."""
+    return float(np.max(per_row[~np.isnan(per_row)], initial=0.0))
 
 
 def format_comparison(c: RecordedComparison) -> str:

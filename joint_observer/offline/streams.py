@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from joint_observer.bags import find_topic, readable_topics
+from joint_observer.bags import find_topic, listed_topics
 from joint_observer.bags.bulk import JointStateArrays, read_joint_state_arrays
 from joint_observer.bags.topics import describe_topics
 from joint_observer.core.errors import BagError
@@ -42,7 +42,7 @@ def joint_state_topic(bag: str | Path, topic: str | None = None) -> str:
     """
     if topic is not None:
         return find_topic(bag, JOINT_STATE, preferred=topic)
-    topics = readable_topics(bag)
+    topics = listed_topics(bag)
     candidates = sorted((info for info in topics.values()
                          if info.msgtype == JOINT_STATE and not info.name.endswith(OWN_SUFFIXES)),
                         key=lambda info: (-info.count, info.name))
@@ -152,7 +152,7 @@ def joint_stream(topic: str, arrays: JointStateArrays, report: ReadReport) -> Jo
         topic=topic, joints=joints, by_index=by_index, messages=len(arrays),
         other_name_sets=others, stamps=arrays.stamp[rows].copy(),
         log_times=arrays.log_time[rows].copy(),
-        position=_field(arrays.position, arrays.position_length, rows, order),
+        position=field_in_order(arrays.position, arrays.position_length, rows, order),
         velocity=_optional(arrays.velocity, arrays.velocity_length, rows, order),
         effort=_optional(arrays.effort, arrays.effort_length, rows, order), report=report)
 
@@ -161,12 +161,12 @@ def _describe(name_set: frozenset[str] | int) -> tuple[str, ...]:
     return (f'{name_set} unnamed',) if isinstance(name_set, int) else tuple(sorted(name_set))
 
 
-def _field(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
-           order: NDArray[np.intp]) -> Array:
-    """The field of every row in joint order.
+def field_in_order(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
+                   order: NDArray[np.intp]) -> Array:
+    """A field (``values`` (T, W), ``lengths`` (T,)) of ``rows`` in joint order.
 
-    NaN where a row's field is too short for it (as
-    :func:`~joint_observer.offline.figures.joint_values`).
+    ``order`` (len(rows), N): where each joint sits in its row. NaN where a row's field is
+    too short for it (as :func:`~joint_observer.offline.figures.joint_values`).
     """
     if values.shape[1] == 0:
         return np.full(order.shape, np.nan)
@@ -178,7 +178,7 @@ def _field(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
 
 def _optional(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
               order: NDArray[np.intp]) -> Array | None:
-    """:func:`_field`, or None when no row reports the field."""
+    """:func:`field_in_order`, or None when no row reports the field."""
     if not np.any(lengths[rows]):
         return None
-    return _field(values, lengths, rows, order)
+    return field_in_order(values, lengths, rows, order)

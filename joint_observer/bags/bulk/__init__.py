@@ -2,7 +2,8 @@
 
 - :func:`read_joint_state_arrays`: every message of a JointState topic as arrays
   (:class:`JointStateArrays`), in the order and with the bits of
-  :func:`joint_observer.bags.read_messages_tolerant`.
+  :func:`joint_observer.bags.read_messages_tolerant`; :func:`read_raw_messages`: those of
+  any topic as their log times and CDR bytes.
 - :func:`encode_joint_states`: the CDR of many JointStates with the same names, one buffer.
 - :func:`write_raw_bag` and :class:`BulkBagWriter`: a rosbag2 MCAP bag from per-topic CDR
   buffers, as :class:`joint_observer.bags.BagWriter` writes it.
@@ -11,7 +12,11 @@
 from __future__ import annotations
 
 from joint_observer.bags.bulk.encode import encode_joint_states, encode_joint_trajectory_points
-from joint_observer.bags.bulk.reader import JointStateArrays, read_joint_state_arrays
+from joint_observer.bags.bulk.reader import (
+    JointStateArrays,
+    read_joint_state_arrays,
+    read_raw_messages,
+)
 from joint_observer.bags.bulk.writer import BulkBagWriter, RawMessages, write_raw_bag
 
 __all__ = [
@@ -21,5 +26,6 @@ __all__ = [
     'encode_joint_states',
     'encode_joint_trajectory_points',
     'read_joint_state_arrays',
+    'read_raw_messages',
     'write_raw_bag',
 ]

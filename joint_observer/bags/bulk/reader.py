@@ -19,18 +19,19 @@ from __future__ import annotations
 import dataclasses
 import struct
 import sys
+import weakref
 import zlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, BinaryIO
 
 import lz4.frame  # type: ignore[import-untyped]
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 
 from joint_observer import cdr
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.source import resolve
+from joint_observer.bags.bulk.writer import RawMessages
+from joint_observer.bags.discovery import mcap_summary
+from joint_observer.bags.source import BagSource, resolve
 from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
 from joint_observer.bags.topics import resolve_topic
 from joint_observer.core.errors import BagError
@@ -42,9 +43,11 @@ else:
     from backports import zstd
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
     from pathlib import Path
 
-    from mcap.records import ChunkIndex
+    from mcap.records import Channel, ChunkIndex
+    from mcap.summary import Summary
     from numpy.typing import NDArray
 
     from joint_observer.bags.reader import BagMessage
@@ -92,7 +95,9 @@ def read_joint_state_arrays(bag: str | Path, topic: str) -> tuple[JointStateArra
 
     Args:
         bag: a rosbag2 directory (metadata.yaml + .mcap/.db3), a folder holding one bag
-            file, or a bare .mcap/.db3 file.
+            file, or a bare .mcap/.db3 file; or its
+            :class:`~joint_observer.bags.source.BagSource`, which serves the arrays again
+            without reading them while the caller still holds them.
         topic: the topic ('joint_states' matches '/joint_states').
 
     Returns:
@@ -106,14 +111,51 @@ def read_joint_state_arrays(bag: str | Path, topic: str) -> tuple[JointStateArra
 
     """
     source = resolve(bag)
+    key = ('joint_state_arrays', topic)
+    held = source.memo.get(key)
+    if held is not None and (arrays := held[0]()) is not None:
+        return arrays, held[1]
+    arrays, report = _read_joint_states(source, topic)
+    # a weak reference: the arrays of an hour are 0.6 GB, kept no longer than their user
+    source.memo[key] = (weakref.ref(arrays), report)
+    return arrays, report
+
+
+def _read_joint_states(source: BagSource, topic: str) -> tuple[JointStateArrays, ReadReport]:
     expected, _ = _expectations(source, [topic])
-    if source.storage_id == 'mcap' and not (source.metadata or {}).get('compression_mode'):
+    if _bulk_storage(source):
         try:
-            return _read_bulk(source.files, source.path, topic, expected)
+            return _read_bulk(source, topic, expected)
         except _NotBulk:
             pass
-    messages, report = read_messages_tolerant(bag, [topic])
+    messages, report = read_messages_tolerant(source, [topic])
     return _from_messages(messages, topic), report
+
+
+def read_raw_messages(bag: str | Path, topic: str) -> tuple[RawMessages, ReadReport]:
+    """Every message of ``topic`` (any type) as its log time and CDR bytes, with a report.
+
+    In the order :func:`read_messages_tolerant` gives them, by the bulk path where it
+    takes the bag (the CDR is not decoded: a damaged message is the caller's to find),
+    else by ``read_messages_tolerant``. ``bag`` as :func:`read_joint_state_arrays`.
+    """
+    source = resolve(bag)
+    expected, _ = _expectations(source, [topic])
+    if _bulk_storage(source):
+        try:
+            return _read_raw(source, topic, expected)
+        except _NotBulk:
+            pass
+    messages, report = read_messages_tolerant(source, [topic])
+    sizes = np.array([len(m.raw) for m in messages], dtype=np.int64)
+    return RawMessages(np.array([m.log_time for m in messages], dtype=np.int64),
+                       np.frombuffer(b''.join(m.raw for m in messages), np.uint8),
+                       np.concatenate(([0], np.cumsum(sizes)))), report
+
+
+def _bulk_storage(source: BagSource) -> bool:
+    """Whether the bulk path may take the bag: MCAP, not compressed as a whole file."""
+    return source.storage_id == 'mcap' and not (source.metadata or {}).get('compression_mode')
 
 
 # --- the bulk path -------------------------------------------------------------------------
@@ -184,57 +226,106 @@ class _Names:
         return found
 
 
-def _read_bulk(files: tuple[Path, ...], path: Path, topic: str, expected: int | None
+def _read_bulk(source: BagSource, topic: str, expected: int | None
                ) -> tuple[JointStateArrays, ReadReport]:
     """The bulk read of every file; _NotBulk where a file is not one it takes."""
     rows = _Rows(0)
     names = _Names()
     name = topic
-    for file in files:
-        with file.open('rb') as stream:
-            first = rows.n
-            name = _read_file(stream, topic, rows, names)
-            rows.sort_from(first)
+    for file in source.files:
+        first = rows.n
+        with source.reading(file) as stream:
+            name, channels, summary = _topic_channels(source, file, topic)
+            for channel in channels:
+                schema = summary.schemas.get(channel.schema_id)
+                msgtype = schema.name if schema is not None else '?'
+                if msgtype != JOINT_STATE or channel.message_encoding != 'cdr':
+                    msg = (f'topic {name!r} carries {msgtype} ({channel.message_encoding}), '
+                           f'expected {JOINT_STATE} (cdr)')
+                    raise BagError(msg)
+            ids = {c.id for c in channels}
+            if summary.statistics is not None:
+                counts = summary.statistics.channel_message_counts
+                rows.reserve(sum(counts.get(i, 0) for i in ids), 0)
+            for _, data, log_times, starts, ends in _chunks(stream, summary, ids):
+                _add_chunk(data, log_times, starts, ends, rows, names)
+        rows.sort_from(first)
     arrays = _arrays(rows, names, name)
     bad = int(np.count_nonzero(arrays.error))
     status, detail = 'complete', ''
     if bad:
-        counts = ', '.join(f'{n} {r}' for r, n in arrays.reasons().items())
-        status, detail = 'corrupt', f'{bad} messages on {name!r} do not decode: {counts}'
-    return arrays, ReadReport(path, len(arrays), expected, status, detail)  # type: ignore[arg-type]
+        counts_text = ', '.join(f'{n} {r}' for r, n in arrays.reasons().items())
+        status, detail = 'corrupt', f'{bad} messages on {name!r} do not decode: {counts_text}'
+    return arrays, ReadReport(source.path, len(arrays), expected, status, detail)  # type: ignore[arg-type]
 
 
-def _read_file(stream: BinaryIO, topic: str, rows: _Rows, names: _Names) -> str:
-    """Append the file's messages of ``topic`` (in file order) to ``rows``; its topic name."""
-    try:
-        reader = make_reader(stream)
-        profile = reader.get_header().profile
-        summary = reader.get_summary()
-    except (McapError, struct.error, EOFError, ValueError, KeyError) as err:
-        raise _NotBulk from err
-    if profile != 'ros2' or summary is None or not summary.chunk_indexes:
-        raise _NotBulk  # rosbags scans a file without chunk index front to back
-    found = resolve_topic(topic, {c.topic for c in summary.channels.values()})
+def _read_raw(source: BagSource, topic: str, expected: int | None
+              ) -> tuple[RawMessages, ReadReport]:
+    """The bulk path of :func:`read_raw_messages`; _NotBulk where a file is not one it takes."""
+    times: list[np.ndarray] = [np.zeros(0, np.int64)]
+    pieces: list[np.ndarray] = [np.zeros(0, np.uint8)]
+    sizes: list[np.ndarray] = [np.zeros(0, np.int64)]
+    for file in source.files:
+        first = len(times)
+        with source.reading(file) as stream:
+            _, channels, summary = _topic_channels(source, file, topic)
+            for _, data, log_times, starts, ends in _chunks(stream, summary,
+                                                            {c.id for c in channels}):
+                times.append(log_times)
+                sizes.append(ends - starts)
+                pieces.append(_gather(data, starts, ends))
+        in_file = np.concatenate(times[first:] or [times[0]])
+        order = np.argsort(in_file, kind='stable')  # as _Rows.sort_from
+        if np.any(order[1:] < order[:-1]):
+            file_sizes = np.concatenate(sizes[first:])
+            at = np.concatenate(([0], np.cumsum(file_sizes)))
+            pieces[first:] = [_gather(np.concatenate(pieces[first:]), at[:-1][order],
+                                      at[1:][order])]
+            times[first:], sizes[first:] = [in_file[order]], [file_sizes[order]]
+    log_time, size = np.concatenate(times), np.concatenate(sizes)
+    raw = RawMessages(log_time, np.concatenate(pieces), np.concatenate(([0], np.cumsum(size))))
+    return raw, ReadReport(source.path, len(log_time), expected, 'complete')
+
+
+def _gather(data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """The bytes ``data[starts[i]:ends[i]]`` of every i, one after the other."""
+    sizes = ends - starts
+    before = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    return data[np.arange(int(sizes.sum())) + np.repeat(starts - before, sizes)]
+
+
+def _topic_channels(source: BagSource, file: Path, topic: str
+                    ) -> tuple[str, list[Channel], Summary]:
+    """The topic's name in ``file``, its channels and the file's summary; _NotBulk if none."""
+    found = mcap_summary(source, file)
     if found is None:
+        raise _NotBulk
+    header, summary = found
+    if header.profile != 'ros2' or summary is None or not summary.chunk_indexes:
+        raise _NotBulk  # rosbags scans a file without chunk index front to back
+    name = resolve_topic(topic, {c.topic for c in summary.channels.values()})
+    if name is None:
         raise _NotBulk  # let read_messages_tolerant name what is there
-    channels = [c for c in summary.channels.values() if c.topic == found]
-    for channel in channels:
-        schema = summary.schemas.get(channel.schema_id)
-        msgtype = schema.name if schema is not None else '?'
-        if msgtype != JOINT_STATE or channel.message_encoding != 'cdr':
-            msg = (f'topic {found!r} carries {msgtype} ({channel.message_encoding}), '
-                   f'expected {JOINT_STATE} (cdr)')
-            raise BagError(msg)
-    ids = {c.id for c in channels}
+    return name, [c for c in summary.channels.values() if c.topic == name], summary
+
+
+def _chunks(stream: BinaryIO, summary: Summary, ids: set[int]
+            ) -> Iterator[tuple[ChunkIndex, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Each chunk holding a channel of ``ids``, in file order, read and indexed.
+
+    Yields its index, its records, and the log times and CDR starts and ends of those
+    channels' messages in it.
+    """
     wanted = np.zeros(1 << 16, np.uint8)
     wanted[list(ids)] = 1
-    if summary.statistics is not None:
-        counts = summary.statistics.channel_message_counts
-        rows.reserve(sum(counts.get(i, 0) for i in ids), 0)
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         if ids & set(index.message_index_offsets):
-            _read_chunk(stream, index, wanted, rows, names)
-    return found
+            data = _chunk_data(stream, index)
+            status, log_times, starts, ends = kernels.index_chunk(
+                data, wanted, index.message_start_time, index.message_end_time)
+            if status != kernels.CHUNK_OK:
+                raise _NotBulk
+            yield index, data, log_times, starts, ends
 
 
 def _chunk_data(stream: BinaryIO, index: ChunkIndex) -> np.ndarray:
@@ -269,14 +360,9 @@ def _chunk_data(stream: BinaryIO, index: ChunkIndex) -> np.ndarray:
     return np.frombuffer(data, np.uint8)
 
 
-def _read_chunk(stream: BinaryIO, index: ChunkIndex, wanted: np.ndarray, rows: _Rows,
-                names: _Names) -> None:
-    """Append the wanted messages of one chunk to ``rows``."""
-    data = _chunk_data(stream, index)
-    status, log_times, starts, ends = kernels.index_chunk(
-        data, wanted, index.message_start_time, index.message_end_time)
-    if status != kernels.CHUNK_OK:
-        raise _NotBulk
+def _add_chunk(data: np.ndarray, log_times: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+               rows: _Rows, names: _Names) -> None:
+    """Append the JointStates of one chunk (``data``, where its messages are) to ``rows``."""
     n = len(starts)
     layout = np.empty((n, kernels.LAYOUT_COLUMNS), np.int64)
     width = kernels.parse_joint_states(data, starts, ends, layout)
