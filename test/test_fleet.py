@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import csv
 import shutil
+import signal
 import socket
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_fixtures import write_joint_state_bag
+from reliability_fixtures import wait_until, write_joint_state_bag
 
 from joint_observer.bags import read_messages
 from joint_observer.cli import main
@@ -231,3 +233,147 @@ def test_force_replaces_the_outputs_and_keeps_the_rest_of_the_folder(fleet_dir, 
     assert (out / 'mine.txt').read_text() == 'keep me\n'
     assert (out / 'summary.csv').read_text().startswith('bag,joint,sigma,q,velocity_std,')
     assert 'estimates written to' in (out / 'robot_b__run2.txt').read_text()
+
+
+# -- a bag's fixed cost: each bag opened once, its metadata read once -------------------------
+@pytest.fixture
+def counted_opens(monkeypatch):
+    """Counts, by path, every open of a file, metadata.yaml load and rosbags Reader open."""
+    import io
+
+    from rosbags.rosbag2 import Reader
+
+    from joint_observer.bags import source
+
+    counts: dict[str, int] = {}
+
+    def count(key: str) -> None:
+        counts[key] = counts.get(key, 0) + 1
+
+    real_open, real_load, real_reader_open = io.open, source.load_metadata, Reader.open
+
+    def io_open(file, *args, **kwargs):
+        if isinstance(file, (str, Path)):
+            count(str(Path(file).resolve()))
+        return real_open(file, *args, **kwargs)
+
+    def load_metadata(path):
+        count(f'metadata {Path(path).resolve()}')
+        return real_load(path)
+
+    def reader_open(self):
+        count('rosbags Reader.open')
+        return real_reader_open(self)
+
+    monkeypatch.setattr(io, 'open', io_open)
+    monkeypatch.setattr(source, 'load_metadata', load_metadata)
+    monkeypatch.setattr(Reader, 'open', reader_open)
+    return counts
+
+
+def _lesson_fleet(root: Path, n: int) -> Path:
+    for i in range(n):
+        shutil.copytree(REPO / 'bags' / 'lesson_1dof', root / f'run{i}')
+    return root
+
+
+@pytest.mark.parametrize('command', ['replay', 'smooth', 'tune'])
+def test_each_bag_of_a_fleet_is_opened_once_and_its_metadata_read_once(command, tmp_path,
+                                                                       counted_opens):
+    fleet_dir = _lesson_fleet(tmp_path / 'fleet', 2)
+    out = tmp_path / 'out'
+    assert main([command, str(fleet_dir), '-o', str(out), '--jobs', '1']) == 0
+    for run in ('run0', 'run1'):
+        bag = (fleet_dir / run).resolve()
+        assert counted_opens.get(str(bag / 'lesson_1dof.mcap')) == 1, counted_opens
+        assert counted_opens.get(f'metadata {bag / "metadata.yaml"}') == 1, counted_opens
+        assert counted_opens.get(str(bag / 'metadata.yaml')) == 1  # ours; rosbags' reader: none
+    assert 'rosbags Reader.open' not in counted_opens
+    if command == 'replay':  # the report's figures and comparison, from the columns read
+        report = (out / 'run0.txt').read_text()
+        assert 'velocity RMSE, estimate vs true' in report
+        assert 'against the recorded /joint_states_estimated: 3001 of 3001' in report
+
+
+# -- stop clean, resume ---------------------------------------------------------------------------
+def _outputs(command: str, name: str) -> list[str]:
+    """The outputs of a bag of a fleet by ``command``, its report last."""
+    return {'replay': [name], 'smooth': [name, f'{name}.png'],
+            'tune': [f'{name}.yaml', f'{name}.png']}[command] + [f'{name}.txt']
+
+
+@pytest.mark.parametrize(('command', 'signum'), [
+    ('replay', signal.SIGTERM), ('smooth', signal.SIGINT), ('tune', signal.SIGKILL)])
+def test_a_fleet_stopped_mid_run_leaves_no_process_and_resumes_to_the_same_summary(
+        command, signum, tmp_path):
+    psutil = pytest.importorskip('psutil')
+    fleet_dir = _lesson_fleet(tmp_path / 'fleet', 8)
+    names = [f'run{i}' for i in range(8)]
+    whole = tmp_path / 'whole'
+    assert main([command, str(fleet_dir), '-o', str(whole), '--jobs', '1']) == 0
+
+    out = tmp_path / 'out'
+    argv = [sys.executable, '-m', 'joint_observer.cli', command, str(fleet_dir), '-o', str(out),
+            '--jobs', '2']
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
+    try:
+        wait_until(lambda: list((out / fleet.STATE).glob('*.json')), 120,
+                   'the first bag of the fleet done')
+        ours = psutil.Process(process.pid).children(recursive=True)
+        assert len(ours) >= 3, ours  # two workers, the forkserver (and the resource tracker)
+        process.send_signal(signum)
+        _, err = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    gone, alive = psutil.wait_procs(ours, timeout=5)
+    assert not alive, f'left after {signal.Signals(signum).name}: {alive}'
+    if signum == signal.SIGKILL:
+        assert process.returncode == -signal.SIGKILL
+    else:
+        assert process.returncode == 128 + signum, err
+        stopped = [line for line in err.splitlines() if 'stopped by' in line]
+        assert len(stopped) == 1, err
+        done = int(stopped[0].split(': ')[2].split(' of ')[0])
+        assert 1 <= done < 8, err
+    assert not (out / 'summary.csv').exists()
+    recorded = {p.stem for p in (out / fleet.STATE).glob('*.json')}
+    assert recorded < set(names)
+    for name in recorded:  # a bag done has all its outputs
+        assert all((out / o).exists() for o in _outputs(command, name)), name
+    for name in set(names) - recorded:  # a bag not done has no report, the mark of its end
+        assert not (out / f'{name}.txt').exists()
+
+    assert main([command, str(fleet_dir), '-o', str(out), '--resume', '--jobs', '2']) == 0
+    assert (out / 'summary.csv').read_text() == (whole / 'summary.csv').read_text()
+    for name in names:
+        assert all((out / o).exists() for o in _outputs(command, name)), name
+    if command == 'replay':
+        from joint_observer.bags.bulk import read_joint_state_arrays
+
+        for name in names:
+            mine, _ = read_joint_state_arrays(out / name, '/joint_states_estimated')
+            theirs, _ = read_joint_state_arrays(whole / name, '/joint_states_estimated')
+            assert mine.position.tobytes() == theirs.position.tobytes()
+            assert mine.velocity.tobytes() == theirs.velocity.tobytes()
+    assert not list((out / fleet.STATE).glob('*.partial'))
+
+
+def test_resume_runs_only_the_bags_not_done(tmp_path, capsys):
+    fleet_dir = _lesson_fleet(tmp_path / 'fleet', 3)
+    out = tmp_path / 'out'
+    assert main(['replay', str(fleet_dir), '-o', str(out), '--jobs', '1']) == 0
+    first = (out / 'summary.csv').read_text()
+    shutil.rmtree(out / 'run1')  # an output gone: run1 is not done any more
+    (out / 'summary.csv').unlink()
+    capsys.readouterr()
+    assert main(['replay', str(fleet_dir), '-o', str(out), '--jobs', '1', '--resume']) == 0
+    err = capsys.readouterr().err
+    assert '3 bags under' in err and '2 done already (--resume)' in err, err
+    assert [line.split(']')[1].split(':')[0].strip() for line in err.splitlines()
+            if line.startswith('replay [')] == ['run1']
+    assert (out / 'summary.csv').read_text() == first
+    assert main(['tune', str(fleet_dir), '-o', str(out), '--jobs', '1', '--resume',
+                 '--force']) == 2  # one of them

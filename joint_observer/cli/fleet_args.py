@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from joint_observer.offline.fleet import BagResult
 
 #: the options that only a fleet takes
-FLEET_OPTIONS = ('jobs', 'scheduler')
+FLEET_OPTIONS = ('jobs', 'scheduler', 'resume')
 BAG_HELP = ('rosbag2 bag directory or .mcap/.db3 file; or a fleet folder DIR: a folder with no '
             'metadata.yaml and not exactly one .mcap/.db3 file of its own, whose subfolders '
             'hold bags (every folder below with a metadata.yaml, every bare .mcap/.db3 file), '
@@ -35,8 +35,11 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, examples: str) -> No
         '-o is then a folder: the outputs of each bag named after its path relative to DIR '
         '(robot1/run2 -> robot1__run2), its report NAME.txt, and summary.csv, a row per bag '
         'and joint (identified noise, velocity std, resets, drops) or per bag that failed, '
-        'with its error; an -o folder that is not empty needs --force. Progress: a line on '
-        'stderr per finished bag. Exit 1 if a bag failed, 2 for bad input.', width=78))
+        'with its error; an -o folder that is not empty needs --force or --resume. Each '
+        "bag's outputs appear whole once it is done. Progress: a line on stderr per "
+        'finished bag. SIGTERM or SIGINT (Ctrl-C) stops the workers and exits 143 or 130, '
+        'saying how many bags were done. Exit 1 if a bag failed, 2 for bad input.',
+        width=78))
     group.add_argument('--jobs', type=int, metavar='N',
                        help='bags at once in local processes (default: the CPU count); '
                        '1 runs them one after the other in this process')
@@ -48,6 +51,11 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, examples: str) -> No
                        'and have joint_observer installed; needs pip install dask distributed')
     group.add_argument('--connect-timeout', type=float, default=10.0, metavar='S',
                        help='seconds to wait for the --scheduler (default: 10)')
+    group.add_argument('--resume', action='store_true', default=None,
+                       help='finish a fleet stopped before its end into the same -o folder: '
+                       'the bags done already (by the same command and options) are not run '
+                       'again, the others are (those that failed too), and summary.csv has '
+                       'every bag')
 
 
 def maybe_fleet(command: str, args: argparse.Namespace, options: Mapping[str, Any], *,
@@ -71,8 +79,12 @@ def maybe_fleet(command: str, args: argparse.Namespace, options: Mapping[str, An
 
 
 def run_fleet(command: str, args: argparse.Namespace, options: Mapping[str, Any]) -> int:
-    """Every bag of the fleet folder ``args.bag`` through ``command``; 1 if one failed."""
+    """Every bag of the fleet folder ``args.bag`` through ``command``; 1 if one failed.
+
+    Stopped by SIGTERM or SIGINT: 128 + the signal's number, no summary.
+    """
     import os
+    import signal
 
     from joint_observer.offline import fleet
 
@@ -87,29 +99,47 @@ def run_fleet(command: str, args: argparse.Namespace, options: Mapping[str, Any]
     if workers < 1:
         msg = f'--jobs must be >= 1, found {workers}'
         raise CliError(msg)
+    if args.resume and args.force:
+        msg = ('--resume keeps the bags done and --force replaces every output: one of them')
+        raise CliError(msg)
     out = Path(args.output)
-    fleet.check_output(out, force=args.force)
+    fleet.check_output(out, force=args.force, resume=bool(args.resume))
     client = (None if args.scheduler is None
               else fleet.connect(args.scheduler, timeout=args.connect_timeout))
     out.mkdir(parents=True, exist_ok=True)
+    finished = {job.name: fleet.finished(command, job) for job in jobs} if args.resume else {}
+    skipped = {name: result for name, result in finished.items() if result is not None}
+    todo = [job for job in jobs if job.name not in skipped]
     where = (f'on the dask cluster at {args.scheduler}' if client is not None
-             else 'in this process' if workers == 1
-             else f'in {min(workers, len(jobs))} local processes')
-    print(f'{command}: {len(jobs)} bags under {args.bag}, {where}', file=sys.stderr)
-    progress = _Progress(command, len(jobs))
-    if client is None:
-        results = fleet.run_local(command, jobs, workers=workers, done=progress)
-    else:
-        with client:
-            results = fleet.run_dask(client, command, jobs, done=progress)
-    return _report(results, out)
+             else 'in this process' if workers == 1 or len(todo) <= 1
+             else f'in {min(workers, len(todo))} local processes')
+    again = f', {len(skipped)} done already (--resume)' if args.resume else ''
+    print(f'{command}: {len(jobs)} bags under {args.bag}{again}, {where}', file=sys.stderr)
+    progress = _Progress(command, len(jobs), len(skipped))
+    try:
+        with fleet.stopping(signal.SIGTERM):
+            if not todo:
+                ran = []
+            elif client is None:
+                ran = fleet.run_local(command, todo, workers=workers, done=progress)
+            else:
+                with client:
+                    ran = fleet.run_dask(client, command, todo, done=progress)
+    except (fleet.Stopped, KeyboardInterrupt) as stop:
+        signum = stop.signum if isinstance(stop, fleet.Stopped) else signal.SIGINT
+        print(f'{command}: stopped by {signal.Signals(signum).name}: {progress.done} of '
+              f'{len(jobs)} bags done, their outputs in {out}; no {fleet.SUMMARY} written '
+              '(run the same command with --resume to do the others)', file=sys.stderr)
+        return 128 + int(signum)
+    by_name = {**skipped, **{r.name: r for r in ran}}
+    return _report([by_name[job.name] for job in jobs], out)
 
 
 class _Progress:
     """A line on stderr per finished bag: how many are done, its name, how it went."""
 
-    def __init__(self, command: str, total: int) -> None:
-        self.command, self.total, self.done = command, total, 0
+    def __init__(self, command: str, total: int, done: int = 0) -> None:
+        self.command, self.total, self.done = command, total, done
 
     def __call__(self, result: BagResult) -> None:
         self.done += 1

@@ -25,15 +25,32 @@ A row holds the noise and the velocity std of the observer the command ran or tu
 - ``tune``: sigma and q as identified (q the observer parameters use where none could be),
   the predicted velocity std of the tuned Kalman filter (rad/s), no resets, and as drops
   the joint's samples the identification left out.
+
+A bag's outputs are complete or absent: the job writes them in ``.fleet/NAME.partial/``
+of the output folder, and :func:`run_job` renames each into place once the job is done,
+then writes the bag's record ``.fleet/NAME.json`` (its outputs, rows and error), the mark
+that it is done. :func:`finished` reads the records back: a resumed fleet skips the bags
+done (outputs all there, no error, the same command and options) and writes the summary
+of all. A fleet stopped by SIGTERM or SIGINT (:func:`stopping`, :class:`Stopped`) stops
+its local workers (:func:`run_local`) or cancels its tasks on the cluster
+(:func:`run_dask`); a local worker also dies with the command if that is killed outright
+(it watches the command's process: :func:`_worker_start`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import dataclasses
+import json
 import multiprocessing
 import os
+import select
+import shutil
+import signal
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
@@ -48,6 +65,8 @@ from joint_observer.core.state import VELOCITY
 #: the summary table's columns, in order
 COLUMNS = ('bag', 'joint', 'sigma', 'q', 'velocity_std', 'resets', 'drops', 'error')
 SUMMARY = 'summary.csv'
+#: the hidden folder of the output that holds each bag's record and its outputs in the making
+STATE = '.fleet'
 #: joins the parts of a bag's relative path into its outputs' name
 NAME_SEPARATOR = '__'
 #: the velocity-error std of each estimator, by its name, among the analysis' figures
@@ -57,6 +76,32 @@ VELOCITY_STD = {'kalman': 'kalman_velocity_std', 'luenberger': 'luenberger_veloc
 
 class FleetError(JointObserverError):
     """A fleet cannot run: no bags, an output folder in the way, no scheduler to reach."""
+
+
+class Stopped(BaseException):
+    """The fleet was stopped by a signal (``signum``): raised in the command's main thread."""
+
+    def __init__(self, signum: int) -> None:
+        """The stop by signal ``signum``."""
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def stopping(*signums: int) -> Iterator[None]:
+    """Inside the block, each of ``signums`` (e.g. SIGTERM) raises :class:`Stopped`.
+
+    (SIGINT raises KeyboardInterrupt already.) The handlers before are restored after.
+    """
+    def stop(signum: int, _frame: object) -> None:
+        raise Stopped(signum)
+
+    before = {s: signal.signal(s, stop) for s in signums}
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
 
 
 @dataclass(frozen=True)
@@ -186,39 +231,104 @@ def plan(command: str, root: str | Path, out_dir: str | Path | None,
     return jobs
 
 
-def check_output(out_dir: str | Path, *, force: bool) -> None:
-    """Refuse an output folder that is a file or, without ``force``, is not empty.
+def check_output(out_dir: str | Path, *, force: bool, resume: bool = False) -> None:
+    """Refuse an output folder that is a file or, without ``force`` or ``resume``, not empty.
 
     With ``force`` an existing folder is used as it is: each bag's outputs and summary.csv
-    are replaced, anything else in it stays. The folder is not created here.
+    are replaced, anything else in it stays; with ``resume`` the bags done stay too. The
+    folder is not created here.
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         msg = f'{out} is a file: the output of a fleet is a folder (an output per bag, {SUMMARY})'
         raise FleetError(msg)
-    if out.is_dir() and any(out.iterdir()) and not force:
-        msg = (f'{out} exists already and is not empty, not overwriting (use --force to replace '
-               f"each bag's outputs and {SUMMARY} in it)")
+    if out.is_dir() and any(out.iterdir()) and not (force or resume):
+        msg = (f'{out} exists already and is not empty, not overwriting (use --resume to run '
+               f"the bags not done yet, --force to replace each bag's outputs and {SUMMARY} "
+               'in it)')
         raise FleetError(msg)
 
 
 def run_job(command: str, job: BagJob) -> BagResult:
     """Run ``command``'s job on one bag; a failure is a result with its error, never a raise.
 
-    The job's report (and its error) is written to ``NAME.txt`` in the output folder.
+    The job writes into ``.fleet/NAME.partial/``; its outputs and its report ``NAME.txt``
+    (with its error) are then renamed into the output folder, and its record written
+    (see the module docstring). A bag that failed keeps only its report.
     """
     lines: list[str] = []
     start = time.perf_counter()
+    out = Path(job.out_dir)
+    partial = out / STATE / f'{job.name}.partial'
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    inside = dataclasses.replace(job, out_dir=str(partial))
+
+    def emit(line: str) -> None:  # the report names the outputs where they will be
+        lines.append(line.replace(str(partial), str(out)))
+
     try:
-        outputs, rows = JOBS[command](job, lines.append)
+        made, rows = JOBS[command](inside, emit)
         error = ''
     except Exception as exc:  # noqa: BLE001 - a bag that fails is a row, not the fleet's end
         error = describe_error(exc)
         lines.append(f'error: {error}')
-        outputs, rows = (), (SummaryRow(job.rel, error=error),)
-    log = job.output('.txt')
+        made, rows = (), (SummaryRow(job.rel, error=error),)
+    log = inside.output('.txt')
     log.write_text('\n'.join(lines) + '\n', encoding='utf-8')
-    return BagResult(job.name, (*outputs, str(log)), rows, error, time.perf_counter() - start)
+    outputs = tuple(_into_place(Path(p), out) for p in (*made, log))
+    result = BagResult(job.name, tuple(map(str, outputs)), rows, error,
+                       time.perf_counter() - start)
+    _write_record(command, job, result)
+    shutil.rmtree(partial, ignore_errors=True)
+    return result
+
+
+def _into_place(made: Path, out: Path) -> Path:
+    """Rename an output, whole, from the partial folder into ``out`` (replacing the old)."""
+    final = out / made.name
+    if final.is_dir() and not final.is_symlink():
+        shutil.rmtree(final)
+    made.replace(final)
+    return final
+
+
+def _record_path(job: BagJob) -> Path:
+    return Path(job.out_dir) / STATE / f'{job.name}.json'
+
+
+def _write_record(command: str, job: BagJob, result: BagResult) -> None:
+    """The bag's record, written whole (a temporary file renamed): it is done."""
+    record = {'command': command, 'options': _options(job), 'bag': job.bag,
+              'outputs': [Path(p).name for p in result.outputs], 'error': result.error,
+              'seconds': result.seconds, 'rows': [dataclasses.asdict(r) for r in result.rows]}
+    path = _record_path(job)
+    tmp = path.with_suffix('.json.tmp')
+    tmp.write_text(json.dumps(record, indent=1), encoding='utf-8')
+    tmp.replace(path)
+
+
+def _options(job: BagJob) -> dict[str, Any]:
+    return json.loads(json.dumps(dict(job.options), default=str))  # type: ignore[no-any-return]
+
+
+def finished(command: str, job: BagJob) -> BagResult | None:
+    """The result of a bag done already by ``command`` with the same options, else None.
+
+    Done: its record is there, says no error, and every output it names is there.
+    """
+    try:
+        record = json.loads(_record_path(job).read_text(encoding='utf-8'))
+        if (record['command'] != command or record['options'] != _options(job)
+                or record['bag'] != job.bag or record['error']):
+            return None
+        outputs = tuple(Path(job.out_dir) / name for name in record['outputs'])
+        rows = tuple(SummaryRow(**row) for row in record['rows'])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not all(p.exists() for p in outputs):
+        return None
+    return BagResult(job.name, tuple(map(str, outputs)), rows, '', float(record['seconds']))
 
 
 def describe_error(exc: BaseException) -> str:
@@ -239,7 +349,8 @@ def run_local(command: str, jobs: Sequence[BagJob], *, workers: int,
               done: Callable[[BagResult], None] | None = None) -> list[BagResult]:
     """Run the jobs in ``workers`` (>= 1) local processes (1: in this one), in job order.
 
-    ``done`` is called with each result as it comes.
+    ``done`` is called with each result as it comes. Whatever stops the run (a signal's
+    :class:`Stopped`, KeyboardInterrupt) stops the workers before it goes on.
     """
     results: dict[str, BagResult] = {}
 
@@ -251,14 +362,76 @@ def run_local(command: str, jobs: Sequence[BagJob], *, workers: int,
     if workers == 1:
         for job in jobs:
             finish(run_job(command, job))
-    else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 mp_context=_forkserver()) as pool:
-            futures: dict[Future[BagResult], BagJob] = {
-                pool.submit(run_job, command, job): job for job in jobs}
-            for future in as_completed(futures):
-                finish(_outcome(future, futures[future]))
+        return [results[job.name] for job in jobs]
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=_forkserver(),
+                               initializer=_worker_start, initargs=(os.getpid(),))
+    try:
+        futures: dict[Future[BagResult], BagJob] = {
+            pool.submit(run_job, command, job): job for job in jobs}
+        for future in as_completed(futures):
+            finish(_outcome(future, futures[future]))
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown()
     return [results[job.name] for job in jobs]
+
+
+def _stop_workers(pool: ProcessPoolExecutor, timeout: float = 2.0) -> None:
+    """End the pool's processes now: SIGTERM, SIGKILL for one still there after ``timeout``."""
+    processes = list((getattr(pool, '_processes', None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError):
+            process.terminate()
+    deadline = time.monotonic() + timeout
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError, AssertionError):
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(timeout)
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _worker_start(command_pid: int) -> None:
+    """A local worker's start: it dies with the command, and leaves Ctrl-C to it.
+
+    SIGINT is ignored (a terminal sends it to the whole process group; the command stops
+    its workers itself). The worker's parent is the forkserver, which lives as long as a
+    worker does: so the worker watches the command's process (a pidfd, else a poll) and
+    kills itself when that is gone, SIGKILL included; and with PR_SET_PDEATHSIG it is
+    killed if the forkserver itself is.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    try:
+        watched: int | None = os.pidfd_open(command_pid)
+    except (AttributeError, OSError):
+        watched = None
+    threading.Thread(target=_die_with, args=(command_pid, watched), daemon=True,
+                     name='fleet-command-watch').start()
+
+
+def _die_with(pid: int, pidfd: int | None) -> None:
+    """Wait for process ``pid`` to end (its pidfd readable, else polled), then SIGKILL this one."""
+    if pidfd is not None:
+        select.select([pidfd], [], [])
+    else:
+        while True:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            except PermissionError:
+                pass
+            time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _forkserver() -> multiprocessing.context.BaseContext:
@@ -300,16 +473,22 @@ def run_dask(client: Any, command: str, jobs: Sequence[BagJob], *,  # noqa: ANN4
     """Run the jobs on the cluster of ``client``, results in job order.
 
     Every worker must read the bags' paths (a shared file system) and import this package.
+    A stop (a signal's :class:`Stopped`, KeyboardInterrupt) cancels the tasks not done.
     """
     from distributed import as_completed as completed
 
     futures = {client.submit(run_job, command, job, pure=False): job for job in jobs}
     results: dict[str, BagResult] = {}
-    for future in completed(list(futures)):
-        result = _outcome(future, futures[future])
-        results[result.name] = result
-        if done is not None:
-            done(result)
+    try:
+        for future in completed(list(futures)):
+            result = _outcome(future, futures[future])
+            results[result.name] = result
+            if done is not None:
+                done(result)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            client.cancel(list(futures), force=True)
+        raise
     return [results[job.name] for job in jobs]
 
 
