@@ -328,7 +328,7 @@ def test_a_fleet_stopped_mid_run_leaves_no_process_and_resumes_to_the_same_summa
         if process.poll() is None:
             process.kill()
             process.wait()
-    gone, alive = psutil.wait_procs(ours, timeout=5)
+    _, alive = psutil.wait_procs(ours, timeout=5)
     assert not alive, f'left after {signal.Signals(signum).name}: {alive}'
     if signum == signal.SIGKILL:
         assert process.returncode == -signal.SIGKILL
@@ -371,7 +371,8 @@ def test_resume_runs_only_the_bags_not_done(tmp_path, capsys):
     capsys.readouterr()
     assert main(['replay', str(fleet_dir), '-o', str(out), '--jobs', '1', '--resume']) == 0
     err = capsys.readouterr().err
-    assert '3 bags under' in err and '2 done already (--resume)' in err, err
+    assert '3 bags under' in err, err
+    assert '2 done already (--resume)' in err, err
     assert [line.split(']')[1].split(':')[0].strip() for line in err.splitlines()
             if line.startswith('replay [')] == ['run1']
     assert (out / 'summary.csv').read_text() == first

@@ -14,9 +14,13 @@ import operator
 import shutil
 import struct
 import sys
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import IO, TYPE_CHECKING, Any, Literal
 
+import rosbags.rosbag2.writer
+import yaml
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -35,6 +39,7 @@ from joint_observer.core.errors import BagError
 from joint_observer.core.units import NS_PER_S
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
     from types import TracebackType
 
     from rosbags.interfaces import Connection
@@ -180,9 +185,10 @@ class BagWriter:
         msgtype = normalize_msgtype(msgtype)
         msg_class(msgtype)
         profile = _qos_profile(qos)
-        connection = writer.add_connection(
-            name, msgtype, typestore=TYPESTORE, offered_qos_profiles=[profile]
-        )
+        with _libyaml_metadata():  # the QoS, as YAML
+            connection = writer.add_connection(
+                name, msgtype, typestore=TYPESTORE, offered_qos_profiles=[profile]
+            )
         self._topics[name] = (connection, msgtype)
         self.counts[name] = 0
         return name
@@ -242,7 +248,8 @@ class BagWriter:
         writer = self._require_open()
         self._writer = None
         try:
-            writer.close()
+            with _libyaml_metadata():
+                writer.close()
         except (WriterError, OSError) as err:
             msg = f'{self.path}: cannot finish the bag: {one_line(err)}'
             raise BagError(msg) from err
@@ -342,3 +349,39 @@ def remove_bag(path: Path) -> None:
         )
         raise BagError(msg)
     shutil.rmtree(path)
+
+
+class _LibYaml:
+    """What rosbags' ``Writer.close`` asks of ruamel's ``YAML(typ='safe')``, by PyYAML's libyaml.
+
+    The same documents (the QoS of each topic, metadata.yaml and the MCAP's metadata
+    record: ruamel's pure-Python emitter took 30-80 ms of a bag's fixed cost, on the
+    machine of docs/BENCHMARKS.md); only the line breaks of a long scalar differ.
+    """
+
+    def __init__(self, typ: str = 'safe') -> None:
+        self.typ = typ
+        self.default_flow_style = False
+
+    def dump(self, data: Any, stream: IO[str]) -> None:  # noqa: ANN401 - rosbags' metadata
+        """Write ``data`` as YAML to ``stream``, keys in their order."""
+        yaml.dump(data, stream, Dumper=getattr(yaml, 'CSafeDumper', yaml.SafeDumper),
+                  default_flow_style=self.default_flow_style, sort_keys=False,
+                  allow_unicode=True)
+
+
+_YAML_SWAP = threading.Lock()
+
+
+@contextmanager
+def _libyaml_metadata() -> Iterator[None]:
+    """Inside the block, rosbags' writer dumps its metadata with :class:`_LibYaml`."""
+    with _YAML_SWAP:
+        before = getattr(rosbags.rosbag2.writer, 'YAML', None)
+        if before is not None:
+            rosbags.rosbag2.writer.YAML = _LibYaml  # type: ignore[attr-defined,misc]
+        try:
+            yield
+        finally:
+            if before is not None:
+                rosbags.rosbag2.writer.YAML = before  # type: ignore[attr-defined]
