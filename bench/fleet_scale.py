@@ -123,14 +123,14 @@ def make_long_bag(path: Path, repeats: int, lesson: Path = LESSON) -> int:
             stamps = np.array([m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec
                                for m in mine], dtype=np.int64)
         buffers, logs = [], []
+        at = starts[:, None] + np.arange(4, 12)  # each message's header stamp: sec, nanosec
         for k in range(repeats):
             tile = raw.copy()
             if stamped:
                 shifted = stamps + k * span
-                for a, s in zip(starts.tolist(), shifted.tolist(), strict=True):
-                    tile[a + 4:a + 12] = np.frombuffer(
-                        int(s // 10**9).to_bytes(4, 'little', signed=True)
-                        + int(s % 10**9).to_bytes(4, 'little'), np.uint8)
+                stamp = np.empty(len(mine), dtype=[('sec', '<i4'), ('nanosec', '<u4')])
+                stamp['sec'], stamp['nanosec'] = shifted // 10**9, shifted % 10**9
+                tile[at] = stamp.view(np.uint8).reshape(-1, 8)
             buffers.append(tile)
             logs.append(log + k * span)
         offsets = np.concatenate(([0], np.cumsum(np.tile(sizes, repeats))))

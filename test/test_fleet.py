@@ -8,6 +8,7 @@ process, two local processes and a dask LocalCluster of two worker processes.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import shutil
 import signal
 import socket
@@ -378,3 +379,27 @@ def test_resume_runs_only_the_bags_not_done(tmp_path, capsys):
     assert (out / 'summary.csv').read_text() == first
     assert main(['tune', str(fleet_dir), '-o', str(out), '--jobs', '1', '--resume',
                  '--force']) == 2  # one of them
+
+
+def test_a_stop_on_a_dask_cluster_cancels_the_fleet_s_tasks(fleet_dir, tmp_path):
+    distributed = pytest.importorskip('distributed')
+    jobs = fleet.plan('replay', fleet_dir, tmp_path / 'out', {})
+    (tmp_path / 'out').mkdir()
+    jobs = [dataclasses.replace(job, name=f'{job.name}_{k}')  # more than two workers run at once
+            for k in range(4) for job in jobs]
+
+    def stop(_result):
+        raise fleet.Stopped(signal.SIGTERM)
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster.scheduler_address) as client:
+        with pytest.raises(fleet.Stopped) as stopped:  # (its traceback holds the futures)
+            fleet.run_dask(client, 'replay', jobs, done=stop)
+
+        def pending(dask_scheduler):
+            return len(dask_scheduler.tasks)
+
+        wait_until(lambda: client.run_on_scheduler(pending) == 0, 30,
+                   "the scheduler to forget the fleet's tasks")
+        assert stopped.value.signum == signal.SIGTERM
