@@ -22,7 +22,7 @@ import sys
 import weakref
 import zlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, BinaryIO
+from typing import TYPE_CHECKING, BinaryIO, TypeVar
 
 import lz4.frame  # type: ignore[import-untyped]
 import numpy as np
@@ -43,7 +43,7 @@ else:
     from backports import zstd
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Callable, Iterator
     from pathlib import Path
 
     from mcap.records import Channel, ChunkIndex
@@ -53,6 +53,7 @@ if TYPE_CHECKING:
     from joint_observer.bags.reader import BagMessage
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
+T = TypeVar('T')
 _CHUNK_HEAD = struct.Struct('<BQQQQI')  # opcode, length, start, end, uncompressed size, crc
 _U32 = struct.Struct('<I')
 _U64 = struct.Struct('<Q')
@@ -122,14 +123,7 @@ def read_joint_state_arrays(bag: str | Path, topic: str) -> tuple[JointStateArra
 
 
 def _read_joint_states(source: BagSource, topic: str) -> tuple[JointStateArrays, ReadReport]:
-    expected, _ = _expectations(source, [topic])
-    if _bulk_storage(source):
-        try:
-            return _read_bulk(source, topic, expected)
-        except _NotBulk:
-            pass
-    messages, report = read_messages_tolerant(source, [topic])
-    return _from_messages(messages, topic), report
+    return _bulk_or_tolerant(source, topic, _read_bulk, _from_messages)
 
 
 def read_raw_messages(bag: str | Path, topic: str) -> tuple[RawMessages, ReadReport]:
@@ -139,18 +133,29 @@ def read_raw_messages(bag: str | Path, topic: str) -> tuple[RawMessages, ReadRep
     takes the bag (the CDR is not decoded: a damaged message is the caller's to find),
     else by ``read_messages_tolerant``. ``bag`` as :func:`read_joint_state_arrays`.
     """
-    source = resolve(bag)
-    expected, _ = _expectations(source, [topic])
-    if _bulk_storage(source):
-        try:
-            return _read_raw(source, topic, expected)
-        except _NotBulk:
-            pass
-    messages, report = read_messages_tolerant(source, [topic])
+    return _bulk_or_tolerant(resolve(bag), topic, _read_raw, _raw_of)
+
+
+def _raw_of(messages: list[BagMessage], _topic: str) -> RawMessages:
+    """The log times and CDR of messages read_messages_tolerant returned."""
     sizes = np.array([len(m.raw) for m in messages], dtype=np.int64)
     return RawMessages(np.array([m.log_time for m in messages], dtype=np.int64),
                        np.frombuffer(b''.join(m.raw for m in messages), np.uint8),
-                       np.concatenate(([0], np.cumsum(sizes)))), report
+                       np.concatenate(([0], np.cumsum(sizes))))
+
+
+def _bulk_or_tolerant(source: BagSource, topic: str,
+                      bulk: Callable[[BagSource, str, int | None], tuple[T, ReadReport]],
+                      convert: Callable[[list[BagMessage], str], T]) -> tuple[T, ReadReport]:
+    """``bulk`` where the bulk path takes the bag, else read_messages_tolerant ``convert`` ed."""
+    expected, _ = _expectations(source, [topic])
+    if _bulk_storage(source):
+        try:
+            return bulk(source, topic, expected)
+        except _NotBulk:
+            pass
+    messages, report = read_messages_tolerant(source, [topic])
+    return convert(messages, topic), report
 
 
 def _bulk_storage(source: BagSource) -> bool:
