@@ -11,12 +11,13 @@ interpreter, the imports, reading, the work, the outputs), its wall time and pea
   estimates, effort commands and diagnostics: 12007 messages). The fixed cost of a bag is
   the difference divided by 24. The same command on one long bag of 32 and of 320 lessons
   end to end (every topic of the lesson repeated, every stamp and log time shifted by the
-  lesson's length: the very messages of the fleet in one bag) gives what a lesson's
-  messages cost inside a long bag: the difference divided by 288. Their ratio: what a bag
-  costs in a fleet against what its messages cost inside a long bag (issue 23 asks for at
-  most 3). Each figure by CPU time (user + system, the command and its children: less
-  disturbed by a shared machine's load) and by wall time; ``--fleet`` and ``--long`` set
-  the sizes.
+  lesson's length: the very messages of the fleet in one bag), and on one long bag of
+  the lesson's /joint_states only (a robot's long log, as issue 23 measured it), gives
+  what a lesson's messages cost inside a long bag: the difference divided by 288. Their
+  ratio: what a bag costs in a fleet against what its messages cost inside a long bag
+  (issue 23 asks for at most 3). Each figure by CPU time (user + system, the command and
+  its children: less disturbed by a shared machine's load) and by wall time; ``--fleet``,
+  ``--long`` and ``--long-topics`` set the sizes and the long bags.
 - **hour** and **demo**: the sections of the hour's ``tune``/``replay``/``smooth`` with and
   without a config, and the demo's post-run time by length, are filled by their own
   engineers: a section is a function taking the parsed arguments and the scratch folder,
@@ -42,6 +43,10 @@ import numpy as np
 from _common import REPO_ROOT, figure, header, parser
 
 LESSON = REPO_ROOT / 'bags' / 'lesson_1dof'
+#: the long bags: every topic of the lesson (the fleet's very messages), or only the robot's
+#: own /joint_states (a robot's long log: no truth, no recorded estimates; the issue's)
+LONG_BAGS: dict[str, tuple[str, ...] | None] = {'all topics': None,
+                                                'joint_states': ('/joint_states',)}
 #: a section: (the parsed arguments, its scratch folder) -> None; it prints its own rows
 Section = Callable[[argparse.Namespace, Path], None]
 
@@ -97,20 +102,22 @@ def make_fleet(folder: Path, bags: int, lesson: Path = LESSON) -> Path:
     return folder
 
 
-def make_long_bag(path: Path, repeats: int, lesson: Path = LESSON) -> int:
-    """``repeats`` lessons end to end as one bag at ``path``; its messages per topic.
+def make_long_bag(path: Path, repeats: int, lesson: Path = LESSON,
+                  only: Sequence[str] | None = None) -> int:
+    """``repeats`` lessons end to end as one bag at ``path``; its messages.
 
-    Every message of the lesson's topics, its log time and its header stamp (a message
-    type with a header: the CDR's bytes 4..12, sec and nanosec) shifted by the lesson's
-    length times the repeat; written with ``write_raw_bag``.
+    Every message of the lesson's topics (``only`` these, if given), its log time and its
+    header stamp (a message type with a header: the CDR's bytes 4..12, sec and nanosec)
+    shifted by the lesson's length times the repeat; written with ``write_raw_bag``.
     """
     from joint_observer.bags import bag_topics, read_messages_tolerant
     from joint_observer.bags.bulk import RawMessages, write_raw_bag
 
-    topics = bag_topics(lesson)
+    topics = {t: info for t, info in bag_topics(lesson).items() if only is None or t in only}
     messages, _ = read_messages_tolerant(lesson)
     times = np.array([m.log_time for m in messages], dtype=np.int64)
     span = int(times.max() - times.min()) + round(1e9 / 1000)  # one sample period past the end
+    messages = [m for m in messages if m.topic in topics]
     out: dict[str, tuple[str, RawMessages]] = {}
     for topic, info in topics.items():
         mine = [m for m in messages if m.topic == topic]
@@ -146,7 +153,7 @@ def fleet_section(args: argparse.Namespace, scratch: Path) -> None:
 
     small, large = (2, 4) if args.quick else args.fleet
     short, long = (2, 4) if args.quick else args.long
-    lesson_messages = sum(info.count for info in bag_topics(LESSON).values())
+    counts = {t: info.count for t, info in bag_topics(LESSON).items()}
     command = [*joint_observer(), 'replay']
     fleets = {}
     for n in (small, large):
@@ -156,25 +163,31 @@ def fleet_section(args: argparse.Namespace, scratch: Path) -> None:
         figure(f'fleet of {n} lessons, --jobs 1: wall', fleets[n][0], 's',
                f'CPU {fleets[n][1]:.2f} s; best of {args.repeats}; peak RSS '
                f'{fleets[n][2]:.0f} MB')
-    longs = {}
-    for n in (short, long):
-        bag = scratch / f'long_{n}'
-        messages = make_long_bag(bag, n)
-        longs[n] = best_of(args.repeats, [*command, str(bag), '-o',
-                                          str(scratch / f'long_out_{n}')],
-                           scratch / f'long_out_{n}')
-        figure(f'long bag of {n} lessons ({messages} messages): wall', longs[n][0], 's',
-               f'CPU {longs[n][1]:.2f} s; best of {args.repeats}; peak RSS {longs[n][2]:.0f} MB')
-    for i, what in ((1, 'CPU'), (0, 'wall')):
-        per_bag = (fleets[large][i] - fleets[small][i]) / (large - small)
-        per_lesson = (longs[long][i] - longs[short][i]) / (long - short)
-        figure(f'fixed cost of a bag (fleet), {what}', per_bag * 1e3, 'ms',
-               f'({large} - {small} lessons) / {large - small}')
-        figure(f'a lesson inside the long bag, {what}', per_lesson * 1e3, 'ms',
-               f'({long} - {short} lessons) / {long - short}: {lesson_messages} messages, '
-               f'{per_lesson / lesson_messages * 1e6:.3g} us each')
-        figure(f'a bag in a fleet / its messages in a long bag, {what}', per_bag / per_lesson,
-               'x', 'issue 23: at most 3')
+    for variant, only in LONG_BAGS.items():
+        if variant not in args.long_topics:
+            continue
+        longs = {}
+        for n in (short, long):
+            bag = scratch / f'long_{variant}_{n}'
+            messages = make_long_bag(bag, n, only=only)
+            longs[n] = best_of(args.repeats, [*command, str(bag), '-o',
+                                              str(scratch / f'long_out_{n}')],
+                               scratch / f'long_out_{n}')
+            figure(f'long bag ({variant}) of {n} lessons ({messages} messages): wall',
+                   longs[n][0], 's', f'CPU {longs[n][1]:.2f} s; best of {args.repeats}; peak '
+                   f'RSS {longs[n][2]:.0f} MB')
+        lesson = sum(c for t, c in counts.items() if only is None or t in only)
+        for i, what in ((1, 'CPU'), (0, 'wall')):
+            per_bag = (fleets[large][i] - fleets[small][i]) / (large - small)
+            per_lesson = (longs[long][i] - longs[short][i]) / (long - short)
+            if variant == next(iter(args.long_topics)):
+                figure(f'fixed cost of a bag (fleet), {what}', per_bag * 1e3, 'ms',
+                       f'({large} - {small} lessons) / {large - small}')
+            figure(f"a lesson's messages inside the long bag ({variant}), {what}",
+                   per_lesson * 1e3, 'ms', f'({long} - {short} lessons) / {long - short}: '
+                   f'{lesson} messages, {per_lesson / lesson * 1e6:.3g} us each')
+            figure(f'a bag in a fleet / its messages in a long bag ({variant}), {what}',
+                   per_bag / per_lesson, 'x', 'issue 23: at most 3')
     print(f'load average after the fleet section: {load_average()}')
 
 
@@ -239,9 +252,14 @@ def main() -> None:
                    help='the two fleets, in copies of bags/lesson_1dof (default: 8,32)')
     p.add_argument('--long', type=_pair, default=(32, 320), metavar='A,B',
                    help='the two long bags, in lessons end to end (default: 32,320)')
+    p.add_argument('--long-topics', type=lambda text: [v.strip() for v in text.split(',')],
+                   default=list(LONG_BAGS), metavar='LIST',
+                   help=f'the long bags, of {", ".join(LONG_BAGS)} (default: both)')
     args = p.parse_args()
     if args.quick:
         args.repeats = 1
+    if unknown := [v for v in args.long_topics if v not in LONG_BAGS]:
+        p.error(f'--long-topics: unknown {", ".join(unknown)}; known: {", ".join(LONG_BAGS)}')
     chosen = [s.strip() for s in args.sections.split(',') if s.strip()]
     if unknown := [s for s in chosen if s not in SECTIONS]:
         p.error(f'--sections: unknown {", ".join(unknown)}; known: {", ".join(SECTIONS)}')
