@@ -47,6 +47,9 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'tune_accuracy': ([], ['tune accuracy: cases', 'identify_joint 60 s at 1 kHz'], False),
     'smooth': ([], ['smoothed / filter RMSE 2 states: worst', 'smooth 3 states, 7 joints'],
                False),
+    'fleet_scale': ([], ['fixed cost of a bag (fleet), CPU',
+                         'a bag in a fleet / its messages in a long bag (joint_states), CPU'],
+                    False),
 }
 TIMEOUT = 240.0
 
