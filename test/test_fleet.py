@@ -303,10 +303,11 @@ def _outputs(command: str, name: str) -> list[str]:
             'tune': [f'{name}.yaml', f'{name}.png']}[command] + [f'{name}.txt']
 
 
-@pytest.mark.parametrize(('command', 'signum'), [
-    ('replay', signal.SIGTERM), ('smooth', signal.SIGINT), ('tune', signal.SIGKILL)])
+@pytest.mark.parametrize(('command', 'signum', 'jobs'), [
+    ('replay', signal.SIGTERM, 2), ('smooth', signal.SIGINT, 2), ('tune', signal.SIGKILL, 2),
+    ('replay', signal.SIGTERM, 1)])
 def test_a_fleet_stopped_mid_run_leaves_no_process_and_resumes_to_the_same_summary(
-        command, signum, tmp_path):
+        command, signum, jobs, tmp_path):
     psutil = pytest.importorskip('psutil')
     fleet_dir = _lesson_fleet(tmp_path / 'fleet', 8)
     names = [f'run{i}' for i in range(8)]
@@ -315,14 +316,15 @@ def test_a_fleet_stopped_mid_run_leaves_no_process_and_resumes_to_the_same_summa
 
     out = tmp_path / 'out'
     argv = [sys.executable, '-m', 'joint_observer.cli', command, str(fleet_dir), '-o', str(out),
-            '--jobs', '2']
+            '--jobs', str(jobs)]
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                text=True)
     try:
         wait_until(lambda: list((out / fleet.STATE).glob('*.json')), 120,
                    'the first bag of the fleet done')
         ours = psutil.Process(process.pid).children(recursive=True)
-        assert len(ours) >= 3, ours  # two workers, the forkserver (and the resource tracker)
+        if jobs > 1:  # two workers, the forkserver (and the resource tracker)
+            assert len(ours) >= 3, ours
         process.send_signal(signum)
         _, err = process.communicate(timeout=30)
     finally:
