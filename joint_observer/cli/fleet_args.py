@@ -117,7 +117,8 @@ def run_fleet(command: str, args: argparse.Namespace, options: Mapping[str, Any]
     print(f'{command}: {len(jobs)} bags under {args.bag}{again}, {where}', file=sys.stderr)
     progress = _Progress(command, len(jobs), len(skipped))
     try:
-        with fleet.stopping(signal.SIGTERM):
+        # SIGINT too: a process started in the background by a shell inherits it ignored
+        with fleet.stopping(signal.SIGTERM, signal.SIGINT):
             if not todo:
                 ran = []
             elif client is None:

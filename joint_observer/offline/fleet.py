@@ -89,9 +89,10 @@ class Stopped(BaseException):
 
 @contextlib.contextmanager
 def stopping(*signums: int) -> Iterator[None]:
-    """Inside the block, each of ``signums`` (e.g. SIGTERM) raises :class:`Stopped`.
+    """Inside the block, each of ``signums`` (SIGTERM, SIGINT) raises :class:`Stopped`.
 
-    (SIGINT raises KeyboardInterrupt already.) The handlers before are restored after.
+    Whatever the handler before was (a shell starts a background process with SIGINT
+    ignored); it is restored after.
     """
     def stop(signum: int, _frame: object) -> None:
         raise Stopped(signum)
