@@ -17,14 +17,9 @@ from typing import TYPE_CHECKING, Any
 
 from joint_observer.bags import open_bag
 from joint_observer.core.config import parse_observer
-from joint_observer.offline.replay import (
-    compare_recorded,
-    format_comparison,
-    replay,
-    truth_figures,
-    write_bag,
-    write_csv,
-)
+from joint_observer.offline.comparison import compare_recorded, format_comparison, truth_figures
+from joint_observer.offline.estimate_files import write_bag, write_csv
+from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
 
 # the tuning (scipy.stats) and its report (matplotlib) are imported where they are used: a
@@ -36,9 +31,9 @@ if TYPE_CHECKING:
 
     from joint_observer.bags import BagSource
     from joint_observer.core.config import ObserverConfig
-    from joint_observer.core.identification import JointTuning
+    from joint_observer.core.identification.noise import JointTuning
     from joint_observer.offline.replay import ReplayResult
-    from joint_observer.offline.smoothing import SmoothResult
+    from joint_observer.offline.smooth_bag import SmoothResult
 
 @dataclass(frozen=True)
 class ReplayOutcome:
@@ -116,7 +111,7 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
-    from joint_observer.core.identification import innovations
+    from joint_observer.core.identification.noise import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
     from joint_observer.offline.tuning import holding_report, observer_parameters, tune_stream
 
@@ -175,13 +170,13 @@ def _smooth_bag(bag: BagSource, config: ObserverConfig | None, *,
                 topic: str | None, output: Path | None, force: bool, model: str,
                 progress: Callable[[int, int], None] | None,
                 smoothed: Callable[[], None] | None) -> SmoothOutcome:
-    from joint_observer.offline.smoothing import (
+    from joint_observer.offline.smooth_bag import (
         plot_smoothed,
         smooth_stream,
     )
-    from joint_observer.offline.smoothing import truth_figures as smoothed_truth
-    from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
-    from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
+    from joint_observer.offline.smooth_bag import truth_figures as smoothed_truth
+    from joint_observer.offline.smooth_bag import write_bag as write_smoothed_bag
+    from joint_observer.offline.smooth_bag import write_csv as write_smoothed_csv
     from joint_observer.offline.tuning import model_free_config, summary
 
     stream = read_joint_stream(bag, topic)

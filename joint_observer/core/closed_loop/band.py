@@ -2,7 +2,7 @@
 
 The live demo's verdict: the true position q must stay within a band around the response
 the loop would have without noise. :func:`nominal_response` runs that noise-free loop
-through the package's own classes, in the order of :mod:`joint_observer.core.lab`::
+through the package's own classes, in the order of :mod:`joint_observer.core.closed_loop.lab`::
 
     sample k:  y[k] = measure();  x_hat[k] = observer.update(k dt, y[k], u[k-1])
                u[k] = law(x_hat[k]);  plant.step(u[k])        (held over [k, k+1])
@@ -44,7 +44,6 @@ from joint_observer.core.config import (
     make_feedback,
     make_simulator,
 )
-from joint_observer.core.design import white_acceleration_noise
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators import (
     NS_PER_S,
@@ -54,7 +53,9 @@ from joint_observer.core.estimators import (
     Luenberger,
     dt_key,
 )
-from joint_observer.core.model import as_matrix, discretize_process_noise, spectral_radius
+from joint_observer.core.linear.design import white_acceleration_noise
+from joint_observer.core.linear.system import as_matrix, discretize_process_noise, spectral_radius
+from joint_observer.core.models.base import encoder_variance
 
 Array = NDArray[np.float64]
 
@@ -293,9 +294,7 @@ def _loop(sim: SimJointConfig, observer: ObserverConfig, controller: ControllerC
     Gv = np.concatenate([np.zeros_like(form.Ny), form.Ny], axis=1)
     Qd = np.stack([discretize_process_noise(m.A, white_acceleration_noise(q, n), sim.dt)
                    for m, q in zip(sim.models, sim.process_noise, strict=True)])
-    delta = np.where(sim.counts_per_revolution > 0,
-                     2 * np.pi / np.maximum(sim.counts_per_revolution, 1), 0.0)
-    r = sim.encoder_noise ** 2 + delta ** 2 / 12.0
+    r = encoder_variance(sim.encoder_noise, sim.counts_per_revolution)
     return _Loop(Phi, Gw, Gv, Qd, r, form.current)
 
 
