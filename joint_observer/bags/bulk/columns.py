@@ -20,16 +20,17 @@ from joint_observer.bags.bulk import kernels
 from joint_observer.bags.bulk.reader import (
     JOINT_STATE,
     JointStateArrays,
-    _append_chunk,
+    _add_chunk,
     _arrays,
+    _bulk_storage,
     _chunk_data,
     _from_messages,
     _Names,
     _NotBulk,
     _Rows,
-    _summary,
 )
-from joint_observer.bags.source import resolve
+from joint_observer.bags.discovery import mcap_summary
+from joint_observer.bags.source import BagSource, open_bag
 from joint_observer.bags.topics import resolve_topic
 from joint_observer.core.errors import BagError
 
@@ -87,13 +88,13 @@ def read_columns(bag: str | Path, joint_states: Sequence[str], *,
         BagError: not a bag, or a topic of another type than asked.
 
     """
-    source = resolve(bag, magic=False)  # the MCAP reader checks the magic on its one open
-    if source.storage_id == 'mcap' and not (source.metadata or {}).get('compression_mode'):
-        try:
-            return _read_bulk(source.files, joint_states, frames, multi_arrays)
-        except _NotBulk:
-            pass
-    return _read_messages(bag, joint_states, frames, multi_arrays)  # resolved again, checked
+    with open_bag(bag) as source:  # each storage file opened once, from its magic check on
+        if _bulk_storage(source):
+            try:
+                return _read_bulk(source, joint_states, frames, multi_arrays)
+            except _NotBulk:
+                pass
+        return _read_messages(source, joint_states, frames, multi_arrays)
 
 
 class _Topic:
@@ -110,13 +111,16 @@ class _Topic:
         self.wanted = np.zeros(1 << 16, np.uint8)
 
 
-def _read_bulk(files: tuple[Path, ...], joint_states: Sequence[str], frames: Sequence[str],
+def _read_bulk(source: BagSource, joint_states: Sequence[str], frames: Sequence[str],
                multi_arrays: Sequence[str]) -> BagColumns:
     topics = ([_Topic(t, JOINT_STATE, frames=t in frames) for t in joint_states]
               + [_Topic(t, MULTI_ARRAY) for t in multi_arrays])
-    for file in files:
-        with file.open('rb') as stream:
-            _read_file(stream, topics)
+    for file in source.files:
+        summary = mcap_summary(source, file)
+        if summary is None or summary[0].profile != 'ros2' or summary[1] is None:
+            raise _NotBulk
+        with source.reading(file) as stream:
+            _read_file(stream, summary[1], topics)
     states = {t.name: _arrays(t.rows, t.names, t.found) for t in topics if t.kind == JOINT_STATE}
     return BagColumns(
         states,
@@ -125,9 +129,10 @@ def _read_bulk(files: tuple[Path, ...], joint_states: Sequence[str], frames: Seq
         {t.name: _multi_rows(t) for t in topics if t.kind == MULTI_ARRAY})
 
 
-def _read_file(stream: BinaryIO, topics: list[_Topic]) -> None:
+def _read_file(stream: BinaryIO, summary: Summary, topics: list[_Topic]) -> None:
     """Append the file's messages of each topic, sorted by log time (ties in file order)."""
-    summary = _summary(stream)
+    if not summary.chunk_indexes:
+        raise _NotBulk  # rosbags scans a file without chunk index front to back
     present = {c.topic for c in summary.channels.values()}
     active = []
     for topic in topics:
@@ -178,7 +183,7 @@ def _read_chunk(data: NDArray[np.uint8], index: ChunkIndex, topics: list[_Topic]
         if topic.kind == JOINT_STATE:
             if topic.want_frames:
                 topic.frames.append(_frames(data, indexed[2], indexed[3]))
-            _append_chunk(data, indexed, topic.rows, topic.names)
+            _add_chunk(data, *indexed[1:], topic.rows, topic.names)
         else:
             _append_multi(data, indexed, topic)
 
@@ -315,7 +320,7 @@ def _multi_rows(topic: _Topic) -> Float64Rows:
 
 # --- the tolerant path ---------------------------------------------------------------------
 
-def _read_messages(bag: str | Path, joint_states: Sequence[str], frames: Sequence[str],
+def _read_messages(bag: BagSource, joint_states: Sequence[str], frames: Sequence[str],
                    multi_arrays: Sequence[str]) -> BagColumns:
     """The columns of a bag the bulk path does not take, from one tolerant read."""
     from joint_observer.bags import read_messages_tolerant, readable_topics
