@@ -214,13 +214,23 @@ def hour_section(args: argparse.Namespace, scratch: Path) -> None:  # noqa: ARG0
           'issue 23 points 1 and 2 add their rows here)')
 
 
-def demo_section(args: argparse.Namespace, scratch: Path) -> None:  # noqa: ARG001
+def demo_section(args: argparse.Namespace, scratch: Path) -> None:
     """The demo's post-run time and peak RSS by length (1, 10, 30 min): issue 23 point 5.
 
-    Engineer ``longdemo``'s rows, with :func:`command_row` on ``joint-observer demo``.
+    The post-run (figures, PNG, verdict) alone, in a process of its own, on demo folders of
+    exactly 1, 10 and 30 minutes at 1 kHz written from the lesson's lab loop
+    (``bench/demo_length.py``: :func:`demo_length.synthetic`, :func:`demo_length.post_run_of`;
+    --quick: 5 s). The live demo's rows, which take their duration in wall time:
+    ``python bench/demo_length.py --durations 60 600 1800``.
     """
-    print("demo: not measured by this script yet (issue 23 point 5 adds the demo's "
-          'post-run rows here)')
+    from demo_length import post_run_of, synthetic
+
+    for seconds in (5.0,) if args.quick else (60.0, 600.0, 1800.0):
+        row = post_run_of(synthetic(seconds, scratch / 'demo'))
+        name = f'demo post-run, {seconds:g} s at 1 kHz'
+        figure(f'{name}: wall', float(row['post_run_s']), 's',
+               f"CPU {row['cpu_s']:.2f} s, {row['samples']} estimates")
+        figure(f'{name}: peak RSS', float(row['peak_rss_mb']), 'MB')
 
 
 #: the sections by name, in the order they run

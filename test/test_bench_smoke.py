@@ -49,7 +49,8 @@ BENCHMARKS: dict[str, tuple[list[str], list[str], bool]] = {
     'smooth': ([], ['smoothed / filter RMSE 2 states: worst', 'smooth 3 states, 7 joints'],
                False),
     'fleet_scale': ([], ['fixed cost of a bag (fleet), CPU',
-                         'a bag in a fleet / its messages in a long bag (joint_states), CPU'],
+                         'a bag in a fleet / its messages in a long bag (joint_states), CPU',
+                         'demo post-run, 5 s at 1 kHz: wall'],
                     False),
 }
 TIMEOUT = 240.0
