@@ -102,6 +102,22 @@ def write_doc(path: Path, lines: Sequence[str]) -> None:
     print(f'wrote {path}')
 
 
+def write_marked(path: Path, begin: str, end: str, lines: Sequence[str],
+                 heading: Sequence[str] = ()) -> None:
+    """Replace the block between the markers ``begin`` and ``end`` of ``path`` by ``lines``.
+
+    Appended (after ``heading``'s lines, outside the markers) if the markers are not there.
+    """
+    text = path.read_text(encoding='utf-8') if path.exists() else ''
+    block = '\n'.join([begin, *lines, end]) + '\n'
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1].lstrip('\n')
+    else:
+        text = text.rstrip('\n') + '\n\n' + ''.join(f'{h}\n' for h in heading) + block
+    path.write_text(text, encoding='utf-8')
+
+
 def best_time(fn: Callable[[], object], repeats: int = 5) -> float:
     """The shortest of ``repeats`` wall-clock times of ``fn()`` (s): the least disturbed run."""
     best = float('inf')

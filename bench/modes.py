@@ -36,7 +36,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from _common import figure, header, machine, markdown_table, parser
+from _common import figure, header, machine, markdown_table, parser, write_marked
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
@@ -251,14 +251,7 @@ def held_rows(seconds: float) -> list[tuple[str, ...]]:
 
 def write_section(path: Path, lines: list[str]) -> None:
     """Replace this bench's section of ``path`` (between its markers), or append it."""
-    text = path.read_text(encoding='utf-8') if path.exists() else ''
-    block = '\n'.join([BEGIN, *lines, END]) + '\n'
-    if BEGIN in text and END in text:
-        head, rest = text.split(BEGIN, 1)
-        text = head + block + rest.split(END, 1)[1].lstrip('\n')
-    else:
-        text = text.rstrip('\n') + '\n\n' + block
-    path.write_text(text, encoding='utf-8')
+    write_marked(path, BEGIN, END, lines)
 
 
 def rmse(a: Array, b: Array, skip: int) -> float:

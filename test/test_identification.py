@@ -340,3 +340,35 @@ def test_the_report_has_a_block_per_joint_and_a_figure(tmp_path):
     path = tmp_path / 'tune.png'
     plot_report([moving, still], nus, path)
     assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_log_likelihood_is_the_exact_gaussian_density_of_the_readings_given_the_first():
+    """At q = 0, the constant-velocity line y = a + b t + v, (a, b) fixed by the first readings.
+
+    Given y[:2] the rest is Gaussian with mean H2 H1^-1 y[:2] and covariance
+    R (I + H2 H1^-1 H1^-T H2^T): the filter's log-likelihood is that density's, to rounding;
+    given 3 readings it is the density of y[3:] given y[:3].
+    """
+    from scipy.stats import multivariate_normal
+
+    from joint_observer.core.models.white_jerk import WhiteJerk
+
+    log_likelihood = ident.log_likelihood
+    rng = np.random.default_rng(5)
+    stamps = np.cumsum(rng.integers(8_000_000, 12_000_000, 40)).astype(np.int64)
+    t = (stamps - stamps[0]) / 1e9
+    sigma = 2e-3
+    y = 0.3 + 1.5 * t + sigma * rng.standard_normal(len(t))
+    H = np.stack([np.ones_like(t), t], axis=1)
+    for given in (2, 3):
+        H1, H2 = H[:given], H[given:]
+        K = H2 @ np.linalg.pinv(H1)  # H1 has full column rank: the least-squares fit
+        cov_fit = np.linalg.inv(H1.T @ H1) * sigma ** 2
+        cov = H2 @ cov_fit @ H2.T + sigma ** 2 * np.eye(len(t) - given)
+        expected = multivariate_normal(K @ y[:given], cov).logpdf(y[given:])
+        got = log_likelihood(stamps, y, 0.0, sigma, given=given)
+        assert got == pytest.approx(expected, rel=1e-9)
+    assert log_likelihood(stamps, y, 10.0, sigma) < log_likelihood(stamps, y, 0.0, sigma)
+    with pytest.raises(ident.IdentificationError, match='given must be at least'):
+        log_likelihood(stamps, y, 0.0, sigma, model=WhiteJerk, given=2)
+    assert math.isnan(log_likelihood(stamps, y, 0.0, 0.0))

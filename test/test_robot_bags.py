@@ -391,11 +391,15 @@ def test_every_bag_with_truth_is_in_the_table():
     assert set(table.bags_with_truth()) == set(ALL)
 
 
-#: 10 Hz in sim time with little noise: finite differences' error there is mostly their lag of
-#: half a sample, not noise, and the white-acceleration filter keeps most of that lag (0.57x
-#: to 0.89x; white_jerk gives 0.16x to 0.37x on the arm and wheels, the gripper's 1 s closes
-#: stay at 0.78x to 0.89x). The 0.5x bound is not met there yet: issue 20's note says so.
-LAG_BOUND_NOT_MET = {SIM.name}
+#: per bag, the joints that miss the 0.5x bound, each with its floor in docs/TUNING.md ("The
+#: floor of ros2_control_sim_10hz", python bench/lag_floor.py): the gripper's 1 s closes at
+#: 10 Hz, still for 30 s around them, with 1 mrad of noise. Finite differences' error there is
+#: 3/4 their lag of half a sample in the closes: no Kalman filter of one (or adapted) q gets
+#: below 0.78x of it with its q and sigma searched on the truth; one told by the truth when
+#: the gripper moves reaches 0.2x to 0.4x (a filter of still and moving modes is the way).
+#: Their 1.0x bound holds, and test_the_joints_that_miss_the_bound_still_miss_it fails when
+#: one meets the 0.5x.
+LAG_BOUND_NOT_MET = {SIM.name: frozenset(gen.GRIPPER)}
 
 
 def _failing(rows, bound=None) -> list[str]:
@@ -414,13 +418,15 @@ def test_model_free_velocity_rmse_at_most_finite_differences(bag):
     rows = truth_rows(bag)
     assert {r.joint for r in rows} == {r.joint for r in rows if np.isfinite(r.estimate)}
     assert not _failing(rows, table.BOUND_BELOW), '\n'.join(_failing(rows, table.BOUND_BELOW))
-    if bag.name in LAG_BOUND_NOT_MET:
-        pytest.xfail(f'{bag.name}: the 0.5x bound is not met ({len(_failing(rows))} joints)')
-    failing = _failing(rows)
+    expected = LAG_BOUND_NOT_MET.get(bag.name, frozenset())
+    failing = _failing([r for r in rows if r.joint not in expected])
     assert not failing, '\n'.join(failing)
 
 
-def test_the_bags_that_miss_the_bound_still_miss_it():
-    """LAG_BOUND_NOT_MET lists only bags that miss the 0.5x bound: one that meets it leaves it."""
-    for name in LAG_BOUND_NOT_MET:
-        assert _failing(truth_rows(BAGS / name)), f'{name} meets its bound now: take it out'
+def test_the_joints_that_miss_the_bound_still_miss_it():
+    """LAG_BOUND_NOT_MET lists only joints that miss the 0.5x bound: one meeting it leaves it."""
+    for name, joints in LAG_BOUND_NOT_MET.items():
+        rows = [r for r in truth_rows(BAGS / name) if r.joint in joints]
+        assert {r.joint for r in rows} == joints
+        met = [f'{r.joint} ({r.ratio:.3g}x)' for r in rows if r.passes]
+        assert not met, f'{name}: {", ".join(met)} meet the bound now: take them out'

@@ -37,10 +37,14 @@ from joint_observer.core.models import DampedJoint, WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
 from joint_observer.core.pipeline import ObserverPipeline, covariance_fields, covariance_rows
 from joint_observer.core.schema import by_name
-from joint_observer.core.simulation import jittered_stamps, white_jerk_path
+from joint_observer.core.simulation import (
+    jittered_stamps,
+    white_acceleration_path,
+    white_jerk_path,
+)
 from joint_observer.offline.replay import replay, write_bag, write_csv
 from joint_observer.offline.streams import read_joint_stream
-from joint_observer.offline.tuning import KINEMATIC_MODELS, model_free_config
+from joint_observer.offline.tuning import KINEMATIC_MODELS, choose_model, model_free_config
 
 RATE = 1000.0
 DT = 1.0 / RATE
@@ -209,6 +213,11 @@ def test_the_tune_cli_models_are_the_kinematic_ones_of_the_registry():
 def jerk_bag(path: Path, seconds: float = 6.0) -> tuple[Path, np.ndarray]:
     """A 1 kHz bag of one white-jerk joint on /joint_states; returns it and the true states."""
     stamps, x, y = noisy_path(31, seconds, 1e3, 1e-3)
+    return one_joint_bag(path, stamps, y), x
+
+
+def one_joint_bag(path: Path, stamps: np.ndarray, y: np.ndarray) -> Path:
+    """A bag of the readings ``y`` (rad) of one joint at ``stamps`` (ns from T0)."""
     JointState = msg_class('sensor_msgs/msg/JointState')
     Header, Time = msg_class('std_msgs/msg/Header'), msg_class('builtin_interfaces/msg/Time')
     with BagWriter(path) as writer:
@@ -219,7 +228,7 @@ def jerk_bag(path: Path, seconds: float = 6.0) -> tuple[Path, np.ndarray]:
                 header=Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=''),
                 name=['joint1'], position=y[k:k + 1], velocity=np.zeros(0),
                 effort=np.zeros(0)))
-    return path, x
+    return path
 
 
 def test_the_pipeline_gives_three_states_and_the_3_state_covariance_rows(tmp_path):
@@ -250,8 +259,10 @@ def test_replay_and_tune_with_white_jerk_write_the_acceleration(tmp_path, capsys
     late = slice(2000, None)  # past the transient: within a few sqrt(P_aa) of the truth
     rmse = float(np.sqrt(np.mean((result.acceleration[late, 0] - x[late, 2]) ** 2)))
     assert rmse < 2.0 * tunings[0].predicted_acceleration_std, rmse
-    default, _ = model_free_config(read_joint_stream(bag))
-    assert replay(bag, default).acceleration is None
+    named, _ = model_free_config(read_joint_stream(bag), 'white_acceleration')
+    assert replay(bag, named).acceleration is None
+    default, _ = model_free_config(read_joint_stream(bag))  # the likeliest: white_jerk
+    assert default.model is WhiteJerk
 
     out = tmp_path / 'estimates'
     write_bag(result, out)
@@ -277,6 +288,37 @@ def test_replay_and_tune_with_white_jerk_write_the_acceleration(tmp_path, capsys
     assert 'white_jerk' in capsys.readouterr().out
     assert main(['replay', str(bag), '--config', str(params), '--model', 'white_jerk']) == 2
     assert '--model is for a replay without --config' in capsys.readouterr().err
+
+
+def test_the_model_free_default_is_the_likeliest_model_of_the_bag(tmp_path, capsys):
+    """auto: white_jerk on a white-jerk path, white_acceleration on a white-acceleration one."""
+    bag, _ = jerk_bag(tmp_path / 'jerk')
+    jerk = choose_model(read_joint_stream(bag))
+    assert jerk.model == 'white_jerk'
+    assert jerk.log_likelihood['white_jerk'] > jerk.log_likelihood['white_acceleration'] + 10
+    assert jerk.tunings == jerk.candidates['white_jerk']
+    rng = np.random.default_rng(41)
+    stamps = np.arange(6000, dtype=np.int64) * DT_NS
+    position, _ = white_acceleration_path(stamps, 1.0, rng)
+    path = one_joint_bag(tmp_path / 'acceleration', stamps,
+                         position + 1e-3 * rng.standard_normal(len(stamps)))
+    acceleration = choose_model(read_joint_stream(path))
+    assert acceleration.model == 'white_acceleration'
+    assert (acceleration.log_likelihood['white_acceleration']
+            > acceleration.log_likelihood['white_jerk'] + 10)
+    params = tmp_path / 'params.yaml'
+    assert main(['tune', str(bag), '-o', str(params), '--png', str(tmp_path / 'tune.png')]) == 0
+    out = capsys.readouterr().out
+    assert 'model white_jerk: the likeliest' in out
+    text = params.read_text(encoding='utf-8')
+    written = yaml.safe_load(text)
+    assert written['/**/observer']['ros__parameters']['model'] == 'white_jerk'
+    # the filler (white acceleration) takes the noise identified for its own model
+    filler = written['/**/velocity_filler']['ros__parameters']
+    acceleration_q = jerk.candidates['white_acceleration'][0].q_used
+    assert filler['process_noise'][0] == pytest.approx(acceleration_q)
+    assert acceleration_q != written['/**/observer']['ros__parameters']['process_noise'][0]
+    assert "the noise identified for the filler's model, white_acceleration" in text
 
 
 # -- the node --------------------------------------------------------------------------------

@@ -36,16 +36,18 @@ EXAMPLES = """examples:
 #: joint_observer.offline.tuning.KINEMATIC_MODELS, spelled out: the parser imports no numpy
 #: (test_cli checks the two agree)
 MODELS = ('white_acceleration', 'white_jerk')
-DEFAULT_MODEL = MODELS[0]
+#: joint_observer.offline.tuning.AUTO_MODEL: the likeliest of MODELS, the default
+DEFAULT_MODEL = 'auto'
 
 
 def add_model_argument(parser: argparse.ArgumentParser) -> None:
     """--model: the kinematic model the noise is identified for, without --config."""
-    parser.add_argument('--model', choices=MODELS,
+    parser.add_argument('--model', choices=(DEFAULT_MODEL, *MODELS),
                         default=DEFAULT_MODEL,
                         help='the kinematic model: white_acceleration ([q, qdot], q the '
-                        'acceleration noise) or white_jerk ([q, qdot, qddot], q the jerk noise; '
-                        'also estimates the acceleration)')
+                        'acceleration noise), white_jerk ([q, qdot, qddot], q the jerk noise; '
+                        'also estimates the acceleration) or auto (the default): both '
+                        'identified, the one of higher summed log-likelihood kept')
 
 
 def run(args: argparse.Namespace) -> int:

@@ -700,6 +700,33 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
     return q, math.sqrt(sigma2), '; '.join(notes)
 
 
+def log_likelihood(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: float, *,
+                   model: type[JointModel] = WhiteAcceleration, given: int | None = None
+                   ) -> float:
+    """The log-likelihood ln p(y[given:] | y[:given]) (nats) of ``model``'s filter at q, sigma.
+
+    Over the usable samples of the stream (as :func:`identify_joint` keeps them), from the
+    diffuse start at its first n (the chain's states): the Gaussian log-density of the
+    innovations, ``-1/2 sum(ln(2 pi S) + e^2 / S)``. ``given`` (default n, at least n)
+    readings are conditioned on: two chains' likelihoods compare on the same readings when
+    both are given the longer chain's n. NaN with no sample after ``given`` or sigma not > 0.
+
+    Raises:
+        IdentificationError: ``given`` is below the chain's n, or as :func:`identify_joint`.
+
+    """
+    stream, _ = _usable(stamps_ns, position, n=chain_states(model))
+    given = stream.n if given is None else given
+    if given < stream.n:
+        msg = f"given must be at least the chain's {stream.n} states; found {given}"
+        raise IdentificationError(msg)
+    if len(stream.y) <= given or not (q >= 0 and sigma > 0):
+        return math.nan
+    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
+    e, s = e[given - stream.n:], s[given - stream.n:]
+    return float(-0.5 * np.sum(np.log(2.0 * math.pi * s) + e * e / s))
+
+
 def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
                    *, name: str = '', model: type[JointModel] = WhiteAcceleration
                    ) -> JointTuning:

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from joint_observer.core import registry
 from joint_observer.core.config import parse_observer
 from joint_observer.offline.replay import (
     compare_recorded,
@@ -60,23 +61,24 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
                output: Path | None = None, force: bool = False,
                progress: Callable[[int, int], None] | None = None,
                replayed: Callable[[], None] | None = None,
-               model: str = 'white_acceleration') -> ReplayOutcome:
+               model: str = 'auto') -> ReplayOutcome:
     """Replay ``bag`` (model-free when ``config`` is None), write ``output``, report.
 
     ``output``: a .csv file or an MCAP bag directory (``force`` replaces it). ``warn``
     takes the warning of a damaged bag; ``replayed`` is called once the replay is done,
     before anything more is reported (the command ends its progress line there).
-    ``model``: the kinematic model of a model-free replay.
+    ``model``: the kinematic model of a model-free replay (``auto``: the likeliest).
     """
     read, tunings = None, None
     if config is None:
-        from joint_observer.offline.tuning import model_free_config, summary
+        from joint_observer.offline.tuning import model_free, summary
 
         topic, arrays, report = read_joint_states(bag, topic)
         read = (arrays, report)  # read once: the tuning and the replay take the same
         stream = joint_stream(topic, arrays, report)
-        config, tunings = model_free_config(stream, model)
-        emit(summary(stream, tunings, config))
+        config, choice = model_free(stream, model)
+        tunings = choice.tunings
+        emit(summary(stream, tunings, config, choice))
     result = replay(bag, config, topic=topic, progress=progress, read=read)
     if replayed is not None:
         replayed()
@@ -98,19 +100,24 @@ def replay_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
 
 def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
              topic: str | None = None, output: Path | None = None,
-             model: str = 'white_acceleration') -> TuneOutcome:
+             model: str = 'auto') -> TuneOutcome:
     """Identify every joint of ``bag`` for ``model``, report, draw ``png``, write ``output``.
+
+    ``model``: a kinematic model, or ``auto``: the likeliest (the params file names it).
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
     from joint_observer.core.identification import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
-    from joint_observer.offline.tuning import holding_report, observer_parameters, tune_stream
+    from joint_observer.offline.tuning import holding_report, observer_parameters, tune_model
 
     stream = read_joint_stream(bag, topic)
-    tunings = tune_stream(stream, model)
+    choice = tune_model(stream, model)
+    tunings = choice.tunings
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
+    if choice.line:
+        emit(choice.line)
     emit(format_report(stream.topic, tunings))
     emit(holding_report(stream))
     if not any(t.moves for t in tunings):
@@ -122,8 +129,11 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     plot_report(tunings, nus, png)
     emit(f'report drawn in {png}')
     if output is not None:
-        output.write_text(params_yaml(params, source=str(bag), topic=stream.topic),
-                          encoding='utf-8')
+        filler = choice.candidates.get(registry.OBSERVER_MODEL.name)  # the filler's model
+        output.write_text(params_yaml(
+            params, source=str(bag), topic=stream.topic,
+            white_acceleration=None if filler is None else observer_parameters(stream, filler)),
+            encoding='utf-8')
         emit(f'observer parameters written to {output} (rate {config.rate:.4g} Hz, '
              f'{len(config.joints)} joints; a velocity_filler section too)')
     return TuneOutcome(stream.topic, tunings, params, config)
@@ -141,7 +151,7 @@ class SmoothOutcome:
 def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable[[str], None],
                warn: Callable[[str], None], png: Path, topic: str | None = None,
                output: Path | None = None, force: bool = False,
-               model: str = 'white_acceleration',
+               model: str = 'auto',
                progress: Callable[[int, int], None] | None = None,
                smoothed: Callable[[], None] | None = None) -> SmoothOutcome:
     """Smooth ``bag`` (model-free for ``model`` when ``config`` is None), write, draw, report.
@@ -157,13 +167,14 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     from joint_observer.offline.smoothing import truth_figures as smoothed_truth
     from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
     from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
-    from joint_observer.offline.tuning import model_free_config, summary
+    from joint_observer.offline.tuning import model_free, summary
 
     stream = read_joint_stream(bag, topic)
     tunings = None
     if config is None:
-        config, tunings = model_free_config(stream, model)
-        emit(summary(stream, tunings, config))
+        config, choice = model_free(stream, model)
+        tunings = choice.tunings
+        emit(summary(stream, tunings, config, choice))
     result = smooth_stream(stream, config, progress=progress)
     if smoothed is not None:
         smoothed()

@@ -348,7 +348,7 @@ def replay_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
     out = job.output()
     outcome = replay_bag(job.bag, cfg, topic=job.options.get('topic'),  # type: ignore[arg-type]
                          output=out, force=True, emit=emit, warn=emit,
-                         model=job.options.get('model', 'white_acceleration'))
+                         model=job.options.get('model', 'auto'))
     result, cfg = outcome.result, outcome.config
     sigma = np.sqrt(cfg.measurement_variance)
     resets, drops = sum(result.resets.values()), sum(result.drops.values())
@@ -381,7 +381,7 @@ def tune_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryRow
 
     out, png = job.output('.yaml'), job.output('.png')
     outcome = tune_bag(job.bag, topic=job.options.get('topic'), output=out, png=png, emit=emit,
-                       model=job.options.get('model', 'white_acceleration'))
+                       model=job.options.get('model', 'auto'))
     q = outcome.parameters['process_noise']
     rows = tuple(
         SummaryRow(job.rel, t.name, float(t.sigma), float(q[j]), t.predicted_velocity_std,
@@ -403,7 +403,7 @@ def smooth_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
     out, png = job.output(), job.output('.png')
     outcome = smooth_bag(job.bag, cfg, topic=job.options.get('topic'),  # type: ignore[arg-type]
                          output=out, png=png, force=True, emit=emit, warn=emit,
-                         model=job.options.get('model', 'white_acceleration'))
+                         model=job.options.get('model', 'auto'))
     s, cfg = outcome.result.smoothed, outcome.config
     sigma = np.sqrt(cfg.measurement_variance)
     std = (np.median(s.std[:, :, VELOCITY], axis=0) if len(s.stamps)

@@ -146,14 +146,17 @@ FILLER_SHARED = ('rate', 'timeout', 'max_position')
 FILLER_PER_JOINT = ('encoder_noise', 'counts_per_revolution', 'process_noise')
 
 
-def filler_parameters(parameters: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+def filler_parameters(parameters: dict[str, Any], white_acceleration: dict[str, Any] | None = None
+                      ) -> tuple[dict[str, Any], list[str]]:
     """The velocity filler's section for the observer ``parameters`` tune wrote; notes on it.
 
     The joints by name with their values, and ``*`` (the filler's defaults) for any joint
     the bag did not have; a stream without names (estimated by index) takes one value
     for every joint: the median sigma and q, the counts where all joints agree (else 0).
     The filler's model is white acceleration: a q tuned for another model (white_jerk, in
-    other units) is left out, and the filler's default q used.
+    other units): the per-joint noise of ``white_acceleration`` (the observer parameters
+    identified for white acceleration on the same stream) is taken if given, else the
+    observer's sigma and the filler's default q.
     """
     from joint_observer.core import registry
     from joint_observer.core.config import ANY_JOINT, VELOCITY_FILLER
@@ -168,13 +171,19 @@ def filler_parameters(parameters: dict[str, Any]) -> tuple[dict[str, Any], list[
              (f"velocity_filler: {ANY_JOINT!r} is every joint not in the bag, with the "
               "filler's defaults")]
     per_joint = list(FILLER_PER_JOINT)
-    if parameters['model'] != registry.OBSERVER_MODEL.name:
+    values_of = parameters
+    if parameters['model'] != registry.OBSERVER_MODEL.name and white_acceleration:
+        values_of = white_acceleration
+        notes.append(f"velocity_filler: the noise identified for the filler's model, "
+                     f'{registry.OBSERVER_MODEL.name} (the observer runs '
+                     f"{parameters['model']})")
+    elif parameters['model'] != registry.OBSERVER_MODEL.name:
         per_joint.remove('process_noise')
         notes.append(f"velocity_filler: process_noise is the filler's default: q was tuned "
                      f"for {parameters['model']}, the filler's model is "
                      f'{registry.OBSERVER_MODEL.name}')
     for name in per_joint:
-        values = parameters[name]
+        values = values_of[name]
         if not by_index:
             out[name] = [*values, *by_name(VELOCITY_FILLER, name).default]
         elif name == 'counts_per_revolution':
@@ -184,7 +193,8 @@ def filler_parameters(parameters: dict[str, Any]) -> tuple[dict[str, Any], list[
     return out, notes
 
 
-def params_yaml(parameters: dict[str, Any], *, source: str, topic: str) -> str:
+def params_yaml(parameters: dict[str, Any], *, source: str, topic: str,
+                white_acceleration: dict[str, Any] | None = None) -> str:
     """A ROS 2 params file of an observer and a velocity filler, which both take as it is.
 
     A section each (``/**/observer``, ``/**/velocity_filler``), not shared ``/**`` keys: the
@@ -193,7 +203,7 @@ def params_yaml(parameters: dict[str, Any], *, source: str, topic: str) -> str:
     for the others), and a ``/**`` section would reach every node given the file (a
     controller, a sim_joint), each refusing the keys it does not know.
     """
-    filler, notes = filler_parameters(parameters)
+    filler, notes = filler_parameters(parameters, white_acceleration)
     remap = '' if topic in ('/joint_states', 'joint_states') else f' -r joint_states:={topic}'
     header = [f'# tuned by `joint-observer tune` on topic {topic} of the bag {source}',
               f"#   model {parameters['model']}, rate {parameters['rate']:.6g} Hz",

@@ -20,6 +20,7 @@ that could be, or the schema's default, and its positions' spread as sigma (at l
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from joint_observer.core.identification import (
     chain_states,
     detect_holding,
     identify_joint,
+    log_likelihood,
     quantization_step,
 )
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -64,6 +66,11 @@ def _is_chain(name: str) -> bool:
 #: the registered models a bag can be tuned for: chains of integrators without input
 KINEMATIC_MODELS: tuple[str, ...] = tuple(name for name in registry.MODELS if _is_chain(name))
 
+#: ``model`` for the likeliest of KINEMATIC_MODELS (the model-free default)
+AUTO_MODEL = 'auto'
+#: readings every model's likelihood is conditioned on: the longest chain's states
+GIVEN = max(chain_states(registry.model_class(m)) for m in KINEMATIC_MODELS)
+
 
 def q_unit(model: str) -> str:
     """The unit of a chain model's q, the noise on its last state: (rad/s^n)^2 s, n states."""
@@ -86,13 +93,17 @@ def tune_stream(stream: JointStream, model: str = WhiteAcceleration.name
     cls = registry.model_class(model)
     tunings = []
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
-        # a held joint is identified on its new values only: a repeat is no new reading
-        keep = (_new_values(stream.position[:, j]) if holding.held
-                else np.ones(len(stream.stamps), dtype=bool))
+        keep = _identified_samples(stream, j, holding)
         tunings.append(identify_joint(
             stream.stamps[keep], stream.position[keep, j],
             None if stream.effort is None else stream.effort[keep, j], name=name, model=cls))
     return tuple(tunings)
+
+
+def _identified_samples(stream: JointStream, j: int, holding: Holding) -> NDArray[np.bool_]:
+    """The samples joint ``j`` is identified on: a held one's new values (a repeat is none)."""
+    return (_new_values(stream.position[:, j]) if holding.held
+            else np.ones(len(stream.stamps), dtype=bool))
 
 
 def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -175,23 +186,103 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     }
 
 
-def model_free_config(stream: JointStream, model: str = WhiteAcceleration.name
+def model_free_config(stream: JointStream, model: str = AUTO_MODEL
                       ) -> tuple[ObserverConfig, tuple[JointTuning, ...]]:
     """The observer config of ``stream`` for ``model`` tuned from its own samples, and the tunings.
 
-    ``model`` is one of :data:`KINEMATIC_MODELS` (white_acceleration, white_jerk).
+    ``model`` is one of :data:`KINEMATIC_MODELS` (white_acceleration, white_jerk), or
+    :data:`AUTO_MODEL` (the default): the likeliest of them (:func:`choose_model`).
     """
-    tunings = tune_stream(stream, model)
-    return parse_observer(observer_parameters(stream, tunings)), tunings
+    config, choice = model_free(stream, model)
+    return config, choice.tunings
 
 
-def summary(stream: JointStream, tunings: Sequence[JointTuning], config: ObserverConfig) -> str:
-    """What a model-free replay runs: the stream's joints and each joint's identified noise."""
+def model_free(stream: JointStream, model: str = AUTO_MODEL
+               ) -> tuple[ObserverConfig, ModelChoice]:
+    """:func:`model_free_config`, with the choice of the model (its log-likelihoods)."""
+    choice = tune_model(stream, model)
+    return parse_observer(observer_parameters(stream, choice.tunings)), choice
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """The tunings of one model for a stream and, when chosen, every model's log-likelihood.
+
+    ``log_likelihood``: per model of :data:`KINEMATIC_MODELS` the sum over the joints of
+    ln p(readings | the first :data:`GIVEN` readings) at the joint's identified q and sigma
+    (nats), and ``candidates`` every model's tunings; both empty when the model was named,
+    not chosen.
+    """
+
+    model: str
+    tunings: tuple[JointTuning, ...]
+    log_likelihood: dict[str, float]
+    candidates: dict[str, tuple[JointTuning, ...]]
+
+    @property
+    def line(self) -> str:
+        """One line on the choice ('' when the model was named)."""
+        if not self.log_likelihood:
+            return ''
+        others = ', '.join(f'{m} {v:.1f}' for m, v in self.log_likelihood.items())
+        return (f'model {self.model}: the likeliest (summed log-likelihood of the joints, '
+                f'nats: {others}; both with two parameters, q and sigma, per joint)')
+
+
+def tune_model(stream: JointStream, model: str = AUTO_MODEL) -> ModelChoice:
+    """The tunings of ``stream`` for ``model``, or for the likeliest model with AUTO_MODEL."""
+    if model == AUTO_MODEL:
+        return choose_model(stream)
+    return ModelChoice(model, tune_stream(stream, model), {}, {})
+
+
+def choose_model(stream: JointStream) -> ModelChoice:
+    """Every model of KINEMATIC_MODELS identified on ``stream``, the likeliest kept.
+
+    One model for the whole stream (a params file has one ``model``): the one whose
+    log-likelihood (:func:`joint_log_likelihoods`) summed over the joints is highest (over
+    the joints where every model's is finite), the first of KINEMATIC_MODELS
+    (white_acceleration) on a tie. Each model has the same parameters per joint, q and
+    sigma (white_jerk has one more state, not one more parameter), so the likelihood ranks
+    them as AIC and BIC do.
+    """
+    tunings = {m: tune_stream(stream, m) for m in KINEMATIC_MODELS}
+    per_joint = {m: joint_log_likelihoods(stream, t) for m, t in tunings.items()}
+    finite = np.logical_and.reduce([np.isfinite(v) for v in per_joint.values()])
+    ll = {m: float(np.sum(v[finite])) for m, v in per_joint.items()}
+    best = max(KINEMATIC_MODELS, key=lambda m: (ll[m], -KINEMATIC_MODELS.index(m)))
+    return ModelChoice(best, tunings[best], ll, tunings)
+
+
+def joint_log_likelihoods(stream: JointStream, tunings: Sequence[JointTuning]
+                          ) -> NDArray[np.float64]:
+    """Per joint, the log-likelihood (nats) of its readings at its identified q and sigma.
+
+    :func:`~joint_observer.core.identification.log_likelihood` over the samples the joint
+    was identified on, given the first :data:`GIVEN` (NaN where there are too few, or no
+    sigma).
+    """
+    out = np.full(len(tunings), np.nan)
+    for j, (t, holding) in enumerate(zip(tunings, holdings(stream), strict=True)):
+        keep = _identified_samples(stream, j, holding)
+        out[j] = log_likelihood(stream.stamps[keep], stream.position[keep, j], t.q, t.sigma,
+                                model=registry.model_class(t.model), given=GIVEN)
+    return out
+
+
+def summary(stream: JointStream, tunings: Sequence[JointTuning], config: ObserverConfig,
+            choice: ModelChoice | None = None) -> str:
+    """What a model-free replay runs: the stream's joints and each joint's identified noise.
+
+    With ``choice``, its line (why this model) follows the first.
+    """
     how = 'by index (the stream names no joint)' if stream.by_index else 'by name'
     unit = q_unit(config.model.name)
     lines = [(f'no --config: model-free Kalman filter ({config.model.name}, no input) at '
               f'{config.rate:.4g} Hz, gap timeout {config.timeout:.3g} s, noise identified '
               f'from {stream.topic} ({stream.rows} of {stream.messages} messages; joints {how})')]
+    if choice is not None and choice.line:
+        lines.append(f'  {choice.line}')
     lines += [f'  not estimated: {stream_count} messages with the joints {", ".join(names)}'
               for names, stream_count in stream.other_name_sets]
     for t, q in zip(tunings, config.process_noise, strict=True):
