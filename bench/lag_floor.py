@@ -20,7 +20,7 @@ test/test_robot_bags.py bound), for:
   searched as above. Causal in the readings, with the mode an oracle: what a filter of
   still and moving modes (an interacting multiple model, a bank) could reach at best if
   it told the modes apart at once. A plain loop here (``switched_velocity``), not the
-  kernel.
+  kernel; ``switched white_jerk, 1 sample late``: told each change of mode a sample late.
 
 Every figure is ``replay``'s own against the truth (the 1 s transient left out,
 :func:`joint_observer.offline.figures.evaluate`), as in the table of docs/TUNING.md.
@@ -137,10 +137,11 @@ def switched_velocity(t: np.ndarray, y: np.ndarray, q: np.ndarray, R: float, n: 
     return v
 
 
-def moving_steps(bag: Bag) -> np.ndarray:
+def moving_steps(bag: Bag, late: int = 0) -> np.ndarray:
     """(samples, joints): the steps into each sample that the joint moves on (by the truth).
 
-    A sample whose true velocity is not 0, and the one after it (its step moves too).
+    A sample whose true velocity is not 0, and the one after it (its step moves too); with
+    ``late``, each moving stretch starts and ends that many samples later (told late).
     """
     if bag.data is None:  # the truth is loaded with the first ratios
         bag.ratios(bag.params('white_acceleration'))
@@ -148,6 +149,9 @@ def moving_steps(bag: Bag) -> np.ndarray:
     at = np.clip(np.searchsorted(true.stamp, bag.stream.stamps), 0, len(true.stamp) - 1)
     moving = np.abs(true.velocity[at]) > 1e-9
     moving[1:] |= moving[:-1]
+    if late:
+        moving = np.concatenate([np.zeros((late, moving.shape[1]), dtype=bool),
+                                 moving[:-late]])
     return moving
 
 
@@ -166,8 +170,11 @@ def fd_in_moves(bag: Bag) -> tuple[np.ndarray, np.ndarray]:
     return moving.mean(axis=0), (square * moving).sum(axis=0) / square.sum(axis=0)
 
 
-def switched(bag: Bag, model: str) -> np.ndarray:
-    """Per joint the least ratio of the mode-told filter over q_move x q_still x sigma."""
+def switched(bag: Bag, model: str, late: int = 0) -> np.ndarray:
+    """Per joint the least ratio of the mode-told filter over q_move x q_still x sigma.
+
+    ``late``: the filter is told each move (and its end) that many samples late.
+    """
     from joint_observer.core import registry
 
     n = registry.model_class(model).layout.n
@@ -176,7 +183,7 @@ def switched(bag: Bag, model: str) -> np.ndarray:
     config = parse_observer(base)
     stamps = bag.stream.stamps
     t = (stamps - stamps[0]) / 1e9
-    moving = moving_steps(bag)
+    moving = moving_steps(bag, late)
     best = np.full(len(q0), np.inf)
     for qm in SWITCHED_QS:
         for still in STILL_Q:
@@ -213,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         columns[f'oracle {model} adaptive'] = oracle(bag, model, adaptive=True)[0]
         columns[f'smoother {model}'] = bag.smoothed_ratios(params)
         columns[f'switched {model}'] = switched(bag, model)
+    columns['switched white_jerk, 1 sample late'] = switched(bag, 'white_jerk', late=1)
     time_moving, fd_moving = fd_in_moves(bag)
     order = np.argsort(bag.stream.joints)
     rows = [[f'`{bag.stream.joints[j]}`', f'{time_moving[j]:.1%}', f'{fd_moving[j]:.1%}',

@@ -92,7 +92,10 @@ DOC_TAIL = [
      'wheel_base_50hz 0.724 and 0.674 (0.782, 0.730), the held servo 0.239, 0.038 and 0.355 '
      '(0.270, 0.045, 0.288). Its index_2 is not held (a slow quantized joint: its value '
      'changes by one step) and loses with both options on: held_samples is one switch for '
-     'every joint, and the adaptation costs this quantized crawl a little.'),
+     'every joint, and the adaptation costs this quantized crawl a little. Those figures '
+     'are of white_acceleration, the model-free model then; the model-free default now '
+     'takes the likelier of white_acceleration and white_jerk (section "The floor of '
+     'ros2_control_sim_10hz"), and the table is of that.'),
     '',
     ('Held samples: a driver slower than its topic republishes its last value. '
      '`identification.detect_holding` calls a joint held when at least 30 % of its '

@@ -3,16 +3,18 @@
 
 Per joint of every bag with truth.
 
-Usage: ``python scripts/truth_table.py [--markdown docs/TUNING.md] [BAG ...]`` (default:
-every bag of bags/ with a ``/joint_states_true`` and no recorded estimates). ``--markdown``
-writes the table into that file's section SECTION (replacing the section if it is there,
-else appended), headed by the command and the versions it ran with.
+Usage: ``python scripts/truth_table.py [--model M] [--markdown docs/TUNING.md] [BAG ...]``
+(default: every bag of bags/ with a ``/joint_states_true`` and no recorded estimates;
+``--model white_acceleration``: the table of the model-free default before auto).
+``--markdown`` writes the table into that file's section SECTION (replacing the section if it
+is there, else appended), headed by the command and the versions it ran with.
 
 Each bag goes through what ``joint-observer replay BAG`` does with no ``--config``: its
-noise tuned from its own samples (:func:`joint_observer.offline.tuning.model_free_config`),
-then replayed; the figures are ``replay``'s own against the truth
-(:func:`joint_observer.offline.figures.evaluate`, 1 s transient left out): velocity RMSE of the
-estimate and of finite differences of the encoder over the header stamps, on the same
+noise tuned from its own samples (:func:`joint_observer.offline.tuning.model_free_config`:
+white_acceleration and white_jerk, the likeliest kept, the table's ``model``), then
+replayed; the figures are ``replay``'s own against the truth
+(:func:`joint_observer.offline.figures.evaluate`, 1 s transient left out): velocity RMSE of
+the estimate and of finite differences of the encoder over the header stamps, on the same
 samples. The bound per joint (test/test_robot_bags.py asserts it): the ratio at most 1.0, and
 at most 0.5 where the bag's encoder noise is above its quantization (sigma above
 step / sqrt(12), or no quantization at all); which one holds is read from the bag's
@@ -45,6 +47,7 @@ class JointRow:
     estimate: float  # rad/s
     finite_differences: float  # rad/s
     noise_above_quantization: bool
+    model: str = ''  # the model the no-config replay ran (the likeliest)
 
     @property
     def ratio(self) -> float:
@@ -92,31 +95,35 @@ def above_quantization(bag: Path, joints: tuple[str, ...]) -> list[bool]:
     return [j in marked for j in joints]
 
 
-def bag_rows(bag: Path) -> list[JointRow]:
-    """Tune ``bag`` from its own samples, replay it, and compare with its truth per joint."""
+def bag_rows(bag: Path, model: str = 'auto') -> list[JointRow]:
+    """Tune ``bag`` from its own samples, replay it, and compare with its truth per joint.
+
+    ``model``: the model-free model (``auto``, the default: the likeliest).
+    """
     from joint_observer.offline.figures import Series, evaluate, load_run
     from joint_observer.offline.replay import replay
     from joint_observer.offline.streams import joint_stream, read_joint_states
     from joint_observer.offline.tuning import model_free_config
 
     topic, arrays, report = read_joint_states(bag)
-    config, _ = model_free_config(joint_stream(topic, arrays, report))
+    config, _ = model_free_config(joint_stream(topic, arrays, report), model)
     result = replay(bag, config, topic=topic, read=(arrays, report))
     data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
     estimated = Series(result.stamps, result.position, result.velocity, result.effort)
     ev = evaluate(replace(data, estimated=estimated), sigma=np.sqrt(config.measurement_variance),
                   Ts=1.0 / config.rate)
     above = above_quantization(bag, result.joints)
-    return [JointRow(bag.name, f.name, f.velocity_rmse, f.fd_velocity_rmse, a)
-            for f, a in zip(ev.joints, above, strict=True)]
+    return [JointRow(bag.name, f.name, f.velocity_rmse, f.fd_velocity_rmse, a,
+                     config.model.name) for f, a in zip(ev.joints, above, strict=True)]
 
 
 def markdown(rows: list[JointRow]) -> list[str]:
     """The table as markdown lines."""
-    lines = [('| bag | joint | noise vs quantization | velocity RMSE estimate (rad/s) | '
+    lines = [('| bag | model | joint | noise vs quantization | velocity RMSE estimate (rad/s) | '
               'finite differences (rad/s) | ratio | bound | |'),
-             '|---|---|---|---|---|---|---|---|']
-    lines += [(f'| `{r.bag}` | `{r.joint}` | {"above" if r.noise_above_quantization else "below"}'
+             '|---|---|---|---|---|---|---|---|---|']
+    lines += [(f'| `{r.bag}` | {r.model} | `{r.joint}` | '
+               f'{"above" if r.noise_above_quantization else "below"}'
                f' | {r.estimate:.4g} | {r.finite_differences:.4g} | {r.ratio:.3g} | '
                f'{r.bound:g} | {"ok" if r.passes else "**fails**"} |') for r in rows]
     return lines
@@ -132,8 +139,10 @@ def section(rows: list[JointRow]) -> list[str]:
              f'scipy {scipy.__version__}). Every bag of bags/ with truth (`/joint_states_true`, '
              "the bags of scripts/make_robot_bags.py: bags/README.md's real-robot bags), "
              'replayed with no config (`joint-observer replay BAG`: tuned from its own '
-             'samples, then replayed), against the truth after a 1 s transient: velocity RMSE '
-             'of the estimate and of finite differences over the header stamps, on the same '
+             'samples for white_acceleration and white_jerk, the model of higher summed '
+             'log-likelihood kept, then replayed), against the truth after a 1 s transient: '
+             'velocity RMSE of the estimate and of finite differences over the header stamps, '
+             'on the same '
              'samples. Bound (test/test_robot_bags.py): the ratio at most 1.0, at most 0.5 '
              'where the encoder noise is above the quantization (sigma > step / sqrt(12), or '
              'none).')
@@ -160,10 +169,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('bags', nargs='*', type=Path, metavar='BAG',
                         help='bags (default: every bag of bags/ with truth)')
+    parser.add_argument('--model', default='auto',
+                        choices=('auto', 'white_acceleration', 'white_jerk'),
+                        help="replay's --model (default auto, the no-config default)")
     parser.add_argument('--markdown', type=Path, metavar='FILE',
                         help=f'write the table into FILE\'s section "{SECTION}"')
     args = parser.parse_args(argv)
-    rows = [row for bag in args.bags or bags_with_truth() for row in bag_rows(bag)]
+    if args.markdown and args.model != 'auto':
+        parser.error('--markdown writes the no-config table: --model auto (the default) only')
+    rows = [row for bag in args.bags or bags_with_truth() for row in bag_rows(bag, args.model)]
     print('\n'.join(markdown(rows)))
     failing = [r for r in rows if not r.passes]
     print(f'\n{len(rows) - len(failing)} of {len(rows)} joints within their bound')

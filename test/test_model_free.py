@@ -218,7 +218,7 @@ def test_tune_writes_a_params_file_the_observer_takes_as_it_is(tmp_path, capsys,
     for joint in ('elbow_joint', 'wrist_3_joint'):
         assert f'{joint}: 10000 samples at 500' in out
     tuned = load(params, 'observer')
-    assert tuned.model.name == 'white_acceleration'
+    assert tuned.model.name == 'white_jerk'  # the likeliest on the arm's smooth moves
     assert list(tuned.counts_per_revolution) == [65536] * 6
     raw: Any = yaml.safe_load(params.read_text())
     assert set(raw) == {'/**/observer', '/**/velocity_filler'}  # one file for both nodes

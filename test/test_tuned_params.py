@@ -22,6 +22,8 @@ from ros_fixtures import wait_for
 from joint_observer.bags import read_messages_tolerant
 from joint_observer.cli import main
 from joint_observer.core.config import ANY_JOINT, load
+from joint_observer.offline.streams import read_joint_stream
+from joint_observer.offline.tuning import model_free_config
 
 REPO = Path(__file__).resolve().parents[1]
 ARM = REPO / 'bags' / 'arm_6dof_500hz'
@@ -54,10 +56,13 @@ def test_tune_writes_one_file_both_nodes_take_and_publish_from(tmp_path, capsys)
     observer, filler = load(params, 'observer'), load(params, 'velocity_filler')
     assert filler.joints == (*observer.joints, ANY_JOINT)
     assert filler.rate == observer.rate
-    # each joint's filter in the filler is the observer's: the same noise, joint by joint
-    for joint in observer.joints:
-        mine, theirs = filler.observer((joint,)), observer
-        k = observer.joints.index(joint)
+    # the observer runs the likeliest model, white_jerk here; each joint's filter in the
+    # filler (white acceleration) has the noise identified for white acceleration
+    assert observer.model.name == 'white_jerk'
+    theirs, _ = model_free_config(read_joint_stream(ARM), 'white_acceleration')
+    assert theirs.joints == observer.joints
+    for k, joint in enumerate(observer.joints):
+        mine = filler.observer((joint,))
         assert mine.encoder_noise[0] == theirs.encoder_noise[k]
         assert mine.process_noise[0] == theirs.process_noise[k]
 
