@@ -20,7 +20,12 @@ test/test_robot_bags.py bound), for:
   searched as above. Causal in the readings, with the mode an oracle: what a filter of
   still and moving modes (an interacting multiple model, a bank) could reach at best if
   it told the modes apart at once. A plain loop here (``switched_velocity``), not the
-  kernel; ``switched white_jerk, 1 sample late``: told each change of mode a sample late.
+  kernel; ``switched white_jerk, 1 sample late``: told each change of mode a sample late;
+- ``bank <model>``: a causal filter of still and moving modes from the readings alone (no
+  oracle mode): BANK_MEMBERS Kalman filters of q_top x spread^k, the velocity of the one
+  whose log-likelihood (averaged over ``window`` samples) is highest, a member ``gap`` below
+  it restarted from its state (bench/modes.py's bank, any chain); q_top, spread, window,
+  gap and sigma searched on the truth (BANK_GRID). A prototype here, not the kernel.
 
 Every figure is ``replay``'s own against the truth (the 1 s transient left out,
 :func:`joint_observer.offline.figures.evaluate`), as in the table of docs/TUNING.md.
@@ -38,6 +43,7 @@ from typing import Any
 import numpy as np
 from _common import machine, markdown_table, write_marked
 
+from joint_observer.core.compiled import njit
 from joint_observer.core.config import parse_observer
 from joint_observer.offline.figures import Series, evaluate, load_run
 from joint_observer.offline.replay import replay
@@ -51,6 +57,9 @@ QS = tuple(10.0 ** (k / 2) for k in range(-6, 7))  # times the tuned q: 1e-3 ...
 SIGMAS = (0.5, 1.0, 2.0, 4.0)  # times the tuned sigma
 SWITCHED_QS = tuple(10.0 ** (k / 2) for k in range(-2, 9))  # q_move, times the tuned q
 STILL_Q = (1e-4, 1e-8)  # q_still / q_move
+BANK_MEMBERS = 3
+#: the bank's grid: q_top (x tuned q), spread, window (samples), gap (nats), sigma (x tuned)
+BANK_GRID = ((1.0, 10.0, 100.0, 1000.0), (1e-2, 1e-4), (2, 3, 5), (2.0, 5.0), (1.0, 2.0, 4.0))
 
 
 class Bag:
@@ -202,6 +211,79 @@ BEGIN, END = '<!-- bench/lag_floor.py -->', '<!-- /bench/lag_floor.py -->'
 HEADING = '## The floor of ros2_control_sim_10hz'
 
 
+@njit
+def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, window: float,  # noqa: C901 - one compiled loop
+                  gap: float, n: int, out: np.ndarray) -> None:
+    """The bank of n-integrator chains of noise ``qs``: each sample the likeliest's velocity.
+
+    Each member from x = [y0, 0, ...], P = diag(R, 1, ...); its log-likelihood
+    -(ln S + e^2 / S) averaged over ``window`` samples (a running mean of weight 1 / window);
+    a member more than ``gap`` below the best takes the best one's state (it does not lag on).
+    """
+    M = qs.shape[0]
+    fact = np.ones(2 * n)
+    for i in range(1, 2 * n):
+        fact[i] = fact[i - 1] * i
+    x = np.zeros((M, n))
+    P = np.zeros((M, n, n))
+    L = np.zeros(M)
+    for m in range(M):
+        x[m, 0] = y[0]
+        P[m, 0, 0] = R
+        for i in range(1, n):
+            P[m, i, i] = 1.0
+    A = np.zeros((n, n))
+    Q = np.zeros((n, n))
+    out[0] = 0.0
+    for k in range(1, t_ns.shape[0]):
+        h = (t_ns[k] - t_ns[k - 1]) * 1e-9
+        for r in range(n):
+            for c in range(n):
+                A[r, c] = h ** (c - r) / fact[c - r] if c >= r else 0.0
+                e = 2 * n - 1 - r - c
+                Q[r, c] = h ** e / (fact[n - 1 - r] * fact[n - 1 - c] * e)
+        best, best_m = -1e300, 0
+        for m in range(M):
+            xp = A @ x[m]
+            Pp = A @ P[m] @ A.T + qs[m] * Q
+            S = Pp[0, 0] + R
+            nu = y[k] - xp[0]
+            G = Pp[:, 0] / S
+            x[m] = xp + G * nu
+            P[m] = Pp - np.outer(G, G) * S
+            L[m] += (-(np.log(S) + nu * nu / S) - L[m]) / window
+            if L[m] > best:
+                best, best_m = L[m], m
+        out[k] = x[best_m, 1]
+        for m in range(M):
+            if L[m] < best - gap:
+                x[m] = x[best_m]
+                L[m] = best - gap
+
+
+def bank(bag: Bag, model: str) -> np.ndarray:
+    """Per joint the least ratio of the bank over BANK_GRID."""
+    from itertools import product
+
+    from joint_observer.core import registry
+
+    n = registry.model_class(model).layout.n
+    base = bag.params(model)
+    q0, s0 = np.array(base['process_noise']), np.array(base['encoder_noise'])
+    config = parse_observer(base)
+    stamps, y = bag.stream.stamps, bag.stream.position
+    best = np.full(len(q0), np.inf)
+    for top, spread, window, gap, sm in product(*BANK_GRID):
+        velocity = np.zeros_like(y)
+        for j in range(len(q0)):
+            qs = q0[j] * top * spread ** np.arange(BANK_MEMBERS - 1, -1, -1.0)
+            bank_velocity(stamps, np.ascontiguousarray(y[:, j]), qs, float((s0[j] * sm) ** 2),
+                          float(window), gap, n, velocity[:, j])
+        estimated = Series(stamps, y, velocity, np.full(velocity.shape, np.nan))
+        best = np.minimum(best, bag.estimate_ratios(config, config.joints, estimated))
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the table of floors per joint (markdown); ``--doc FILE`` writes it there too."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -221,6 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         columns[f'smoother {model}'] = bag.smoothed_ratios(params)
         columns[f'switched {model}'] = switched(bag, model)
     columns['switched white_jerk, 1 sample late'] = switched(bag, 'white_jerk', late=1)
+    for model in KINEMATIC_MODELS:
+        columns[f'bank {model}'] = bank(bag, model)
     time_moving, fd_moving = fd_in_moves(bag)
     order = np.argsort(bag.stream.joints)
     rows = [[f'`{bag.stream.joints[j]}`', f'{time_moving[j]:.1%}', f'{fd_moving[j]:.1%}',

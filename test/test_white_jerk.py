@@ -46,6 +46,7 @@ from joint_observer.offline.replay import replay, write_bag, write_csv
 from joint_observer.offline.streams import read_joint_stream
 from joint_observer.offline.tuning import KINEMATIC_MODELS, choose_model, model_free_config
 
+REPO = Path(__file__).resolve().parents[1]
 RATE = 1000.0
 DT = 1.0 / RATE
 DT_NS = 1_000_000
@@ -319,6 +320,20 @@ def test_the_model_free_default_is_the_likeliest_model_of_the_bag(tmp_path, caps
     assert filler['process_noise'][0] == pytest.approx(acceleration_q)
     assert acceleration_q != written['/**/observer']['ros__parameters']['process_noise'][0]
     assert "the noise identified for the filler's model, white_acceleration" in text
+
+
+def test_white_jerk_is_identified_across_the_gaps_of_the_faults_bag():
+    """The 95 % bound of q is found, not a NaN raised from its search.
+
+    The bag's 5 s gaps make the 3-state filter's variances break down at rho ~ e^32, and
+    the model-free default identifies both models on every bag.
+    """
+    stream = read_joint_stream(REPO / 'bags' / 'faults')
+    tuning = identify_joint(stream.stamps, stream.position[:, 0], model=WhiteJerk)
+    assert math.isfinite(tuning.q)
+    assert tuning.q > 0
+    assert 'q < 755 (rad/s^3)^2 s (95 %)' in tuning.note
+    assert choose_model(stream).model == 'white_acceleration'
 
 
 # -- the node --------------------------------------------------------------------------------

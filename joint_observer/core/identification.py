@@ -458,11 +458,18 @@ def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float |
 
 
 def _deviance_bound(profile: _Profile, u: float, end: float) -> float:
-    """The u between u and end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if never."""
+    """The u between u and end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if never.
+
+    A u' where the filter's variances break down in floats (a NaN objective: white_jerk's
+    covariance at rho ~ e^32 across a gap of seconds) counts as beyond the bound.
+    """
     f0 = profile.objective(u)
+    level = scipy.stats.chi2.ppf(0.95, 1)
 
     def excess(x: float) -> float:
-        return 2.0 * (profile.objective(x) - f0) - scipy.stats.chi2.ppf(0.95, 1)
+        with np.errstate(invalid='ignore', divide='ignore'):  # the log of a lost variance
+            value = profile.objective(x)
+        return 2.0 * (value - f0) - level if math.isfinite(value) else level
 
     if end == u or excess(end) <= 0:
         return end
