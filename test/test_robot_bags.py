@@ -395,8 +395,9 @@ def test_every_bag_with_truth_is_in_the_table():
 #: floor of ros2_control_sim_10hz", python bench/lag_floor.py): the gripper's 1 s closes at
 #: 10 Hz, still for 30 s around them, with 1 mrad of noise. Finite differences' error there is
 #: 3/4 their lag of half a sample in the closes: no Kalman filter of one (or adapted) q gets
-#: below 0.78x of it with its q and sigma searched on the truth; one told by the truth when
-#: the gripper moves reaches 0.2x to 0.4x (a filter of still and moving modes is the way).
+#: below 0.78x of it with its q and sigma searched on the truth; a causal bank of three
+#: white-jerk filters (bench/lag_floor.py's prototype, not the estimator's) reaches 0.28x to
+#: 0.34x: a filter of still and moving modes in the kernel is the way.
 #: Their 1.0x bound holds, and test_the_joints_that_miss_the_bound_still_miss_it fails when
 #: one meets the 0.5x.
 LAG_BOUND_NOT_MET = {SIM.name: frozenset(gen.GRIPPER)}
