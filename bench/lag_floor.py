@@ -44,10 +44,10 @@ import numpy as np
 from _common import machine, markdown_table, write_marked
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.config import parse_observer
+from joint_observer.core.config import parse_observer, registry
 from joint_observer.offline.figures import Series, evaluate, load_run
 from joint_observer.offline.replay import replay
-from joint_observer.offline.smoothing import smooth_stream
+from joint_observer.offline.smooth_bag import smooth_stream
 from joint_observer.offline.streams import joint_stream, read_joint_states
 from joint_observer.offline.tuning import KINEMATIC_MODELS, observer_parameters, tune_stream
 
@@ -184,8 +184,6 @@ def switched(bag: Bag, model: str, late: int = 0) -> np.ndarray:
 
     ``late``: the filter is told each move (and its end) that many samples late.
     """
-    from joint_observer.core import registry
-
     n = registry.model_class(model).layout.n
     base = bag.params(model)
     q0, s0 = np.array(base['process_noise']), np.array(base['encoder_noise'])
@@ -264,8 +262,6 @@ def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, win
 def bank(bag: Bag, model: str) -> np.ndarray:
     """Per joint the least ratio of the bank over BANK_GRID."""
     from itertools import product
-
-    from joint_observer.core import registry
 
     n = registry.model_class(model).layout.n
     base = bag.params(model)

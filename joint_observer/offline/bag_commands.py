@@ -13,16 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from joint_observer.core import registry
-from joint_observer.core.config import parse_observer
-from joint_observer.offline.replay import (
-    compare_recorded,
-    format_comparison,
-    replay,
-    truth_figures,
-    write_bag,
-    write_csv,
-)
+from joint_observer.core.config import parse_observer, registry
+from joint_observer.offline.comparison import compare_recorded, format_comparison, truth_figures
+from joint_observer.offline.estimate_files import write_bag, write_csv
+from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
 
 # the tuning (scipy.stats) and its report (matplotlib) are imported where they are used: a
@@ -33,9 +27,9 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from joint_observer.core.config import ObserverConfig
-    from joint_observer.core.identification import JointTuning
+    from joint_observer.core.identification.noise import JointTuning
     from joint_observer.offline.replay import ReplayResult
-    from joint_observer.offline.smoothing import SmoothResult
+    from joint_observer.offline.smooth_bag import SmoothResult
 
 @dataclass(frozen=True)
 class ReplayOutcome:
@@ -107,7 +101,7 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
-    from joint_observer.core.identification import innovations
+    from joint_observer.core.identification.noise import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
     from joint_observer.offline.tuning import holding_report, observer_parameters, tune_model
 
@@ -160,13 +154,13 @@ def smooth_bag(bag: str | Path, config: ObserverConfig | None, *, emit: Callable
     plot; ``smoothed`` is called once the smoothing is done (the command ends its progress
     line there).
     """
-    from joint_observer.offline.smoothing import (
+    from joint_observer.offline.smooth_bag import (
         plot_smoothed,
         smooth_stream,
     )
-    from joint_observer.offline.smoothing import truth_figures as smoothed_truth
-    from joint_observer.offline.smoothing import write_bag as write_smoothed_bag
-    from joint_observer.offline.smoothing import write_csv as write_smoothed_csv
+    from joint_observer.offline.smooth_bag import truth_figures as smoothed_truth
+    from joint_observer.offline.smooth_bag import write_bag as write_smoothed_bag
+    from joint_observer.offline.smooth_bag import write_csv as write_smoothed_csv
     from joint_observer.offline.tuning import model_free, summary
 
     stream = read_joint_stream(bag, topic)
