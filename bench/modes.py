@@ -36,7 +36,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from _common import figure, header, machine, markdown_table, parser
+from _common import figure, header, machine, markdown_table, parser, write_marked
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
@@ -92,7 +92,10 @@ DOC_TAIL = [
      'wheel_base_50hz 0.724 and 0.674 (0.782, 0.730), the held servo 0.239, 0.038 and 0.355 '
      '(0.270, 0.045, 0.288). Its index_2 is not held (a slow quantized joint: its value '
      'changes by one step) and loses with both options on: held_samples is one switch for '
-     'every joint, and the adaptation costs this quantized crawl a little.'),
+     'every joint, and the adaptation costs this quantized crawl a little. Those figures '
+     'are of white_acceleration, the model-free model then; the model-free default now '
+     'takes the likelier of white_acceleration and white_jerk (section "The floor of '
+     'ros2_control_sim_10hz"), and the table is of that.'),
     '',
     ('Held samples: a driver slower than its topic republishes its last value. '
      '`identification.detect_holding` calls a joint held when at least 30 % of its '
@@ -252,14 +255,7 @@ def held_rows(seconds: float) -> list[tuple[str, ...]]:
 
 def write_section(path: Path, lines: list[str]) -> None:
     """Replace this bench's section of ``path`` (between its markers), or append it."""
-    text = path.read_text(encoding='utf-8') if path.exists() else ''
-    block = '\n'.join([BEGIN, *lines, END]) + '\n'
-    if BEGIN in text and END in text:
-        head, rest = text.split(BEGIN, 1)
-        text = head + block + rest.split(END, 1)[1].lstrip('\n')
-    else:
-        text = text.rstrip('\n') + '\n\n' + block
-    path.write_text(text, encoding='utf-8')
+    write_marked(path, BEGIN, END, lines)
 
 
 def rmse(a: Array, b: Array, skip: int) -> float:
