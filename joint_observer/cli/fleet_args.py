@@ -128,7 +128,9 @@ def run_fleet(command: str, args: argparse.Namespace, options: Mapping[str, Any]
                     ran = fleet.run_dask(client, command, todo, done=progress)
     except (fleet.Stopped, KeyboardInterrupt) as stop:
         signum = stop.signum if isinstance(stop, fleet.Stopped) else signal.SIGINT
-        print(f'{command}: stopped by {signal.Signals(signum).name}: {progress.done} of '
+        # done as --resume will see them: a worker records its bag before this process hears
+        done = sum(fleet.finished(command, job) is not None for job in jobs)
+        print(f'{command}: stopped by {signal.Signals(signum).name}: {done} of '
               f'{len(jobs)} bags done, their outputs in {out}; no {fleet.SUMMARY} written '
               '(run the same command with --resume to do the others)', file=sys.stderr)
         return 128 + int(signum)
