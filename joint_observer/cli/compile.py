@@ -25,9 +25,21 @@ def run(args: argparse.Namespace) -> int:  # noqa: ARG001 - the interface's
               'Python, nothing to compile')
         return 0
     for name, seconds in {**warm(), 'bag reading and writing': _bags(),
-                          'the demo verdict': _verdict()}.items():
+                          'the demo verdict': _verdict(),
+                          "the nodes' fused step": _fused()}.items():
         print(f'{name}: ready in {seconds:.2f} s')
     return 0
+
+
+def _fused() -> float:
+    """The observer's and the filler's one compiled call (joint_observer.fused); seconds."""
+    import time
+
+    from joint_observer.fused import warm_fused
+
+    start = time.perf_counter()
+    warm_fused()
+    return time.perf_counter() - start
 
 
 def _bags() -> float:
