@@ -27,6 +27,13 @@ test/test_robot_bags.py bound), for:
   it restarted from its state (bench/modes.py's bank, any chain); q_top, spread, window,
   gap and sigma searched on the truth (BANK_GRID). A prototype here, not the kernel.
 
+``--rules``: the bank's parameters set from the tuning alone (no truth), on every bag of
+bags/ with truth (scripts/truth_table.py's): per rule of RULE_GRID (q_top = the tuned q x a
+factor, the spread, window and gap fixed; R the no-config filter's measurement variance,
+the tuned sigma^2 plus the quantization's D^2 / 12; the model the no-config default's), per
+bag the worst ratio over its bound (at most 1 on every joint: within test/test_robot_bags.py's
+bounds), and per joint the no-config replay's ratio beside the bank's at RULE.
+
 Every figure is ``replay``'s own against the truth (the 1 s transient left out,
 :func:`joint_observer.offline.figures.evaluate`), as in the table of docs/TUNING.md.
 Run: ``python bench/lag_floor.py [BAG]``.
@@ -60,6 +67,9 @@ STILL_Q = (1e-4, 1e-8)  # q_still / q_move
 BANK_MEMBERS = 3
 #: the bank's grid: q_top (x tuned q), spread, window (samples), gap (nats), sigma (x tuned)
 BANK_GRID = ((1.0, 10.0, 100.0, 1000.0), (1e-2, 1e-4), (2, 3, 5), (2.0, 5.0), (1.0, 2.0, 4.0))
+#: the rules from the tuning alone: q_top (x tuned q), spread, window (samples), gap (nats)
+RULE_GRID = BANK_GRID[:4]
+RULE = (10.0, 1e-2, 5, 5.0)  # the rule whose neighbours (window 3-5, gap 2-5) all keep the bounds
 
 
 class Bag:
@@ -280,13 +290,89 @@ def bank(bag: Bag, model: str) -> np.ndarray:
     return best
 
 
+def rule_search() -> tuple[list[str], list[str]]:
+    """The tables of ``--rules``: per rule the worst ratio / bound per bag; per joint at RULE."""
+    from itertools import product
+
+    sys.path.insert(0, str(REPO_ROOT / 'scripts'))
+    import truth_table
+
+    from joint_observer.offline.tuning import tune_model
+
+    rules = list(product(*RULE_GRID))
+    worst: dict[str, list[float]] = {}
+    grip: list[float] = []
+    joint_rows: list[list[str]] = []
+    for path in truth_table.bags_with_truth():
+        bag = Bag(path)
+        params = observer_parameters(bag.stream, tune_model(bag.stream).tunings)
+        config = parse_observer(params)
+        n = registry.model_class(config.model.name).layout.n
+        now = bag.ratios(params)
+        bound = np.where(truth_table.above_quantization(path, config.joints), 0.5, 1.0)
+        q0 = np.broadcast_to(np.asarray(params['process_noise'], float), bound.shape)
+        R = np.broadcast_to(np.asarray(config.measurement_variance, float), bound.shape)
+        stamps, y = bag.stream.stamps, bag.stream.position
+        gripper = np.array(['knuckle' in j for j in config.joints])
+        worst[path.name] = []
+        for i, (top, spread, window, gap) in enumerate(rules):
+            velocity = np.zeros_like(y)
+            for j in range(y.shape[1]):
+                qs = q0[j] * top * spread ** np.arange(BANK_MEMBERS - 1, -1, -1.0)
+                bank_velocity(stamps, np.ascontiguousarray(y[:, j]), qs, float(R[j]),
+                              float(window), gap, n, velocity[:, j])
+            estimated = Series(stamps, y, velocity, np.full(velocity.shape, np.nan))
+            ratios = bag.estimate_ratios(config, config.joints, estimated)
+            worst[path.name].append(float((ratios / bound).max()))
+            if gripper.any():
+                grip.append(float(ratios[gripper].max()))
+            if rules[i] == RULE:
+                joint_rows += [[f'`{path.name}`', config.model.name, f'`{config.joints[j]}`',
+                                f'{bound[j]:g}', f'{now[j]:.3g}', f'{ratios[j]:.3g}']
+                               for j in np.argsort(config.joints)]
+        print(path.name, 'done', file=sys.stderr)
+    rows = [[f'{top:g}', f'{spread:g}', f'{window}', f'{gap:g}',
+             *(f'{w[i]:.2f}' for w in worst.values()),
+             f'{grip[i]:.2f}' if grip else '', 'yes' if max(w[i] for w in worst.values()) <= 1
+             else 'no'] for i, (top, spread, window, gap) in enumerate(rules)]
+    search = markdown_table(['q_top / tuned q', 'spread', 'window', 'gap', *worst,
+                             'gripper (max ratio)', 'every joint within'], rows)
+    per_joint = markdown_table(['bag', 'model', 'joint', 'bound', 'no-config replay',
+                                f'bank at {RULE}'], joint_rows)
+    return search, per_joint
+
+
+RULES_BEGIN = '<!-- bench/lag_floor.py --rules -->'
+RULES_END = '<!-- /bench/lag_floor.py --rules -->'
+RULES_HEADING = '### A rule for the bank from the tuning alone'
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the table of floors per joint (markdown); ``--doc FILE`` writes it there too."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('bag', nargs='?', type=Path, default=DEFAULT_BAG)
     parser.add_argument('--doc', type=Path, metavar='FILE',
                         help=f'write the table into FILE (section "{HEADING}", its markers)')
+    parser.add_argument('--rules', action='store_true',
+                        help='the rule search on every bag with truth (section '
+                        f'"{RULES_HEADING}")')
     args = parser.parse_args(argv)
+    if args.rules:
+        search, per_joint = rule_search()
+        command = 'python bench/lag_floor.py --rules' + (f' --doc {args.doc}' if args.doc
+                                                         else '')
+        intro = (f'Produced by `{command}`: per rule, per bag of bags/ with truth, the worst '
+                 "over its joints of the bank's ratio (velocity RMSE over finite differences', "
+                 "against the truth) over the joint's bound (1.0, or 0.5 above quantization): "
+                 'at most 1 keeps every joint within it; `gripper`: the worst of the four '
+                 "knuckles of ros2_control_sim_10hz (bound 0.5). Then per joint the no-config "
+                 f'replay beside the bank at the rule {RULE} (q_top, spread, window, gap).')
+        print(intro, *search, '', *per_joint, sep='\n')
+        if args.doc is not None:
+            write_marked(args.doc, RULES_BEGIN, RULES_END,
+                         [intro, '', machine(), '', *search, '', *per_joint, ''],
+                         heading=[RULES_HEADING, ''])
+        return 0
     bag = Bag(args.bag)
     columns: dict[str, np.ndarray] = {
         'tuned white_acceleration': bag.ratios(bag.params('white_acceleration')),
