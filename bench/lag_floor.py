@@ -220,13 +220,15 @@ HEADING = '## The floor of ros2_control_sim_10hz'
 
 
 @njit
-def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, window: float,  # noqa: C901 - one compiled loop
-                  gap: float, n: int, out: np.ndarray) -> None:
+def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, window: float,  # noqa: C901, PLR0917 - one compiled loop
+                  gap: float, n: int, out: np.ndarray, held: bool = False) -> None:
     """The bank of n-integrator chains of noise ``qs``: each sample the likeliest's velocity.
 
     Each member from x = [y0, 0, ...], P = diag(R, 1, ...); its log-likelihood
     -(ln S + e^2 / S) averaged over ``window`` samples (a running mean of weight 1 / window);
     a member more than ``gap`` below the best takes the best one's state (it does not lag on).
+    ``held``: a reading equal to the one before is predicted only in every member (no
+    update, no likelihood), as the filter's held_samples.
     """
     M = qs.shape[0]
     fact = np.ones(2 * n)
@@ -251,9 +253,15 @@ def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, win
                 e = 2 * n - 1 - r - c
                 Q[r, c] = h ** e / (fact[n - 1 - r] * fact[n - 1 - c] * e)
         best, best_m = -1e300, 0
+        repeat = held and y[k] == y[k - 1]
         for m in range(M):
             xp = A @ x[m]
             Pp = A @ P[m] @ A.T + qs[m] * Q
+            if repeat:
+                x[m], P[m] = xp, Pp
+                if L[m] > best:
+                    best, best_m = L[m], m
+                continue
             S = Pp[0, 0] + R
             nu = y[k] - xp[0]
             G = Pp[:, 0] / S
@@ -314,13 +322,14 @@ def rule_search() -> tuple[list[str], list[str]]:
         R = np.broadcast_to(np.asarray(config.measurement_variance, float), bound.shape)
         stamps, y = bag.stream.stamps, bag.stream.position
         gripper = np.array(['knuckle' in j for j in config.joints])
+        held = bool(params.get('held_samples', False))
         worst[path.name] = []
         for i, (top, spread, window, gap) in enumerate(rules):
             velocity = np.zeros_like(y)
             for j in range(y.shape[1]):
                 qs = q0[j] * top * spread ** np.arange(BANK_MEMBERS - 1, -1, -1.0)
                 bank_velocity(stamps, np.ascontiguousarray(y[:, j]), qs, float(R[j]),
-                              float(window), gap, n, velocity[:, j])
+                              float(window), gap, n, velocity[:, j], held)
             estimated = Series(stamps, y, velocity, np.full(velocity.shape, np.nan))
             ratios = bag.estimate_ratios(config, config.joints, estimated)
             worst[path.name].append(float((ratios / bound).max()))
