@@ -140,7 +140,9 @@ def section(rows: list[JointRow]) -> list[str]:
              "the bags of scripts/make_robot_bags.py: bags/README.md's real-robot bags), "
              'replayed with no config (`joint-observer replay BAG`: tuned from its own '
              'samples for white_acceleration and white_jerk, the model of higher summed '
-             'log-likelihood kept, then replayed), against the truth after a 1 s transient: '
+             'log-likelihood kept, then replayed: white_jerk by the bank of filters, '
+             'kalman_bank, white_acceleration by the single filter), against the truth '
+             'after a 1 s transient: '
              'velocity RMSE of the estimate and of finite differences over the header stamps, '
              'on the same '
              'samples. Bound (test/test_robot_bags.py): the ratio at most 1.0, at most 0.5 '

@@ -109,6 +109,10 @@ START_CASES = [
               ("'observer_gain'", '[-1000000.0, 1.0]', 'unstable'),
               (*_p('estimator', 'luenberger'), *_p('discretization', 'zoh'),
                *_p('observer_gain', '[-1000000.0,1.0]')),),
+    BadConfig('kalman_bank_without_members', 'observer',
+              ("'bank_factors'", '[]', 'at least one member', 'expected'),
+              yaml='observer:\n  ros__parameters:\n    estimator: kalman_bank\n'
+                   '    bank_factors: []\n'),
     BadConfig('yaml_that_does_not_parse', 'observer', ('params.yaml', 'not valid YAML', 'line'),
               yaml=BROKEN_YAML),
     BadConfig('params_file_for_another_node', 'observer',
@@ -212,6 +216,17 @@ ANALYZE_CASES = {  # name: (observer overrides, controller overrides or None, ex
     'watchdog_timeout_shorter_than_the_period': ({}, {'estimate_timeout': 0.0005},
                                                  ("'estimate_timeout'", '0.0005')),
     'feedback_gain_of_the_wrong_shape': ({}, {'feedback_gain': [3.0]}, ("'feedback_gain'",)),
+    'kalman_bank_without_members': ({'estimator': 'kalman_bank', 'bank_factors': []}, None,
+                                    ("'bank_factors'", '[]', 'at least one member',
+                                     'expected a list of numbers in [1e-12, 1e+12]')),
+    'kalman_bank_member_of_zero_noise': ({'estimator': 'kalman_bank', 'bank_factors': [1.0, 0.0]},
+                                         None, ("'bank_factors'", '0.0', '[1e-12, 1e+12]')),
+    'kalman_bank_window_below_one': ({'estimator': 'kalman_bank', 'bank_window': 0.5}, None,
+                                     ("'bank_window'", '0.5', '[1, 1e+06] (samples)')),
+    'kalman_bank_negative_gap': ({'estimator': 'kalman_bank', 'bank_gap': -1.0}, None,
+                                 ("'bank_gap'", '-1.0', '[0, 1e+06] (nats)')),
+    'kalman_bank_with_an_outlier_gate': ({'estimator': 'kalman_bank', 'outlier_threshold': 5.0},
+                                         None, ("'outlier_threshold'", '5.0', 'no outlier gate')),
 }
 
 

@@ -1085,3 +1085,65 @@ def test_luenberger_config_is_checked_at_its_own_rate():
     assert config.parse_observer(values | {'rate': 40.0}).rate == 40.0
     with pytest.raises(ConfigError, match=r'unstable at 20 Hz: spectral radius 2\.000000 >= 1'):
         config.parse_observer(values | {'rate': 20.0})
+
+
+# -- the bank of Kalman filters (kalman_bank) -----------------------------------------------
+def _bank_case(seed=11, samples=600):
+    from joint_observer.core.models.base import continuous_process_noise
+    from joint_observer.core.models.white_jerk import WhiteJerk
+
+    rng = np.random.default_rng(seed)
+    steps = rng.integers(9 * MS, 11 * MS, samples - 1)  # jittered 100 Hz
+    stamps = 3 * NS_PER_S + np.concatenate([[0], np.cumsum(steps)])
+    t = (stamps - stamps[0]) / NS_PER_S
+    # still, a 1 s minimum-jerk move of 0.5 rad from 2 s, still again
+    s = np.clip(t - 2.0, 0.0, 1.0)
+    truth = 0.5 * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    velocity = 0.5 * (30 * s**2 - 60 * s**3 + 30 * s**4) * ((t > 2.0) & (t < 3.0))
+    y = truth + 1e-3 * rng.standard_normal(samples)
+    models = [WhiteJerk(), WhiteJerk()]
+    Q = np.stack([continuous_process_noise(m, 100.0) for m in models])
+    return models, Q, stamps, np.column_stack([y, y[::-1]]), velocity
+
+
+def test_a_bank_of_one_member_is_the_time_varying_kalman_filter():
+    from joint_observer.core.estimators.kalman_bank import KalmanBank
+
+    models, Q, stamps, Y, _ = _bank_case()
+    bank = KalmanBank(models, Q, 1e-6, factors=(1.0,))
+    kalman = Kalman(models, Q, 1e-6, steady_state=False)
+    xb, xk = _run(bank, stamps, Y, np.zeros_like(Y)), _run(kalman, stamps, Y, np.zeros_like(Y))
+    np.testing.assert_allclose(xb, xk, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(bank.P, kalman.P, rtol=1e-6, atol=1e-15)
+
+
+def test_the_bank_follows_the_still_joint_and_the_move():
+    """Still, the bank is near its smallest q's filter; in the move, near its largest's."""
+    from joint_observer.core.estimators.kalman_bank import KalmanBank
+
+    models, Q, stamps, Y, velocity = _bank_case()
+    t = (stamps - stamps[0]) / NS_PER_S
+    still, moving = (t > 1.0) & (t < 2.0), (t > 2.1) & (t < 3.0)
+
+    def rmse(factors, where):
+        x = _run(KalmanBank(models, Q, 1e-6, factors=factors), stamps, Y, np.zeros_like(Y))
+        return np.sqrt(np.mean((x[where, 0, 1] - velocity[where]) ** 2))
+
+    bank = (10.0, 0.1, 0.001)
+    assert rmse(bank, still) < 0.5 * rmse((10.0,), still)
+    assert rmse(bank, moving) < 0.5 * rmse((0.001,), moving)
+
+
+def test_a_held_sample_is_predicted_only_in_every_member_and_counted():
+    from joint_observer.core.estimators.kalman_bank import KalmanBank
+
+    models, Q, stamps, Y, _ = _bank_case(samples=40)
+    held, plain = (KalmanBank(models, Q, 1e-6, held_samples=h) for h in (True, False))
+    for k in range(30):
+        held.update(int(stamps[k]), Y[k])
+        plain.update(int(stamps[k]), Y[k])
+    repeat = Y[29].copy()
+    a, b = held.update(int(stamps[30]), repeat), plain.update(int(stamps[30]), None)
+    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_array_equal(held.held, [1, 1])
+    np.testing.assert_array_equal(plain.held, [0, 0])

@@ -390,16 +390,13 @@ def test_every_bag_with_truth_is_in_the_table():
     assert set(table.bags_with_truth()) == set(ALL)
 
 
-#: per bag, the joints that miss the 0.5x bound, each with its floor in docs/TUNING.md ("The
-#: floor of ros2_control_sim_10hz", python bench/lag_floor.py): the gripper's 1 s closes at
-#: 10 Hz, still for 30 s around them, with 1 mrad of noise. Finite differences' error there is
-#: 3/4 their lag of half a sample in the closes: no Kalman filter of one (or adapted) q gets
-#: below 0.78x of it with its q and sigma searched on the truth; a causal bank of three
-#: white-jerk filters (bench/lag_floor.py's prototype, not the estimator's) reaches 0.28x to
-#: 0.34x: a filter of still and moving modes in the kernel is the way.
-#: Their 1.0x bound holds, and test_the_joints_that_miss_the_bound_still_miss_it fails when
-#: one meets the 0.5x.
-LAG_BOUND_NOT_MET = {SIM.name: frozenset(gen.GRIPPER)}
+#: per bag, the joints that miss the 0.5x bound, each with its floor in docs/TUNING.md: none
+#: now. The gripper of ros2_control_sim_10hz (1 s closes at 10 Hz, still for 30 s around
+#: them, 1 mrad of noise), 0.78-0.89x with one (or adapted) q, meets it with the no-config
+#: default's bank of white-jerk filters (core.estimators.kalman_bank, 0.39-0.42x; docs/
+#: TUNING.md, "The floor of ros2_control_sim_10hz"). A joint listed here must still meet its
+#: 1.0x bound, and test_the_joints_that_miss_the_bound_still_miss_it fails when it meets 0.5x.
+LAG_BOUND_NOT_MET: dict[str, frozenset[str]] = {}
 
 
 def _failing(rows, bound=None) -> list[str]:

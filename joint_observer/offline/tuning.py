@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer, registry
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import (
     Holding,
     IdentificationError,
@@ -67,6 +68,10 @@ KINEMATIC_MODELS: tuple[str, ...] = tuple(name for name in registry.MODELS if _i
 
 #: ``model`` for the likeliest of KINEMATIC_MODELS (the model-free default)
 AUTO_MODEL = 'auto'
+#: the model-free default runs the bank of filters (core.estimators.kalman_bank, its
+#: defaults: the rule of docs/TUNING.md) for this model, the single filter for the others
+BANK_MODEL = 'white_jerk'
+BANK_ESTIMATOR = KalmanBank.name
 #: readings every model's likelihood is conditioned on: the longest chain's states
 GIVEN = max(chain_states(registry.model_class(m)) for m in KINEMATIC_MODELS)
 
@@ -166,11 +171,15 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
     finite = stream.position[np.isfinite(stream.position)]
     peak = float(np.abs(finite).max()) if finite.size else 0.0
+    model = tunings[0].model if tunings else WhiteAcceleration.name
     return {
         'joints': list(stream.joints),
         'joints_by_index': stream.by_index,
-        'model': tunings[0].model if tunings else WhiteAcceleration.name,
-        'estimator': 'kalman',
+        'model': model,
+        # white jerk: the bank of three filters at 10 q, 0.1 q, 1e-3 q (its defaults), the
+        # likeliest followed (core.estimators.kalman_bank; docs/TUNING.md, "The bank in
+        # the no-config default")
+        'estimator': BANK_ESTIMATOR if model == BANK_MODEL else 'kalman',
         'input_source': 'none',
         'rate': float(rate),
         'timeout': float(timeout),

@@ -16,6 +16,7 @@ from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators.base import Estimator
 from joint_observer.core.estimators.finite_difference import FiniteDifference
 from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.damped_joint import DampedJoint
@@ -37,7 +38,7 @@ OBSERVER_MODEL: type[JointModel] = WhiteAcceleration
 #: the estimators, by name, in the lesson's order (the naive baseline first): the order of
 #: their parameters in the observer's schema
 ESTIMATORS: dict[str, type[Estimator]] = {
-    cls.name: cls for cls in (FiniteDifference, Luenberger, Kalman)}
+    cls.name: cls for cls in (FiniteDifference, Luenberger, Kalman, KalmanBank)}
 #: the observer's ``estimator`` choices: the most capable first, as its default
 ESTIMATOR_CHOICES: tuple[str, ...] = tuple(reversed(ESTIMATORS))
 DEFAULT_ESTIMATOR: str = Kalman.name

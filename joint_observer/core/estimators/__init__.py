@@ -1,4 +1,4 @@
-"""Joint state estimators: finite difference, Luenberger observer, Kalman filter.
+"""Joint state estimators: finite difference, Luenberger observer, Kalman filter, bank of them.
 
 One interface for all (:class:`Estimator`, in :mod:`.base`), one file per estimator; the
 registry (:mod:`joint_observer.core.config.registry`) lists them by name.
@@ -19,6 +19,7 @@ from joint_observer.core.estimators.base import (
 )
 from joint_observer.core.estimators.finite_difference import FiniteDifference
 from joint_observer.core.estimators.kalman import SETTLE_RTOL, SETTLE_STEPS, Kalman
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.estimators.luenberger import GROWTH_LIMIT, Luenberger
 from joint_observer.core.estimators.scan import lti_scan, lti_scan_joints
 from joint_observer.core.units import NS_PER_S
@@ -36,6 +37,7 @@ __all__ = [
     'EstimatorError',
     'FiniteDifference',
     'Kalman',
+    'KalmanBank',
     'Luenberger',
     'dt_key',
     'lti_scan',

@@ -21,6 +21,7 @@ import numpy as np
 from joint_observer.core.compiled import COMPILED
 from joint_observer.core.config import parse_observer
 from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import identify_joint
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
@@ -32,6 +33,12 @@ from joint_observer.core.stream.pipeline import ObserverPipeline
 def _kalman() -> None:
     """The Kalman kernel: one signature serves every call (node, replay, batch)."""
     Kalman([WhiteAcceleration()], np.diag([0.0, 1.0]), 1e-6).prepare([1_000_000])
+
+
+def _bank() -> None:
+    """The bank's step (kalman_bank, the no-config default of a white-jerk stream)."""
+    model = WhiteJerk()
+    KalmanBank([model], model.process_noise(1.0), 1e-6).prepare([1_000_000])
 
 
 def _identification() -> None:
@@ -63,8 +70,8 @@ def _smoother() -> None:
 
 #: what :func:`warm` compiles, by name
 KERNELS: dict[str, Callable[[], None]] = {
-    'kalman': _kalman, 'pipeline': _pipeline, 'identification': _identification,
-    'smoother': _smoother}
+    'kalman': _kalman, 'kalman_bank': _bank, 'pipeline': _pipeline,
+    'identification': _identification, 'smoother': _smoother}
 
 
 def warm() -> dict[str, float]:
