@@ -30,7 +30,28 @@ class Dynamics:
     window: float
 
 
-def _window_fit(t: Array, y: Array, u: Array, m: int) -> Dynamics | None:
+@dataclass(frozen=True)
+class _Integrals:
+    """A run's running integrals, the same for every window: int q dt, int u dt, int u s ds."""
+
+    t: Array
+    y: Array
+    Iq: Array
+    Iu: Array
+    Ium: Array
+
+
+def _integrals(t: Array, y: Array, u: Array) -> _Integrals:
+    """The running integrals at each stamp (trapezoids for q; u held over the interval)."""
+    Iq = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])  # int q dt
+    h = np.diff(t)
+    mid = 0.5 * (t[1:] + t[:-1])
+    Iu = np.concatenate([[0.0], np.cumsum(u[1:] * h)])  # int u dt
+    Ium = np.concatenate([[0.0], np.cumsum(u[1:] * h * mid)])  # int u s ds
+    return _Integrals(t, y, Iq, Iu, Ium)
+
+
+def _window_fit(run: _Integrals, m: int) -> Dynamics | None:
     """Least squares of d and b over non-overlapping windows [t0, t1, t2] of m + m samples.
 
     For the tent phi (0 at t0 and t2, 1 at t1, linear between) integrating
@@ -42,11 +63,7 @@ def _window_fit(t: Array, y: Array, u: Array, m: int) -> Dynamics | None:
     (W1, W2 the half windows): mean velocities from position differences, the velocity
     term from position means. The effort is held over the interval that ends at its stamp.
     """
-    Iq = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])  # int q dt
-    h = np.diff(t)
-    mid = 0.5 * (t[1:] + t[:-1])
-    Iu = np.concatenate([[0.0], np.cumsum(u[1:] * h)])  # int u dt
-    Ium = np.concatenate([[0.0], np.cumsum(u[1:] * h * mid)])  # int u s ds
+    t, y, Iq, Iu, Ium = run.t, run.y, run.Iq, run.Iu, run.Ium
     i0 = np.arange(0, len(t) - 2 * m, 2 * m)
     if len(i0) < 10:
         return None
@@ -87,7 +104,8 @@ def identify_dynamics(t: ArrayLike, position: ArrayLike, effort: ArrayLike
     y = np.asarray(position, dtype=np.float64)
     u = np.asarray(effort, dtype=np.float64)
     sizes = np.unique(np.round(np.geomspace(4, max(len(tt) // 8, 4), 10)).astype(int))
-    fits = [fit for m in sizes if (fit := _window_fit(tt, y, u, int(m))) is not None]
+    run = _integrals(tt, y, u)  # computed once: each window size reads them
+    fits = [fit for m in sizes if (fit := _window_fit(run, int(m))) is not None]
     if not fits:
         return None, f'too few samples for a windowed fit: {len(tt)}'
     best = min(fits, key=lambda f: f.se_gain / abs(f.gain) if f.gain else math.inf)

@@ -37,6 +37,12 @@ from joint_observer.core.compiled import njit
 from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
 from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
+from joint_observer.core.estimators.kalman_step import (
+    correct_state,
+    predict_covariance,
+    predict_state,
+    update,
+)
 from joint_observer.core.model import discretize_process_noise
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -176,8 +182,103 @@ class JointTuning:
 
 
 # -- the filter -----------------------------------------------------------------------------
+#: the covariance's cycles (in the last bits, at a constant dt) the scan recognizes: those
+#: whose length divides this (1, 2, 3, 4, 6, 12)
+CYCLE = 12
+
+
 @njit
-def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float  # noqa: C901, PLR0912 - one loop, compiled whole (numba calls to helpers cost 5x)
+def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0913, PLR0917 - one loop, compiled whole
+                  e: Array, s: Array, X: Array, Pd: Array) -> tuple[float, float]:
+    """:func:`chain_scan`'s filter; writes e, s, X, Pd where they have rows (or none).
+
+    Returns (sum ln s, sum e^2 / s), each summed with Kahan's compensation (3.6 M terms
+    must not drift by more than the rise the likelihood's search resolves).
+
+    The step is :mod:`~joint_observer.core.estimators.kalman_step`'s. The covariance does
+    not depend on the readings: at a constant dt it settles, in floats, on a fixed point or
+    a short cycle (the last bits alternate). Where step k leaves P exactly (bit for bit) as
+    step k - m left it (m = :data:`CYCLE`: a cycle of any length that divides it), and the
+    last m steps had one dt, every later step at that dt repeats the P-, S and G of the
+    step m before; they are kept (step k's in slot k mod m) and only the state is stepped,
+    the same floats without the covariance's arithmetic, until the dt changes.
+    """
+    T = y.shape[0]
+    n = x0.shape[0]
+    store = e.shape[0] > 0
+    fact = np.ones(2 * n)
+    for i in range(1, 2 * n):
+        fact[i] = fact[i - 1] * i
+    coef = np.empty((n, n))  # Qd[i, j] = q h^(a+b+1) coef[i, j]
+    for i in range(n):
+        for j in range(n):
+            a, b = n - 1 - i, n - 1 - j
+            coef[i, j] = 1.0 / (fact[a] * fact[b] * (a + b + 1))
+    Ad = np.zeros((n, n))  # Ad[i, j] = h^(j-i) / (j-i)!
+    Qd = np.empty((n, n))  # per unit q
+    Bd = np.zeros(n)  # no input
+    hp = np.ones(2 * n)  # h^0 .. h^(2n-1)
+    x, xp = x0.copy(), np.empty(n)
+    # step k's filtered P, gain and S in slot k mod m (P0 is step -1's)
+    m_ = CYCLE
+    Ph, G, Ss = np.full((m_, n, n), np.nan), np.zeros((m_, n)), np.zeros(m_)
+    Ph[m_ - 1] = P0
+    Pp = np.empty((n, n))
+    AP, IGC, W = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    h_last, run, frozen = np.nan, 0, False
+    S_logged, log_S = np.nan, 0.0
+    L, L_c, M, M_c = 0.0, 0.0, 0.0, 0.0
+    for k in range(T):
+        h = dt[k]
+        now, before = k % m_, (k + m_ - 1) % m_
+        if h == h_last:
+            run += 1
+        else:
+            run, frozen = 1, False
+            for i in range(1, 2 * n):
+                hp[i] = hp[i - 1] * h
+            for i in range(n):
+                for j in range(i, n):
+                    Ad[i, j] = hp[j - i] / fact[j - i]
+                for j in range(n):
+                    Qd[i, j] = hp[2 * n - 1 - i - j] * coef[i, j]
+        predict_state(Ad, Bd, x, 0.0, xp)
+        innovation = y[k] - xp[0]
+        if frozen:  # this step repeats the P, S and G of the step m before
+            correct_state(xp, G[now], innovation)
+        else:
+            predict_covariance(Ad, Qd, q, Ph[before], AP, Pp)
+            Ss[now] = Pp[0, 0] + R
+            update(Pp, xp, innovation, Ss[now], R, True, G[now], IGC, W)
+            repeats = run >= m_
+            for i in range(n):
+                for j in range(n):
+                    repeats = repeats and Pp[i, j] == Ph[now, i, j]
+                    Ph[now, i, j] = Pp[i, j]
+            frozen = repeats
+        x, xp = xp, x
+        h_last = h
+        S = Ss[now]
+        if S != S_logged:
+            S_logged, log_S = S, math.log(S)
+        term = log_S - L_c  # Kahan: L += ln S, M += e^2 / S
+        total = L + term
+        L_c = (total - L) - term
+        L = total
+        term = innovation * innovation / S - M_c
+        total = M + term
+        M_c = (total - M) - term
+        M = total
+        if store:
+            e[k] = innovation
+            s[k] = S
+            for i in range(n):
+                X[k, i] = x[i]
+                Pd[k, i] = Ph[now, i, i]
+    return L, M
+
+
+def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
                ) -> tuple[Array, Array, Array, Array]:
     """Run the Kalman filter of the n-integrator chain over y[0..T-1] from the state before it.
 
@@ -187,76 +288,32 @@ def chain_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float  # 
     intensity q on its last state, ``Qd[i, j] = q h^(a+b+1) / (a! b! (a+b+1))`` with
     ``a = n-1-i``, ``b = n-1-j`` (the Van Loan integral in closed form). ``q`` and ``R``
     (rad^2) may be scaled together: the innovations do not change and the variances scale
-    with them::
+    with them. The step is the Kalman filter's (Joseph form, C = [1, 0, ...])::
 
         x- = Ad x,   P- = Ad P Ad' + Qd,   S = P-[0, 0] + R,   G = P-[:, 0] / S
-        x = x- + G e,   P = P- - G S G'    (= (I - G C) P- (I - G C)' + G R G', C = [1, 0, ...])
+        x = x- + G e,   P = (I - G C) P- (I - G C)' + G R G'
 
     Returns:
         e (T,): innovations y - C x- (rad); s (T,): their variances C P- C' + R (rad^2);
         X (T, n): filtered states; Pd (T, n): the diagonal of their covariance.
 
     """
-    T = y.shape[0]
-    n = x0.shape[0]
-    e = np.empty(T)
-    s = np.empty(T)
-    X = np.empty((T, n))
-    Pd = np.empty((T, n))
-    x = x0.copy()
-    P = P0.copy()
-    fact = np.ones(2 * n)
-    for i in range(1, 2 * n):
-        fact[i] = fact[i - 1] * i
-    coef = np.empty((n, n))  # Qd[i, j] = q h^(a+b+1) coef[i, j]
-    for i in range(n):
-        for j in range(n):
-            a, b = n - 1 - i, n - 1 - j
-            coef[i, j] = 1.0 / (fact[a] * fact[b] * (a + b + 1))
-    ad = np.empty(n)  # Ad[i, j] = ad[j - i] = h^(j-i) / (j-i)!
-    M = np.empty((n, n))
-    c = np.empty(n)
-    hp = np.ones(2 * n)  # h^0 .. h^(2n-1)
-    for k in range(T):
-        h = dt[k]
-        for i in range(1, 2 * n):
-            hp[i] = hp[i - 1] * h
-        for i in range(n):
-            ad[i] = hp[i] / fact[i]
-        for i in range(n):  # M = Ad P
-            for j in range(n):
-                acc = 0.0
-                for m in range(i, n):
-                    acc += ad[m - i] * P[m, j]
-                M[i, j] = acc
-        for i in range(n):  # P- = M Ad' + Qd
-            for j in range(i, n):
-                acc = q * hp[2 * n - 1 - i - j] * coef[i, j]
-                for m in range(j, n):
-                    acc += M[i, m] * ad[m - j]
-                P[i, j] = acc
-                P[j, i] = acc
-        for i in range(n):  # x- = Ad x, in place from the top: row i reads rows >= i
-            acc = 0.0
-            for m in range(i, n):
-                acc += ad[m - i] * x[m]
-            x[i] = acc
-        S = P[0, 0] + R  # S = C P- C' + R
-        innovation = y[k] - x[0]
-        for i in range(n):  # G = P- C' / S;  x = x- + G e
-            c[i] = P[i, 0]
-            x[i] += c[i] / S * innovation
-        for i in range(n):  # P = P- - P- C' C P- / S
-            for j in range(i, n):
-                value = P[i, j] - c[i] * c[j] / S
-                P[i, j] = value
-                P[j, i] = value
-        e[k] = innovation
-        s[k] = S
-        for i in range(n):
-            X[k, i] = x[i]
-            Pd[k, i] = P[i, i]
+    T, n = y.shape[0], x0.shape[0]
+    e, s, X, Pd = np.empty(T), np.empty(T), np.empty((T, n)), np.empty((T, n))
+    _chain_filter(np.asarray(dt, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                  np.asarray(x0, dtype=np.float64), np.asarray(P0, dtype=np.float64),
+                  float(q), float(R), e, s, X, Pd)
     return e, s, X, Pd
+
+
+def chain_sums(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
+               ) -> tuple[float, float]:
+    """(sum ln s, sum e^2 / s) of :func:`chain_scan`'s filter, in one pass, nothing stored."""
+    n = x0.shape[0]
+    none, rows = np.empty(0), np.empty((0, n))
+    return _chain_filter(np.asarray(dt, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                         np.asarray(x0, dtype=np.float64), np.asarray(P0, dtype=np.float64),
+                         float(q), float(R), none, none, rows, rows)
 
 
 def kinematic_scan(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float
@@ -322,6 +379,12 @@ def filter_pass(dt: Array, y: Array, q: float, R: float, n: int = 2
     return e, s, X[:, VELOCITY].copy(), Pd[:, VELOCITY].copy()
 
 
+def filter_sums(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[float, float]:
+    """(sum ln s, sum e^2 / s) of :func:`filter_pass`'s innovations, in one pass."""
+    x, P = diffuse_start(dt, y, q, R, n)
+    return chain_sums(dt[n - 1:], y[n:], x, P, q, R)
+
+
 # -- the likelihood ----------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Stream:
@@ -354,8 +417,7 @@ class _Profile:
         """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r."""
         if u not in self._memo:
             r = math.exp(u) / self.stream.scale
-            e, s, _, _ = filter_pass(self.stream.dt, self.stream.y, r, 1.0, self.stream.n)
-            self._memo[u] = (float(np.sum(np.log(s))), float(np.sum(e * e / s)))
+            self._memo[u] = filter_sums(self.stream.dt, self.stream.y, r, 1.0, self.stream.n)
         return self._memo[u]
 
     def objective(self, u: float) -> float:
@@ -605,7 +667,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
     order = order[np.isfinite(y[order])]
     order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
     t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
-    dt = np.diff(t)
+    dt = np.diff(stamps[order]) / NS_PER_S  # from the integer steps: one dt, one float
     T = float(np.median(dt)) if len(dt) else 0.0
     return _Stream(t=t, dt=dt, y=y[order], T=T, n=n), (None if u is None else u[order])
 

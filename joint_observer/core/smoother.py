@@ -45,6 +45,11 @@ from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.base import dt_key
 from joint_observer.core.estimators.kalman import Kalman
+from joint_observer.core.estimators.kalman_step import (
+    predict_covariance,
+    predict_state,
+    update,
+)
 from joint_observer.core.model import DiscreteModel, LinearModel
 from joint_observer.core.state import VELOCITY
 
@@ -89,21 +94,19 @@ def split_segments(stamps: NDArray[np.int64], timeout_ns: int
 
 
 @njit
-def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Array,  # noqa: C901 - one compiled loop
+def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Array,
                  Qd: Array, R: float, P0: Array) -> tuple[Array, Array]:
     """The time-varying Kalman filter of one joint: filtered x (T, n) and P (T, n, n).
 
     ``y`` (T,) rad, ``u`` (T,) N m; ``step[k]`` is the row of ``Ad`` (K, n, n), ``Bd``
     (K, n) and ``Qd`` (K, n, n) for the step that ends at sample k, or -1 where a segment
-    starts (``x = [y, 0, ...]``, ``P = P0``); ``R`` rad^2. One loop over whole arrays, no
-    slices or calls: compiled, a view or a call costs more than the arithmetic of a step.
+    starts (``x = [y, 0, ...]``, ``P = P0``); ``R`` rad^2. The step is the Kalman filter's
+    own (:mod:`~joint_observer.core.estimators.kalman_step`, inlined: one compiled loop).
     """
     T, n = y.shape[0], P0.shape[0]
     X = np.empty((T, n))
     P = np.empty((T, n, n))
-    xp = np.empty(n)
-    Pp = np.empty((n, n))
-    FP = np.empty((n, n))
+    AP, IGC, W = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
     G = np.empty(n)
     for k in range(T):
         a = step[k]
@@ -112,30 +115,10 @@ def forward_pass(y: Array, u: Array, step: NDArray[np.int64], Ad: Array, Bd: Arr
             X[k, 0] = y[k]
             P[k] = P0
             continue
-        for i in range(n):
-            s = Bd[a, i] * u[k]
-            for m in range(n):
-                s += Ad[a, i, m] * X[k - 1, m]
-            xp[i] = s  # x- = Ad x + Bd u
-            for j in range(n):
-                s = 0.0
-                for m in range(n):
-                    s += Ad[a, i, m] * P[k - 1, m, j]
-                FP[i, j] = s
-        for i in range(n):
-            for j in range(n):
-                s = Qd[a, i, j]
-                for m in range(n):
-                    s += FP[i, m] * Ad[a, j, m]
-                Pp[i, j] = s  # P- = Ad P Ad' + Qd
-        S = Pp[0, 0] + R  # S = C P- C' + R
-        innovation = y[k] - xp[0]
-        for i in range(n):
-            G[i] = Pp[i, 0] / S  # G = P- C' S^-1
-            X[k, i] = xp[i] + G[i] * innovation  # x = x- + G (y - C x-)
-        for i in range(n):  # Joseph form with C = [1, 0, ...], written out:
-            for j in range(n):  # P = P- - G c' - c G' + G G' S, c = P- C'
-                P[k, i, j] = Pp[i, j] - G[i] * Pp[0, j] - Pp[i, 0] * G[j] + G[i] * G[j] * S
+        x, Pk = X[k], P[k]
+        predict_state(Ad[a], Bd[a], X[k - 1], u[k], x)  # x- = Ad x + Bd u
+        predict_covariance(Ad[a], Qd[a], 1.0, P[k - 1], AP, Pk)  # P- = Ad P Ad' + Qd
+        update(Pk, x, y[k] - x[0], Pk[0, 0] + R, R, True, G, IGC, W)
     return X, P
 
 

@@ -127,8 +127,14 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
         acf.set_xlabel('lag (samples)', fontsize=8)
         acf.legend(fontsize=7, loc='upper right')
         window = max(1, len(nu) // 50)
-        running = np.convolve(nu * nu, np.ones(window) / window, mode='valid')
-        nis.plot(running, color='tab:blue', lw=0.8, label=f'NIS, mean of {window} samples')
+        # the running mean by differences of the running sum (a convolution with a window
+        # of N / 50 costs N^2 / 50: minutes for an hour at 1 kHz), drawn at some 5000
+        # points (it is smooth over a window of N / 50: nothing is lost to the eye)
+        energy = np.concatenate([[0.0], np.cumsum(nu * nu)])
+        running = (energy[window:] - energy[:-window]) / window
+        every = max(1, len(running) // 5000)
+        nis.plot(np.arange(0, len(running), every), running[::every], color='tab:blue',
+                 lw=0.8, label=f'NIS, mean of {window} samples')
         nis.axhline(1.0, color='k', lw=0.8)
         lo, hi = nis_band(window)
         nis.axhspan(lo, hi, color='tab:green', alpha=0.2, label='95 % chi-square band')

@@ -20,6 +20,7 @@ that could be, or the schema's default, and its positions' spread as sigma (at l
 from __future__ import annotations
 
 import math
+import weakref
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -100,15 +101,29 @@ def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
     return np.concatenate([[True], np.diff(position) != 0])
 
 
+#: holdings() of the streams alive, by id: tune, its report and its parameters each ask
+_HOLDINGS: dict[int, tuple[Holding, ...]] = {}
+
+
 def holdings(stream: JointStream) -> tuple[Holding, ...]:
-    """Each joint's held samples (:func:`~joint_observer.core.identification.detect_holding`)."""
-    found = []
-    for j in range(len(stream.joints)):
-        y = stream.position[:, j]
-        finite = y[np.isfinite(y)]
-        step = quantization_step(finite) if len(finite) > 1 else None
-        found.append(detect_holding(stream.stamps, y, step))
-    return tuple(found)
+    """Each joint's held samples (:func:`~joint_observer.core.identification.detect_holding`).
+
+    Found once per stream (kept while the stream lives: its id is not reused before).
+    """
+    key = id(stream)
+    found = _HOLDINGS.get(key)
+    if found is None:
+        found = tuple(_holding(stream, j) for j in range(len(stream.joints)))
+        _HOLDINGS[key] = found
+        weakref.finalize(stream, _HOLDINGS.pop, key, None)
+    return found
+
+
+def _holding(stream: JointStream, j: int) -> Holding:
+    y = stream.position[:, j]
+    finite = y[np.isfinite(y)]
+    step = quantization_step(finite) if len(finite) > 1 else None
+    return detect_holding(stream.stamps, y, step)
 
 
 def holding_report(stream: JointStream) -> str:

@@ -9,8 +9,10 @@ node runs it over one message per call through ``Kalman.update``; replay runs it
 whole stream (:meth:`~joint_observer.core.pipeline.ObserverPipeline.process_arrays`): the
 very same code, so a replay's floats are the node's to the bit, whatever the stream's
 length. Every sum runs in one fixed order (no BLAS, no reassociation, no fused
-multiply-add), the same compiled or interpreted and on any CPU. (The step is not a
-function of its own: a compiled call with some thirty arrays costs more than the step.)
+multiply-add), the same compiled or interpreted and on any CPU. The arithmetic of a
+joint's step is :mod:`.kalman_step`'s, inlined (the smoother's forward pass and the
+identification's scan take the same); the loop, the tables and the rules around it are
+here (a compiled call with some thirty arrays would cost more than the step).
 
 It reads and writes these arrays, owned by the filter:
 
@@ -39,6 +41,12 @@ from numpy.typing import NDArray
 from joint_observer.core.compiled import njit
 from joint_observer.core.estimators.base import dt_key
 from joint_observer.core.estimators.gate import REINITIALIZED, REJECTED, judge_joints
+from joint_observer.core.estimators.kalman_step import (
+    correct_state,
+    predict_covariance,
+    predict_state,
+    update,
+)
 
 Array = NDArray[np.float64]
 Ints = NDArray[np.int64]
@@ -92,24 +100,6 @@ def _finite(x: Array, P: Array) -> bool:
                 if not np.isfinite(P[i, r, c]):
                     return False
     return True
-
-
-@njit(inline='always')
-def _joseph(IGC: Array, Pi: Array, gain: Array, Ri: float, T: Array) -> None:
-    """Pi = IGC Pi IGC' + gain gain' Ri in place, through T (n, n)."""
-    n = Pi.shape[0]
-    for r in range(n):
-        for c in range(n):
-            acc = IGC[r, 0] * Pi[0, c]
-            for k in range(1, n):
-                acc += IGC[r, k] * Pi[k, c]
-            T[r, c] = acc
-    for r in range(n):
-        for c in range(n):
-            acc = T[r, 0] * IGC[c, 0]
-            for k in range(1, n):
-                acc += T[r, k] * IGC[c, k]
-            Pi[r, c] = acc + gain[r] * gain[c] * Ri
 
 
 @njit(inline='always')
@@ -211,11 +201,7 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         if steady and design[slot] == DESIGN_UNKNOWN and settling:
             return k, NEED_DESIGN
         for i in range(N):  # x- = Ad x + Bd u
-            for r in range(n):
-                acc = Ad[slot, i, r, 0] * x[i, 0]
-                for c in range(1, n):
-                    acc += Ad[slot, i, r, c] * x[i, c]
-                x_new[i, r] = acc + Bd[slot, i, r] * U[k, i]
+            predict_state(Ad[slot, i], Bd[slot, i], x[i], U[k, i], x_new[i])
             runs_new[i] = runs[i]
             rejected[i] = False
             reinitialized[i] = False
@@ -235,8 +221,8 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
         if steady_step and verdict <= 0:  # the steady state's gain and covariance
             finite = True
             for i in range(N):
+                correct_state(x_new[i], G_ss[slot, i], nu[i])
                 for r in range(n):
-                    x_new[i, r] += G_ss[slot, i, r] * nu[i]
                     finite = finite and np.isfinite(x_new[i, r])
             flags_new[SETTLED], flags_new[RUN], flags_new[LAST_DT] = key, run_new, key
             if not finite:
@@ -249,20 +235,9 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
                     runs[i] = runs_new[i]
             code = 0
         else:
-            for i in range(N):  # the exact step: P- = Ad P Ad' + Qd
-                for r in range(n):
-                    for c in range(n):
-                        acc = Ad[slot, i, r, 0] * P[i, 0, c]
-                        for m in range(1, n):
-                            acc += Ad[slot, i, r, m] * P[i, m, c]
-                        AP[r, c] = acc
-                for r in range(n):
-                    for c in range(n):
-                        acc = AP[r, 0] * Ad[slot, i, c, 0]
-                        for m in range(1, n):
-                            acc += AP[r, m] * Ad[slot, i, c, m]
-                        P_new[i, r, c] = acc + (Qd[slot, i, r, c] * mode[i, Q_SCALE]
-                                                if adapt else Qd[slot, i, r, c])
+            for i in range(N):  # the exact step: P- = Ad P Ad' + Qd (times q's scale)
+                predict_covariance(Ad[slot, i], Qd[slot, i],
+                                   mode[i, Q_SCALE] if adapt else 1.0, P[i], AP, P_new[i])
             settled_new = -1
             code = 0
             if hy:
@@ -275,16 +250,9 @@ def kalman_run(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - the arrays, 
                         if held[i]:
                             runs_new[i] = runs[i]
                 code = max(verdict, 0)
-                for i in range(N):
-                    for r in range(n):  # G = P- C' S^-1, 0 for a rejected joint
-                        gain[r] = 0.0 if rejected[i] or held[i] else P_new[i, r, 0] / S[i]
-                    for r in range(n):  # I - G C, C = [1, 0, ...]
-                        for c in range(n):
-                            IGC[r, c] = (1.0 if r == c else 0.0) - (gain[r] if c == 0 else 0.0)
-                    # Joseph form: P = (I - G C) P- (I - G C)' + G R G'
-                    _joseph(IGC, P_new[i], gain, R[i], T_work)
-                    for r in range(n):  # x = x- + G (y - C x-)
-                        x_new[i, r] += gain[r] * nu[i]
+                for i in range(N):  # G = 0 for a rejected or held joint; Joseph form
+                    update(P_new[i], x_new[i], nu[i], S[i], R[i], not (rejected[i] or held[i]),
+                           gain, IGC, T_work)
                     if reinitialized[i]:  # x = [y, 0, ...], P = P0, as at a reset
                         for r in range(n):
                             x_new[i, r] = Y[k, i] if r == 0 else 0.0

@@ -1,0 +1,104 @@
+"""The Kalman step of one joint, compiled once and inlined where a filter runs.
+
+Three forward filters take it: the node's and replay's kernel
+(:func:`~joint_observer.core.estimators.kalman_kernel.kalman_run`), the smoother's forward
+pass (:func:`joint_observer.core.smoother.forward_pass`) and the identification's
+likelihood scan (:func:`joint_observer.core.identification.chain_scan`). Each is one
+compiled loop over a stream; these functions are inlined into it (``inline='always'``: no
+call is made, the loop stays one compiled body), so the three filters do the same
+arithmetic in the same order, the kernel's (every sum in one fixed order, no fused
+multiply-add: a bag replays bit for bit on any CPU, see :mod:`joint_observer.core.exact`).
+
+One joint of n states, a scalar reading ``y = C x + v`` with ``C = [1, 0, ...]``::
+
+    x- = Ad x + Bd u                      predict_state
+    P- = Ad P Ad' + s Qd                  predict_covariance (s: the scale of Qd, 1 fixed)
+    S  = P-[0, 0] + R,   nu = y - x-[0]   (the caller: it judges nu before fusing it)
+    G  = P- C' / S (0 where not fused)    update: Joseph form,
+    P  = (I - G C) P- (I - G C)' + G R G'
+    x  = x- + G nu                        correct_state
+
+The arguments are one joint's arrays (views of the caller's tables and state).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from joint_observer.core.compiled import njit
+
+Array = NDArray[np.float64]
+
+
+@njit(inline='always')
+def predict_state(Ad: Array, Bd: Array, x: Array, u: float, out: Array) -> None:
+    """out = Ad x + Bd u: Ad (n, n), Bd (n,), x (n,), out (n,) (not x)."""
+    n = x.shape[0]
+    for r in range(n):
+        acc = Ad[r, 0] * x[0]
+        for c in range(1, n):
+            acc += Ad[r, c] * x[c]
+        out[r] = acc + Bd[r] * u
+
+
+@njit(inline='always')
+def predict_covariance(Ad: Array, Qd: Array, scale: float, P: Array, AP: Array, out: Array
+                       ) -> None:
+    """out = (Ad P) Ad' + Qd scale: all (n, n), through AP (n, n); out is not P."""
+    n = P.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = Ad[r, 0] * P[0, c]
+            for m in range(1, n):
+                acc += Ad[r, m] * P[m, c]
+            AP[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = AP[r, 0] * Ad[c, 0]
+            for m in range(1, n):
+                acc += AP[r, m] * Ad[c, m]
+            out[r, c] = acc + Qd[r, c] * scale
+
+
+@njit(inline='always')
+def joseph(IGC: Array, P: Array, gain: Array, R: float, T: Array) -> None:
+    """P = IGC P IGC' + gain gain' R in place, through T (n, n)."""
+    n = P.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = IGC[r, 0] * P[0, c]
+            for k in range(1, n):
+                acc += IGC[r, k] * P[k, c]
+            T[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = T[r, 0] * IGC[c, 0]
+            for k in range(1, n):
+                acc += T[r, k] * IGC[c, k]
+            P[r, c] = acc + gain[r] * gain[c] * R
+
+
+@njit(inline='always')
+def correct_state(x: Array, gain: Array, nu: float) -> None:
+    """x = x- + G nu in place (x holds x-)."""
+    for r in range(x.shape[0]):
+        x[r] += gain[r] * nu
+
+
+@njit(inline='always')
+def update(P: Array, x: Array, nu: float, S: float, R: float, fuse: bool, gain: Array,  # noqa: PLR0917 - the step's arrays, by position
+           IGC: Array, T: Array) -> None:
+    """The measurement update in place: P holds P-, x holds x-; gain (n,), IGC, T (n, n).
+
+    ``S = P-[0, 0] + R`` and ``nu = y - x-[0]`` are the caller's; where not ``fuse`` (a
+    reading rejected or held) G = 0: P stays P- (through the same Joseph arithmetic), x x-.
+    """
+    n = P.shape[0]
+    for r in range(n):  # G = P- C' S^-1, 0 where the reading is not fused
+        gain[r] = P[r, 0] / S if fuse else 0.0
+    for r in range(n):  # I - G C, C = [1, 0, ...]
+        for c in range(n):
+            IGC[r, c] = (1.0 if r == c else 0.0) - (gain[r] if c == 0 else 0.0)
+    joseph(IGC, P, gain, R, T)
+    correct_state(x, gain, nu)
