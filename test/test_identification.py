@@ -121,6 +121,33 @@ def test_compiled_filter_equals_the_packages_kalman_on_a_jittered_stream():
                                    err_msg=name)
 
 
+@pytest.mark.parametrize('dt_steps', [[1_000_000], [1_000_000, 2_000_000, 1_000_000]],
+                         ids=['one dt', 'dt changes'])
+@pytest.mark.parametrize(('q', 'n'), [(1e3, 2), (4e9, 2), (1e5, 3)])
+def test_the_scan_that_stops_stepping_a_repeating_covariance_gives_the_full_scans_floats(
+        dt_steps, q, n):
+    # at a constant dt the covariance settles on a fixed point or a short cycle in its last
+    # bits; the scan then steps the state alone: no float may change by it (cycle = T + 1
+    # never sees a repeat, so that scan steps the covariance every time)
+    rng = np.random.default_rng([5, n])
+    T = 3000
+    dt = np.repeat(np.array(dt_steps) / 1e9, T // len(dt_steps))
+    y = np.cumsum(np.cumsum(rng.standard_normal(len(dt)))) * 1e-6
+    x0, P0 = np.zeros(n), np.eye(n)
+
+    def scan(cycle):
+        e, s, X, Pd = (np.empty(len(y)), np.empty(len(y)), np.empty((len(y), n)),
+                       np.empty((len(y), n)))
+        sums = ident._chain_filter(dt, y, x0, P0, q, 1.0, e, s, X, Pd, cycle)
+        return sums, e, s, X, Pd
+
+    for short, full in zip(scan(ident.CYCLE), scan(len(y) + 1), strict=True):
+        np.testing.assert_array_equal(short, full)
+    e, s, _, _ = ident.chain_scan(dt, y, x0, P0, q, 1.0)
+    L, M = ident.chain_sums(dt, y, x0, P0, q, 1.0)
+    np.testing.assert_allclose([L, M], [np.sum(np.log(s)), np.sum(e * e / s)], rtol=1e-12)
+
+
 # -- the accuracy grid -------------------------------------------------------------------
 def test_the_bound_calls_the_issues_example_inseparable_and_a_plain_case_separable():
     assert theory(1e-4, 1e3, 100.0) == 'not'  # noise 1e-4 of the second-difference variance

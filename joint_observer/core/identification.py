@@ -34,7 +34,7 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman, white_acceleration_noise
+from joint_observer.core.design import steady_state_kalman
 from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators.kalman_step import (
@@ -43,7 +43,6 @@ from joint_observer.core.estimators.kalman_step import (
     predict_state,
     update,
 )
-from joint_observer.core.model import discretize_process_noise
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.state import ACCELERATION, VELOCITY
@@ -189,7 +188,8 @@ CYCLE = 12
 
 @njit
 def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0913, PLR0917 - one loop, compiled whole
-                  e: Array, s: Array, X: Array, Pd: Array) -> tuple[float, float]:
+                  e: Array, s: Array, X: Array, Pd: Array, cycle: int = CYCLE
+                  ) -> tuple[float, float]:
     """:func:`chain_scan`'s filter; writes e, s, X, Pd where they have rows (or none).
 
     Returns (sum ln s, sum e^2 / s), each summed with Kahan's compensation (3.6 M terms
@@ -198,7 +198,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     The step is :mod:`~joint_observer.core.estimators.kalman_step`'s. The covariance does
     not depend on the readings: at a constant dt it settles, in floats, on a fixed point or
     a short cycle (the last bits alternate). Where step k leaves P exactly (bit for bit) as
-    step k - m left it (m = :data:`CYCLE`: a cycle of any length that divides it), and the
+    step k - m left it (m = ``cycle``: a cycle of any length that divides it), and the
     last m steps had one dt, every later step at that dt repeats the P-, S and G of the
     step m before; they are kept (step k's in slot k mod m) and only the state is stepped,
     the same floats without the covariance's arithmetic, until the dt changes.
@@ -220,7 +220,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     hp = np.ones(2 * n)  # h^0 .. h^(2n-1)
     x, xp = x0.copy(), np.empty(n)
     # step k's filtered P, gain and S in slot k mod m (P0 is step -1's)
-    m_ = CYCLE
+    m_ = cycle
     Ph, G, Ss = np.full((m_, n, n), np.nan), np.zeros((m_, n)), np.zeros(m_)
     Ph[m_ - 1] = P0
     Pp = np.empty((n, n))
@@ -339,6 +339,17 @@ def _chain(n: int, h: float) -> Array:
                       for j in range(n)] for i in range(n)])
 
 
+def _chain_noise(n: int, h: float, q: float) -> Array:
+    """Qd of the n-integrator chain over h (s), white noise of intensity q on its last state.
+
+    Van Loan's integral in closed form: ``Qd[i, j] = q h^(a+b+1) / (a! b! (a+b+1))``,
+    ``a = n-1-i``, ``b = n-1-j`` (as :func:`chain_scan` steps it).
+    """
+    return np.array([[q * h ** (2 * n - 1 - i - j) / (math.factorial(n - 1 - i)
+                      * math.factorial(n - 1 - j) * (2 * n - 1 - i - j)) for j in range(n)]
+                     for i in range(n)])
+
+
 def diffuse_start(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[Array, Array]:
     """The state at y[n-1] and its covariance given only y[0..n-1] (no prior on the state).
 
@@ -353,12 +364,10 @@ def diffuse_start(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[
     t = np.concatenate([[0.0], np.cumsum(dt[:n - 1])])
     t = t - t[-1]  # time from the reference sample, <= 0
     H = np.stack([_chain(n, float(tk))[0] for tk in t])
-    A = np.eye(n, k=1)
-    Q = white_acceleration_noise(q, n)  # white noise on the chain's last state
     # eta_k = C Ad(t_k - t_(j+1)) w_j summed over the steps j >= k, plus v_k
     cov = R * np.eye(n)
     for j in range(n - 1):
-        Qd = discretize_process_noise(A, Q, float(t[j + 1] - t[j]))
+        Qd = _chain_noise(n, float(t[j + 1] - t[j]), q)
         a = np.stack([_chain(n, float(t[k] - t[j + 1]))[0] if k <= j else np.zeros(n)
                       for k in range(n)])
         cov += a @ Qd @ a.T
@@ -406,18 +415,28 @@ class _Stream:
 
 
 class _Profile:
-    """The concentrated likelihood of a stream as a function of u = ln(r T^(2n-1))."""
+    """The concentrated likelihood of a stream as a function of u = ln(r T^(2n-1)).
 
-    def __init__(self, stream: _Stream) -> None:
+    Of the whole stream, or of ``blocks`` of it ((start, stop) sample ranges, each from its
+    own diffuse start: the blocks' likelihoods add).
+    """
+
+    def __init__(self, stream: _Stream, blocks: list[tuple[int, int]] | None = None) -> None:
         self.stream = stream
-        self.N = len(stream.y) - stream.n
+        self.blocks = [(0, len(stream.y))] if blocks is None else blocks
+        self.N = sum(stop - start - stream.n for start, stop in self.blocks)
         self._memo: dict[float, tuple[float, float]] = {}
 
     def sums(self, u: float) -> tuple[float, float]:
         """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r."""
         if u not in self._memo:
             r = math.exp(u) / self.stream.scale
-            self._memo[u] = filter_sums(self.stream.dt, self.stream.y, r, 1.0, self.stream.n)
+            L, M = 0.0, 0.0
+            for start, stop in self.blocks:
+                dL, dM = filter_sums(self.stream.dt[start:stop - 1], self.stream.y[start:stop],
+                                     r, 1.0, self.stream.n)
+                L, M = L + dL, M + dM
+            self._memo[u] = (L, M)
         return self._memo[u]
 
     def objective(self, u: float) -> float:
@@ -486,6 +505,60 @@ def _search(profile: _Profile, u0: float) -> float:
                                             options={'xatol': 1e-5})
     u = float(result.x)
     return u if profile.objective(u) <= values[best] else grid[best]
+
+
+#: a stream of more samples than this is searched on a subset first: SUBSET_BLOCKS blocks
+#: spread evenly over it, SUBSET_SAMPLES samples in all (see :func:`_search_long`)
+SUBSET_FROM = 400_000
+SUBSET_SAMPLES = 100_000
+SUBSET_BLOCKS = 10
+#: Newton's steps on the whole stream's profile: central differences over NEWTON_H in u,
+#: done when a step is below NEWTON_TOL, at most NEWTON_STEPS of them
+NEWTON_H = 0.01
+NEWTON_TOL = 1e-5
+NEWTON_STEPS = 6
+
+
+def _search_long(profile: _Profile, u0: float) -> float:
+    """The u that minimizes the whole stream's profile, searched on a subset first.
+
+    A stream of at most SUBSET_FROM samples is searched whole (:func:`_search`). A longer
+    one: the search runs on SUBSET_BLOCKS blocks spread evenly over it (SUBSET_SAMPLES in
+    all: the same noise, a tenth or less of the cost), and from the subset's optimum
+    Newton's method on the whole stream's profile (central differences over NEWTON_H)
+    finds the whole stream's own, until a step is below NEWTON_TOL (the whole search's
+    own tolerance; the central differences move the optimum by about NEWTON_H^2 / 6 times
+    the profile's third over its second derivative, 2e-5 in ln r, against a standard
+    error of 4e-3 on the hour at 1 kHz). The subset only picks the start: the answer is
+    the whole log's optimum, where a check on the whole log settles. Where the
+    subset cannot separate q from sigma, or Newton's method does not settle (a profile not
+    convex there), the whole stream is searched as a short one is.
+    """
+    stream = profile.stream
+    if profile.N <= SUBSET_FROM:
+        return _search(profile, u0)
+    size = SUBSET_SAMPLES // SUBSET_BLOCKS
+    starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
+    subset = _Profile(stream, [(int(a), int(a) + size) for a in starts])
+    u = _search(subset, u0)
+    se_q, se_sigma = _standard_errors(subset, u)
+    lo, hi = LOG_RHO_BOUNDS
+    if (se_q is None or se_sigma is None or se_q > MAX_SE_LOG_Q
+            or se_sigma > MAX_SE_LOG_SIGMA):
+        return _search(profile, u0)
+    h = NEWTON_H
+    for _ in range(NEWTON_STEPS):
+        if not lo + h <= u <= hi - h:
+            break
+        fm, f0, fp = (profile.objective(u + k * h) for k in (-1, 0, 1))
+        rise = fm + fp - 2.0 * f0
+        if not rise > 0:
+            break
+        step = h * (fm - fp) / (2.0 * rise)
+        if abs(step) < NEWTON_TOL:
+            return u + step
+        u += max(min(step, 10 * h), -10 * h)
+    return _search(profile, u0)
 
 
 def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float | None]:
@@ -797,7 +870,7 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     if n == 2:
         q0, sigma2_0 = moment_estimate(stream)
         rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
-    u_best = _search(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
+    u_best = _search_long(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
     se_q, se_sigma = _standard_errors(profile, u_best)
