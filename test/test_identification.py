@@ -148,6 +148,35 @@ def test_the_scan_that_stops_stepping_a_repeating_covariance_gives_the_full_scan
     np.testing.assert_allclose([L, M], [np.sum(np.log(s)), np.sum(e * e / s)], rtol=1e-12)
 
 
+@pytest.mark.parametrize(('sigma', 'q', 'jitter', 'fallback'), [
+    (1e-3, 10.0, False, False), (1e-4, 10.0, True, False), (1e-4, 1000.0, True, True)])
+def test_a_long_stream_searched_from_a_subset_gets_the_whole_searchs_answer(
+        monkeypatch, sigma, q, jitter, fallback):
+    # the long-stream path (a subset's search, then Newton's method on the whole profile),
+    # made to run on 30 000 samples; the whole search is the reference. Where the subset
+    # does not separate q from sigma (se of ln sigma 0.08 on its 5 000 samples, the third
+    # case), the whole stream is searched after it
+    rng = np.random.default_rng([23, int(jitter)])
+    stamps = (jittered_stamps(1000.0, 30.0, rng) if jitter
+              else np.arange(30_000, dtype=np.int64) * 1_000_000)
+    position, _ = white_acceleration_path(stamps, q, rng)
+    y = position + sigma * rng.standard_normal(len(position))
+    whole = ident.identify_joint(stamps, y)
+    monkeypatch.setattr(ident, 'SUBSET_FROM', 20_000)
+    monkeypatch.setattr(ident, 'SUBSET_SAMPLES', 5_000)
+    searched = []
+    monkeypatch.setattr(ident, '_search', lambda profile, u0: searched.append(profile.N)
+                        or _search(profile, u0))
+    long = ident.identify_joint(stamps, y)
+    subset = 5_000 - 2 * ident.SUBSET_BLOCKS
+    assert searched == ([subset, len(y) - 2] if fallback else [subset])
+    assert abs(math.log(long.q / whole.q)) <= 0.01 * whole.se_log_q
+    assert abs(math.log(long.sigma / whole.sigma)) <= 0.01 * whole.se_log_sigma
+
+
+_search = ident._search
+
+
 # -- the accuracy grid -------------------------------------------------------------------
 def test_the_bound_calls_the_issues_example_inseparable_and_a_plain_case_separable():
     assert theory(1e-4, 1e3, 100.0) == 'not'  # noise 1e-4 of the second-difference variance
