@@ -16,7 +16,8 @@ peak RSS (``ru_maxrss`` from ``wait4``) are printed, with their ratio to ``repla
 of main) runs every command with that code too (``PYTHONPATH=SRC``), in alternation with
 this checkout's in the same round; ``--rounds`` repeats the rounds (the machine is shared:
 the load average is printed before each command). The commands' outputs go to a temporary
-directory. ``--only`` runs a subset of the commands by name.
+directory. ``--only`` runs a subset of the commands by name, ``--after-only`` some of
+them with this checkout's code alone.
 """
 
 from __future__ import annotations
@@ -77,6 +78,8 @@ def main() -> None:
     p.add_argument('--before', type=Path, help='a source tree to compare with (PYTHONPATH)')
     p.add_argument('--rounds', type=int, default=1)
     p.add_argument('--only', nargs='+', choices=list(COMMANDS), help='these commands only')
+    p.add_argument('--after-only', nargs='+', default=[], choices=list(COMMANDS),
+                   help="these commands with this checkout's code only (not --before's)")
     args = p.parse_args()
     header('offline commands at scale: tune, replay, smooth with and without a config')
     names = [BASELINE, *(n for n in (args.only or COMMANDS) if n != BASELINE)]
@@ -92,6 +95,8 @@ def main() -> None:
         for round_ in range(args.rounds):
             for name in names:
                 for code, source in codes:
+                    if code == 'before' and name in args.after_only:
+                        continue
                     out = Path(tmp) / f'out_{code}'
                     out.mkdir(exist_ok=True)
                     command = [a.format(log=log, config=config, out=out) for a in COMMANDS[name]]
