@@ -1,4 +1,4 @@
-"""The offline commands at scale, each a process: tune, replay and smooth, with and without a config.
+"""The offline commands at scale, each a process: tune, replay, smooth, with and without a config.
 
 On the log of :mod:`replay_scale` (1 h, 1 kHz, 7 joints, 3.6 M messages, 1.2 GB; generated
 and written here, or ``--log DIR`` an existing one with its ``observer.yaml`` beside it),
@@ -33,9 +33,11 @@ from _common import REPO_ROOT, figure, header, parser
 
 #: name -> the command's arguments after ``joint-observer`` ({log}, {config}, {out})
 COMMANDS: dict[str, list[str]] = {
-    'replay --config -o': ['replay', '{log}', '--config', '{config}', '-o', '{out}/estimates', '--force'],
+    'replay --config -o': ['replay', '{log}', '--config', '{config}', '-o', '{out}/estimates',
+                           '--force'],
     'replay -o (no config)': ['replay', '{log}', '-o', '{out}/estimates', '--force'],
-    'smooth --config': ['smooth', '{log}', '--config', '{config}', '--png', '{out}/s.png', '--force'],
+    'smooth --config': ['smooth', '{log}', '--config', '{config}', '--png', '{out}/s.png',
+                        '--force'],
     'smooth (no config)': ['smooth', '{log}', '--png', '{out}/s.png', '--force'],
     'tune -o': ['tune', '{log}', '-o', '{out}/tuned.yaml', '--force'],
 }
@@ -74,7 +76,7 @@ def main() -> None:
     """Run the rounds and print a figure line per command and code."""
     p = parser(__doc__.splitlines()[0])
     p.add_argument('--seconds', type=float, default=3600.0, help='log length (s), default 1 h')
-    p.add_argument('--log', type=Path, help="an existing log (its observer.yaml beside it)")
+    p.add_argument('--log', type=Path, help='an existing log (its observer.yaml beside it)')
     p.add_argument('--before', type=Path, help='a source tree to compare with (PYTHONPATH)')
     p.add_argument('--rounds', type=int, default=1)
     p.add_argument('--only', nargs='+', choices=list(COMMANDS), help='these commands only')

@@ -16,14 +16,18 @@ import pytest
 
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.estimators import kalman_kernel as kk
+from joint_observer.core.estimators import kalman_kernel
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
-from joint_observer.core.filler import VelocityFiller
-from joint_observer.core.identification import HELD_MIN_FRACTION, detect_holding, identify_joint
+from joint_observer.core.identification.noise import (
+    HELD_MIN_FRACTION,
+    detect_holding,
+    identify_joint,
+)
 from joint_observer.core.models.base import continuous_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
-from joint_observer.core.pipeline import ObserverPipeline
-from joint_observer.core.simulation import jittered_stamps, quantize
+from joint_observer.core.plant.simulation import jittered_stamps, quantize
+from joint_observer.core.stream.filler import VelocityFiller
+from joint_observer.core.stream.pipeline import ObserverPipeline
 
 GLITCH = 1.43274
 
@@ -143,8 +147,8 @@ def test_the_options_default_off_and_build_the_filter_they_name():
     f = Kalman.from_config(config)
     assert f.adaptation == Adaptation(5.0, 10.0)
     assert f.held_samples
-    assert f._limits[kk.ALPHA] == 0.2
-    assert f._limits[kk.SCALE_MIN] == 0.1
+    assert f._limits[kalman_kernel.ALPHA] == 0.2
+    assert f._limits[kalman_kernel.SCALE_MIN] == 0.1
 
 
 # -- held samples --------------------------------------------------------------------------

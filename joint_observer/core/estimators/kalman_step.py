@@ -2,8 +2,8 @@
 
 Three forward filters take it: the node's and replay's kernel
 (:func:`~joint_observer.core.estimators.kalman_kernel.kalman_run`), the smoother's forward
-pass (:func:`joint_observer.core.smoother.forward_pass`) and the identification's
-likelihood scan (:func:`joint_observer.core.identification.chain_scan`). Each is one
+pass (:func:`joint_observer.core.smoothing.rts.forward_pass`) and the identification's
+likelihood scan (:func:`joint_observer.core.identification.noise.chain_scan`). Each is one
 compiled loop over a stream; these functions are inlined into it (``inline='always'``: no
 call is made, the loop stays one compiled body), so the three filters do the same
 arithmetic in the same order, the kernel's (every sum in one fixed order, no fused
@@ -33,7 +33,7 @@ Array = NDArray[np.float64]
 
 @njit(inline='always')
 def predict_state(Ad: Array, Bd: Array, x: Array, u: float, out: Array) -> None:
-    """out = Ad x + Bd u: Ad (n, n), Bd (n,), x (n,), out (n,) (not x)."""
+    """Out = Ad x + Bd u: Ad (n, n), Bd (n,), x (n,), out (n,) (not x)."""
     n = x.shape[0]
     for r in range(n):
         acc = Ad[r, 0] * x[0]
@@ -45,7 +45,7 @@ def predict_state(Ad: Array, Bd: Array, x: Array, u: float, out: Array) -> None:
 @njit(inline='always')
 def predict_covariance(Ad: Array, Qd: Array, scale: float, P: Array, AP: Array, out: Array
                        ) -> None:
-    """out = (Ad P) Ad' + Qd scale: all (n, n), through AP (n, n); out is not P."""
+    """Out = (Ad P) Ad' + Qd scale: all (n, n), through AP (n, n); out is not P."""
     n = P.shape[0]
     for r in range(n):
         for c in range(n):
@@ -81,7 +81,7 @@ def joseph(IGC: Array, P: Array, gain: Array, R: float, T: Array) -> None:
 
 @njit(inline='always')
 def correct_state(x: Array, gain: Array, nu: float) -> None:
-    """x = x- + G nu in place (x holds x-)."""
+    """X = x- + G nu in place (x holds x-)."""
     for r in range(x.shape[0]):
         x[r] += gain[r] * nu
 

@@ -19,8 +19,8 @@ starts at rho = 1 and lets the search widen).
 
 Where effort u (N m) is recorded, damping d (1/s) and gain b (rad/s^2 per N m) of
 ``q'' = -d q' + b u + w`` are fitted by least squares on windowed integrals of positions
-(:func:`joint_observer.core.dynamics_fit.identify_dynamics`). Every figure is finite:
-what cannot be identified is None, with the reason.
+(:func:`joint_observer.core.identification.dynamics.identify_dynamics`). Every figure is
+finite: what cannot be identified is None, with the reason.
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
-from joint_observer.core.design import steady_state_kalman
-from joint_observer.core.dynamics_fit import Dynamics, identify_dynamics
 from joint_observer.core.errors import JointObserverError
 from joint_observer.core.estimators.kalman_step import (
     correct_state,
@@ -43,6 +41,8 @@ from joint_observer.core.estimators.kalman_step import (
     predict_state,
     update,
 )
+from joint_observer.core.identification.dynamics import Dynamics, identify_dynamics
+from joint_observer.core.linear.design import steady_state_kalman
 from joint_observer.core.models.base import JointModel
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.state import ACCELERATION, VELOCITY
@@ -187,7 +187,7 @@ CYCLE = 12
 
 
 @njit
-def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0913, PLR0917 - one loop, compiled whole
+def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0915, PLR0917 - one loop, compiled whole
                   e: Array, s: Array, X: Array, Pd: Array, cycle: int = CYCLE
                   ) -> tuple[float, float]:
     """:func:`chain_scan`'s filter; writes e, s, X, Pd where they have rows (or none).
@@ -259,7 +259,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
         x, xp = xp, x
         h_last = h
         S = Ss[now]
-        if S != S_logged:
+        if S_logged != S:
             S_logged, log_S = S, math.log(S)
         term = log_S - L_c  # Kahan: L += ln S, M += e^2 / S
         total = L + term
@@ -661,7 +661,7 @@ def predicted_std(q: float, sigma: float, dt: float, model: JointModel | None = 
     """sqrt(diag(P)) (rad, rad/s, ...) of the steady-state Kalman filter at dt (s).
 
     ``model`` (default the white-acceleration one), zoh, Van Loan Qd and the DARE
-    (:func:`~joint_observer.core.design.steady_state_kalman`); q the model's noise
+    (:func:`~joint_observer.core.linear.design.steady_state_kalman`); q the model's noise
     intensity, sigma in rad, both > 0.
     """
     model = WhiteAcceleration() if model is None else model
