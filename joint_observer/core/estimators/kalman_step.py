@@ -43,40 +43,40 @@ def predict_state(Ad: Array, Bd: Array, x: Array, u: float, out: Array) -> None:
 
 
 @njit(inline='always')
+def _sandwich(A: Array, M: Array, T: Array, out: Array) -> None:
+    """Write (A M) A' to out through T (n, n), each sum from its first term on; out may be M."""
+    n = M.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = A[r, 0] * M[0, c]
+            for m in range(1, n):
+                acc += A[r, m] * M[m, c]
+            T[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = T[r, 0] * A[c, 0]
+            for m in range(1, n):
+                acc += T[r, m] * A[c, m]
+            out[r, c] = acc
+
+
+@njit(inline='always')
 def predict_covariance(Ad: Array, Qd: Array, scale: float, P: Array, AP: Array, out: Array
                        ) -> None:
-    """Out = (Ad P) Ad' + Qd scale: all (n, n), through AP (n, n); out is not P."""
-    n = P.shape[0]
-    for r in range(n):
-        for c in range(n):
-            acc = Ad[r, 0] * P[0, c]
-            for m in range(1, n):
-                acc += Ad[r, m] * P[m, c]
-            AP[r, c] = acc
-    for r in range(n):
-        for c in range(n):
-            acc = AP[r, 0] * Ad[c, 0]
-            for m in range(1, n):
-                acc += AP[r, m] * Ad[c, m]
-            out[r, c] = acc + Qd[r, c] * scale
+    """Write (Ad P) Ad' + Qd scale to out: all (n, n), through AP (n, n); out is not P."""
+    _sandwich(Ad, P, AP, out)
+    for r in range(P.shape[0]):
+        for c in range(P.shape[0]):
+            out[r, c] += Qd[r, c] * scale
 
 
 @njit(inline='always')
 def joseph(IGC: Array, P: Array, gain: Array, R: float, T: Array) -> None:
     """P = IGC P IGC' + gain gain' R in place, through T (n, n)."""
-    n = P.shape[0]
-    for r in range(n):
-        for c in range(n):
-            acc = IGC[r, 0] * P[0, c]
-            for k in range(1, n):
-                acc += IGC[r, k] * P[k, c]
-            T[r, c] = acc
-    for r in range(n):
-        for c in range(n):
-            acc = T[r, 0] * IGC[c, 0]
-            for k in range(1, n):
-                acc += T[r, k] * IGC[c, k]
-            P[r, c] = acc + gain[r] * gain[c] * R
+    _sandwich(IGC, P, T, P)
+    for r in range(P.shape[0]):
+        for c in range(P.shape[0]):
+            P[r, c] += gain[r] * gain[c] * R
 
 
 @njit(inline='always')
