@@ -75,10 +75,10 @@ LARGEST = float(np.finfo(np.float64).max)
 
 
 def _kernel_hash() -> str:
-    """A hash of the sources the compiled step inlines (the kernel, its gate, dt_key)."""
+    """A hash of the sources the compiled step inlines (the kernel, its step, gate, dt_key)."""
     here = Path(kk.__file__).parent
     digest = hashlib.sha256()
-    for name in ('kalman_kernel.py', 'gate.py', 'base.py'):
+    for name in ('kalman_kernel.py', 'kalman_step.py', 'gate.py', 'base.py'):
         digest.update((here / name).read_bytes())
     digest.update(Path(__file__).read_bytes())
     return digest.hexdigest()
