@@ -1,8 +1,9 @@
 """The layers of joint_observer and which way their imports go.
 
 - **ROS-free**: ``core`` (the math), ``bags`` (rosbag2 through rosbags and mcap), ``offline``
-  (replay, figures, plots, verdict of a recorded run), ``qos`` and ``cdr`` never import
-  rclpy or a ROS message package; ``core`` not the bag libraries either.
+  (replay, figures, plots, verdict of a recorded run), ``qos``, ``cdr`` and ``fused`` (a
+  node's message in one compiled call: CDR bytes in, CDR bytes out) never import rclpy or a
+  ROS message package; ``core`` and ``fused`` not the bag libraries either.
 - **Downhill**: ``core`` <- ``cdr`` <- ``bags`` <- ``offline``; ``live`` and ``nodes`` build on
   core, bags, qos and cdr (``nodes`` also on ``live``'s teardown and rclpy types, never the
   other way); nothing but ``cli`` imports ``cli``; ``offline`` imports neither ``live`` nor
@@ -56,6 +57,7 @@ FORBIDDEN_EXTERNAL: dict[str, frozenset[str]] = {
     'offline': ROS,
     'qos': ROS,
     'cdr': ROS,
+    'fused': ROS | BAG_LIBRARIES,
 }
 #: per layer, the joint_observer layers it may import (besides itself and the bare package)
 ALLOWED: dict[str, frozenset[str]] = {
@@ -63,11 +65,13 @@ ALLOWED: dict[str, frozenset[str]] = {
     'qos': frozenset(),
     'cdr': frozenset({'core'}),
     'resources': frozenset({'core'}),
+    'fused': frozenset({'core', 'cdr'}),  # a node's message in one compiled call
     'bags': frozenset({'core', 'qos', 'cdr'}),  # the bulk reader decodes CDR with cdr's rules
     'offline': frozenset({'core', 'bags', 'qos', 'cdr'}),
     'live': frozenset({'core', 'bags', 'qos', 'cdr'}),
-    'nodes': frozenset({'core', 'bags', 'qos', 'cdr', 'live'}),
-    'cli': frozenset({'core', 'bags', 'qos', 'cdr', 'resources', 'offline', 'live', 'nodes'}),
+    'nodes': frozenset({'core', 'bags', 'qos', 'cdr', 'fused', 'live'}),
+    'cli': frozenset({'core', 'bags', 'qos', 'cdr', 'fused', 'resources', 'offline', 'live',
+                      'nodes'}),
 }
 ROS_FREE = tuple(FORBIDDEN_EXTERNAL)
 
@@ -200,7 +204,7 @@ def test_scanner_catches_imports_against_the_layers(layer: str, source: str,
 
 def test_every_module_is_in_a_layer() -> None:
     assert (PACKAGE / 'core' / '__init__.py').is_file()
-    for layer in ('core', 'bags', 'offline', 'live', 'nodes', 'cli', 'qos', 'cdr'):
+    for layer in ('core', 'bags', 'offline', 'live', 'nodes', 'cli', 'qos', 'cdr', 'fused'):
         assert layer_files(layer), f'no module found for the {layer} layer'
     every = {path for path in PACKAGE.rglob('*.py') if path != PACKAGE / '__init__.py'}
     stray = sorted(str(p.relative_to(REPO_ROOT)) for p in every - set(all_files()))
