@@ -230,13 +230,13 @@ def test_a_gated_luenberger_judges_each_joint_by_its_own_noise():
     config = observer_config('luenberger', joints=('a', 'b'), process_noise=[Q, 100 * Q],
                              encoder_noise=[SIGMA, 3 * SIGMA])
     est = cfg.make_estimator(config)
-    dt = 1.0 / RATE
-    _, S, Qd = est._noise_at(dt)
+    dt_ns = round(1e9 / RATE)  # the estimators' dt caches take the dt in ns
+    _, S, Qd = est._noise_at(dt_ns)
     np.testing.assert_allclose(Qd[1], 100 * Qd[0], rtol=1e-9)
     assert not np.allclose(S[0], S[1])
     single = cfg.make_estimator(observer_config('luenberger', process_noise=[100 * Q],
                                                 encoder_noise=[3 * SIGMA]))
-    np.testing.assert_allclose(S[1], single._noise_at(dt)[1][0], rtol=1e-9)
+    np.testing.assert_allclose(S[1], single._noise_at(dt_ns)[1][0], rtol=1e-9)
 
 
 # -- parameters ---------------------------------------------------------------------------------

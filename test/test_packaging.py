@@ -44,6 +44,7 @@ ROSDEP_KEYS = {
     'launch_ros': 'launch_ros',
     'numpy': 'python3-numpy',
     'scipy': 'python3-scipy',
+    'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'rosbags': 'python3-rosbags-pip',
