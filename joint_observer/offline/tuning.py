@@ -301,7 +301,11 @@ def summary(stream: JointStream, tunings: Sequence[JointTuning], config: Observe
     """
     how = 'by index (the stream names no joint)' if stream.by_index else 'by name'
     unit = q_unit(config.model.name)
-    lines = [(f'no --config: model-free Kalman filter ({config.model.name}, no input) at '
+    bank = config.estimator == KalmanBank.name
+    what = 'bank of Kalman filters' if bank else 'Kalman filter'
+    members = (f'; the likeliest of its {len(config.values["bank_factors"])} followed' if bank
+               else '')
+    lines = [(f'no --config: model-free {what} ({config.model.name}, no input{members}) at '
               f'{config.rate:.4g} Hz, gap timeout {config.timeout:.3g} s, noise identified '
               f'from {stream.topic} ({stream.rows} of {stream.messages} messages; joints {how})')]
     if choice is not None and choice.line:
