@@ -2,7 +2,9 @@
 
 No executor and no transport: each node (``ObserverNode``, ``VelocityFillerNode``, built
 in this process, its parameters the defaults with ``joints`` set for the observer) gets
-serialized JointState messages (``--joints`` joints, position and effort, 1 ms apart) by a
+serialized JointState messages (``--joints`` joints, position and effort, 1 ms apart, or
+with ``--stamping clock`` stamped as a starved driver's clock stamps them: seeded draws, 70 %
+back to back 5-64 us apart, the rest 0.5-4 ms, nearly every dt a new one) by a
 direct call of its subscription callback, and publishes to a raw reader of another node of
 this process (so a publish delivers, as beside a consumer). The relay is what bench/_ros.py's
 relay does per message: ``deserialize_message`` (what rclpy's take does) and ``publish`` of
@@ -17,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import numpy as np
 from _common import figure, header, parser, private_ros_graph
 
 from joint_observer.core.units import NS_PER_S
@@ -24,18 +27,27 @@ from joint_observer.core.units import NS_PER_S
 BLOCK, WARMUP = 1000, 2000
 
 
-def messages(joints: int, count: int) -> list[bytes]:
-    """``count`` serialized JointStates of ``joints`` joints, stamped 1 ms apart."""
+def stamps(count: int, stamping: str) -> list[int]:
+    """``count`` stamps (ns): 1 ms apart (grid), or a starved driver's clock (see the module)."""
+    if stamping == 'grid':
+        return [NS_PER_S + k * 1_000_000 for k in range(count)]
+    rng = np.random.default_rng(22)
+    dts = np.where(rng.random(count) < 0.7, rng.integers(5_000, 64_000, count),
+                   rng.integers(500_000, 4_000_000, count))
+    return [int(t) for t in NS_PER_S + np.cumsum(dts)]
+
+
+def messages(joints: int, count: int, stamping: str = 'grid') -> list[bytes]:
+    """``count`` serialized JointStates of ``joints`` joints, stamped by :func:`stamps`."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     names = [f'joint{i + 1}' for i in range(joints)]
     out = []
-    for k in range(count):
+    for k, t in enumerate(stamps(count, stamping)):
         msg = JointState(name=names, position=[0.1 * i + 1e-3 * k for i in range(joints)],
                          effort=[0.0] * joints)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(NS_PER_S + k * 1_000_000,
-                                                                NS_PER_S)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, NS_PER_S)
         out.append(serialize_message(msg))
     return out
 
@@ -54,7 +66,7 @@ def cost(callback: Callable[[bytes], None], data: list[bytes], blocks: int) -> f
     return best
 
 
-def measure(system: str, joints: int, blocks: int) -> float:
+def measure(system: str, joints: int, blocks: int, stamping: str = 'grid') -> float:
     """The cost per message of one system, in a fresh rclpy context."""
     import rclpy
     from rclpy.node import Node
@@ -86,7 +98,7 @@ def measure(system: str, joints: int, blocks: int) -> float:
             node = VelocityFillerNode()
             callback = node._on_joint_state  # noqa: SLF001
         time.sleep(0.5)  # the sink's readers matched
-        return cost(callback, messages(joints, WARMUP + blocks * BLOCK), blocks)
+        return cost(callback, messages(joints, WARMUP + blocks * BLOCK, stamping), blocks)
     finally:
         rclpy.shutdown()
 
@@ -96,15 +108,18 @@ def main() -> None:
     p = parser(__doc__.splitlines()[0])
     p.add_argument('--joints', nargs='+', type=int, default=[7, 14])
     p.add_argument('--blocks', type=int, help='blocks of 1000 (default 10, quick 1)')
+    p.add_argument('--stamping', choices=['grid', 'clock'], default='grid',
+                   help="1 ms apart (default), or a starved driver's clock: a new dt each")
     args = p.parse_args()
     blocks = args.blocks or (1 if args.quick else 10)
     private_ros_graph()
     header('callback: CPU per message of the node callbacks in one process')
     for joints in args.joints:
-        us = {s: measure(s, joints, blocks) for s in ('relay', 'observer', 'filler')}
+        us = {s: measure(s, joints, blocks, args.stamping)
+              for s in ('relay', 'observer', 'filler')}
         for system, value in us.items():
             figure(f'{joints} joints {system} callback', value, 'us',
-                   f'best of {blocks} blocks of {BLOCK}')
+                   f'best of {blocks} blocks of {BLOCK}, {args.stamping} stamps')
         for system in ('observer', 'filler'):
             figure(f'{joints} joints {system} / relay', us[system] / us['relay'])
 

@@ -18,6 +18,8 @@ interpreter, the imports, reading, the work, the outputs), its wall time and pea
   (issue 23 asks for at most 3). Each figure by CPU time (user + system, the command and
   its children: less disturbed by a shared machine's load) and by wall time; ``--fleet``,
   ``--long`` and ``--long-topics`` set the sizes and the long bags.
+- **identification**: the largest part of a bag's fixed cost, the model-free tuning of
+  the lesson alone, CPU best of 15 in one process (:func:`identification_section`).
 - **hour** and **demo**: the sections of the hour's ``tune``/``replay``/``smooth`` with and
   without a config, and the demo's post-run time by length, are filled by their own
   engineers: a section is a function taking the parsed arguments and the scratch folder,
@@ -56,18 +58,22 @@ def joint_observer() -> list[str]:
     return [sys.executable, '-m', 'joint_observer.cli']
 
 
-def run_command(argv: Sequence[str], *, cwd: Path | None = None
+def run_command(argv: Sequence[str], *, cwd: Path | None = None, source: Path | None = None
                 ) -> tuple[float, float, float, int]:
     """Run ``argv`` as a process of its own: (wall s, CPU s, peak RSS MB, exit code).
+
+    ``source``: the ``joint_observer`` of that source tree (``PYTHONPATH``; ``cwd`` should
+    then be outside any checkout, or ``python -m`` finds the checkout's first).
 
     CPU: user + system time of the process and the children it waited for, from
     ``os.wait4`` (on a shared machine less disturbed than the wall time by others' load);
     the peak RSS is the largest of them (``ru_maxrss``; with ``--jobs N`` the largest
     worker's, not their sum).
     """
+    env = None if source is None else dict(os.environ, PYTHONPATH=str(source))
     start = time.perf_counter()
     process = subprocess.Popen(list(argv), cwd=cwd, stdout=subprocess.DEVNULL,  # noqa: S603
-                               stderr=subprocess.PIPE)
+                               stderr=subprocess.PIPE, env=env)
     err = process.stderr.read().decode(errors='replace') if process.stderr else ''
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
@@ -148,60 +154,116 @@ def make_long_bag(path: Path, repeats: int, lesson: Path = LESSON,
 
 
 def fleet_section(args: argparse.Namespace, scratch: Path) -> None:
-    """The fixed cost of a bag, the cost of a message, their ratio (module docstring)."""
+    """The fixed cost of a bag, the cost of a message, their ratio (module docstring).
+
+    With ``--before SRC`` every command runs with that source tree's code too, each run
+    alternating with this checkout's (the rows prefixed ``before``/``after``).
+    """
     from joint_observer.bags import bag_topics
 
     small, large = (2, 4) if args.quick else args.fleet
     short, long = (2, 4) if args.quick else args.long
     counts = {t: info.count for t, info in bag_topics(LESSON).items()}
     command = [*joint_observer(), 'replay']
-    fleets = {}
+    codes = {'after': REPO_ROOT} if args.before is None else {'before': args.before.resolve(),
+                                                               'after': REPO_ROOT}
+    label = {code: '' if args.before is None else f'{code} ' for code in codes}
+    fleets: dict[str, dict[int, tuple[float, float, float]]] = {code: {} for code in codes}
     for n in (small, large):
         fleet = make_fleet(scratch / f'fleet_{n}', n)
-        fleets[n] = best_of(args.repeats, [*command, str(fleet), '-o', str(scratch / f'out_{n}'),
-                                           '--jobs', '1'], scratch / f'out_{n}')
-        figure(f'fleet of {n} lessons, --jobs 1: wall', fleets[n][0], 's',
-               f'CPU {fleets[n][1]:.2f} s; best of {args.repeats}; peak RSS '
-               f'{fleets[n][2]:.0f} MB')
+        best = best_of(args.repeats, [*command, str(fleet), '-o', str(scratch / f'out_{n}'),
+                                      '--jobs', '1'], scratch / f'out_{n}', codes, scratch)
+        for code, row in best.items():
+            fleets[code][n] = row
+            figure(f'{label[code]}fleet of {n} lessons, --jobs 1: wall', row[0], 's',
+                   f'CPU {row[1]:.2f} s; best of {args.repeats}; peak RSS {row[2]:.0f} MB; '
+                   f'load {load_average()}')
     for variant, only in LONG_BAGS.items():
         if variant not in args.long_topics:
             continue
-        longs = {}
+        longs: dict[str, dict[int, tuple[float, float, float]]] = {code: {} for code in codes}
         for n in (short, long):
             bag = scratch / f'long_{variant}_{n}'
             messages = make_long_bag(bag, n, only=only)
-            longs[n] = best_of(args.repeats, [*command, str(bag), '-o',
-                                              str(scratch / f'long_out_{n}')],
-                               scratch / f'long_out_{n}')
-            figure(f'long bag ({variant}) of {n} lessons ({messages} messages): wall',
-                   longs[n][0], 's', f'CPU {longs[n][1]:.2f} s; best of {args.repeats}; peak '
-                   f'RSS {longs[n][2]:.0f} MB')
+            best = best_of(args.repeats, [*command, str(bag), '-o',
+                                          str(scratch / f'long_out_{n}')],
+                           scratch / f'long_out_{n}', codes, scratch)
+            for code, row in best.items():
+                longs[code][n] = row
+                figure(f'{label[code]}long bag ({variant}) of {n} lessons ({messages} '
+                       f'messages): wall', row[0], 's', f'CPU {row[1]:.2f} s; best of '
+                       f'{args.repeats}; peak RSS {row[2]:.0f} MB; load {load_average()}')
         lesson = sum(c for t, c in counts.items() if only is None or t in only)
-        for i, what in ((1, 'CPU'), (0, 'wall')):
-            per_bag = (fleets[large][i] - fleets[small][i]) / (large - small)
-            per_lesson = (longs[long][i] - longs[short][i]) / (long - short)
-            if variant == next(iter(args.long_topics)):
-                figure(f'fixed cost of a bag (fleet), {what}', per_bag * 1e3, 'ms',
-                       f'({large} - {small} lessons) / {large - small}')
-            figure(f"a lesson's messages inside the long bag ({variant}), {what}",
-                   per_lesson * 1e3, 'ms', f'({long} - {short} lessons) / {long - short}: '
-                   f'{lesson} messages, {per_lesson / lesson * 1e6:.3g} us each')
-            figure(f'a bag in a fleet / its messages in a long bag ({variant}), {what}',
-                   per_bag / per_lesson, 'x', 'issue 23: at most 3')
+        for code in codes:
+            for i, what in ((1, 'CPU'), (0, 'wall')):
+                per_bag = (fleets[code][large][i] - fleets[code][small][i]) / (large - small)
+                per_lesson = (longs[code][long][i] - longs[code][short][i]) / (long - short)
+                if variant == next(iter(args.long_topics)):
+                    figure(f'{label[code]}fixed cost of a bag (fleet), {what}', per_bag * 1e3,
+                           'ms', f'({large} - {small} lessons) / {large - small}')
+                figure(f"{label[code]}a lesson's messages inside the long bag ({variant}), "
+                       f'{what}', per_lesson * 1e3, 'ms', f'({long} - {short} lessons) / '
+                       f'{long - short}: {lesson} messages, '
+                       f'{per_lesson / lesson * 1e6:.3g} us each')
+                figure(f'{label[code]}a bag in a fleet / its messages in a long bag '
+                       f'({variant}), {what}', per_bag / per_lesson, 'x', 'issue 23: at most 3')
     print(f'load average after the fleet section: {load_average()}')
 
 
-def best_of(repeats: int, argv: Sequence[str], out: Path) -> tuple[float, float, float]:
-    """The shortest wall and CPU time of ``repeats`` runs of ``argv``, the largest peak RSS.
+def best_of(repeats: int, argv: Sequence[str], out: Path, codes: dict[str, Path],
+            cwd: Path) -> dict[str, tuple[float, float, float]]:
+    """Per code: the shortest wall and CPU time of ``repeats`` runs of ``argv``, the largest RSS.
 
-    ``out`` (the command's output) is removed before each run.
+    ``codes``: name -> the source tree whose ``joint_observer`` runs (``PYTHONPATH``, in
+    ``cwd``, outside the checkout); the codes alternate run by run. ``out`` (the command's
+    output) is removed before each run.
     """
-    wall, cpu, peak = float('inf'), float('inf'), 0.0
+    best = {code: (float('inf'), float('inf'), 0.0) for code in codes}
     for _ in range(repeats):
-        shutil.rmtree(out, ignore_errors=True)
-        w, c, rss, _ = run_command(argv)
-        wall, cpu, peak = min(wall, w), min(cpu, c), max(peak, rss)
-    return wall, cpu, peak
+        for code, source in codes.items():
+            shutil.rmtree(out, ignore_errors=True)
+            w, c, rss, _ = run_command(argv, cwd=cwd, source=source)
+            wall, cpu, peak = best[code]
+            best[code] = (min(wall, w), min(cpu, c), max(peak, rss))
+    return best
+
+
+#: a child's script: the model-free identification of a bag (``tuning.model_free``: both
+#: models, the likeliest kept), CPU best of N in one process, each on the bag read afresh
+IDENTIFY = """
+import sys, time
+from joint_observer.offline.streams import read_joint_stream
+from joint_observer.offline.tuning import model_free
+bag, runs = sys.argv[1], int(sys.argv[2])
+model_free(read_joint_stream(bag, None))  # the kernels loaded, the caches warm
+best = float('inf')
+for _ in range(runs):
+    stream = read_joint_stream(bag, None)
+    start = time.process_time()
+    model_free(stream)
+    best = min(best, time.process_time() - start)
+print(best)
+"""
+
+
+def identification_section(args: argparse.Namespace, scratch: Path) -> None:
+    """The identification's share of a bag's fixed cost: model-free tuning of the lesson.
+
+    ``tuning.model_free`` of bags/lesson_1dof (what ``replay`` without a config runs before
+    it replays), CPU, best of 15 (3 with --quick) in one process; with ``--before`` that
+    tree's code too, the codes alternating over ``--repeats`` rounds.
+    """
+    codes = {'after': REPO_ROOT} if args.before is None else {'before': args.before.resolve(),
+                                                               'after': REPO_ROOT}
+    runs = 3 if args.quick else 15
+    for round_ in range(args.repeats):
+        for code, source in codes.items():
+            out = subprocess.run([sys.executable, '-c', IDENTIFY, str(LESSON), str(runs)],  # noqa: S603 - our own interpreter and script
+                                 cwd=scratch, env=dict(os.environ, PYTHONPATH=str(source)),
+                                 capture_output=True, text=True, check=True)
+            figure(f'{code} model-free identification of the lesson, CPU',
+                   float(out.stdout.split()[-1]) * 1e3, 'ms',
+                   f'best of {runs}, round {round_ + 1}; load {load_average()}')
 
 
 def hour_section(args: argparse.Namespace, scratch: Path) -> None:  # noqa: ARG001
@@ -234,8 +296,8 @@ def demo_section(args: argparse.Namespace, scratch: Path) -> None:
 
 
 #: the sections by name, in the order they run
-SECTIONS: dict[str, Section] = {'fleet': fleet_section, 'hour': hour_section,
-                                'demo': demo_section}
+SECTIONS: dict[str, Section] = {'fleet': fleet_section, 'identification': identification_section,
+                                'hour': hour_section, 'demo': demo_section}
 
 
 def _pair(text: str) -> tuple[int, int]:
@@ -262,6 +324,8 @@ def main() -> None:
                    help='the two fleets, in copies of bags/lesson_1dof (default: 8,32)')
     p.add_argument('--long', type=_pair, default=(32, 320), metavar='A,B',
                    help='the two long bags, in lessons end to end (default: 32,320)')
+    p.add_argument('--before', type=Path, help='fleet: a source tree to compare with, run '
+                   "alternately with this checkout's (e.g. a git archive of main)")
     p.add_argument('--long-topics', type=lambda text: [v.strip() for v in text.split(',')],
                    default=list(LONG_BAGS), metavar='LIST',
                    help=f'the long bags, of {", ".join(LONG_BAGS)} (default: both)')

@@ -22,10 +22,11 @@ test/test_robot_bags.py bound), for:
   it told the modes apart at once. A plain loop here (``switched_velocity``), not the
   kernel; ``switched white_jerk, 1 sample late``: told each change of mode a sample late;
 - ``bank <model>``: a causal filter of still and moving modes from the readings alone (no
-  oracle mode): BANK_MEMBERS Kalman filters of q_top x spread^k, the velocity of the one
-  whose log-likelihood (averaged over ``window`` samples) is highest, a member ``gap`` below
-  it restarted from its state (bench/modes.py's bank, any chain); q_top, spread, window,
-  gap and sigma searched on the truth (BANK_GRID). A prototype here, not the kernel.
+  oracle mode): the package's bank (``estimator: kalman_bank``,
+  core/estimators/kalman_bank.py, as replay runs it) of BANK_MEMBERS Kalman filters of
+  q_top x spread^k, the velocity of the one whose log-likelihood (averaged over ``window``
+  samples) is highest, a member ``gap`` below it restarted from its state; q_top, spread,
+  window, gap and sigma searched on the truth (BANK_GRID).
 
 ``--rules``: the bank's parameters set from the tuning alone (no truth), on every bag of
 bags/ with truth (scripts/truth_table.py's): per rule of RULE_GRID (q_top = the tuned q x a
@@ -50,8 +51,8 @@ from typing import Any
 import numpy as np
 from _common import machine, markdown_table, write_marked
 
-from joint_observer.core.compiled import njit
 from joint_observer.core.config import parse_observer, registry
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.offline.figures import Series, evaluate, load_run
 from joint_observer.offline.replay import replay
 from joint_observer.offline.smooth_bag import smooth_stream
@@ -107,7 +108,7 @@ class Bag:
             self.data = load_run(self.path, joints, topic=self.topic,
                                  by_index=config.joints_by_index)
         ev = evaluate(replace(self.data, estimated=estimated),
-                      sigma=np.sqrt(config.measurement_variance), Ts=1.0 / config.rate)
+                      sigma=np.sqrt(config.noise.R), Ts=1.0 / config.rate)
         return np.array([f.velocity_rmse / f.fd_velocity_rmse for f in ev.joints])
 
 
@@ -219,82 +220,29 @@ BEGIN, END = '<!-- bench/lag_floor.py -->', '<!-- /bench/lag_floor.py -->'
 HEADING = '## The floor of ros2_control_sim_10hz'
 
 
-@njit
-def bank_velocity(t_ns: np.ndarray, y: np.ndarray, qs: np.ndarray, R: float, window: float,  # noqa: C901, PLR0917 - one compiled loop
-                  gap: float, n: int, out: np.ndarray, held: bool = False) -> None:
-    """The bank of n-integrator chains of noise ``qs``: each sample the likeliest's velocity.
+def bank_params(params: dict[str, Any], top: float, spread: float, window: float,
+                gap: float) -> dict[str, Any]:
+    """``params`` with the package's bank (core.estimators.kalman_bank) of BANK_MEMBERS members.
 
-    Each member from x = [y0, 0, ...], P = diag(R, 1, ...); its log-likelihood
-    -(ln S + e^2 / S) averaged over ``window`` samples (a running mean of weight 1 / window);
-    a member more than ``gap`` below the best takes the best one's state (it does not lag on).
-    ``held``: a reading equal to the one before is predicted only in every member (no
-    update, no likelihood), as the filter's held_samples.
+    The members' process noises: the joint's process_noise times top, top x spread, ...,
+    top x spread^(BANK_MEMBERS - 1) (the order of the bank's default factors).
     """
-    M = qs.shape[0]
-    fact = np.ones(2 * n)
-    for i in range(1, 2 * n):
-        fact[i] = fact[i - 1] * i
-    x = np.zeros((M, n))
-    P = np.zeros((M, n, n))
-    L = np.zeros(M)
-    for m in range(M):
-        x[m, 0] = y[0]
-        P[m, 0, 0] = R
-        for i in range(1, n):
-            P[m, i, i] = 1.0
-    A = np.zeros((n, n))
-    Q = np.zeros((n, n))
-    out[0] = 0.0
-    for k in range(1, t_ns.shape[0]):
-        h = (t_ns[k] - t_ns[k - 1]) * 1e-9
-        for r in range(n):
-            for c in range(n):
-                A[r, c] = h ** (c - r) / fact[c - r] if c >= r else 0.0
-                e = 2 * n - 1 - r - c
-                Q[r, c] = h ** e / (fact[n - 1 - r] * fact[n - 1 - c] * e)
-        best, best_m = -1e300, 0
-        repeat = held and y[k] == y[k - 1]
-        for m in range(M):
-            xp = A @ x[m]
-            Pp = A @ P[m] @ A.T + qs[m] * Q
-            if repeat:
-                x[m], P[m] = xp, Pp
-                if L[m] > best:
-                    best, best_m = L[m], m
-                continue
-            S = Pp[0, 0] + R
-            nu = y[k] - xp[0]
-            G = Pp[:, 0] / S
-            x[m] = xp + G * nu
-            P[m] = Pp - np.outer(G, G) * S
-            L[m] += (-(np.log(S) + nu * nu / S) - L[m]) / window
-            if L[m] > best:
-                best, best_m = L[m], m
-        out[k] = x[best_m, 1]
-        for m in range(M):
-            if L[m] < best - gap:
-                x[m] = x[best_m]
-                L[m] = best - gap
+    factors = [top * spread ** k for k in range(BANK_MEMBERS)]
+    return params | {'estimator': KalmanBank.name, 'bank_factors': factors,
+                     'bank_window': float(window), 'bank_gap': float(gap),
+                     'outlier_threshold': 0.0}
 
 
 def bank(bag: Bag, model: str) -> np.ndarray:
     """Per joint the least ratio of the bank over BANK_GRID."""
     from itertools import product
 
-    n = registry.model_class(model).layout.n
     base = bag.params(model)
-    q0, s0 = np.array(base['process_noise']), np.array(base['encoder_noise'])
-    config = parse_observer(base)
-    stamps, y = bag.stream.stamps, bag.stream.position
-    best = np.full(len(q0), np.inf)
+    s0 = np.array(base['encoder_noise'])
+    best = np.full(len(s0), np.inf)
     for top, spread, window, gap, sm in product(*BANK_GRID):
-        velocity = np.zeros_like(y)
-        for j in range(len(q0)):
-            qs = q0[j] * top * spread ** np.arange(BANK_MEMBERS - 1, -1, -1.0)
-            bank_velocity(stamps, np.ascontiguousarray(y[:, j]), qs, float((s0[j] * sm) ** 2),
-                          float(window), gap, n, velocity[:, j])
-        estimated = Series(stamps, y, velocity, np.full(velocity.shape, np.nan))
-        best = np.minimum(best, bag.estimate_ratios(config, config.joints, estimated))
+        params = bank_params(base | {'encoder_noise': list(s0 * sm)}, top, spread, window, gap)
+        best = np.minimum(best, bag.ratios(params))
     return best
 
 
@@ -315,23 +263,12 @@ def rule_search() -> tuple[list[str], list[str]]:
         bag = Bag(path)
         params = observer_parameters(bag.stream, tune_model(bag.stream).tunings)
         config = parse_observer(params)
-        n = registry.model_class(config.model.name).layout.n
         now = bag.ratios(params)
         bound = np.where(truth_table.above_quantization(path, config.joints), 0.5, 1.0)
-        q0 = np.broadcast_to(np.asarray(params['process_noise'], float), bound.shape)
-        R = np.broadcast_to(np.asarray(config.measurement_variance, float), bound.shape)
-        stamps, y = bag.stream.stamps, bag.stream.position
         gripper = np.array(['knuckle' in j for j in config.joints])
-        held = bool(params.get('held_samples', False))
         worst[path.name] = []
         for i, (top, spread, window, gap) in enumerate(rules):
-            velocity = np.zeros_like(y)
-            for j in range(y.shape[1]):
-                qs = q0[j] * top * spread ** np.arange(BANK_MEMBERS - 1, -1, -1.0)
-                bank_velocity(stamps, np.ascontiguousarray(y[:, j]), qs, float(R[j]),
-                              float(window), gap, n, velocity[:, j], held)
-            estimated = Series(stamps, y, velocity, np.full(velocity.shape, np.nan))
-            ratios = bag.estimate_ratios(config, config.joints, estimated)
+            ratios = bag.ratios(bank_params(params, top, spread, window, gap))
             worst[path.name].append(float((ratios / bound).max()))
             if gripper.any():
                 grip.append(float(ratios[gripper].max()))
@@ -388,8 +325,8 @@ def main(argv: list[str] | None = None) -> int:
         'tuned white_jerk': bag.ratios(bag.params('white_jerk')),
     }
     for model in KINEMATIC_MODELS:
-        plain, params = oracle(bag, model, adaptive=False)
-        columns[f'oracle {model}'] = plain
+        ratios, params = oracle(bag, model, adaptive=False)
+        columns[f'oracle {model}'] = ratios
         columns[f'oracle {model} adaptive'] = oracle(bag, model, adaptive=True)[0]
         columns[f'smoother {model}'] = bag.smoothed_ratios(params)
         columns[f'switched {model}'] = switched(bag, model)

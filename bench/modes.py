@@ -19,8 +19,8 @@ runs) finds on the stream itself:
 - ``both ways``: the first rule tried, q also raised above the tuned one (within
   [q / 100, 100 q], NIS band [0.5, 2]; the ``both ways / single`` column);
 - ``bank``: several q at once (q x {0.01, 0.1, 1}), the estimate of the member of highest
-  log-likelihood over 20 samples, a member 2 below it restarted from its state (a prototype
-  here, plain loops compiled by numba, not the kernel);
+  log-likelihood over 20 samples, a member 2 below it restarted from its state (the
+  package's bank, ``estimator: kalman_bank``, core/estimators/kalman_bank.py);
 - ``fd``: finite differences over the stamps.
 
 Each line is velocity RMSE against the truth (rad/s) and its ratio to finite differences',
@@ -30,7 +30,6 @@ Run: ``python bench/modes.py [--quick] [--doc docs/TUNING.md]``.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,9 +38,9 @@ import numpy as np
 from _common import figure, header, machine, markdown_table, parser, write_marked
 from numpy.typing import NDArray
 
-from joint_observer.core.compiled import njit
 from joint_observer.core.estimators import kalman_kernel
 from joint_observer.core.estimators.kalman import Adaptation, Kalman
+from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import identify_joint
 from joint_observer.core.models.base import continuous_process_noise
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -73,12 +72,14 @@ DOC_TAIL = [
      'wheel and the noisy move-and-stop, even on the quantized one, within 0.5 % of it on '
      'the white-acceleration path (where one q is right).'),
     ('- The bank (q x {0.01, 0.1, 1}, likeliest over 20 samples, laggards restarted) does '
-     'better still (column `bank / single`), at three filters per joint: it is a prototype'
-     ' in this bench, not in the kernel (its log-likelihoods decide only, but the kernel '
-     'keeps one state per joint). The next step if the adaptation is not enough.'),
+     "better still (column `bank / single`), at three filters per joint: the package's "
+     '`kalman_bank` estimator (core/estimators/kalman_bank.py), the model-free default for '
+     'white jerk.'),
     ('- CPU: the adaptive filter takes the exact (Joseph) step every sample, where the '
-     "single q takes the steady-state gain; the bank's figure is its 2-state prototype, "
-     'not the kernel. The machine was loaded (see its load average): the CPU column is an '
+     'single q takes the steady-state gain; the bank takes the exact step in each of its '
+     "members, in a compiled loop over the samples as the filter's (``KalmanBank.batch``, "
+     "the loop replay runs). "
+     'The machine was loaded (see its load average): the CPU column is an '
      'order of magnitude, not a ranking to the percent.'),
     '',
     ('`joint-observer tune` writes `process_noise_adaptation: true` (the model-free '
@@ -159,48 +160,15 @@ def white(seconds: float, rng: np.random.Generator) -> tuple[Array, Array, Array
     return t_ns, p, v
 
 
-@njit
-def bank_run(t_ns: NDArray[np.int64], y: Array, qs: Array, R: float, p0: float,
-             window: int, gap: float, out: Array) -> None:
-    """The bank: len(qs) white-acceleration Kalman filters, the likeliest one's velocity.
+def bank_filter(q: float, sigma: float) -> KalmanBank:
+    """The package's bank (core/estimators/kalman_bank.py) of white-acceleration filters.
 
-    Each member's log-likelihood is averaged over ``window`` samples; a member ``gap``
-    below the best restarts from the best one's state (it does not lag on).
+    Members at q x BANK, the likeliest over WINDOW samples followed, a member GAP below it
+    restarted from its state; each from P = diag(sigma^2, 1).
     """
-    M = qs.shape[0]
-    x = np.zeros((M, 2))
-    P = np.zeros((M, 3))  # P00, P01, P11
-    L = np.zeros(M)
-    a = 1.0 / window
-    for m in range(M):
-        x[m, 0] = y[0]
-        P[m, 0], P[m, 1], P[m, 2] = R, 0.0, p0
-    out[0] = 0.0
-    for k in range(1, t_ns.shape[0]):
-        dt = (t_ns[k] - t_ns[k - 1]) * 1e-9
-        best, best_m = -1e300, 0
-        for m in range(M):
-            q = qs[m]
-            xp = x[m, 0] + dt * x[m, 1]
-            a00 = P[m, 0] + 2 * dt * P[m, 1] + dt * dt * P[m, 2] + q * dt * dt * dt / 3
-            a01 = P[m, 1] + dt * P[m, 2] + q * dt * dt / 2
-            a11 = P[m, 2] + q * dt
-            S = a00 + R
-            nu = y[k] - xp
-            g0, g1 = a00 / S, a01 / S
-            x[m, 0] = xp + g0 * nu
-            x[m, 1] = x[m, 1] + g1 * nu
-            P[m, 0] = (1 - g0) * a00
-            P[m, 1] = (1 - g0) * a01
-            P[m, 2] = a11 - g1 * a01
-            L[m] += a * (-(math.log(S) + nu * nu / S) - L[m])
-            if L[m] > best:
-                best, best_m = L[m], m
-        out[k] = x[best_m, 1]
-        for m in range(M):
-            if L[m] < best - gap:
-                x[m, 0], x[m, 1] = x[best_m, 0], x[best_m, 1]
-                L[m] = best - gap
+    model = WhiteAcceleration()
+    return KalmanBank([model], continuous_process_noise(model, q), sigma ** 2,
+                      factors=BANK, window=WINDOW, gap=GAP, initial_velocity_std=1.0)
 
 
 def run_kalman(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
@@ -278,8 +246,12 @@ def kernel_cost(t_ns: NDArray[np.int64], y: Array, q: float, sigma: float,
                 adaptation: Adaptation | None) -> float:
     """Seconds per sample of the kernel's batch, its tables built (a warm run first)."""
     model = WhiteAcceleration()
-    f = Kalman([model], continuous_process_noise(model, q), sigma ** 2,
-               steady_state=adaptation is None, adaptation=adaptation)
+    return filter_cost(Kalman([model], continuous_process_noise(model, q), sigma ** 2,
+                              steady_state=adaptation is None, adaptation=adaptation), t_ns, y)
+
+
+def filter_cost(f: Kalman | KalmanBank, t_ns: NDArray[np.int64], y: Array) -> float:
+    """Seconds per sample of ``f``'s batch, its tables built (a warm run first)."""
     f.batch(t_ns, y[:, None])
     return best_of(lambda: f.batch(t_ns, y[:, None]), len(y), f.reset)
 
@@ -308,9 +280,7 @@ def main() -> None:
             single = run_kalman(t_ns, y, q, s, adaptation=None)
             adaptive = run_kalman(t_ns, y, q, s, adaptation=Adaptation())
             both = run_kalman(t_ns, y, q, s, adaptation=Adaptation(), both_ways=True)
-            bank = np.empty(len(y))
-            qs = q * np.asarray(BANK)
-            bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank)
+            bank = bank_filter(q, s).batch(t_ns, y[:, None]).state[:, 0, 1]
             e = {name: rmse(est, v, skip) for name, est in
                  (('fd', fd), ('single', single), ('adaptive', adaptive), ('both', both),
                   ('bank', bank))}
@@ -321,10 +291,9 @@ def main() -> None:
             rows.append((label, f'{q:.3g}', f'{e["fd"]:.4g}',
                          *(f'{e[k] / e["fd"]:.3f}' for k in ('single', 'adaptive', 'bank')),
                          *(f'{e[k] / e["single"]:.3f}' for k in ('adaptive', 'both', 'bank'))))
-    n = len(y)
     cpu = {'single': kernel_cost(t_ns, y, q, s, None),
            'adaptive': kernel_cost(t_ns, y, q, s, Adaptation()),
-           'bank': best_of(lambda: bank_run(t_ns, y, qs, s * s, 1.0, WINDOW, GAP, bank), n)}
+           'bank': filter_cost(bank_filter(q, s), t_ns, y)}
     for name, sec in cpu.items():
         figure(f'cpu/{name}', sec * 1e9, 'ns/sample', 'one joint, best of 3')
     held = held_rows(seconds)

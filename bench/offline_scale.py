@@ -44,13 +44,18 @@ COMMANDS: dict[str, list[str]] = {
 BASELINE = 'replay --config -o'
 
 
-def run(args: list[str], source: Path | None) -> tuple[float, float, float, int]:
-    """(wall s, CPU s, peak RSS MB, exit code) of ``python -m joint_observer.cli ARGS``."""
+def run(args: list[str], source: Path | None, cwd: Path) -> tuple[float, float, float, int]:
+    """(wall s, CPU s, peak RSS MB, exit code) of ``python -m joint_observer.cli ARGS``.
+
+    Run in ``cwd``, outside any checkout: ``python -m`` puts its working directory first on
+    the path, and from the checkout's root the checkout's package would run, not SRC's.
+    """
     env = dict(os.environ)
     env['PYTHONPATH'] = str(source if source is not None else REPO_ROOT)
     t0 = time.perf_counter()
     process = subprocess.Popen([sys.executable, '-m', 'joint_observer.cli', *args],  # noqa: S603 - our own interpreter and code
-                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               cwd=cwd)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - t0
     process.returncode = os.waitstatus_to_exitcode(status)
@@ -103,7 +108,7 @@ def main() -> None:
                     out.mkdir(exist_ok=True)
                     command = [a.format(log=log, config=config, out=out) for a in COMMANDS[name]]
                     load = os.getloadavg()[0]
-                    wall, cpu, rss, rc = run(command, source)
+                    wall, cpu, rss, rc = run(command, source, Path(tmp))
                     if name == BASELINE:
                         base[code] = (wall, cpu, rss)
                     b_wall, _, b_rss = base[code]

@@ -3,7 +3,8 @@
 The observer node and the velocity filler take every sample as serialized bytes. For the
 common message (little-endian CDR, the frame_id and names of the last message the node
 used, as many positions as names, finite readings within the bounds, a stamp 0 < dt <=
-timeout after the last one, a dt whose table and DARE are ready), :class:`FusedStep` does in
+timeout after the last one, a dt whose DARE is ready where it is needed; a new dt's table
+slot is built in the call), :class:`FusedStep` does in
 one numba call what the node's Python path does in some thirty: it reads the stamp and
 the floats from the bytes, applies :class:`~joint_observer.core.stream.messages.MessageReader`'s
 checks, steps the Kalman filter's compiled kernel
@@ -80,6 +81,7 @@ def _kernel_hash() -> str:
     digest = hashlib.sha256()
     for name in ('kalman_kernel.py', 'kalman_step.py', 'gate.py', 'base.py'):
         digest.update((here / name).read_bytes())
+    digest.update((here.parent / 'linear' / 'compiled_zoh.py').read_bytes())
     digest.update(Path(__file__).read_bytes())
     return digest.hexdigest()
 
@@ -115,7 +117,8 @@ def _step(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - one flat kernel
         bounds: Array, max_future: int, keep_velocity: bool,
         stamps: Ints, clean: Bools, has_y: Bools, Y: Array, U: Array, clock: Ints,
         dts: Ints, n_slots: int, Ad: Array, Bd: Array, Qd: Array, G: Array, P_ss: Array,
-        S_ss: Array, design: Ints, R: Array, P_reset: Array, options: Ints,
+        S_ss: Array, design: Ints, model: Array, group: Ints, R: Array, P_reset: Array,
+        options: Ints,
         limits: Array, x: Array, P: Array, flags: Ints, runs: Ints,
         work: tuple[Array, Array, Array, Bools, Bools, Ints, Ints, Array, Array],
         rows: Ints, states: Array, efforts: Array, innovations: Array, counts: Ints,
@@ -183,7 +186,8 @@ def _step(  # noqa: C901, PLR0911, PLR0912, PLR0915, PLR0917 - one flat kernel
     clock[0], clock[1], clock[2] = last_stamp, est_stamp, timeout
     counts[:] = 0
     stop, _ = kk.kalman_run(0, stamps, clean, has_y, Y, U, clock, dts, n_slots, Ad, Bd,
-                            Qd, G, P_ss, S_ss, design, R, P_reset, options, limits, x, P,
+                            Qd, G, P_ss, S_ss, design, model, group, R, P_reset, options,
+                            limits, x, P,
                             flags, runs, work, rows, states, efforts, innovations,
                             counts, outliers, mode)
     if stop != 1:  # nothing committed: the Python path steps it, the same way
@@ -257,14 +261,15 @@ def _build() -> Any:  # noqa: ANN401 - a numba dispatcher
             data, now, last_stamp, est_stamp, timeout, _u8(b, 0), _i1(b, 2), ints[0],
             ints[1] != 0, _f1(b, 4), ints[2], ints[3] != 0, _i1(b, 6), _b1(b, 8), _b1(b, 10),
             _f2(b, 12), _f2(b, 15), _i1(b, 18), _i1(b, 20), ints[4], _f4(b, 22), _f3(b, 27),
-            _f4(b, 31), _f3(b, 36), _f4(b, 40), _f2(b, 45), _i1(b, 48), _f1(b, 50),
-            _f3(b, 52), _i1(b, 56), _f1(b, 58), _f2(b, 60), _f3(b, 63), _i1(b, 67),
-            _i1(b, 69),
-            (_f2(b, 71), _f3(b, 74), _f1(b, 78), _b1(b, 80), _b1(b, 82), _i1(b, 84),
-             _i1(b, 86), _f1(b, 88), _f3(b, 90)),
-            _i1(b, 94), _f3(b, 96), _f2(b, 100), _f2(b, 103), _i1(b, 106), _i1(b, 108),
-            _f2(b, 110), _f1(b, 113), _f1(b, 115), _u8(b, 117), _i1(b, 119), _i1(b, 121),
-            _u8(b, 123), _f1(b, 125))
+            _f4(b, 31), _f3(b, 36), _f4(b, 40), _f2(b, 45), _i1(b, 48), _f3(b, 50),
+            _i1(b, 54), _f1(b, 56),
+            _f3(b, 58), _i1(b, 62), _f1(b, 64), _f2(b, 66), _f3(b, 69), _i1(b, 73),
+            _i1(b, 75),
+            (_f2(b, 77), _f3(b, 80), _f1(b, 84), _b1(b, 86), _b1(b, 88), _i1(b, 90),
+             _i1(b, 92), _f1(b, 94), _f3(b, 96)),
+            _i1(b, 100), _f3(b, 102), _f2(b, 106), _f2(b, 109), _i1(b, 112), _i1(b, 114),
+            _f2(b, 116), _f1(b, 119), _f1(b, 121), _u8(b, 123), _i1(b, 125), _i1(b, 127),
+            _u8(b, 129), _f1(b, 131))
 
     return step_book
 
@@ -321,7 +326,8 @@ def _u8(b: Ints, i: int) -> NDArray[np.uint8]:
 _BOOK = ((np.uint8, 1), (np.int64, 1), (np.float64, 1), (np.int64, 1), (np.bool_, 1),
          (np.bool_, 1), (np.float64, 2), (np.float64, 2), (np.int64, 1), (np.int64, 1),
          (np.float64, 4), (np.float64, 3), (np.float64, 4), (np.float64, 3), (np.float64, 4),
-         (np.float64, 2), (np.int64, 1), (np.float64, 1), (np.float64, 3), (np.int64, 1),
+         (np.float64, 2), (np.int64, 1), (np.float64, 3), (np.int64, 1),
+         (np.float64, 1), (np.float64, 3), (np.int64, 1),
          (np.float64, 1), (np.float64, 2), (np.float64, 3), (np.int64, 1), (np.int64, 1),
          (np.float64, 2), (np.float64, 3), (np.float64, 1), (np.bool_, 1), (np.bool_, 1),
          (np.int64, 1), (np.int64, 1), (np.float64, 1), (np.float64, 3),
@@ -459,8 +465,7 @@ class FusedStep:
             self._prefix, self._where, self._width, reader.use_effort,
             np.array([reader.max_position, reader.max_effort]), reader.max_future_ns,
             self.keep_velocity, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
-            *est.tables.arrays(), est.R, est._P_reset, est._options,  # noqa: SLF001
-            est._limits, x, P, est._flags, est.gate.runs, est._work,  # noqa: SLF001
+            *est.kernel_arrays(x, P),
             one.rows, one.states, one.efforts, one.innovations, one.counts, self._outliers,
             est.mode, innovations.total, innovations.total_sq, self._out, self._at,
             self._shape, self._raw, self._value)

@@ -4,7 +4,7 @@ A :class:`Profile` holds what the package sets of a profile (reliability, durabi
 history, depth); everything else is the middleware's default. rclpy profiles are built
 from these by :func:`joint_observer.live.rclpy_types.qos_profile` (the nodes, the recorder,
 the player), and the ``offered_qos_profiles`` of a bag's metadata by
-:mod:`joint_observer.bags.writer`.
+:mod:`joint_observer.bags.bag_writer`.
 
 A topic whose last name starts with ``joint_states`` is a sensor-rate one
 (:func:`is_sensor_topic`): best effort, as a driver publishes it; every other topic is

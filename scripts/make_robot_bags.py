@@ -35,7 +35,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from joint_observer.bags import QOS_PRESETS, TYPESTORE, msg_class
-from joint_observer.bags.writer import remove_bag
+from joint_observer.bags.bag_writer import remove_bag
 from joint_observer.core import fixed_math
 from joint_observer.core.plant.simulation import quantize
 from joint_observer.core.units import NS_PER_S

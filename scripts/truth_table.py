@@ -110,7 +110,7 @@ def bag_rows(bag: Path, model: str = 'auto') -> list[JointRow]:
     result = replay(bag, config, topic=topic, read=(arrays, report))
     data = load_run(bag, result.joints, topic=result.topic, by_index=config.joints_by_index)
     estimated = Series(result.stamps, result.position, result.velocity, result.effort)
-    ev = evaluate(replace(data, estimated=estimated), sigma=np.sqrt(config.measurement_variance),
+    ev = evaluate(replace(data, estimated=estimated), sigma=np.sqrt(config.noise.R),
                   Ts=1.0 / config.rate)
     above = above_quantization(bag, result.joints)
     return [JointRow(bag.name, f.name, f.velocity_rmse, f.fd_velocity_rmse, a,

@@ -72,7 +72,7 @@ def test_the_discrete_observer_is_the_configured_discretization(discretization):
 @pytest.mark.parametrize('discretization', ['zoh', 'euler'])
 def test_kalman_figures_are_the_filters_steady_state(discretization):
     obs = observer(discretization=discretization)
-    Q, R = config.kalman_noise(obs)
+    Q, R = obs.noise.Q, obs.noise.R
     gain, P = Kalman(obs.models, Q, R, discretization=discretization).steady_state_design(
         1.0 / JOINTS['rate'])
     for i, j in enumerate(analyze(obs)):

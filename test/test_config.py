@@ -6,6 +6,7 @@ runtime ``updated()`` check, and the objects built from a config.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -16,6 +17,7 @@ import pytest
 from joint_observer.core import config as cfg
 from joint_observer.core.errors import ConfigError
 from joint_observer.core.estimators import FiniteDifference, Kalman, Luenberger
+from joint_observer.core.models.base import JointNoise
 from joint_observer.core.models.damped_joint import joint_model
 from joint_observer.core.plant.control import Reference, StateFeedback
 from joint_observer.core.plant.simulation import JointSimulator
@@ -289,10 +291,10 @@ def test_kalman_needs_encoder_noise_or_quantization():
 
 
 @pytest.mark.parametrize(('sigma', 'counts'), [(0.01, 0), (0.0, 4096), (0.002, 1000)])
-def test_measurement_variance_adds_the_quantization_variance(sigma, counts):
+def test_encoder_variance_adds_the_quantization_variance(sigma, counts):
     config = cfg.parse('observer', {'encoder_noise': [sigma], 'counts_per_revolution': [counts]})
     delta = 2 * np.pi / counts if counts else 0.0
-    np.testing.assert_allclose(config.measurement_variance, [sigma ** 2 + delta ** 2 / 12],
+    np.testing.assert_allclose(config.noise.R, [sigma ** 2 + delta ** 2 / 12],
                                rtol=1e-14)
 
 
@@ -430,10 +432,26 @@ def test_make_estimator_builds_the_configured_estimator(estimator, cls):
     assert (est.n_joints, est.discretization) == (2, 'euler')
     if cls is Kalman:
         np.testing.assert_array_equal(est.Q, [np.diag([0.0, 2.0]), np.diag([0.0, 3.0])])
-        np.testing.assert_array_equal(est.R, config.measurement_variance)
+        np.testing.assert_array_equal(est.R, config.noise.R)
         assert est.steady_state
     if cls is Luenberger:
         np.testing.assert_array_equal(est.L[:, :, 0], config.L)
+
+
+@pytest.mark.parametrize('estimator', ['kalman', 'kalman_bank', 'luenberger'])
+def test_the_estimators_take_the_noise_the_config_computed(estimator):
+    """Q and R go from the parse to the estimator once: it reads config.noise, nothing else."""
+    gate = {'outlier_threshold': 0.0 if estimator == 'kalman_bank' else 5.0}
+    config = cfg.parse('observer', {'estimator': estimator, 'joints': ['a', 'b'],
+                                    'process_noise': [2.0, 3.0], 'encoder_noise': [0.01, 0.02],
+                                    'counts_per_revolution': [0, 4096], **gate})
+    np.testing.assert_array_equal(config.noise.Q, [np.diag([0.0, 2.0]), np.diag([0.0, 3.0])])
+    np.testing.assert_array_equal(config.noise.R, [0.01 ** 2, 0.02 ** 2 + (2 * np.pi / 4096) ** 2
+                                                   / 12])
+    other = JointNoise(config.noise.Q * 4.0, config.noise.R * 9.0)
+    est = cfg.make_estimator(dataclasses.replace(config, noise=other))
+    np.testing.assert_array_equal(est.Q, other.Q)
+    np.testing.assert_array_equal(est.R, other.R)
 
 
 def test_make_simulator_feedback_and_reference():

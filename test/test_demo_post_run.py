@@ -79,7 +79,7 @@ def demo_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _old_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """The post-run as it was: messages through rosbags, the loop through the classes."""
     from joint_observer.bags.bulk import columns
-    from joint_observer.bags.bulk.reader import _NotBulk
+    from joint_observer.bags.bulk.array_reader import _NotBulk
 
     def not_bulk(*_: object) -> None:
         raise _NotBulk

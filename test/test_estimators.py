@@ -467,6 +467,11 @@ def test_discretization_is_computed_once_per_dt(monkeypatch, variant):
     est = make(kind, **kwargs)
     stamps = np.cumsum([0] + [(MS, 2 * MS)[k % 2] for k in range(299)])
     est.batch(stamps, np.zeros((300, 1)))
+    if kind == 'kalman' and kwargs.get('discretization', 'zoh') == 'zoh':
+        # the kernel builds a new dt's slot itself (core/linear/compiled_zoh.py), once
+        assert calls == []
+        assert sorted(est.tables.dts[:est.tables.n_slots]) == [MS, 2 * MS]
+        return
     assert sorted(calls) == [1e-3, 2e-3]
     assert est._cache.get(MS) is est._cache.get(MS)  # the very same matrices
     assert len(calls) == 2

@@ -1,13 +1,13 @@
 """The bulk path (ObserverPipeline.process_arrays) gives the node's floats and counts to the bit.
 
 The observer node calls ObserverPipeline.process once per message; replay runs
-process_arrays over the whole stream, which steps plain messages with the Kalman filter's
-compiled kernel and hands everything else to process. Fed the same messages, both must give
-the same estimates (float64 bytes), drops, resets and outlier counts: on a stream built to
-hit every branch (jittered stamps, gaps, a backward jump, stale and duplicated stamps, NaN,
-out-of-range values, names reordered, missing or unknown, spikes through the outlier gate,
-zero and future stamps) for each filter setting. And the kernel gives the same bits
-interpreted (NUMBA_DISABLE_JIT=1) as compiled.
+process_arrays over the whole stream, which steps clean messages with the Kalman filter's
+(or the bank's) compiled kernel and hands everything else to process. Fed the same messages,
+both must give the same estimates (float64 bytes), drops, resets and outlier counts: on a
+stream built to hit every branch (jittered stamps, gaps, a backward jump, stale and
+duplicated stamps, NaN, out-of-range values, names reordered, missing or unknown, spikes
+through the outlier gate, zero and future stamps) for each filter setting. And the kernel
+gives the same bits interpreted (NUMBA_DISABLE_JIT=1) as compiled.
 """
 
 from __future__ import annotations
@@ -101,6 +101,9 @@ SETTINGS = {
     'no_input': {'input_source': 'none'},
     'damped_joint': {'model': 'damped_joint', 'damping': [0.5], 'gain': [1.0],
                      'input_source': 'joint_states', 'process_noise': [100.0]},
+    # the bank of filters (the model-free default for white jerk) has a compiled run too
+    'bank': {'estimator': 'kalman_bank', 'model': 'white_jerk', 'outlier_threshold': 0.0,
+             'held_samples': True, 'process_noise': [1e4]},
 }
 
 

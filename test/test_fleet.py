@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import os
 import shutil
 import signal
 import socket
@@ -405,3 +406,52 @@ def test_a_stop_on_a_dask_cluster_cancels_the_fleet_s_tasks(fleet_dir, tmp_path)
         wait_until(lambda: client.run_on_scheduler(pending) == 0, 30,
                    "the scheduler to forget the fleet's tasks")
         assert stopped.value.signum == signal.SIGTERM
+
+
+def _estimates(bag: Path) -> tuple[list[int], np.ndarray]:
+    """Every estimate of a replayed bag: the log times, and (position..., velocity...) rows."""
+    messages = list(read_messages(bag, ['joint_states_estimated']))
+    return ([m.log_time for m in messages],
+            np.array([[*m.msg.position, *m.msg.velocity] for m in messages]))
+
+
+def test_a_dask_worker_killed_mid_run_loses_no_bag(replayed, fleet_dir, tmp_path):
+    """SIGKILL of a worker process with a bag in hand: the scheduler runs it again elsewhere.
+
+    Every bag is done, with the estimates of the run in this process to the last bit.
+    """
+    distributed = pytest.importorskip('distributed')
+    psutil = pytest.importorskip('psutil')
+    out = tmp_path / 'out'
+    out.mkdir()
+    plain = [job for job in fleet.plan('replay', fleet_dir, out, {}) if job.rel != 'broken']
+    jobs = [dataclasses.replace(job, name=f'{job.name}_{k}') for k in range(6) for job in plain]
+    killed: list[int] = []
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster.scheduler_address) as client:
+
+        def kill_a_busy_worker(_result: fleet.BagResult) -> None:
+            if killed:
+                return
+            busy = [address for address, keys in client.processing().items() if keys]
+            if not busy:  # the last bags are done: nothing left to kill mid-run
+                return
+            pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+        results = fleet.run_dask(client, 'replay', jobs, done=kill_a_busy_worker)
+
+    assert killed, 'no worker was busy after the first bag: the fleet ran too fast to test'
+    assert not psutil.pid_exists(killed[0]) or \
+        psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
+    assert [r.error for r in results] == [''] * len(jobs)
+    first = replayed[0]
+    for job in jobs:
+        base = job.name.rsplit('_', 1)[0]
+        times, values = _estimates(out / job.name)
+        local_times, local_values = _estimates(first / base)
+        assert times == local_times
+        np.testing.assert_array_equal(values, local_values)

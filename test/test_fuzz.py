@@ -240,7 +240,7 @@ class Guards:
     def _degenerate_dare(self, dt: float) -> bool:
         """Whether some joint's Qd[0, 0] over dt is negligible against its R, or R is tiny."""
         if dt not in self._degenerate:
-            R = self.config.measurement_variance
+            R = self.config.noise.R
             Qd = [discretize_process_noise(A, white_acceleration_noise(q), dt)[0, 0]
                   for A, q in zip(self.A, self.config.process_noise, strict=True)]
             self._degenerate[dt] = bool(np.any(np.asarray(Qd) / R < NEGLIGIBLE_NOISE)

@@ -428,3 +428,24 @@ def test_log_likelihood_is_the_exact_gaussian_density_of_the_readings_given_the_
     with pytest.raises(ident.IdentificationError, match='given must be at least'):
         log_likelihood(stamps, y, 0.0, sigma, model=WhiteJerk, given=2)
     assert math.isnan(log_likelihood(stamps, y, 0.0, 0.0))
+
+
+def test_both_models_identified_at_once_are_each_ones_own_with_the_likelihood_of_its_sums():
+    # identify_joint_models shares the samples, the quantization step and d, b between the
+    # models; report=False leaves the whiteness to judge_whiteness; the log-likelihood comes
+    # from the search's sums, not from a pass
+    from joint_observer.core.models.white_jerk import WhiteJerk
+
+    stamps, y, _ = stream(1e-3, 10.0, 1000.0, 0, seconds=10.0)
+    models = (WhiteAcceleration, WhiteJerk)
+    both = ident.identify_joint_models(stamps, y, models=models, given=3, report=False)
+    for tuning, model in zip(both, models, strict=True):
+        alone = ident.identify_joint(stamps, y, model=model)
+        assert tuning.whiteness is None
+        judged, nu = ident.judge_whiteness(tuning, stamps, y, model=model)
+        assert dataclasses.replace(judged, log_likelihood=None) == alone
+        np.testing.assert_array_equal(
+            nu, ident.innovations(stamps, y, alone.q_used, alone.sigma_used, model=model))
+        by_pass = ident.log_likelihood(stamps, y, tuning.q, tuning.sigma, model=model, given=3)
+        assert tuning.log_likelihood is not None
+        assert abs(tuning.log_likelihood - by_pass) < 1e-9 * abs(by_pass)

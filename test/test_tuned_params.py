@@ -134,3 +134,28 @@ def test_the_filler_section_is_valid_for_every_stream_and_model(by_index, model)
         assert list(filler.values['encoder_noise'])[:2] == [1e-3, 3e-3]
     assert ('process_noise' in section) == (model == 'white_acceleration')
     assert any('white_jerk' in n for n in notes) == (model == 'white_jerk')
+
+
+@pytest.mark.parametrize(('rate', 'written'), [
+    (9.999999999999858, 10.0), (29.999538607096223, 30.0), (49.93326668573785, 50.0),
+    (1000.0, 1000.0), (12.5, 12.5), (3.6114674144734815, 3.61), (333.3333333, 333.0),
+    (1.0004, 1.0), (0.5004, 0.5)])
+def test_a_tuned_rate_is_written_as_a_user_writes_it(rate, written):
+    from joint_observer.offline.tuning import nominal_rate
+
+    assert nominal_rate(rate) == written
+    assert repr(nominal_rate(rate)) == repr(written)  # no 29.999538607096223 in the file
+
+
+def test_the_params_file_of_a_jittered_bag_has_its_nominal_rate():
+    # diff_drive_30hz's steps are jittered (27 to 40 ms): their median is 33.333846 ms
+    from joint_observer.offline.tune_report import params_yaml
+    from joint_observer.offline.tuning import observer_parameters, tune_stream
+
+    stream = read_joint_stream(REPO / 'bags' / 'diff_drive_30hz', None)
+    tunings = tune_stream(stream)
+    assert all(abs(t.rate - 30.0) > 1e-6 for t in tunings)  # the medians are not 30 exactly
+    params = observer_parameters(stream, tunings)
+    assert params['rate'] == 30.0
+    text = params_yaml(params, source='diff_drive_30hz', topic=stream.topic)
+    assert '\n    rate: 30.0\n' in text

@@ -14,14 +14,7 @@ Messages are rosbags dataclasses from :data:`TYPESTORE` (ROS 2 Jazzy), see :func
 
 from __future__ import annotations
 
-from joint_observer.bags.discovery import bag_topics, find_topic, listed_topics, readable_topics
-from joint_observer.bags.info import BagInfo, bag_info, format_info
-from joint_observer.bags.reader import BagMessage, read_messages
-from joint_observer.bags.source import BagSource, DamagedBagError, open_bag
-from joint_observer.bags.tolerant import ReadReport, read_messages_tolerant
-from joint_observer.bags.topics import TopicInfo
-from joint_observer.bags.types import TYPESTORE, msg_class
-from joint_observer.bags.writer import (
+from joint_observer.bags.bag_writer import (
     METADATA_VERSION,
     QOS_PRESETS,
     RELIABLE_QOS,
@@ -29,6 +22,13 @@ from joint_observer.bags.writer import (
     BagWriter,
     refuse_existing,
 )
+from joint_observer.bags.discovery import bag_topics, find_topic, listed_topics, readable_topics
+from joint_observer.bags.info import BagInfo, bag_info, format_info
+from joint_observer.bags.message_reader import BagMessage, read_messages
+from joint_observer.bags.source import BagSource, DamagedBagError, open_bag
+from joint_observer.bags.tolerant import ReadReport, read_messages_tolerant
+from joint_observer.bags.topics import TopicInfo
+from joint_observer.bags.types import TYPESTORE, msg_class
 
 __all__ = [
     'METADATA_VERSION',

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from joint_observer.bags.reader import open_reader
+from joint_observer.bags.message_reader import open_reader
 from joint_observer.bags.source import BagSource, DamagedBagError, one_line, resolve
 from joint_observer.bags.tolerant import read_messages_tolerant
 from joint_observer.bags.topics import (

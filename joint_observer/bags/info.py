@@ -6,7 +6,7 @@ import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-from joint_observer.bags.reader import open_reader, raw_messages
+from joint_observer.bags.message_reader import open_reader, raw_messages
 from joint_observer.bags.source import resolve
 from joint_observer.bags.topics import TopicInfo, topics_of
 from joint_observer.core.units import NS_PER_S

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
 
 from joint_observer.bags.mcap_scan import McapScan, Status, scan_mcap
-from joint_observer.bags.reader import BagMessage, iterate_source
+from joint_observer.bags.message_reader import BagMessage, iterate_source
 from joint_observer.bags.source import BagSource, DamagedBagError, resolve
 from joint_observer.bags.topics import metadata_topics, select
 from joint_observer.bags.types import Decoder

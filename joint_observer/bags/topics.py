@@ -1,10 +1,10 @@
 """The topics of a bag, from its rosbags connections or its metadata.yaml; names matched to them.
 
 :class:`TopicInfo` (name, type, count, QoS) is what the strict reader
-(:mod:`joint_observer.bags.reader`) and the tolerant one (:mod:`joint_observer.bags.tolerant`)
-both list; :func:`select` resolves requested names against it ('joint_states' matches
-'/joint_states'). Nothing here opens a storage file: :mod:`joint_observer.bags.discovery`
-does, to list what a bag on disk holds.
+(:mod:`joint_observer.bags.message_reader`) and the tolerant one
+(:mod:`joint_observer.bags.tolerant`) both list; :func:`select` resolves requested names
+against it ('joint_states' matches '/joint_states'). Nothing here opens a storage file:
+:mod:`joint_observer.bags.discovery` does, to list what a bag on disk holds.
 """
 
 from __future__ import annotations

@@ -12,6 +12,10 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+# one BLAS thread, as the nodes (joint_observer.nodes: its docstring): before numpy. The
+# offline commands' vectors are long, but on a shared machine OpenBLAS's threads spin: a
+# dot of two 100 000-float slices cost 8 ms of CPU with them and 20 us without
+import joint_observer.nodes  # noqa: F401 - for the environment it sets
 from joint_observer.core.errors import JointObserverError
 
 #: subcommand name -> module under joint_observer.cli

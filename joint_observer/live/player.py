@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING
 
 from joint_observer import qos
 from joint_observer.bags import read_messages_tolerant
-from joint_observer.bags.reader import open_reader, raw_messages
+from joint_observer.bags.message_reader import open_reader, raw_messages
 from joint_observer.bags.source import DamagedBagError, resolve
 from joint_observer.bags.topics import select, topics_of
 from joint_observer.core.errors import JointObserverError

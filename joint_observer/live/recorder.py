@@ -52,7 +52,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from joint_observer import qos
 from joint_observer.bags import BagWriter, msg_class
-from joint_observer.bags.writer import rosbag_qos
+from joint_observer.bags.bag_writer import rosbag_qos
 from joint_observer.core.errors import JointObserverError
 from joint_observer.live.rclpy_types import message_type, qos_profile
 

@@ -78,14 +78,15 @@ def _replay_bag(bag: BagSource, config: ObserverConfig | None, *,
                 replayed: Callable[[], None] | None, model: str) -> ReplayOutcome:
     read, tunings = None, None
     if config is None:
-        from joint_observer.offline.tuning import model_free, summary
+        from joint_observer.offline.long_default import model_free_default
 
         topic, arrays, report = read_joint_states(bag, topic)
         read = (arrays, report)  # read once: the tuning and the replay take the same
         stream = joint_stream(topic, arrays, report)
-        config, choice = model_free(stream, model)
-        tunings = choice.tunings
-        emit(summary(stream, tunings, config, choice))
+        default = model_free_default(stream, model)
+        config, tunings = default.config, default.choice.tunings
+        emit(default.summary())
+        del stream  # its columns are the replay's read (or a copy of them)
     result = replay(bag, config, topic=topic, progress=progress, read=read)
     if replayed is not None:
         replayed()
@@ -114,13 +115,12 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
 
     ``output`` is written whether it exists or not: the command refuses it before.
     """
-    from joint_observer.core.identification.noise import innovations
     from joint_observer.offline.tune_report import format_report, params_yaml, plot_report
     from joint_observer.offline.tuning import holding_report, observer_parameters, tune_model
 
     with open_bag(bag) as source:
         stream = read_joint_stream(source, topic)
-    choice = tune_model(stream, model)
+    choice = tune_model(stream, model, innovations=True)  # the PNG's, judged once
     tunings = choice.tunings
     params = observer_parameters(stream, tunings)
     config = parse_observer(params)  # what the observer would refuse, refused here
@@ -131,10 +131,7 @@ def tune_bag(bag: str | Path, *, emit: Callable[[str], None], png: Path,
     if not any(t.moves for t in tunings):
         emit(f'{stream.topic}: no joint moves in the bag: sigma is the spread of still '
              'positions and q is not identified (the params file uses the default q)')
-    nus = [innovations(stream.stamps, stream.position[:, j], t.q_used, t.sigma_used,
-                       model=config.model)
-           for j, t in enumerate(tunings)]
-    plot_report(tunings, nus, png)
+    plot_report(tunings, choice.innovations, png)
     emit(f'report drawn in {png}')
     if output is not None:
         filler = choice.candidates.get(registry.OBSERVER_MODEL.name)  # the filler's model
@@ -179,21 +176,23 @@ def _smooth_bag(bag: BagSource, config: ObserverConfig | None, *,
                 topic: str | None, output: Path | None, force: bool, model: str,
                 progress: Callable[[int, int], None] | None,
                 smoothed: Callable[[], None] | None) -> SmoothOutcome:
+    from joint_observer.offline.long_default import model_free_default
     from joint_observer.offline.smooth_bag import (
         plot_smoothed,
         smooth_stream,
+        smoothed_columns,
     )
     from joint_observer.offline.smooth_bag import truth_figures as smoothed_truth
     from joint_observer.offline.smooth_bag import write_bag as write_smoothed_bag
     from joint_observer.offline.smooth_bag import write_csv as write_smoothed_csv
-    from joint_observer.offline.tuning import model_free, summary
 
     stream = read_joint_stream(bag, topic)
     tunings = None
     if config is None:
-        config, choice = model_free(stream, model)
-        tunings = choice.tunings
-        emit(summary(stream, tunings, config, choice))
+        default = model_free_default(stream, model)
+        config, tunings = default.config, default.choice.tunings
+        emit(default.summary())
+    stream = smoothed_columns(stream, config)  # the columns it does not read freed
     result = smooth_stream(stream, config, progress=progress)
     if smoothed is not None:
         smoothed()

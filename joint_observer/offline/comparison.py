@@ -185,7 +185,7 @@ def truth_figures(bag: str | Path, result: ReplayResult, config: ObserverConfig,
     estimated = Series(result.stamps, result.position, result.velocity, result.effort)
     try:
         ev = evaluate(replace(data, estimated=estimated),
-                      sigma=np.sqrt(config.measurement_variance),
+                      sigma=np.sqrt(config.noise.R),
                       Ts=1.0 / config.rate, transient=transient)
     except EvaluationError as exc:
         return f'no figures against ground truth: {exc}'

@@ -530,7 +530,7 @@ def replay_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
                          output=out, force=True, emit=emit, warn=emit,
                          model=job.options.get('model', 'auto'))
     result, cfg = outcome.result, outcome.config
-    sigma = np.sqrt(cfg.measurement_variance)
+    sigma = np.sqrt(cfg.noise.R)
     resets, drops = sum(result.resets.values()), sum(result.drops.values())
     rows = tuple(
         SummaryRow(job.rel, joint, float(sigma[j]), float(cfg.process_noise[j]), std,
@@ -585,7 +585,7 @@ def smooth_job(job: BagJob, emit: Emit) -> tuple[tuple[str, ...], tuple[SummaryR
                          output=out, png=png, force=True, emit=emit, warn=emit,
                          model=job.options.get('model', 'auto'))
     s, cfg = outcome.result.smoothed, outcome.config
-    sigma = np.sqrt(cfg.measurement_variance)
+    sigma = np.sqrt(cfg.noise.R)
     std = (np.median(s.std[:, :, VELOCITY], axis=0) if len(s.stamps)
            else np.full(cfg.n_joints, np.nan))
     resets = max(len(s.reasons) - 1, 0)

@@ -1,8 +1,9 @@
 """A bag's JointState stream smoothed (core/smoothing/rts.py), written as MCAP, CSV and a PNG.
 
 :func:`smooth_bag` reads the robot's JointState topic (:mod:`.streams`), takes the observer
-config ``tune`` identifies from it (:func:`~joint_observer.offline.tuning.model_free_config`,
-as a no-config ``joint-observer replay`` does) or a params file's, and smooths every joint
+config ``tune`` identifies from it
+(:func:`~joint_observer.offline.long_default.model_free_default`, as a no-config
+``joint-observer replay`` does) or a params file's, and smooths every joint
 with the Kalman filter that config builds: its model, noise, discretization and reset
 covariance, its ``timeout`` splitting the segments.
 
@@ -22,6 +23,7 @@ Outputs (:func:`write_bag`, :func:`write_csv`, :func:`plot_smoothed`):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -101,11 +103,29 @@ def smooth_stream(stream: JointStream, config: ObserverConfig,
         effort = stream.effort[:, columns]
     Kalman.check(config)  # an encoder without noise: refused with the parameter's name
     kalman = Kalman.from_config(config)
-    smoothed = smooth(kalman, stream.stamps, stream.position[:, columns], effort,
+    in_order = columns == list(range(len(stream.joints)))  # then no copy of the positions
+    smoothed = smooth(kalman, stream.stamps, stream.position if in_order
+                      else stream.position[:, columns], effort,
                       timeout_ns=round(config.timeout * NS_PER_S), progress=progress)
     return SmoothResult(topic=stream.topic, joints=config.joints, states=kalman.layout.names,
                         log_times=stream.log_times[smoothed.rows], read=stream.messages,
                         smoothed=smoothed)
+
+
+def smoothed_columns(stream: JointStream, config: ObserverConfig) -> JointStream:
+    """``stream`` with only the columns :func:`smooth_stream` of ``config`` reads.
+
+    The robot's velocity always goes, the effort unless the config takes it as input. The
+    bulk reader holds position, velocity and effort in one block (3, T, W), which any of
+    them keeps alive: a column kept that is a view of it is copied, and the block, held by
+    nothing else, freed (at 3.6 M messages x 7 joints, 200 MB a column).
+    """
+    def own(column: Array | None) -> Array | None:
+        return column.copy() if column is not None and column.base is not None else column
+
+    return dataclasses.replace(stream, position=own(stream.position), velocity=None,
+                               effort=own(stream.effort) if reads_effort(config.input_source)
+                               else None)
 
 
 def _segment_labels(result: SmoothResult) -> list[str]:
@@ -184,13 +204,16 @@ def plot_smoothed(result: SmoothResult, path: str | Path) -> Path:
     N = len(result.joints)
     fig, axes = plt.subplots(N, 1, sharex=True, figsize=(10, 2.2 + 2.2 * N), dpi=100,
                              squeeze=False)
+    bins = _bins(len(t))
     for j, (ax, name) in enumerate(zip(axes[:, 0], result.joints, strict=True)):
         c = COLOURS[j % len(COLOURS)]
         v, sd = s.state[:, j, VELOCITY], s.std[:, j, VELOCITY]
-        ax.plot(t, s.filtered_velocity[:, j], color='0.6', lw=0.8, label='filter qdot_hat')
-        ax.fill_between(t, v - 2 * sd, v + 2 * sd, color=c, alpha=0.25, lw=0,
-                        label='smoothed +-2 std')
-        ax.plot(t, v, color=c, lw=1.0, label='smoothed qdot')
+        ax.plot(*_envelope(t, s.filtered_velocity[:, j], bins), color='0.6', lw=0.8,
+                label='filter qdot_hat')
+        tb, low = _envelope(t, v - 2 * sd, bins, np.fmin)
+        high = _envelope(t, v + 2 * sd, bins, np.fmax)[1]
+        ax.fill_between(tb, low, high, color=c, alpha=0.25, lw=0, label='smoothed +-2 std')
+        ax.plot(*_envelope(t, v, bins), color=c, lw=1.0, label='smoothed qdot')
         limits = _velocity_limits(v, s.filtered_velocity[:, j])
         if limits is not None:
             ax.set_ylim(*limits)
@@ -206,6 +229,34 @@ def plot_smoothed(result: SmoothResult, path: str | Path) -> Path:
     fig.savefig(path, format='png')
     plt.close(fig)
     return path
+
+
+#: a curve of more samples than PLOT_POINTS is drawn as its envelope over PLOT_POINTS / 2
+#: bins (each bin's least and greatest value, in time order): the PNG's 1000 pixels across
+#: show the same, where 3.6 M points a curve took matplotlib 40 s and 3 GB
+PLOT_POINTS = 4000
+
+
+def _bins(T: int) -> NDArray[np.intp] | None:
+    """The first sample of each of PLOT_POINTS / 2 bins, None for a curve drawn whole."""
+    if T <= PLOT_POINTS:
+        return None
+    return np.linspace(0, T, PLOT_POINTS // 2, endpoint=False).astype(np.intp)
+
+
+def _envelope(t: Array, y: Array, bins: NDArray[np.intp] | None,
+              reduce: np.ufunc | None = None) -> tuple[Array, Array]:
+    """(t, y) to draw: whole, or per bin its least and greatest y at the bin's first t.
+
+    ``reduce`` (np.fmin or np.fmax): that one value per bin instead, for a band's edge.
+    NaN is skipped (a bin of NaN only stays NaN: a gap in the curve).
+    """
+    if bins is None:
+        return t, y
+    if reduce is not None:
+        return t[bins], reduce.reduceat(y, bins)
+    low, high = np.fmin.reduceat(y, bins), np.fmax.reduceat(y, bins)
+    return np.repeat(t[bins], 2), np.column_stack([low, high]).ravel()
 
 
 def truth_figures(bag: str | Path, result: SmoothResult, *, by_index: bool = False,

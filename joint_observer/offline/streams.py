@@ -143,18 +143,26 @@ def joint_stream(topic: str, arrays: JointStateArrays, report: ReadReport) -> Jo
             rows_of.append(members)
             idx_of.append(idx)
     rows = np.sort(np.concatenate(rows_of)) if rows_of else np.zeros(0, dtype=np.int64)
-    order = np.empty((len(rows), N), dtype=np.intp)
-    for members, idx in zip(rows_of, idx_of, strict=True):
-        order[np.searchsorted(rows, members)] = idx
+    # every message carries the joints in their order: no table of where each one sits, and
+    # the bulk columns are the stream's own (no copy: at 3.6 M messages x 7 joints a copy
+    # of the three is 600 MB, the table 200 MB more)
+    whole = len(rows) == len(arrays) and all(
+        np.array_equal(idx, np.arange(N)) for idx in idx_of)
+    order = None
+    if not whole:
+        order = np.empty((len(rows), N), dtype=np.intp)
+        for members, idx in zip(rows_of, idx_of, strict=True):
+            order[np.searchsorted(rows, members)] = idx
     others = tuple((_describe(keys[k]), int(counts[k])) for k in np.argsort(-counts, kind='stable')
                    if k != chosen and counts[k])
     return JointStream(
         topic=topic, joints=joints, by_index=by_index, messages=len(arrays),
-        other_name_sets=others, stamps=arrays.stamp[rows].copy(),
-        log_times=arrays.log_time[rows].copy(),
-        position=field_in_order(arrays.position, arrays.position_length, rows, order),
-        velocity=_optional(arrays.velocity, arrays.velocity_length, rows, order),
-        effort=_optional(arrays.effort, arrays.effort_length, rows, order), report=report)
+        other_name_sets=others, stamps=arrays.stamp if whole else arrays.stamp[rows],
+        log_times=arrays.log_time if whole else arrays.log_time[rows],
+        position=_field(arrays.position, arrays.position_length, rows, order, N),
+        velocity=_optional(arrays.velocity, arrays.velocity_length, rows, order, N),
+        effort=_optional(arrays.effort, arrays.effort_length, rows, order, N),
+        report=report)
 
 
 def _describe(name_set: frozenset[str] | int) -> tuple[str, ...]:
@@ -176,9 +184,22 @@ def field_in_order(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.i
     return out
 
 
+def _field(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
+           order: NDArray[np.intp] | None, N: int) -> Array:
+    """:func:`field_in_order`; ``order`` None: ``rows`` are every row, each in joint order.
+
+    Then ``values`` itself where every row is exactly as wide as the N joints (no copy).
+    """
+    if order is None:
+        if values.shape[1] == N and np.all(lengths == N):
+            return values
+        order = np.broadcast_to(np.arange(N), (len(rows), N))
+    return field_in_order(values, lengths, rows, order)
+
+
 def _optional(values: Array, lengths: NDArray[np.int32], rows: NDArray[np.int64],
-              order: NDArray[np.intp]) -> Array | None:
-    """:func:`field_in_order`, or None when no row reports the field."""
+              order: NDArray[np.intp] | None, N: int) -> Array | None:
+    """:func:`_field`, or None when no row reports the field."""
     if not np.any(lengths[rows]):
         return None
-    return field_in_order(values, lengths, rows, order)
+    return _field(values, lengths, rows, order, N)

@@ -35,10 +35,12 @@ from joint_observer.core.identification.noise import (
     JointTuning,
     chain_states,
     detect_holding,
-    identify_joint,
+    identify_joint_models,
+    judge_whiteness,
     log_likelihood,
     quantization_step,
 )
+from joint_observer.core.models.base import quantization_variance
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.schema import by_name
 from joint_observer.offline.streams import JointStream
@@ -95,20 +97,41 @@ def tune_stream(stream: JointStream, model: str = WhiteAcceleration.name
         IdentificationError: ``model`` is no chain of integrators.
 
     """
-    cls = registry.model_class(model)
-    tunings = []
+    return tune_streams(stream, (model,))[model]
+
+
+def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = True
+                 ) -> dict[str, tuple[JointTuning, ...]]:
+    """:func:`tune_stream` for each of ``models``, by model.
+
+    Each joint's samples are taken once for all the models, and what does not depend on
+    the model (the quantization step, d and b) found once
+    (:func:`~joint_observer.core.identification.noise.identify_joint_models`; ``report``
+    as there: False, no innovations' whiteness).
+
+    Raises:
+        ConfigError: a model is not a registered model.
+        IdentificationError: a model is no chain of integrators.
+
+    """
+    classes = [registry.model_class(model) for model in models]
+    per_joint = []
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
         keep = _identified_samples(stream, j, holding)
-        tunings.append(identify_joint(
+        per_joint.append(identify_joint_models(
             stream.stamps[keep], stream.position[keep, j],
-            None if stream.effort is None else stream.effort[keep, j], name=name, model=cls))
-    return tuple(tunings)
+            None if stream.effort is None else stream.effort[keep, j], name=name,
+            models=classes, given=GIVEN, report=report))
+    return {model: tuple(t[i] for t in per_joint) for i, model in enumerate(models)}
 
 
-def _identified_samples(stream: JointStream, j: int, holding: Holding) -> NDArray[np.bool_]:
-    """The samples joint ``j`` is identified on: a held one's new values (a repeat is none)."""
-    return (_new_values(stream.position[:, j]) if holding.held
-            else np.ones(len(stream.stamps), dtype=bool))
+def _identified_samples(stream: JointStream, j: int, holding: Holding
+                        ) -> NDArray[np.bool_] | slice:
+    """The samples joint ``j`` is identified on: a held one's new values (a repeat is none).
+
+    Every sample (a slice: the columns are not copied) where the joint is not held.
+    """
+    return _new_values(stream.position[:, j]) if holding.held else slice(None)
 
 
 def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -167,11 +190,35 @@ def _noise(tuning: JointTuning, default_q: float) -> tuple[float, int, float]:
     if counts and tuning.quantization is not None:  # the observer adds D^2 / 12 itself
         sigma = (tuning.sigma_beyond_quantization if tuning.sigma_used == tuning.sigma
                  and tuning.sigma_beyond_quantization is not None
-                 else math.sqrt(max(sigma ** 2 - tuning.quantization ** 2 / 12.0, 0.0)))
+                 else math.sqrt(max(sigma ** 2 - quantization_variance(tuning.quantization),
+                                    0.0)))
     elif not sigma > 0:
         sigma = SIGMA_FLOOR
     q = tuning.q_used if tuning.q_used > 0 and math.isfinite(tuning.q_used) else default_q
     return float(sigma), counts, float(q)
+
+
+#: a rate within this fraction of a whole number of Hz is written as that number
+RATE_SNAP = 0.005
+#: significant digits a rate is written with otherwise
+RATE_DIGITS = 3
+
+
+def nominal_rate(rate: float) -> float:
+    """A median sample rate (Hz) as a user writes it: 30 for 29.9995, 50 for 49.93, 12.5.
+
+    Rounded to RATE_DIGITS significant digits, and to the nearest whole number of Hz
+    within RATE_SNAP (0.5 %) of it: the median step of a jittered stream is not known
+    better (wheel_base_50hz's steps spread over +-40 % of its period; the standard error of
+    their median over 3000 steps is about 0.5 %), and ``rate`` is the observer's nominal
+    rate (the period of its stability check and its timeout), not a measured figure.
+    """
+    if not (rate > 0 and math.isfinite(rate)):
+        return rate
+    whole = float(round(rate))
+    if whole >= 1 and abs(rate - whole) <= RATE_SNAP * whole:
+        return whole
+    return float(f'{rate:.{RATE_DIGITS}g}')
 
 
 def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> dict[str, Any]:
@@ -181,11 +228,11 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
         OBSERVER, 'process_noise').default[0]
     noise = [_noise(t, default_q) for t in tunings]
     rates = [t.rate for t in tunings if t.rate > 0]  # each joint's median sample rate
-    rate = min(max(float(np.median(rates)), 1.0), 1e5) if rates else by_name(
+    rate = min(max(nominal_rate(float(np.median(rates))), 1.0), 1e5) if rates else by_name(
         OBSERVER, 'rate').default
     timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
-    finite = stream.position[np.isfinite(stream.position)]
-    peak = float(np.abs(finite).max()) if finite.size else 0.0
+    peak = float(np.max(np.abs(stream.position), where=np.isfinite(stream.position),
+                        initial=0.0))  # the largest finite |position|, none copied out
     model = tunings[0].model if tunings else WhiteAcceleration.name
     return {
         'joints': list(stream.joints),
@@ -234,13 +281,17 @@ class ModelChoice:
     ``log_likelihood``: per model of :data:`KINEMATIC_MODELS` the sum over the joints of
     ln p(readings | the first :data:`GIVEN` readings) at the joint's identified q and sigma
     (nats), and ``candidates`` every model's tunings; both empty when the model was named,
-    not chosen.
+    not chosen. The kept model's tunings have their innovations' whiteness judged; the
+    other candidates' do not (None: no pass over the stream for a model not kept).
+    ``innovations``: the kept model's normalized innovations per joint, on the samples it
+    was identified on (what its whiteness was judged on), when asked for; else empty.
     """
 
     model: str
     tunings: tuple[JointTuning, ...]
     log_likelihood: dict[str, float]
     candidates: dict[str, tuple[JointTuning, ...]]
+    innovations: tuple[NDArray[np.float64], ...] = ()
 
     @property
     def line(self) -> str:
@@ -252,14 +303,37 @@ class ModelChoice:
                 f'nats: {others}; both with two parameters, q and sigma, per joint)')
 
 
-def tune_model(stream: JointStream, model: str = AUTO_MODEL) -> ModelChoice:
-    """The tunings of ``stream`` for ``model``, or for the likeliest model with AUTO_MODEL."""
+def tune_model(stream: JointStream, model: str = AUTO_MODEL, *, innovations: bool = False
+               ) -> ModelChoice:
+    """The tunings of ``stream`` for ``model``, or for the likeliest model with AUTO_MODEL.
+
+    ``innovations``: keep the tunings' normalized innovations (``ModelChoice.innovations``:
+    e.g. for the tune report's PNG, which then needs no pass of its own).
+    """
     if model == AUTO_MODEL:
-        return choose_model(stream)
-    return ModelChoice(model, tune_stream(stream, model), {}, {})
+        return choose_model(stream, innovations=innovations)
+    tunings, nus = _judged(stream, model, tune_streams(stream, (model,), report=False)[model])
+    return ModelChoice(model, tunings, {}, {}, nus if innovations else ())
 
 
-def choose_model(stream: JointStream) -> ModelChoice:
+def _judged(stream: JointStream, model: str, tunings: Sequence[JointTuning]
+            ) -> tuple[tuple[JointTuning, ...], tuple[NDArray[np.float64], ...]]:
+    """``tunings`` of ``model`` (``report=False``), their whiteness judged, and the innovations.
+
+    Each joint's innovations are those it was judged on (:func:`judge_whiteness`).
+    """
+    cls = registry.model_class(model)
+    judged = [judge_whiteness(t, stream.stamps[keep], stream.position[keep, j], model=cls)
+              for j, (t, keep) in enumerate(zip(tunings, _all_identified(stream), strict=True))]
+    return tuple(t for t, _ in judged), tuple(nu for _, nu in judged)
+
+
+def _all_identified(stream: JointStream) -> list[NDArray[np.bool_] | slice]:
+    """Each joint's :func:`_identified_samples`."""
+    return [_identified_samples(stream, j, h) for j, h in enumerate(holdings(stream))]
+
+
+def choose_model(stream: JointStream, *, innovations: bool = False) -> ModelChoice:
     """Every model of KINEMATIC_MODELS identified on ``stream``, the likeliest kept.
 
     One model for the whole stream (a params file has one ``model``): the one whose
@@ -267,14 +341,16 @@ def choose_model(stream: JointStream) -> ModelChoice:
     the joints where every model's is finite), the first of KINEMATIC_MODELS
     (white_acceleration) on a tie. Each model has the same parameters per joint, q and
     sigma (white_jerk has one more state, not one more parameter), so the likelihood ranks
-    them as AIC and BIC do.
+    them as AIC and BIC do. The innovations' whiteness is judged for the model kept alone
+    (``innovations``: as :func:`tune_model`).
     """
-    tunings = {m: tune_stream(stream, m) for m in KINEMATIC_MODELS}
+    tunings = tune_streams(stream, KINEMATIC_MODELS, report=False)
     per_joint = {m: joint_log_likelihoods(stream, t) for m, t in tunings.items()}
     finite = np.logical_and.reduce([np.isfinite(v) for v in per_joint.values()])
     ll = {m: float(np.sum(v[finite])) for m, v in per_joint.items()}
     best = max(KINEMATIC_MODELS, key=lambda m: (ll[m], -KINEMATIC_MODELS.index(m)))
-    return ModelChoice(best, tunings[best], ll, tunings)
+    kept, nus = _judged(stream, best, tunings[best])
+    return ModelChoice(best, kept, ll, {**tunings, best: kept}, nus if innovations else ())
 
 
 def joint_log_likelihoods(stream: JointStream, tunings: Sequence[JointTuning]
@@ -283,10 +359,14 @@ def joint_log_likelihoods(stream: JointStream, tunings: Sequence[JointTuning]
 
     :func:`~joint_observer.core.identification.log_likelihood` over the samples the joint
     was identified on, given the first :data:`GIVEN` (NaN where there are too few, or no
-    sigma).
+    sigma): the tuning's own where :func:`tune_stream` found it (from the search's sums,
+    no pass over the stream), else by a pass.
     """
     out = np.full(len(tunings), np.nan)
     for j, (t, holding) in enumerate(zip(tunings, holdings(stream), strict=True)):
+        if t.log_likelihood is not None:
+            out[j] = t.log_likelihood
+            continue
         keep = _identified_samples(stream, j, holding)
         out[j] = log_likelihood(stream.stamps[keep], stream.position[keep, j], t.q, t.sigma,
                                 model=registry.model_class(t.model), given=GIVEN)

@@ -11,13 +11,13 @@
 
 from __future__ import annotations
 
-from joint_observer.bags.bulk.encode import encode_joint_states, encode_joint_trajectory_points
-from joint_observer.bags.bulk.reader import (
+from joint_observer.bags.bulk.array_reader import (
     JointStateArrays,
     read_joint_state_arrays,
     read_raw_messages,
 )
-from joint_observer.bags.bulk.writer import BulkBagWriter, RawMessages, write_raw_bag
+from joint_observer.bags.bulk.batch_writer import BulkBagWriter, RawMessages, write_raw_bag
+from joint_observer.bags.bulk.encode import encode_joint_states, encode_joint_trajectory_points
 
 __all__ = [
     'BulkBagWriter',

@@ -17,7 +17,7 @@ import numpy as np
 
 from joint_observer import cdr
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.bulk.reader import (
+from joint_observer.bags.bulk.array_reader import (
     JOINT_STATE,
     JointStateArrays,
     _add_chunk,
@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from mcap.summary import Summary
     from numpy.typing import NDArray
 
-    from joint_observer.bags.reader import BagMessage
+    from joint_observer.bags.message_reader import BagMessage
 
 MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
 #: frame_ids up to this many bytes are read in bulk; a longer one is decoded by cdr.py

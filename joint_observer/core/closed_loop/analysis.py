@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 
 from joint_observer.core.config import ControllerConfig, ObserverConfig
 from joint_observer.core.estimators import Kalman, Luenberger
-from joint_observer.core.estimators.kalman import kalman_noise
 from joint_observer.core.linear.design import steady_state_kalman
 from joint_observer.core.linear.system import (
     LinearModel,
@@ -66,7 +65,7 @@ def analyze(observer: ObserverConfig, controller: ControllerConfig | None = None
     n = observer.layout.n
     luenberger = Luenberger.from_config(observer)
     F, _, Gy = luenberger._discretize(dt)  # noqa: SLF001 - the discrete observer itself
-    Q, R = kalman_noise(observer)
+    Q, R = observer.noise.Q, observer.noise.R
     kalman = Kalman(observer.models, Q, R, discretization=observer.discretization)
     out = []
     for i, (name, model) in enumerate(zip(observer.joints, observer.models, strict=True)):

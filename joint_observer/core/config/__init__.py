@@ -49,7 +49,6 @@ from joint_observer.core.config.schemas import (
     VELOCITY_FILLER,
 )
 from joint_observer.core.errors import ConfigError
-from joint_observer.core.estimators.kalman import kalman_noise
 from joint_observer.core.schema import (
     INF,
     Kind,
@@ -86,7 +85,6 @@ __all__ = [
     'by_name',
     'check_values',
     'coerce',
-    'kalman_noise',
     'load',
     'make_estimator',
     'make_feedback',

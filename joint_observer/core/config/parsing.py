@@ -38,7 +38,7 @@ from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.estimators.luenberger import Luenberger
 from joint_observer.core.linear.design import place_each
 from joint_observer.core.linear.system import Discretization, LinearModel, require_observable
-from joint_observer.core.models.base import JointModel, encoder_variance
+from joint_observer.core.models.base import JointModel, JointNoise
 from joint_observer.core.plant.faults import parse_faults
 from joint_observer.core.schema import (
     Array,
@@ -138,8 +138,10 @@ class ObserverConfig(JointModelConfig):
     """Validated observer parameters (see :data:`OBSERVER`).
 
     ``settings`` holds each registered estimator's own parameters, by its name
-    (``Estimator.settings_of(config)``); ``L`` is the Luenberger gain (N, n), which the
-    analysis reports whatever the estimator.
+    (``Estimator.settings_of(config)``); ``noise`` the joints' Q and R, computed once from
+    process_noise, encoder_noise and counts_per_revolution (:meth:`JointNoise.of`), which
+    every estimator takes; ``L`` is the Luenberger gain (N, n), which the analysis reports
+    whatever the estimator.
     """
 
     estimator: str
@@ -156,6 +158,7 @@ class ObserverConfig(JointModelConfig):
     max_future: float  # s
     diagnostics_period: float  # s
     settings: Mapping[str, object] = field(repr=False)
+    noise: JointNoise = field(repr=False)
     initial_estimate: Array | None = None  # (N, n) rad, rad/s; None: from the first reading
 
     @property
@@ -167,11 +170,6 @@ class ObserverConfig(JointModelConfig):
 
         """
         return Luenberger.settings_of(self).gain()
-
-    @property
-    def measurement_variance(self) -> Array:
-        """R per joint (rad^2): sigma^2 plus the quantization variance (encoder_variance)."""
-        return encoder_variance(self.encoder_noise, self.counts_per_revolution)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -275,13 +273,15 @@ def parse_observer(raw: Mapping[str, Any], *,
     settings = {name: cls.settings(v, models) for name, cls in registry.ESTIMATORS.items()}
     x_hat0 = (per_joint_gain(OBSERVER, v, 'initial_estimate', n, width=model.layout.n)
               if v['initial_estimate'] else None)
+    encoder_noise = per_joint(OBSERVER, v, 'encoder_noise', n)
+    process_noise = per_joint(OBSERVER, v, 'process_noise', n)
+    counts = per_joint(OBSERVER, v, 'counts_per_revolution', n)
     config = ObserverConfig(**base, settings=settings, initial_estimate=x_hat0,
+                            noise=JointNoise.of(models, process_noise, encoder_noise, counts),
                             estimator=v['estimator'], rate=v['rate'],
                             discretization=cast('Discretization', v['discretization']),
-                            encoder_noise=per_joint(OBSERVER, v, 'encoder_noise', n),
-                            process_noise=per_joint(OBSERVER, v, 'process_noise', n),
-                            counts_per_revolution=per_joint(OBSERVER, v,
-                                                            'counts_per_revolution', n),
+                            encoder_noise=encoder_noise, process_noise=process_noise,
+                            counts_per_revolution=counts,
                             input_source=v['input_source'],
                             joints_by_index=v['joints_by_index'], timeout=v['timeout'],
                             max_effort=v['max_effort'], max_position=v['max_position'],

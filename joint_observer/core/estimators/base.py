@@ -32,6 +32,7 @@ from joint_observer.core import exact
 from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 from joint_observer.core.estimators.gate import GateSettings, OutlierGate
+from joint_observer.core.linear.compiled_zoh import process_noise_into, zoh_into
 from joint_observer.core.linear.system import (
     DISCRETIZATIONS,
     DiscreteModel,
@@ -40,7 +41,7 @@ from joint_observer.core.linear.system import (
     as_matrix,
     discretize_process_noise,
 )
-from joint_observer.core.models.base import shared_layout
+from joint_observer.core.models.base import JointNoise, shared_layout
 from joint_observer.core.schema import Param
 from joint_observer.core.state import ACCELERATION, POSITION, VELOCITY
 from joint_observer.core.units import NS_PER_S
@@ -80,12 +81,8 @@ class EstimatorConfig(Protocol):
         """The nominal sample rate (Hz)."""
 
     @property
-    def process_noise(self) -> Array:
-        """The process noise intensity q per joint."""
-
-    @property
-    def measurement_variance(self) -> Array:
-        """R per joint (rad^2): :func:`~joint_observer.core.models.base.encoder_variance`."""
+    def noise(self) -> JointNoise:
+        """The joints' continuous Q (N, n, n) and encoder variance R (N,), rad^2."""
 #: the resolution (ns) of the dt the model is discretized at, and the dt from which it applies
 DT_QUANTUM_NS = 1_000
 DT_QUANTUM_FROM_NS = 64_000
@@ -308,6 +305,9 @@ class Estimator:
         self.discretization: Discretization = discretization
         # joints with the same matrices share their discretization: computed once per group
         self._unique, self._inverse = _distinct_joints(self._joint_definition())
+        # the zero-order hold depends on A and B alone: joints that differ only in their
+        # noise (each its own q) share it
+        self._unique_ab, self._inverse_ab = _distinct_joints([self.A, self.B])
         self._cache = _DtCache(self._discretization_in_use, cache_size)
         #: the outlier gate (:mod:`.gate`), off without settings
         self.gate = OutlierGate(self.n_joints, gate)
@@ -429,11 +429,18 @@ class Estimator:
         if self.discretization == 'euler':
             Ad = np.eye(self.n_states)[None] + dt * self.A
             return Ad, dt * self.B
-        # the zero-order hold in exact's fixed-order arithmetic, once per joint group
+        # the zero-order hold in exact's fixed-order arithmetic, once per joint group: by its
+        # compiled loop (compiled_zoh, the very floats), or exact's lists where that declines
+        n = self.n_states
+        if self.B.shape[2] == 1:
+            Ads, Bds = np.empty((len(self._unique_ab), n, n)), np.empty((len(self._unique_ab), n))
+            if all(zoh_into(self.A[i], np.ascontiguousarray(self.B[i, :, 0]), float(dt), Ads[g],
+                            Bds[g]) for g, i in enumerate(self._unique_ab)):
+                return Ads[self._inverse_ab], Bds[self._inverse_ab][:, :, None]
         blocks = [exact.zoh(exact.mat(self.A[i]), exact.mat(self.B[i]), float(dt))
-                  for i in self._unique]
-        Ad = np.stack([exact.array(a) for a, _ in blocks])[self._inverse]
-        Bd = np.stack([exact.array(b) for _, b in blocks])[self._inverse]
+                  for i in self._unique_ab]
+        Ad = np.stack([exact.array(a) for a, _ in blocks])[self._inverse_ab]
+        Bd = np.stack([exact.array(b) for _, b in blocks])[self._inverse_ab]
         return Ad, Bd
 
     def _discrete_process_noise(self, Q: Array, dt: float) -> Array:
@@ -441,7 +448,11 @@ class Estimator:
 
         The groups are those of :meth:`_joint_definition`: each takes its first joint's Q.
         """
-        return np.stack([discretize_process_noise(self.A[i], Q[i], dt)
+        Qds = np.empty((len(self._unique), self.n_states, self.n_states))
+        if all(process_noise_into(self.A[i], np.ascontiguousarray(Q[i]), float(dt), Qds[g])
+               for g, i in enumerate(self._unique)):  # compiled_zoh: the very floats
+            return Qds[self._inverse]
+        return np.stack([discretize_process_noise(self.A[i], Q[i], dt)  # raises its error
                          for i in self._unique])[self._inverse]
 
     def _joint_definition(self) -> list[Array]:

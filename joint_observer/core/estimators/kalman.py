@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,7 +27,7 @@ from joint_observer.core.estimators.base import (
 from joint_observer.core.estimators.gate import GateSettings
 from joint_observer.core.linear.design import steady_state_kalman
 from joint_observer.core.linear.system import DiscreteModel, Discretization, LinearModel
-from joint_observer.core.models.base import ENCODER_NOISE, continuous_process_noise
+from joint_observer.core.models.base import ENCODER_NOISE
 from joint_observer.core.schema import Param, refuse
 from joint_observer.core.state import POSITION
 from joint_observer.core.units import NS_PER_S
@@ -40,6 +40,10 @@ SETTLE_RTOL = 1e-6
 Ints = NDArray[np.int64]
 #: a timeout that never comes: Kalman.update leaves gaps to the pipeline
 _FOREVER = np.iinfo(np.int64).max
+#: a filter's arguments of kalman_run from ``dts`` to ``work`` (:meth:`Kalman.kernel_arrays`)
+KernelArrays = tuple[Ints, int, Array, Array, Array, Array, Array, Array, Ints, Array, Ints,
+                     Array, Array, Ints, Array, Array, Array, Ints, Ints,
+                     kalman_kernel.WorkTuple]
 
 KALMAN_STEADY_STATE = Param('kalman_steady_state', 'bool', True, 'use the steady-state (DARE) '
                             'gain while samples come at one period (the covariance is '
@@ -86,13 +90,6 @@ class KalmanSettings:
     initial_velocity_std: float  # rad/s
     adaptation: Adaptation | None = None
     held_samples: bool = False
-
-
-def kalman_noise(config: EstimatorConfig) -> tuple[Array, Array]:
-    """Continuous Q (N, n, n) of the joints' models and R (N,) rad^2 of their encoders."""
-    Q = np.stack([continuous_process_noise(m, q)
-                  for m, q in zip(config.models, config.process_noise, strict=True)])
-    return Q, config.measurement_variance
 
 
 class Kalman(Estimator):
@@ -152,16 +149,15 @@ class Kalman(Estimator):
     @classmethod
     def check(cls, config: EstimatorConfig) -> None:
         """Refuse an encoder without noise: R = 0 makes the filter's S singular."""
-        if np.any(config.measurement_variance <= 0):
+        if np.any(config.noise.R <= 0):
             raise refuse(ENCODER_NOISE, config.values[ENCODER_NOISE.name],
                          'the Kalman filter needs sigma > 0 or a quantized encoder')
 
     @classmethod
     def from_config(cls, config: EstimatorConfig) -> Kalman:
-        """The filter of ``config``: Q from its models' process noise, R from its encoders."""
-        settings = cls.settings_of(config)
-        Q, R = kalman_noise(config)
-        return cls(config.models, Q, R, steady_state=settings.steady_state,
+        """The filter of ``config``: its noise's Q and R (:attr:`EstimatorConfig.noise`)."""
+        settings, noise = cls.settings_of(config), config.noise
+        return cls(config.models, noise.Q, noise.R, steady_state=settings.steady_state,
                    initial_velocity_std=settings.initial_velocity_std,
                    discretization=config.discretization, gate=GateSettings.of(config.values),
                    adaptation=settings.adaptation, held_samples=settings.held_samples)
@@ -187,26 +183,28 @@ class Kalman(Estimator):
         self.initial_velocity_std = float(initial_velocity_std)
         # the kernel's state flags and work arrays (kalman_kernel)
         self._flags = np.full(kalman_kernel.N_FLAGS, -1, dtype=np.int64)
-        self._work = (np.empty((N, n)), np.empty((N, n, n)), np.zeros(N),
-                      np.zeros(N, dtype=np.bool_), np.zeros(N, dtype=np.bool_),
-                      np.empty(kalman_kernel.N_FLAGS, dtype=np.int64), np.zeros(N, dtype=np.int64),
-                      np.empty(N), np.empty((3, n, n)))
+        self._work = kalman_kernel.Work.allocate(N, n)
         # the one-message stream update() hands the kernel, allocated once, and the
-        # kernel's arguments on it: (tables version, x, P, args), rebuilt when one changes
+        # kernel's call on it, rebuilt when the tables, x or P change
         self._one = _OneMessage(N, n)
-        self._one_args: tuple[int, Array | None, Array | None, tuple[object, ...]] = (
-            -1, None, None, ())
+        self._one_call = _OneCall(-1, None, None, ())
         super().__init__(models, discretization=discretization, cache_size=cache_size, gate=gate)
         #: the kernel's per-dt tables, filled from the dt caches
         self.tables = kalman_kernel.DtTables(N, n, self._cache.get, self._designs.get)
+        if discretization == 'zoh':  # a new dt's slot built in the kernel, the same floats
+            self.tables.compile_builds(self.A, self.B[:, :, 0], self.Q,
+                                       self._unique[self._inverse])
         settings = self.gate.settings
         self.adaptation, self.held_samples = adaptation, bool(held_samples)
         a = adaptation or Adaptation()
-        self._options = np.array([steady_state, self.gate.on, settings.run_limit, SETTLE_STEPS,
-                                  adaptation is not None, held_samples], dtype=np.int64)
-        self._limits = np.array([settings.threshold * settings.threshold, SETTLE_RTOL,
-                                 1.0 / a.window, NIS_HIGH, NIS_LOW, SCALE_UP, SCALE_DOWN,
-                                 1.0 / a.range, 1.0])
+        self._options = kalman_kernel.Options(
+            steady=steady_state, gate_on=self.gate.on, run_limit=settings.run_limit,
+            settle_steps=SETTLE_STEPS, adapt=adaptation is not None,
+            hold=held_samples).array()
+        self._limits = kalman_kernel.Limits(
+            limit2=settings.threshold * settings.threshold, settle_rtol=SETTLE_RTOL,
+            alpha=1.0 / a.window, nis_high=NIS_HIGH, nis_low=NIS_LOW, scale_up=SCALE_UP,
+            scale_down=SCALE_DOWN, scale_min=1.0 / a.range, scale_max=1.0).array()
         #: the modes' state per joint (kalman_kernel.N_MODE): scale of q, windowed NIS, last
         #: reading, held samples counted
         self.mode = np.zeros((N, kalman_kernel.N_MODE))
@@ -231,17 +229,27 @@ class Kalman(Estimator):
     def _load_kernel(self) -> None:
         """Load (or compile) the kernel now, not in the first sample's callback.
 
-        numba loads a cached function on its first call: 0.2-0.4 s, which the first
-        message of a 1 kHz stream must not wait for. An empty run, with arrays of the very
-        types of the real calls, loads it ahead (:meth:`prepare`).
+        numba loads a cached function on its first call, which the first message of a
+        stream must not wait for (docs/BENCHMARKS.md, "Measurements behind the code's
+        choices"). An empty run, with arrays of the very types of the real calls, loads it
+        ahead (:meth:`prepare`).
         """
-        x, P = self._work[0], self._work[1]  # stand-ins of the state's types
+        work = self._work  # its x and P: stand-ins of the state's types
         one = self._one  # from message 1 of this one-message stream: nothing to step
         kalman_kernel.kalman_run(1, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
-                      *self.tables.arrays(), self.R, self._P_reset, self._options,
-                      self._limits, x, P, self._flags, self.gate.runs, self._work, one.rows,
-                      one.states, one.efforts, one.innovations, one.counts, one.outliers,
-                      self.mode)
+                                 *self.kernel_arrays(work.x_new, work.P_new), one.rows,
+                                 one.states, one.efforts, one.innovations, one.counts,
+                                 one.outliers, self.mode)
+
+    def kernel_arrays(self, x: Array, P: Array) -> KernelArrays:
+        """The filter's arguments of :func:`~.kalman_kernel.kalman_run`, ``dts`` to ``work``.
+
+        Its tables, R, P0, options, limits, the state ``x``, ``P``, its flags, the gate's
+        runs and the work arrays, as the kernel takes them, on the arrays of now: a new
+        tuple is needed when the tables grow (``tables.version``) or x, P are replaced.
+        """
+        return (*self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
+                x, P, self._flags, self.gate.runs, self._work.arrays())
 
     def reset(self, x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         """Forget the state and covariance."""
@@ -329,35 +337,7 @@ class Kalman(Estimator):
 
         stamps (T,) ns, positions and efforts (T, N). Continues from the current state.
         """
-        t = np.asarray(stamps, dtype=np.int64)
-        Y = np.ascontiguousarray(positions, dtype=np.float64).reshape(len(t), self.n_joints)
-        U = (np.zeros_like(Y) if efforts is None
-             else np.ascontiguousarray(efforts, dtype=np.float64).reshape(Y.shape))
-        T, N, n = len(t), self.n_joints, self.n_states
-        states, innovations = np.empty((T, N, n)), np.full((T, N), np.nan)
-        finite = np.asarray(np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1),
-                            dtype=np.bool_)
-        k = 0
-        while k < T:
-            if self.x is None or not finite[k]:  # the first sample, or a refused one
-                self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
-                k += 1
-                continue
-            assert self.stamp is not None  # noqa: S101 - set with x
-            clock = np.array([self.stamp, self.stamp, _FOREVER], dtype=np.int64)
-            counts = np.zeros(kalman_kernel.N_COUNTS, dtype=np.int64)
-            stop, why = self.run_kernel(k, t, finite, finite, Y, U, clock,
-                                        np.empty(T - k, dtype=np.int64), states[k:],
-                                        np.empty((T - k, N)), innovations[k:], counts,
-                                        np.zeros(N, dtype=np.int64))
-            self.stamp = int(clock[1])
-            k = stop
-            # a dt or DARE prepared: go on from k; anything else: the Python step says what
-            # it is (an error, a NaN)
-            if k < T and why not in (kalman_kernel.NEED_DT, kalman_kernel.NEED_DESIGN):
-                self._store(k, self.update(int(t[k]), Y[k], U[k]), states, innovations)
-                k += 1
-        return BatchEstimate(t, states, innovations)
+        return batch_by_kernel(self, self.run_kernel, stamps, positions, efforts)
 
     def run_kernel(  # noqa: PLR0917 - the kernel's arrays, by position
             self, k0: int, stamps: Ints, clean: NDArray[np.bool_], has_y: NDArray[np.bool_],
@@ -372,10 +352,8 @@ class Kalman(Estimator):
         assert self.x is not None  # noqa: S101 - the callers check
         assert self.P is not None  # noqa: S101
         stop, why = kalman_kernel.kalman_run(
-            k0, stamps, clean, has_y, Y, U, clock, *self.tables.arrays(), self.R,
-            self._P_reset, self._options, self._limits, self.x, self.P, self._flags,
-            self.gate.runs, self._work, rows, states, efforts, innovations, counts, outliers,
-            self.mode)
+            k0, stamps, clean, has_y, Y, U, clock, *self.kernel_arrays(self.x, self.P), rows,
+            states, efforts, innovations, counts, outliers, self.mode)
         return self._prepare_for(stop, why, stamps, clock)
 
     def _prepare_for(self, stop: int, why: int, stamps: Ints, clock: Ints) -> tuple[int, int]:
@@ -392,11 +370,11 @@ class Kalman(Estimator):
 
     def _kernel_args(self, one: _OneMessage) -> tuple[object, ...]:  # (kalman_run's)
         """The kernel's arguments for the one-message stream, on the current arrays."""
+        assert self.x is not None  # noqa: S101 - _step checks
+        assert self.P is not None  # noqa: S101
         return (0, one.stamps, one.clean, one.has_y, one.Y, one.U, one.clock,
-                *self.tables.arrays(), self.R, self._P_reset, self._options, self._limits,
-                self.x, self.P, self._flags, self.gate.runs, self._work, one.rows,
-                one.states, one.efforts, one.innovations, one.counts, one.outliers,
-                self.mode)
+                *self.kernel_arrays(self.x, self.P), one.rows, one.states, one.efforts,
+                one.innovations, one.counts, one.outliers, self.mode)
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)
@@ -413,26 +391,36 @@ class Kalman(Estimator):
         one = self._one
         one.set(stamp, dt_ns, y, u)
         while True:
-            cached = self._one_args
-            if cached[0] != self.tables.version or cached[1] is not self.x or (
-                    cached[2] is not self.P):
-                cached = self._one_args = (self.tables.version, self.x, self.P,
-                                           self._kernel_args(one))
-            stop, why = kalman_kernel.kalman_run(*cached[3])  # type: ignore[arg-type]
+            call = self._one_call
+            if call.version != self.tables.version or call.x is not self.x or (
+                    call.P is not self.P):
+                call = self._one_call = _OneCall(self.tables.version, self.x, self.P,
+                                                 self._kernel_args(one))
+            stop, why = kalman_kernel.kalman_run(*call.args)
             stop, why = self._prepare_for(stop, why, one.stamps, one.clock)
             if why == kalman_kernel.DESIGN_FAILED:
                 raise self.tables.errors[dt_ns]
             if stop == 1 or why == kalman_kernel.NON_FINITE:
                 break
-        x_new, P_new, nu, rejected, reinitialized, flags_new, runs_new = self._work[:7]
+        work = self._work
         if why == kalman_kernel.NON_FINITE:  # taken as it is: the pipeline resets a NaN estimate
-            self.x[:], self.P[:] = x_new, P_new
-            self._flags[:], self.gate.runs[:] = flags_new, runs_new
+            self.x[:], self.P[:] = work.x_new, work.P_new
+            self._flags[:], self.gate.runs[:] = work.flags_new, work.runs_new
         counts = one.counts
         return Estimate(stamp, self.x.copy(), u, self.P.copy(),
-                        None if y is None else nu.copy(),
-                        rejected.copy() if counts[kalman_kernel.OUTLIER_SAMPLES] else None,
-                        reinitialized.copy() if counts[kalman_kernel.OUTLIER_RUNS] else None)
+                        None if y is None else work.innovation.copy(),
+                        work.rejected.copy() if counts[kalman_kernel.OUTLIER_SAMPLES] else None,
+                        work.reinitialized.copy() if counts[kalman_kernel.OUTLIER_RUNS]
+                        else None)
+
+
+class _OneCall(NamedTuple):
+    """The kernel's call on the one-message stream, and the tables version, x, P it is on."""
+
+    version: int
+    x: Array | None
+    P: Array | None
+    args: tuple[Any, ...]
 
 
 class _OneMessage:
@@ -478,3 +466,43 @@ def _check_euler_limit(A: Array, dt: float) -> None:
                    f'{float(radius.max()):.6g} > 1 (dt must be < 2 / |lambda| = '
                    f'{2.0 / float(np.abs(lam[stable]).max()):.6g} s); zoh has no such limit')
             raise EstimatorError(msg)
+
+
+def batch_by_kernel(est: Estimator, run_kernel: Callable[..., tuple[int, int]],
+                    stamps: ArrayLike, positions: ArrayLike, efforts: ArrayLike | None = None
+                    ) -> BatchEstimate:
+    """``est.update`` over T samples, by its compiled ``run_kernel`` (Kalman's or the bank's).
+
+    stamps (T,) ns, positions and efforts (T, N). Continues from the current state; the
+    first sample and a refused one go through ``update``, as a dt the kernel cannot step.
+    """
+    t = np.asarray(stamps, dtype=np.int64)
+    Y = np.ascontiguousarray(positions, dtype=np.float64).reshape(len(t), est.n_joints)
+    U = (np.zeros_like(Y) if efforts is None
+         else np.ascontiguousarray(efforts, dtype=np.float64).reshape(Y.shape))
+    T, N, n = len(t), est.n_joints, est.n_states
+    states, innovations = np.empty((T, N, n)), np.full((T, N), np.nan)
+    finite = np.asarray(np.isfinite(Y).all(axis=1) & np.isfinite(U).all(axis=1),
+                        dtype=np.bool_)
+    k = 0
+    while k < T:
+        if est.x is None or not finite[k]:  # the first sample, or a refused one
+            est._store(k, est.update(int(t[k]), Y[k], U[k]), states, innovations)  # noqa: SLF001
+            k += 1
+            continue
+        assert est.stamp is not None  # noqa: S101 - set with x
+        clock = np.array([est.stamp, est.stamp, _FOREVER], dtype=np.int64)
+        counts = np.zeros(kalman_kernel.N_COUNTS, dtype=np.int64)
+        stop, why = run_kernel(k, t, finite, finite, Y, U, clock,
+                               np.empty(T - k, dtype=np.int64), states[k:],
+                               np.empty((T - k, N)), innovations[k:], counts,
+                               np.zeros(N, dtype=np.int64))
+        est.stamp = int(clock[1])
+        k = stop
+        # a dt or DARE prepared: go on from k; anything else: the Python step says what
+        # it is (an error, a NaN)
+        if k < T and why not in (kalman_kernel.NEED_DT, kalman_kernel.NEED_DESIGN):
+            est._store(k, est.update(int(t[k]), Y[k], U[k]), states, innovations)  # noqa: SLF001
+            k += 1
+    return BatchEstimate(t, states, innovations)
+

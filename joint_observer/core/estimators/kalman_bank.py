@@ -19,15 +19,18 @@ has no outlier gate (an ``outlier_threshold`` above 0 is refused) and no adapted
 members are its modes: ``process_noise_adaptation`` and ``kalman_steady_state`` are the
 single filter's and not read).
 
-The per-sample loop (:func:`bank_step`) is compiled and in fixed-order basic arithmetic
-(+ - * / in the order written, :mod:`joint_observer.core.exact`), except the log of S: libm's
-``log`` is not correctly rounded and may differ between CPUs, so a bank's estimates are not
-promised bit for bit across CPUs (the single filter's are). No bag of bags/ uses the bank.
+Replay steps a stream's plain messages by :func:`bank_run` (``KalmanBank.run_kernel``, the
+pipeline's compiled path, as the single filter's kernel): the very floats of ``update``
+message by message. The per-sample step (:func:`bank_step`) is compiled and in fixed-order
+basic arithmetic (+ - * / in the order written, :mod:`joint_observer.core.exact`), except
+the log of S: libm's ``log`` is not correctly rounded and may differ between CPUs, so a
+bank's estimates are not promised bit for bit across CPUs (the single filter's are). No bag
+of bags/ uses the bank.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, cast
 
@@ -37,17 +40,31 @@ from numpy.typing import ArrayLike, NDArray
 from joint_observer.core.compiled import njit
 from joint_observer.core.estimators.base import (
     Array,
+    BatchEstimate,
     Estimate,
     Estimator,
     EstimatorConfig,
     check_noise,
+    dt_key,
 )
 from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD
 from joint_observer.core.estimators.kalman import (
     HELD_SAMPLES,
     INITIAL_VELOCITY_STD,
     Kalman,
-    kalman_noise,
+    batch_by_kernel,
+)
+from joint_observer.core.estimators.kalman_kernel import (
+    DESIGN_FAILED,
+    DONE,
+    N_COUNTS,
+    NEED_DT,
+    NON_FINITE,
+    ROWS,
+    USED,
+    find_slot,
+    message_key,
+    write_row,
 )
 from joint_observer.core.linear.system import Discretization, LinearModel
 from joint_observer.core.schema import Param, refuse
@@ -145,6 +162,112 @@ def bank_step(Ad: Array, Bd: Array, Qd: Array, R: Array, u: Array, y: Array,  # 
             last_y[j] = y[j]
 
 
+@njit
+def bank_run(  # noqa: C901, PLR0917 - one compiled loop, the arrays by position
+        k0: int, stamps: NDArray[np.int64], clean: NDArray[np.bool_],
+        has_y: NDArray[np.bool_], Y: Array, U: Array, clock: NDArray[np.int64],
+        dts: NDArray[np.int64], n_slots: int, Ad: Array, Bd: Array, Qd: Array, R: Array,
+        held_on: bool, x: Array, P: Array, L: Array, last_y: Array, held: NDArray[np.int64],
+        window: float, gap: float, out_x: Array, out_P: Array, out_nu: Array,
+        saved: tuple[Array, Array, Array, Array, NDArray[np.int64], Array, Array],
+        work: tuple[Array, Array, Array, Array], rows: NDArray[np.int64], states: Array,
+        efforts: Array, innovations: Array, counts: NDArray[np.int64]) -> tuple[int, int]:
+    """:func:`bank_step` over messages k0, k0 + 1, ... of a stream while each is plain.
+
+    The message protocol of :func:`.kalman_kernel.kalman_run` (its ``clock``, the stop codes
+    NOT_CLEAN, TIME_EVENT, NEED_DT, NON_FINITE, the outputs and counts), with the bank's
+    tables: slot s holds dt ``dts[s]`` (ns, -1 unused) and its Ad (n, n), Bd (n, 1) and the
+    members' Qd (M, n, n) per joint. A step whose followed estimate is not finite is undone
+    (``saved`` holds x, P, L, last_y, held, out_x and out_P from before it) and returned as
+    NON_FINITE: the caller's Python step then takes that message as it would have.
+    """
+    s_x, s_P, s_L, s_last, s_held, s_out_x, s_out_P = saved
+    N, n = x.shape[1], x.shape[2]
+    slot = -1
+    for k in range(k0, stamps.shape[0]):
+        key = message_key(k, stamps, clean, clock)
+        if key < 0:
+            return k, key
+        if slot < 0 or dts[slot] != key:
+            slot = find_slot(dts, n_slots, key)[0]
+            if slot < 0:
+                return k, NEED_DT
+        s_x[:] = x
+        s_P[:] = P
+        s_L[:] = L
+        s_last[:] = last_y
+        s_held[:] = held
+        s_out_x[:] = out_x
+        s_out_P[:] = out_P
+        hy = has_y[k]
+        bank_step(Ad[slot], Bd[slot], Qd[slot], R, U[k], Y[k], hy, held_on, x, P, L, last_y,
+                  held, window, gap, out_x, out_P, out_nu, *work)
+        finite = True
+        for i in range(N):
+            for r in range(n):
+                finite = finite and np.isfinite(out_x[i, r])
+                for c in range(n):
+                    finite = finite and np.isfinite(out_P[i, r, c])
+        if not finite:
+            x[:] = s_x
+            P[:] = s_P
+            L[:] = s_L
+            last_y[:] = s_last
+            held[:] = s_held
+            out_x[:] = s_out_x
+            out_P[:] = s_out_P
+            return k, NON_FINITE
+        j = write_row(k, out_x, U, rows, states, efforts, counts)
+        if innovations.shape[0]:
+            for i in range(N):
+                innovations[j, i] = out_nu[i] if hy else np.nan
+        counts[ROWS] = j + 1
+        counts[USED] += 1
+        clock[0] = stamps[k]
+        clock[1] = stamps[k]
+    return stamps.shape[0], DONE
+
+
+class BankTables:
+    """The bank's per-dt matrices, one slot per dt (ns), grown as dts come (see DtTables)."""
+
+    def __init__(self, M: int, N: int, n: int, *, capacity: int = 8, limit: int = 4096
+                 ) -> None:
+        """Empty tables for M members of N joints of n states."""
+        self._shape, self._limit = (M, N, n), limit
+        self._allocate(capacity)
+
+    def _allocate(self, capacity: int) -> None:
+        M, N, n = self._shape
+        self.slots: dict[int, int] = {}
+        self.dts = np.full(capacity, -1, dtype=np.int64)
+        self.Ad = np.zeros((capacity, N, n, n))
+        self.Bd = np.zeros((capacity, N, n, 1))
+        self.Qd = np.zeros((capacity, M, N, n, n))
+
+    def slot(self, dt_ns: int, build: Callable[[int], tuple[Array, ...]]) -> int:
+        """The slot of dt_ns (ns), its matrices from ``build`` on the first call (may raise)."""
+        found = self.slots.get(dt_ns)
+        if found is not None:
+            return found
+        Ad, Bd, Qd = build(dt_ns)
+        if len(self.slots) == len(self.dts):
+            old = (self.dts, self.Ad, self.Bd, self.Qd)
+            used = len(self.slots)
+            slots = self.slots
+            if 2 * used > self._limit:  # ever new dts: start again (a slot is its dt's)
+                self._allocate(used)
+            else:
+                self._allocate(2 * used)
+                self.slots = slots
+                for new, a in zip((self.dts, self.Ad, self.Bd, self.Qd), old, strict=True):
+                    new[:used] = a[:used]
+        k = len(self.slots)
+        self.dts[k], self.Ad[k], self.Bd[k], self.Qd[k] = dt_ns, Ad, Bd, Qd
+        self.slots[dt_ns] = k
+        return k
+
+
 class KalmanBank(Estimator):
     """The bank of Kalman filters at ``bank_factors`` x process_noise (see the module)."""
 
@@ -180,10 +303,9 @@ class KalmanBank(Estimator):
 
     @classmethod
     def from_config(cls, config: EstimatorConfig) -> KalmanBank:
-        """The bank of ``config``: Q from its models' process noise, R from its encoders."""
-        s = cls.settings_of(config)
-        Q, R = kalman_noise(config)
-        return cls(config.models, Q, R, factors=s.factors, window=s.window, gap=s.gap,
+        """The bank of ``config``: its noise's Q and R (:attr:`EstimatorConfig.noise`)."""
+        s, noise = cls.settings_of(config), config.noise
+        return cls(config.models, noise.Q, noise.R, factors=s.factors, window=s.window, gap=s.gap,
                    initial_velocity_std=s.initial_velocity_std,
                    discretization=config.discretization, held_samples=s.held_samples)
 
@@ -208,6 +330,10 @@ class KalmanBank(Estimator):
         self._held = np.zeros(N, dtype=np.int64)
         M = len(self.factors)
         self._work = (np.zeros(M), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n))
+        self._saved = (np.zeros((M, N, n)), np.zeros((M, N, n, n)), np.zeros((M, N)),
+                       np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros((N, n)),
+                       np.zeros((N, n, n)))
+        self._tables = BankTables(M, N, n)
         super().__init__(models, discretization=discretization, cache_size=cache_size)
 
     @property
@@ -237,7 +363,7 @@ class KalmanBank(Estimator):
                 np.ascontiguousarray(self.factors[:, None, None, None] * Qd[None]))
 
     def prepare(self, dts_ns: Iterable[int]) -> None:
-        """Cache these dts' matrices and load the compiled step (not in the first callback)."""
+        """Cache these dts' matrices and load the compiled step and run (not in a callback)."""
         super().prepare(dts_ns)
         N, n, M = self.n_joints, self.n_states, len(self.factors)
         x, P, L = np.zeros((M, N, n)), np.zeros((M, N, n, n)), np.zeros((M, N))
@@ -245,6 +371,55 @@ class KalmanBank(Estimator):
         bank_step(eye, np.zeros((N, n, 1)), P.copy(), zero + 1.0, zero, zero, False, False,
                   x, P, L, zero.copy(), np.zeros(N, dtype=np.int64), 1.0, 0.0,
                   np.zeros((N, n)), np.zeros((N, n, n)), np.zeros(N), *self._work)
+        t, none = self._tables, np.zeros(0, dtype=np.bool_)
+        bank_run(0, np.zeros(0, dtype=np.int64), none, none, np.zeros((0, N)), np.zeros((0, N)),
+                 np.zeros(3, dtype=np.int64), t.dts, len(t.dts), t.Ad, t.Bd, t.Qd, self.R,
+                 self.held_samples, x, P, L, zero.copy(), np.zeros(N, dtype=np.int64), 1.0,
+                 0.0, np.zeros((N, n)), np.zeros((N, n, n)), np.zeros(N), self._saved,
+                 self._work, np.zeros(0, dtype=np.int64), np.zeros((0, N, n)),
+                 np.zeros((0, N)), np.zeros((0, N)), np.zeros(N_COUNTS, dtype=np.int64))
+
+    def batch(self, stamps: ArrayLike, positions: ArrayLike, efforts: ArrayLike | None = None
+              ) -> BatchEstimate:
+        """``update`` over T samples, by :meth:`run_kernel`: the very floats of ``update``."""
+        return batch_by_kernel(self, self.run_kernel, stamps, positions, efforts)
+
+    def run_kernel(  # noqa: PLR0917 - the kernel's arrays, by position (as Kalman's)
+            self, k0: int, stamps: NDArray[np.int64], clean: NDArray[np.bool_],
+            has_y: NDArray[np.bool_], Y: Array, U: Array, clock: NDArray[np.int64],
+            rows: NDArray[np.int64], states: Array, efforts: Array, innovations: Array,
+            counts: NDArray[np.int64], outliers: NDArray[np.int64]) -> tuple[int, int]:  # noqa: ARG002 - no gate: no outliers
+        """:func:`bank_run` from message k0 on the bank's state: the very floats of ``update``.
+
+        The pipeline's compiled path (as :meth:`.kalman.Kalman.run_kernel`). A dt without a
+        table slot is built here and returned as (k, NEED_DT): call again from k; a dt whose
+        matrices cannot be built is left to ``update`` (DESIGN_FAILED), which raises for it.
+        """
+        if self._members is None:  # update() initializes first
+            msg = 'Kalman bank run before its first sample'
+            raise RuntimeError(msg)
+        x, P, L, last_y = self._members
+        N, tables = self.n_joints, self._tables
+        out_x = np.array(self.x, dtype=np.float64)
+        out_P = np.array(self.P, dtype=np.float64)
+        out_nu = np.zeros(N)
+        before = int(counts[ROWS])
+        stop, why = bank_run(k0, stamps, clean, has_y, Y, U, clock, tables.dts,
+                             len(tables.dts), tables.Ad, tables.Bd, tables.Qd, self.R,
+                             self.held_samples, x, P, L, last_y, self._held, self.window,
+                             self.gap, out_x, out_P, out_nu, self._saved, self._work, rows,
+                             states, efforts, innovations, counts)
+        if counts[ROWS] > before:
+            self.x, self.P = out_x, out_P
+            last = int(rows[counts[ROWS] - 1])
+            if has_y[last]:
+                self._last_position = Y[last].copy()
+        if why == NEED_DT:
+            try:
+                tables.slot(dt_key(int(stamps[stop] - clock[1])), self._cache.get)
+            except (ValueError, ArithmeticError):  # left to update, which raises
+                return stop, DESIGN_FAILED
+        return stop, why
 
     def _initialize(self, stamp: int, y: Array, u: Array) -> Estimate:
         est = super()._initialize(stamp, y, u)

@@ -24,7 +24,7 @@ from joint_observer.core.estimators.base import (
     stack_models,
 )
 from joint_observer.core.estimators.gate import OUTLIER_THRESHOLD, GateSettings
-from joint_observer.core.estimators.kalman import Kalman, kalman_noise
+from joint_observer.core.estimators.kalman import Kalman
 from joint_observer.core.estimators.scan import lti_scan_joints
 from joint_observer.core.linear.design import place_each
 from joint_observer.core.linear.system import (
@@ -152,7 +152,7 @@ class Luenberger(Estimator):
         L is refused when its discrete error dynamics at ``rate`` do not decay.
         """
         threshold = GateSettings.of(config.values).threshold
-        if threshold > 0 and np.any(config.measurement_variance <= 0):
+        if threshold > 0 and np.any(config.noise.R <= 0):
             raise refuse(OUTLIER_THRESHOLD, threshold, 'the gate measures innovations against '
                          'the encoder noise: it needs encoder_noise > 0 or a quantized encoder')
         cls.settings_of(config).gain()
@@ -173,14 +173,14 @@ class Luenberger(Estimator):
     def from_config(cls, config: EstimatorConfig) -> Luenberger:
         """The observer with the gain of ``config`` (observer_gain or observer_poles).
 
-        With the outlier gate on, also the noise it judges by: Q from the models'
-        process_noise, R from the encoders, initial_velocity_std.
+        With the outlier gate on, also the noise it judges by: the config's Q and R
+        (:attr:`EstimatorConfig.noise`), initial_velocity_std.
         """
         gate = GateSettings.of(config.values)
         L = cls.settings_of(config).gain()[:, :, None]
         if not gate.threshold:
             return cls(config.models, L, discretization=config.discretization)
-        Q, R = kalman_noise(config)
+        Q, R = config.noise.Q, config.noise.R
         return cls(config.models, L, discretization=config.discretization, gate=gate, Q=Q, R=R,
                    initial_velocity_std=Kalman.settings_of(config).initial_velocity_std)
 

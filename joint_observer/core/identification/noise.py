@@ -25,12 +25,14 @@ finite: what cannot be identified is None, with the reason.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.optimize
-import scipy.stats
+import scipy.special
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core.compiled import njit
@@ -43,10 +45,13 @@ from joint_observer.core.estimators.kalman_step import (
 )
 from joint_observer.core.identification.dynamics import Dynamics, identify_dynamics
 from joint_observer.core.linear.design import steady_state_kalman
-from joint_observer.core.models.base import JointModel
+from joint_observer.core.models.base import JointModel, quantization_variance
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.state import ACCELERATION, VELOCITY
 from joint_observer.core.units import NS_PER_S
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
 
 Array = NDArray[np.float64]
 
@@ -69,8 +74,8 @@ LOG_RHO_BOUNDS = (math.log(RHO_BOUNDS[0]), math.log(RHO_BOUNDS[1]))
 FLAT = 0.01
 #: a q the data do not identify is raised to at least the q whose filter's bandwidth is
 #: 1 / FOLLOW_SAMPLES rad per sample: rho = q T^(2n-1) / sigma^2 >= FOLLOW_SAMPLES^(-2n)
-#: (see :func:`_used_noise`; white acceleration: a velocity step followed within 5 % after
-#: 3 FOLLOW_SAMPLES samples, at 4 % of finite differences' noise: bench/identification_rule.py)
+#: (see :func:`_used_noise`; what it follows and at what noise: docs/BENCHMARKS.md,
+#: "Measurements behind the code's choices")
 FOLLOW_SAMPLES = 5.0
 #: the lags of the innovation autocorrelation reported
 WHITENESS_LAGS = 20
@@ -149,6 +154,9 @@ class JointTuning:
             :func:`_used_noise` (``used_note`` says which and why). predicted_*_std and
             whiteness are those of the filter with q_used and sigma_used.
         used_note: the parameters not identified and what was used instead ('' when none).
+        log_likelihood: ln p(y[given:] | y[:given]) (nats) at q and sigma, as
+            :func:`log_likelihood` gives it, when :func:`identify_joint` was asked for it
+            (``given``) and the joint is identified; None otherwise.
 
     """
 
@@ -178,6 +186,7 @@ class JointTuning:
     q_used: float = 0.0
     sigma_used: float = 0.0
     used_note: str = ''
+    log_likelihood: float | None = None
 
 
 # -- the filter -----------------------------------------------------------------------------
@@ -359,21 +368,33 @@ def diffuse_start(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[
     its error ``H^-1 eta`` of covariance ``H^-1 cov(eta) H^-T``. For n = 2:
     ``x = [y1, (y1 - y0) / dt0]``, ``P00 = R``, ``P01 = R / dt0``,
     ``P11 = (2 R + q dt0^3 / 3) / dt0^2``. The innovations after it then give the exact
-    likelihood of y[n:] given y[:n].
+    likelihood of y[n:] given y[:n]. P is ``R P_R + q P_q`` (:func:`diffuse_parts`).
+    """
+    x, P_R, P_q = diffuse_parts(dt, y, n)
+    return x, R * P_R + q * P_q
+
+
+def diffuse_parts(dt: Array, y: Array, n: int = 2) -> tuple[Array, Array, Array]:
+    """:func:`diffuse_start`'s state x and its covariance in two parts: P = R P_R + q P_q.
+
+    cov(eta) is R I plus the process noise's, whose Qd over each step is q times that of
+    q = 1 (white noise on the last state: Van Loan's integral is linear in q), so
+    ``P_R = H^-1 H^-T`` and ``P_q = H^-1 cov(eta | q = 1, R = 0) H^-T`` serve every q and R
+    of a search: found once per stream (or block), not once per pass.
     """
     t = np.concatenate([[0.0], np.cumsum(dt[:n - 1])])
     t = t - t[-1]  # time from the reference sample, <= 0
     H = np.stack([_chain(n, float(tk))[0] for tk in t])
     # eta_k = C Ad(t_k - t_(j+1)) w_j summed over the steps j >= k, plus v_k
-    cov = R * np.eye(n)
+    cov_q = np.zeros((n, n))
     for j in range(n - 1):
-        Qd = _chain_noise(n, float(t[j + 1] - t[j]), q)
+        Qd = _chain_noise(n, float(t[j + 1] - t[j]), 1.0)
         a = np.stack([_chain(n, float(t[k] - t[j + 1]))[0] if k <= j else np.zeros(n)
                       for k in range(n)])
-        cov += a @ Qd @ a.T
+        cov_q += a @ Qd @ a.T
     Hinv = np.linalg.inv(H)
-    P = Hinv @ cov @ Hinv.T
-    return Hinv @ y[:n], 0.5 * (P + P.T)
+    P_R, P_q = Hinv @ Hinv.T, Hinv @ cov_q @ Hinv.T
+    return Hinv @ y[:n], 0.5 * (P_R + P_R.T), 0.5 * (P_q + P_q.T)
 
 
 def filter_pass(dt: Array, y: Array, q: float, R: float, n: int = 2
@@ -426,18 +447,51 @@ class _Profile:
         self.blocks = [(0, len(stream.y))] if blocks is None else blocks
         self.N = sum(stop - start - stream.n for start, stop in self.blocks)
         self._memo: dict[float, tuple[float, float]] = {}
+        self._scans: list[tuple[Array, Array, Array, Array, Array]] | None = None
+
+    def _blocks(self) -> list[tuple[Array, Array, Array, Array, Array]]:
+        """Per block: the scan's dt and y (contiguous) and its diffuse start's x, P_R, P_q."""
+        if self._scans is None:
+            n, dt, y = self.stream.n, self.stream.dt, self.stream.y
+            self._scans = [(np.ascontiguousarray(dt[start + n - 1:stop - 1]),
+                            np.ascontiguousarray(y[start + n:stop]),
+                            *diffuse_parts(dt[start:stop - 1], y[start:stop], n))
+                           for start, stop in self.blocks]
+        return self._scans
 
     def sums(self, u: float) -> tuple[float, float]:
-        """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r."""
+        """L = sum(ln s) and M = sum(e^2 / s) of the filter with R = 1, q = r.
+
+        Each block's diffuse start is ``P_R + r P_q`` (:func:`diffuse_parts`, found once)
+        and its filter :func:`chain_sums`'s: a pass costs the compiled loop alone.
+        """
         if u not in self._memo:
             r = math.exp(u) / self.stream.scale
             L, M = 0.0, 0.0
-            for start, stop in self.blocks:
-                dL, dM = filter_sums(self.stream.dt[start:stop - 1], self.stream.y[start:stop],
-                                     r, 1.0, self.stream.n)
+            none, rows = np.empty(0), np.empty((0, self.stream.n))
+            for dt, y, x0, P_R, P_q in self._blocks():
+                dL, dM = _chain_filter(dt, y, x0, P_R + r * P_q, r, 1.0, none, none, rows, rows)
                 L, M = L + dL, M + dM
             self._memo[u] = (L, M)
         return self._memo[u]
+
+    def interpolated(self, u: float, h: float, step: float) -> float:
+        """Return u + step, its sums the parabola's through u - h, u, u + h (known).
+
+        L and M are smooth in u: within |step| < h of u the parabola through the three
+        points is exact to about their third difference times |step| / h (below 1e-9 of
+        M on the hour): the estimates at Newton's answer cost no pass of their own.
+        """
+        (Lm, Mm), (L0, M0), (Lp, Mp) = (self.sums(u + k * h) for k in (-1, 0, 1))
+        t = step / h
+
+        def parabola(fm: float, f0: float, fp: float) -> float:
+            return f0 + 0.5 * t * (fp - fm) + 0.5 * t * t * (fp + fm - 2.0 * f0)
+
+        at = u + step
+        if at not in self._memo:
+            self._memo[at] = (parabola(Lm, L0, Lp), parabola(Mm, M0, Mp))
+        return at
 
     def objective(self, u: float) -> float:
         """-ln L at u with sigma^2 = M / N, up to a constant: (N ln(M / N) + L) / 2."""
@@ -519,8 +573,12 @@ NEWTON_TOL = 1e-5
 NEWTON_STEPS = 6
 
 
-def _search_long(profile: _Profile, u0: float) -> float:
+def _search_long(profile: _Profile, u0: float) -> tuple[float, float | None]:
     """The u that minimizes the whole stream's profile, searched on a subset first.
+
+    Returns (u, at): the profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step
+    from u (:func:`_standard_errors` takes its differences there); ``at`` is None when
+    the whole stream was searched by :func:`_search`.
 
     A stream of at most SUBSET_FROM samples is searched whole (:func:`_search`). A longer
     one: the search runs on SUBSET_BLOCKS blocks spread evenly over it (SUBSET_SAMPLES in
@@ -529,14 +587,18 @@ def _search_long(profile: _Profile, u0: float) -> float:
     finds the whole stream's own, until a step is below NEWTON_TOL (the whole search's
     own tolerance; the central differences move the optimum by about NEWTON_H^2 / 6 times
     the profile's third over its second derivative, 2e-5 in ln r, against a standard
-    error of 4e-3 on the hour at 1 kHz). The subset only picks the start: the answer is
-    the whole log's optimum, where a check on the whole log settles. Where the
-    subset cannot separate q from sigma, or Newton's method does not settle (a profile not
-    convex there), the whole stream is searched as a short one is.
+    error of 4e-3 on the hour at 1 kHz), or until the step's own error is: Newton's error
+    after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and third
+    derivatives, f3 from the change of the curvature between the last two points), and
+    when that is below NEWTON_TOL / 10 the step is taken without three more whole passes
+    to confirm it. The subset only picks the start: the answer is the whole log's
+    optimum, where a check on the whole log settles. Where the subset cannot separate q
+    from sigma, or Newton's method does not settle (a profile not convex there), the
+    whole stream is searched as a short one is.
     """
     stream = profile.stream
     if profile.N <= SUBSET_FROM:
-        return _search(profile, u0)
+        return _search(profile, u0), None
     size = SUBSET_SAMPLES // SUBSET_BLOCKS
     starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
     subset = _Profile(stream, [(int(a), int(a) + size) for a in starts])
@@ -545,8 +607,9 @@ def _search_long(profile: _Profile, u0: float) -> float:
     lo, hi = LOG_RHO_BOUNDS
     if (se_q is None or se_sigma is None or se_q > MAX_SE_LOG_Q
             or se_sigma > MAX_SE_LOG_SIGMA):
-        return _search(profile, u0)
+        return _search(profile, u0), None
     h = NEWTON_H
+    last: tuple[float, float] | None = None  # the last point and its rise (f2 h^2)
     for _ in range(NEWTON_STEPS):
         if not lo + h <= u <= hi - h:
             break
@@ -556,12 +619,18 @@ def _search_long(profile: _Profile, u0: float) -> float:
             break
         step = h * (fm - fp) / (2.0 * rise)
         if abs(step) < NEWTON_TOL:
-            return u + step
+            return profile.interpolated(u, h, step), u
+        if last is not None and u != last[0] and abs(step) < h:
+            f3_over_f2 = (rise - last[1]) / (u - last[0]) / rise
+            if 0.5 * abs(f3_over_f2) * step * step < 0.1 * NEWTON_TOL:
+                return profile.interpolated(u, h, step), u
+        last = (u, rise)
         u += max(min(step, 10 * h), -10 * h)
-    return _search(profile, u0)
+    return _search(profile, u0), None
 
 
-def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float | None]:
+def _standard_errors(profile: _Profile, u: float, h: float = 0.05
+                     ) -> tuple[float | None, float | None]:
     """(se ln q, se ln sigma) from the Hessian of -ln L in (a = ln r, b = ln sigma^2).
 
     ``-ln L = (N b + L(a) + e^-b M(a)) / 2`` has ``f_bb = N / 2`` and ``f_ab = -N beta / 2``
@@ -571,12 +640,12 @@ def _standard_errors(profile: _Profile, u: float) -> tuple[float | None, float |
         var a = 1 / kappa,   cov(a, b) = beta / kappa,   var b = 2 / N + beta^2 / kappa
         var ln q = (1 + beta)^2 / kappa + 2 / N,   var ln sigma = var b / 4
 
-    kappa and beta by central differences over a step that grows (0.05 to 3.2 in ln r)
-    until the profile rises measurably, so a flat profile gives a large error, not none.
+    kappa and beta by central differences over a step that grows (``h``, 0.05 unless
+    given, to 3.2 in ln r) until the profile rises measurably, so a flat profile gives a
+    large error, not none.
     """
     lo, hi = LOG_RHO_BOUNDS
     N = profile.N
-    h = 0.05
     while True:
         c = min(max(u, lo + h), hi - h)
         fm, f0, fp = (profile.objective(c + k * h) for k in (-1, 0, 1))
@@ -599,7 +668,7 @@ def _deviance_bound(profile: _Profile, u: float, end: float) -> float:
     covariance at rho ~ e^32 across a gap of seconds) counts as beyond the bound.
     """
     f0 = profile.objective(u)
-    level = scipy.stats.chi2.ppf(0.95, 1)
+    level = float(_chi2_quantile(0.95, 1))
 
     def excess(x: float) -> float:
         with np.errstate(invalid='ignore', divide='ignore'):  # the log of a lost variance
@@ -648,19 +717,33 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
     band = Z95 / math.sqrt(N)
     outside = float(np.mean(np.abs(acf) > band)) if K > 0 else 0.0
     windows = np.array_split(v * v, min(NIS_WINDOWS, N))
-    misses = []
-    for w in windows:
-        low, high = nis_band(len(w))
-        misses.append(not low <= np.mean(w) <= high)
+    sizes = np.array([len(w) for w in windows] + [N])
+    low, high = _nis_bands(sizes)  # one call for every window (and the whole)
+    means = np.array([np.mean(w) for w in windows])
+    misses = ~((low[:-1] <= means) & (means <= high[:-1]))
     return Whiteness(autocorrelation=acf, band=band, outside=outside,
-                     nis_mean=energy / N, nis_band=nis_band(N),
+                     nis_mean=energy / N, nis_band=(float(low[-1]), float(high[-1])),
                      nis_windows_outside=float(np.mean(misses)))
 
 
 def nis_band(n: int) -> tuple[float, float]:
     """The 95 % band of the mean of n squared standard normals: chi2(n) / n quantiles."""
-    chi2 = scipy.stats.chi2
-    return float(chi2.ppf(0.025, n) / n), float(chi2.ppf(0.975, n) / n)
+    low, high = _nis_bands(np.array([n]))
+    return float(low[0]), float(high[0])
+
+
+def _chi2_quantile(p: float | Array, n: float | Array) -> Array:
+    """chi2(n)'s p quantile, as scipy.stats.chi2.ppf computes it (2 gammaincinv(n / 2, p)).
+
+    scipy.special, not scipy.stats: importing scipy.stats costs a command about a second.
+    """
+    return np.asarray(2.0 * scipy.special.gammaincinv(np.asarray(n) / 2.0, p), dtype=np.float64)
+
+
+def _nis_bands(n: Array) -> tuple[Array, Array]:
+    """:func:`nis_band` of each n at once: (lows, highs)."""
+    bands = _chi2_quantile(np.array([[0.025], [0.975]]), n[None, :]) / n[None, :]
+    return bands[0], bands[1]
 
 
 def predicted_std(q: float, sigma: float, dt: float, model: JointModel | None = None
@@ -698,6 +781,21 @@ def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: floa
     if len(stream.y) <= stream.n or not (q >= 0 and sigma > 0):
         return np.zeros(0)
     return _innovations_of(stream, q, sigma)
+
+
+def judge_whiteness(tuning: JointTuning, stamps_ns: ArrayLike, position: ArrayLike, *,
+                    model: type[JointModel] = WhiteAcceleration) -> tuple[JointTuning, Array]:
+    """A tuning of :func:`identify_joint_models` with ``report=False``, its whiteness judged.
+
+    ``stamps_ns`` and ``position`` are the joint's samples it was identified on, ``model``
+    its model. Returns the tuning with ``whiteness`` (as :func:`identify_joint` gives it)
+    and the normalized innovations it was judged on (:func:`innovations`); a tuning judged
+    already, or of a joint not identified (no q: its spread only), as it is, with none.
+    """
+    if tuning.whiteness is not None or not tuning.q_used > 0:
+        return tuning, np.zeros(0)
+    nu = innovations(stamps_ns, position, tuning.q_used, tuning.sigma_used, model=model)
+    return dataclasses.replace(tuning, whiteness=whiteness(nu) if len(nu) > 1 else None), nu
 
 
 def chain_states(model: type[JointModel]) -> int:
@@ -757,7 +855,7 @@ def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: st
     """The report of a joint whose noise cannot be identified: spread only, no q."""
     y = stream.y
     spread = float(np.std(y)) if len(y) > 1 else 0.0
-    sigma = math.sqrt(spread ** 2 + D ** 2 / 12.0) if D is not None else spread
+    sigma = math.sqrt(spread ** 2 + quantization_variance(D)) if D is not None else spread
     return JointTuning(
         name=name, samples=len(y), dropped=dropped,
         rate=1.0 / stream.T if stream.T > 0 else 0.0, moves=False, sigma=sigma,
@@ -825,8 +923,9 @@ def _used_noise(profile: _Profile, u: float, se_q: float | None, se_sigma: float
     if sigma_lost:
         q, sigma2 = profile.estimates(_deviance_bound(profile, u, lo))
         how = 'the upper end of its 95 % interval'
-        if D is not None and sigma2 < D * D / 12.0:
-            sigma2, how = D * D / 12.0, f'the quantization D / sqrt(12) (D {D:.3g} rad)'
+        if D is not None and sigma2 < quantization_variance(D):
+            sigma2 = quantization_variance(D)
+            how = f'the quantization D / sqrt(12) (D {D:.3g} rad)'
         notes.append(f'sigma not identified: uses sigma {math.sqrt(sigma2):.3g} rad, {how}')
     elif q_lost:
         q, sigma2 = profile.estimates(_deviance_bound(profile, u, hi))
@@ -869,9 +968,34 @@ def log_likelihood(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: f
     return float(-0.5 * np.sum(np.log(2.0 * math.pi * s) + e * e / s))
 
 
+def _profile_log_likelihood(profile: _Profile, u: float, given: int) -> float:
+    """:func:`log_likelihood` at the estimates at u (q, sigma^2), from the profile's sums.
+
+    The filter with R = sigma^2 and q = r sigma^2 is the R = 1 filter's scaled: the same
+    innovations, variances sigma^2 s. So over y[n:] the log-density is
+    ``-(N ln(2 pi sigma^2) + L + M / sigma^2) / 2`` from the sums the search already has
+    (no pass over the stream); the readings before ``given`` are taken out by a pass over
+    the first ``given`` alone. Equal to :func:`log_likelihood`'s pass to rounding.
+    """
+    stream = profile.stream
+    n = stream.n
+    if given < n:
+        msg = f"given must be at least the chain's {n} states; found {given}"
+        raise IdentificationError(msg)
+    if len(stream.y) <= given:
+        return math.nan
+    L, M = profile.sums(u)
+    q, sigma2 = profile.estimates(u)
+    total = -0.5 * (profile.N * math.log(2.0 * math.pi * sigma2) + L + M / sigma2)
+    if given > n:  # the innovations of y[n:given], conditioned on, not counted
+        e, s, _, _ = filter_pass(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
+        total += 0.5 * float(np.sum(np.log(2.0 * math.pi * s) + e * e / s))
+    return total
+
+
 def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
-                   *, name: str = '', model: type[JointModel] = WhiteAcceleration
-                   ) -> JointTuning:
+                   *, name: str = '', model: type[JointModel] = WhiteAcceleration,
+                   given: int | None = None) -> JointTuning:
     """Identify sigma (rad), q and, with effort (N m), d and b of one joint.
 
     q is the intensity of the white noise on ``model``'s last state: the acceleration's
@@ -879,54 +1003,104 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
     ``stamps_ns`` (T,) integer ns, ``position`` (T,) rad, ``effort`` (T,) N m or None;
     non-finite samples and repeated stamps are left out. A joint with fewer than
     MIN_SAMPLES samples or MIN_DISTINCT positions gets a report of its spread only.
+    ``given``: also the log-likelihood of the readings after the first ``given`` at the
+    identified q and sigma (``log_likelihood``; at least the chain's n), from the search's
+    own sums.
 
     Raises:
         IdentificationError: the arrays are not 1-D of one length, the stamps not
-            integers, or ``model`` is no chain of integrators without input.
+            integers, ``model`` is no chain of integrators without input, or ``given``
+            is below the chain's n.
 
     """
-    n = chain_states(model)
+    return identify_joint_models(stamps_ns, position, effort, name=name, models=(model,),
+                                 given=given)[0]
+
+
+def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
+                          effort: ArrayLike | None = None, *, name: str = '',
+                          models: Sequence[type[JointModel]] = (WhiteAcceleration,),
+                          given: int | None = None, report: bool = True
+                          ) -> tuple[JointTuning, ...]:
+    """:func:`identify_joint` of one joint for each of ``models``, in their order.
+
+    What does not depend on the model is found once for all: the usable samples, the
+    quantization step, the distinct positions, and d and b (the dynamics fit takes the
+    positions and the effort alone). ``report=False``: no pass for the innovations'
+    whiteness (None), for a caller that keeps one model's tunings and judges those alone
+    (:func:`judge_whiteness`).
+
+    Raises:
+        IdentificationError: as :func:`identify_joint`, for any of ``models``.
+
+    """
+    ns = [chain_states(model) for model in models]
     total = int(np.asarray(position).size)
-    stream, u = _usable(stamps_ns, position, effort, n=n)
+    stream, u = _usable(stamps_ns, position, effort, n=ns[0] if ns else 2)
     dropped = total - len(stream.y)
     D = quantization_step(stream.y) if len(stream.y) > 1 else None
     distinct = len(np.unique(stream.y))
     if len(stream.y) < MIN_SAMPLES:
-        return _still(name, stream, dropped, D,
-                      f'too few samples: {len(stream.y)} (need at least {MIN_SAMPLES})')
-    if distinct < MIN_DISTINCT:
-        return _still(name, stream, dropped, D,
-                      f'the joint does not move: {distinct} distinct position(s) in '
-                      f'{len(stream.y)} samples')
+        still = f'too few samples: {len(stream.y)} (need at least {MIN_SAMPLES})'
+    elif distinct < MIN_DISTINCT:
+        still = (f'the joint does not move: {distinct} distinct position(s) in '
+                 f'{len(stream.y)} samples')
+    else:
+        still = ''
+    if still:
+        return tuple(_still(name, stream, dropped, D, still) for _ in models)
+    fitted: list[tuple[Dynamics | None, str]] = []  # d and b, fitted once, where moving
+
+    def dynamics(moves: bool) -> tuple[Dynamics | None, str]:
+        if not moves or u is None:
+            return _dynamics(stream, u, moves=moves)
+        if not fitted:
+            fitted.append(_dynamics(stream, u, moves=moves))
+        return fitted[0]
+
+    return tuple(_identify(dataclasses.replace(stream, n=n), dropped, D, name, model, given,
+                           dynamics, report=report)
+                 for n, model in zip(ns, models, strict=True))
+
+
+def _identify(stream: _Stream, dropped: int, D: float | None, name: str,
+              model: type[JointModel], given: int | None,
+              dynamics: Callable[[bool], tuple[Dynamics | None, str]], *, report: bool
+              ) -> JointTuning:
+    """:func:`identify_joint` of a stream that moves: the search and the report."""
+    n = stream.n
     profile = _Profile(stream)
     lo, hi = LOG_RHO_BOUNDS
     rho0 = 1.0  # a longer chain has no moment estimate: the search widens from rho = 1
     if n == 2:
         q0, sigma2_0 = moment_estimate(stream)
         rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
-    u_best = _search_long(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
+    u_best, at = _search_long(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
-    se_q, se_sigma = _standard_errors(profile, u_best)
+    # a long stream's errors where Newton's last differences are (a step from u_best)
+    se_q, se_sigma = (_standard_errors(profile, u_best) if at is None
+                      else _standard_errors(profile, at, NEWTON_H))
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
     q_used, sigma_used, used_note = _used_noise(profile, u_best, se_q, se_sigma, D)
-    nu = _innovations_of(stream, q_used, sigma_used)
-    dynamics, dynamics_note = _dynamics(stream, u, moves=moves)
+    nu = _innovations_of(stream, q_used, sigma_used) if report else np.zeros(0)
+    fit, dynamics_note = dynamics(moves)
     return JointTuning(
         name=name, samples=len(stream.y), dropped=dropped, rate=1.0 / stream.T, moves=moves,
         sigma=sigma, quantization=D,
         sigma_beyond_quantization=(None if D is None
-                                   else math.sqrt(max(sigma2 - D ** 2 / 12.0, 0.0))),
+                                   else math.sqrt(max(sigma2 - quantization_variance(D), 0.0))),
         q=q, se_log_q=se_q, se_log_sigma=se_sigma, separable=separable, note=note,
-        damping=None if dynamics is None else dynamics.damping,
-        gain=None if dynamics is None else dynamics.gain,
-        se_damping=None if dynamics is None else dynamics.se_damping,
-        se_gain=None if dynamics is None else dynamics.se_gain,
-        dynamics_r2=None if dynamics is None else dynamics.r2, dynamics_note=dynamics_note,
+        damping=None if fit is None else fit.damping,
+        gain=None if fit is None else fit.gain,
+        se_damping=None if fit is None else fit.se_damping,
+        se_gain=None if fit is None else fit.se_gain,
+        dynamics_r2=None if fit is None else fit.r2, dynamics_note=dynamics_note,
         **_predicted(q_used, sigma_used, stream.T, model),
         whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name,
-        q_used=q_used, sigma_used=sigma_used, used_note=used_note)
+        q_used=q_used, sigma_used=sigma_used, used_note=used_note,
+        log_likelihood=None if given is None else _profile_log_likelihood(profile, u_best, given))
 
 
 def _dynamics(stream: _Stream, u: Array | None, *, moves: bool

@@ -17,7 +17,8 @@ noise intensity and the encoder that reads it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar, Protocol
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -77,14 +78,23 @@ def encoder_step(counts_per_revolution: Array) -> Array:
     return step
 
 
+@overload
+def quantization_variance(step: float) -> float: ...
+@overload
+def quantization_variance(step: Array) -> Array: ...
+def quantization_variance(step: float | Array) -> float | Array:
+    """The variance D^2 / 12 (rad^2) of rounding a reading to the encoder's step D (rad)."""
+    return step ** 2 / 12.0
+
+
 def encoder_variance(encoder_noise: Array, counts_per_revolution: Array) -> Array:
     """R per joint (rad^2): the noise sigma^2 plus the quantization variance D^2 / 12.
 
-    The one rule for the encoder's variance: the configs' ``measurement_variance``, the
-    loop's noise band and every filter's R take it from here.
+    The one rule for the encoder's variance: the observer config's R
+    (:attr:`JointNoise.R`), the loop's noise band and every filter's R take it from here.
     """
     delta = encoder_step(counts_per_revolution)
-    variance: Array = encoder_noise ** 2 + delta ** 2 / 12.0
+    variance: Array = encoder_noise ** 2 + quantization_variance(delta)
     return variance
 
 
@@ -151,3 +161,29 @@ def continuous_process_noise(model: LinearModel, q: float) -> Matrix:
     if isinstance(model, JointModel):
         return model.process_noise(q)
     return white_acceleration_noise(q, model.n_states)
+
+
+@dataclass(frozen=True)
+class JointNoise:
+    """The noise of N joints as the estimators take it: continuous Q per model, R per encoder.
+
+    Computed once, where a config is parsed (:meth:`of`); the estimators read these plain
+    arrays, never the parameters they come from.
+
+    Attributes:
+        Q: continuous process noise (N, n, n) of each joint's model at its intensity q
+            (:func:`continuous_process_noise`).
+        R: encoder variance (N,), rad^2: sigma^2 + D^2 / 12 (:func:`encoder_variance`).
+
+    """
+
+    Q: Array
+    R: Array
+
+    @classmethod
+    def of(cls, models: Sequence[LinearModel], process_noise: Array, encoder_noise: Array,
+           counts_per_revolution: Array) -> JointNoise:
+        """The noise of ``models`` from their process_noise, encoder_noise and counts."""
+        Q = np.stack([continuous_process_noise(m, q)
+                      for m, q in zip(models, process_noise, strict=True)])
+        return cls(Q, encoder_variance(encoder_noise, counts_per_revolution))

@@ -89,6 +89,11 @@ class JointSimulator:
             for i in range(N)])
         self.x = (np.zeros((N, self.n_states)) if x0 is None
                   else as_matrix(x0, 'x0', (N, self.n_states)).copy())
+        # fixed per plant, not per step: a per-sample numpy call costs 3-5x its warm cost in
+        # a loop that wakes every millisecond (docs/BENCHMARKS.md, "The live loop")
+        self._Bd_u = self.Bd[:, :, 0]
+        self._process_noise = bool(np.any(self.q > 0))
+        self._quantized = bool(np.any(self.counts > 0))
         self._encoder_rng = np.random.default_rng(seed)
         self._process_rng = np.random.default_rng([seed, 1])
 
@@ -105,13 +110,16 @@ class JointSimulator:
     def measure(self) -> Array:
         """Return the encoder reading (N,), rad: noisy, then quantized."""
         noisy = self.x[:, POSITION] + self.sigma * self._encoder_rng.standard_normal(self.n_joints)
-        return quantize(noisy, self.counts)
+        return quantize(noisy, self.counts) if self._quantized else noisy
 
     def step(self, effort: ArrayLike) -> Array:
         """Advance one period with ``effort`` (N,) N m held; returns the new true state."""
-        u = np.broadcast_to(np.asarray(effort, dtype=np.float64), (self.n_joints,))
-        x: Array = np.einsum('nab,nb->na', self.Ad, self.x) + self.Bd[:, :, 0] * u[:, None]
-        if np.any(self.q > 0):  # w ~ N(0, Qd)
+        u = effort  # the node's own float64 (N,) as it is; anything else broadcast
+        if not (isinstance(u, np.ndarray) and u.dtype == np.float64
+                and u.shape == (self.n_joints,)):
+            u = np.broadcast_to(np.asarray(effort, dtype=np.float64), (self.n_joints,))
+        x: Array = np.einsum('nab,nb->na', self.Ad, self.x) + self._Bd_u * u[:, None]
+        if self._process_noise:  # w ~ N(0, Qd)
             z = self._process_rng.standard_normal((self.n_joints, self.n_states))
             x = x + np.einsum('nab,nb->na', self._w_factor, z)
         self.x = x

@@ -273,10 +273,10 @@ def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: Array
     t = np.asarray(stamps, dtype=np.int64)
     N = kalman.n_joints
     Y = np.asarray(position, dtype=np.float64).reshape(len(t), N)
-    U = np.zeros_like(Y) if effort is None else np.asarray(effort, np.float64).reshape(Y.shape)
+    U = None if effort is None else np.asarray(effort, np.float64).reshape(Y.shape)
     drops: Counter[str] = Counter()
     finite = np.isfinite(Y).all(axis=1)
-    usable = finite & np.isfinite(U).all(axis=1)
+    usable = finite if U is None else finite & np.isfinite(U).all(axis=1)
     drops['non_finite'] = int((~finite).sum())
     drops['non_finite_effort'] = int((finite & ~usable).sum())
     candidates = np.flatnonzero(usable)
@@ -284,6 +284,7 @@ def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: Array
     drops['stamp_not_increasing'] = int(dropped.sum())
     rows = candidates[dropped == 0]
     start = start[dropped == 0]
+    del candidates, dropped, finite, usable  # (T,) each: not kept through the joints' passes
     drops = Counter({k: v for k, v in drops.items() if v})
     T, n = len(rows), kalman.n_states
     if T == 0:
@@ -291,16 +292,19 @@ def smooth(kalman: Kalman, stamps: ArrayLike, position: ArrayLike, effort: Array
         raise ModelError(msg)
     starts = start >= 0
     step, Ad, Bd, Qd = discrete_tables(kalman, t[rows], starts)
-    Ys, Us = np.ascontiguousarray(Y[rows].T), np.ascontiguousarray(U[rows].T)
+    # one joint's readings and inputs at a time (a copy of all of them is (T, N) each)
+    zero = np.zeros(T)  # the input of a smoothing without effort
     out = [np.empty((T, N, n)) for _ in range(2)]
     filtered_velocity = np.empty((T, N))
     P0 = kalman.reset_covariance
     for j in range(N):
         A_j, B_j, Q_j = (np.ascontiguousarray(M[:, j]) for M in (Ad, Bd, Qd))
-        X, P = forward_pass(Ys[j], Us[j], step, A_j, B_j, Q_j, float(kalman.R[j]), P0[j])
+        y_j = np.ascontiguousarray(Y[rows, j])
+        u_j = zero if U is None else np.ascontiguousarray(U[rows, j])
+        X, P = forward_pass(y_j, u_j, step, A_j, B_j, Q_j, float(kalman.R[j]), P0[j])
         filtered_velocity[:, j] = X[:, VELOCITY]
-        out[0][:, j], out[1][:, j] = backward_pass(X, P, Us[j], step, A_j, B_j, Q_j)
-        del X, P
+        out[0][:, j], out[1][:, j] = backward_pass(X, P, u_j, step, A_j, B_j, Q_j)
+        del X, P, y_j
         if progress is not None:
             progress(j + 1, N)
     first = np.flatnonzero(starts)

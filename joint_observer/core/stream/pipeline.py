@@ -303,7 +303,7 @@ class ObserverPipeline:
         kernel = getattr(self.estimator, 'run_kernel', None)
         if self.input_source == 'effort_commands':
             kernel = None
-        clean, Y, U = self._plain(stream) if kernel is not None else (
+        clean, Y, U = self._clean_readings(stream) if kernel is not None else (
             np.zeros(T, dtype=np.bool_), np.zeros((T, N)), np.zeros((T, N)))
         n = self.estimator.n_states
         rows, states = np.empty(T, dtype=np.int64), np.empty((T, N, n))
@@ -345,10 +345,10 @@ class ObserverPipeline:
         m = int(counts[ROWS])
         return StreamEstimates(rows[:m], states[:m], efforts[:m])
 
-    def _plain(self, stream: MessageArrays) -> tuple[NDArray[np.bool_], Array, Array]:
+    def _clean_readings(self, stream: MessageArrays) -> tuple[NDArray[np.bool_], Array, Array]:
         """Which messages the reader takes as they are, and their positions and efforts.
 
-        A message is plain when :meth:`MessageReader.read` returns its sample with no
+        A message is clean when :meth:`MessageReader.read` returns its sample with no
         question asked: names that give every joint, lengths that fit, positions and
         efforts within their bounds, a stamp neither zero nor ahead of the log time by
         more than max_future. Y and U (T, N) hold its reading and the effort the filter

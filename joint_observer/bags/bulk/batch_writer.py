@@ -21,8 +21,8 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
+from joint_observer.bags.bag_writer import BagWriter
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.writer import BagWriter
 from joint_observer.core.errors import BagError
 
 if sys.version_info >= (3, 14):  # as joint_observer.bags.mcap_scan

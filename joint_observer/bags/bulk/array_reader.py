@@ -29,7 +29,7 @@ import numpy as np
 
 from joint_observer import cdr
 from joint_observer.bags.bulk import kernels
-from joint_observer.bags.bulk.writer import RawMessages
+from joint_observer.bags.bulk.batch_writer import RawMessages
 from joint_observer.bags.discovery import mcap_summary
 from joint_observer.bags.source import BagSource, resolve
 from joint_observer.bags.tolerant import ReadReport, _expectations, read_messages_tolerant
@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from mcap.summary import Summary
     from numpy.typing import NDArray
 
-    from joint_observer.bags.reader import BagMessage
+    from joint_observer.bags.message_reader import BagMessage
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 T = TypeVar('T')
