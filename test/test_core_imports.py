@@ -402,6 +402,21 @@ def test_every_core_folder_is_a_layer_with_its_rule() -> None:
         assert f'layer {layer}' in doc, f'core/{folder}/__init__.py: not layer {layer}'
 
 
+#: file names more than one module may have: a package's face and a plugin folder's base
+SHARED_FILE_NAMES = frozenset({'__init__.py', 'base.py'})
+
+
+def test_no_two_modules_share_a_file_name_outside_cli() -> None:
+    """A name says one job: cli/'s modules are named by their subcommands, and stand apart."""
+    by_name: dict[str, list[str]] = {}
+    for path in sorted(PACKAGE.rglob('*.py')):
+        relative = path.relative_to(PACKAGE)
+        if relative.parts[0] != 'cli' and path.name not in SHARED_FILE_NAMES:
+            by_name.setdefault(path.name, []).append(str(relative))
+    shared = {name: paths for name, paths in by_name.items() if len(paths) > 1}
+    assert not shared, f'modules sharing a file name: {shared}'
+
+
 def test_core_imports_go_down_the_layers() -> None:
     bad = against_order(core_graph()) - KNOWN_AGAINST_ORDER
     assert not bad, 'imports against the layer order of core: ' + ', '.join(
