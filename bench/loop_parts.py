@@ -12,7 +12,7 @@ thread: the executor, Fast DDS) per sample and as % of one core.
 The parts, outermost first: the simulator's timer callback (all of a sample's work in this
 process: the plant, the readings, their publishing and the handoff to the observer, the
 observer's handoff to the controller and the controller's command); inside it, the plant's
-step and its encoder reading (``Simulator.step``, ``measure``), the handoff of a sample to
+step and its encoder reading (``JointSimulator.step``, ``measure``), the handoff of a sample to
 the observer (its estimate and the controller's answer within), and within that the
 controller's part (``ControllerNode.take``: the law, its reference and the publishing of
 the command); the controller's watchdog timer beside them. ``--busy N`` runs N busy loops
@@ -62,15 +62,15 @@ class Part:
 
 def _parts() -> list[Part]:
     """The parts of the loop's sample path, wrapped (see the module docstring)."""
-    from joint_observer.core.plant.simulation import Simulator
+    from joint_observer.core.plant.simulation import JointSimulator
     from joint_observer.nodes.controller import ControllerNode
     from joint_observer.nodes.observer import ObserverNode
     from joint_observer.nodes.sim_joint import SimJointNode
 
     wrapped: list[tuple[str, type, str]] = [
         ('sim_joint timer: a sample, all of it', SimJointNode, '_on_timer'),
-        ('  the plant: step', Simulator, 'step'),
-        ('  the plant: encoder reading', Simulator, 'measure'),
+        ('  the plant: step', JointSimulator, 'step'),
+        ('  the plant: encoder reading', JointSimulator, 'measure'),
         ('  publish joint_states, truth + handoff', SimJointNode, '_publish'),
         ('    handoff to the observer', SimJointNode, '_hand_over'),
         ('      observer: bytes in (fused step)', ObserverNode, '_on_joint_state'),
@@ -156,7 +156,7 @@ def main() -> None:
     try:
         private_ros_graph()
         for config in args.configs:
-            subprocess.run([sys.executable, __file__, '--child', config,
+            subprocess.run([sys.executable, __file__, '--child', config,  # noqa: S603 - ours
                             '--seconds', str(seconds), '--warmup', str(warmup)],
                            check=False, cwd=REPO_ROOT)
     finally:

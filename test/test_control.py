@@ -255,3 +255,31 @@ def test_sampled_feedforward_tracking_error_vanishes_linearly_with_dt():
     errors = np.array([_sampled_tracking_error(dt) for dt in (4e-3, 2e-3, 1e-3)])
     assert errors[-1] < 5e-3
     np.testing.assert_allclose(errors[:-1] / errors[1:], 2.0, rtol=0.05)
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_the_compiled_law_gives_numpys_floats_to_the_bit(seed):
+    """feedback_torque against the law in numpy's operations, clipping included."""
+    from joint_observer.core import exact
+
+    rng = np.random.default_rng(seed)
+    N, n = 5, 2 + seed % 2
+    K = rng.normal(0.0, 20.0, (N, n))
+    x, x_ref = rng.normal(0.0, 1.0, (N, n)), rng.normal(0.0, 1.0, (N, n))
+    u_ff = rng.normal(0.0, 5.0, N)
+    lo, hi = -rng.uniform(0.0, 20.0, N), rng.uniform(0.0, 20.0, N)
+    feedback = StateFeedback(K, effort_min=lo, effort_max=hi, timeout=1.0)
+    for ref, ff in ((x_ref, u_ff), (x_ref, None), (None, u_ff), (None, None)):
+        error = x if ref is None else x - ref
+        u = -exact.rowdot(K, error)
+        u = u if ff is None else u + ff
+        got = feedback.compute(0, 0, x, ref, ff)
+        assert got.status == 'ok'
+        np.testing.assert_array_equal(got.effort, np.clip(u, lo, hi))
+        assert np.signbit(got.effort).tolist() == np.signbit(np.clip(u, lo, hi)).tolist()
+
+
+@pytest.mark.parametrize('shape', [(2,), (3, 2), (2, 1)])
+def test_an_estimate_of_the_wrong_shape_is_refused_by_name(shape):
+    with pytest.raises(ModelError, match=r'x_hat must be \(N, n\)'):
+        law().compute(0, 0, np.zeros(shape))

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from joint_observer.core import exact
+from joint_observer.core.compiled import njit
 from joint_observer.core.errors import ModelError
 
 Array = NDArray[np.float64]
@@ -59,6 +60,14 @@ class StateFeedback:
         self.timeout_ns = round(float(timeout) * 1e9)  # an int even for a numpy 1.x scalar
         self.zero = np.zeros(N)
 
+    def _states(self, name: str, value: ArrayLike) -> Array:
+        """``value`` as float64 (N, n) or wider, as K needs it; refused otherwise."""
+        x = np.asarray(value, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] != self.K.shape[0] or x.shape[1] < self.K.shape[1]:
+            msg = f'{name} must be (N, n) = {self.K.shape} (or wider); found shape {x.shape}'
+            raise ModelError(msg)
+        return x
+
     @property
     def n_joints(self) -> int:
         """Number of joints N."""
@@ -73,14 +82,52 @@ class StateFeedback:
         age = age_ns * 1e-9
         if abs(age_ns) > self.timeout_ns:
             return Command(self.zero.copy(), 'stale', age)
-        x = np.asarray(x_hat, dtype=np.float64)
-        error = x if x_ref is None else x - np.asarray(x_ref, dtype=np.float64)
-        u = -exact.rowdot(self.K, error)  # u = -K (x_hat - x_ref), summed in one order
-        if u_ff is not None:
-            u = u + np.asarray(u_ff, dtype=np.float64)  # + u_ff
-        if not np.all(np.isfinite(u)):
+        x = self._states('x_hat', x_hat)
+        ref = _NONE if x_ref is None else self._states('x_ref', x_ref)
+        ff = _NO_FEEDFORWARD if u_ff is None else np.asarray(u_ff, dtype=np.float64)
+        if ff.shape not in ((0,), self.zero.shape):
+            msg = f'u_ff must be ({self.n_joints},); found shape {ff.shape}'
+            raise ModelError(msg)
+        u = np.empty(self.K.shape[0])
+        if not feedback_torque(self.K, x, ref, ff, self.effort_min, self.effort_max, u):
             return Command(self.zero.copy(), 'non_finite', age)
-        return Command(np.clip(u, self.effort_min, self.effort_max), 'ok', age)
+        return Command(u, 'ok', age)
+
+
+_NONE = np.zeros((0, 0))  # an x_ref not given
+_NO_FEEDFORWARD = np.zeros(0)  # a u_ff not given
+
+
+@njit
+def feedback_torque(K: Array, x: Array, x_ref: Array, u_ff: Array, effort_min: Array,
+                    effort_max: Array, out: Array) -> bool:
+    """Torques into ``out``: clip(-K (x - x_ref) + u_ff) (N,); whether they are finite.
+
+    x, x_ref (N, n) and K (N, n), u_ff (N,); an x_ref of no rows is 0, a u_ff of none is
+    no term. Each joint's product is summed over the states in order (as
+    :func:`~joint_observer.core.exact.rowdot`), then negated, then u_ff added, then
+    clipped as numpy's ``clip`` does: the same floats on every machine. Where a torque is
+    not finite, False (``out`` then holds the unclipped torques).
+    """
+    N, n = K.shape
+    reference, feedforward = x_ref.shape[0] > 0, u_ff.shape[0] > 0
+    finite = True
+    for i in range(N):
+        error = x[i, 0] - x_ref[i, 0] if reference else x[i, 0]
+        acc = K[i, 0] * error
+        for k in range(1, n):
+            error = x[i, k] - x_ref[i, k] if reference else x[i, k]
+            acc = acc + K[i, k] * error
+        u = -acc
+        if feedforward:
+            u = u + u_ff[i]
+        out[i] = u
+        finite = finite and math.isfinite(u)
+    if finite:
+        for i in range(N):
+            low = out[i] if out[i] > effort_min[i] else effort_min[i]
+            out[i] = low if low < effort_max[i] else effort_max[i]
+    return finite
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import identify_joint
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.models.white_jerk import WhiteJerk
+from joint_observer.core.plant.control import StateFeedback
 from joint_observer.core.smoothing.rts import smooth
 from joint_observer.core.stream.arrays import message_arrays
 from joint_observer.core.stream.pipeline import ObserverPipeline
@@ -68,10 +69,18 @@ def _smoother() -> None:
         smooth(kalman, stamps, np.zeros((40, 1)), timeout_ns=10**8)
 
 
+def _control_law() -> None:
+    """The controller's law (feedback_torque): an estimate of its own, or a slice of one."""
+    law = StateFeedback([[1.0, 1.0]], effort_min=-1.0, effort_max=1.0, timeout=1.0)
+    law.compute(0, 0, np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1))
+    law.compute(0, 0, np.zeros((1, 3))[:, :2], np.zeros((1, 2)))
+    law.compute(0, 0, np.zeros((1, 2)))
+
+
 #: what :func:`warm` compiles, by name
 KERNELS: dict[str, Callable[[], None]] = {
     'kalman': _kalman, 'kalman_bank': _bank, 'pipeline': _pipeline,
-    'identification': _identification, 'smoother': _smoother}
+    'identification': _identification, 'smoother': _smoother, 'control law': _control_law}
 
 
 def warm() -> dict[str, float]:
