@@ -159,3 +159,16 @@ def test_the_params_file_of_a_jittered_bag_has_its_nominal_rate():
     assert params['rate'] == 30.0
     text = params_yaml(params, source='diff_drive_30hz', topic=stream.topic)
     assert '\n    rate: 30.0\n' in text
+
+
+def test_a_servo_that_holds_its_reading_is_tuned_at_its_message_rate():
+    # servo_held_25hz publishes at 25 Hz; two of its joints hold their reading for a second
+    # or so, and their new values (what their noise is identified from) come at 3.6 Hz
+    from joint_observer.offline.tuning import message_rate, observer_parameters, tune_stream
+
+    stream = read_joint_stream(REPO / 'bags' / 'servo_held_25hz', None)
+    tunings = tune_stream(stream)
+    assert sorted(t.rate < 5.0 for t in tunings) == [False, True, True]
+    assert abs(message_rate(stream) - 25.0) < 0.25
+    params = observer_parameters(stream, tunings)
+    assert params['rate'] == 25.0

@@ -43,6 +43,7 @@ from joint_observer.core.identification.noise import (
 from joint_observer.core.models.base import quantization_variance
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
 from joint_observer.core.schema import by_name
+from joint_observer.core.units import NS_PER_S
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
@@ -221,14 +222,30 @@ def nominal_rate(rate: float) -> float:
     return float(f'{rate:.{RATE_DIGITS}g}')
 
 
+def message_rate(stream: JointStream) -> float:
+    """The stream's median message rate (Hz) from its header stamps; 0 if none are apart.
+
+    The rate the observer takes its messages at, which is the nominal rate of its config:
+    a servo that holds its reading publishes at its own rate, and each repeat is a step
+    of the filter (predicted only with held_samples), though its joints' new values, from
+    which their noise is identified, come slower.
+    """
+    steps = np.diff(stream.stamps)
+    steps = steps[steps > 0]
+    return NS_PER_S / float(np.median(steps)) if len(steps) else 0.0
+
+
 def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> dict[str, Any]:
     """The raw observer parameters of ``stream`` with the noise (and model) of ``tunings``."""
     identified = [t.q_used for t in tunings if t.q_used > 0 and math.isfinite(t.q_used)]
     default_q = float(np.median(identified)) if identified else by_name(
         OBSERVER, 'process_noise').default[0]
     noise = [_noise(t, default_q) for t in tunings]
+    measured = message_rate(stream)
     rates = [t.rate for t in tunings if t.rate > 0]  # each joint's median sample rate
-    rate = min(max(nominal_rate(float(np.median(rates))), 1.0), 1e5) if rates else by_name(
+    if measured <= 0 and rates:  # no two stamps apart: the joints' own
+        measured = float(np.median(rates))
+    rate = min(max(nominal_rate(measured), 1.0), 1e5) if measured > 0 else by_name(
         OBSERVER, 'rate').default
     timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
     peak = float(np.max(np.abs(stream.position), where=np.isfinite(stream.position),
