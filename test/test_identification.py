@@ -164,7 +164,9 @@ def test_a_long_stream_searched_from_a_subset_gets_the_whole_searchs_answer(
     whole = ident.identify_joint(stamps, y)
     monkeypatch.setattr(ident, 'SUBSET_FROM', 20_000)
     monkeypatch.setattr(ident, 'SUBSET_SAMPLES', 5_000)
-    searched = []
+    searched = []  # the subset's search from its starts, and the whole search if it falls back
+    monkeypatch.setattr(ident, '_search_near', lambda profile, starts: searched.append(profile.N)
+                        or _search_near(profile, starts))
     monkeypatch.setattr(ident, '_search', lambda profile, u0: searched.append(profile.N)
                         or _search(profile, u0))
     long = ident.identify_joint(stamps, y)
@@ -175,6 +177,7 @@ def test_a_long_stream_searched_from_a_subset_gets_the_whole_searchs_answer(
 
 
 _search = ident._search
+_search_near = ident._search_near
 
 
 # -- the accuracy grid -------------------------------------------------------------------

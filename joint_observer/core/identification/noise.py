@@ -493,6 +493,10 @@ class _Profile:
             self._memo[at] = (parabola(Lm, L0, Lp), parabola(Mm, M0, Mp))
         return at
 
+    def known(self) -> list[float]:
+        """The u where the sums are known already (found or interpolated)."""
+        return list(self._memo)
+
     def objective(self, u: float) -> float:
         """-ln L at u with sigma^2 = M / N, up to a constant: (N ln(M / N) + L) / 2."""
         L, M = self.sums(u)
@@ -532,16 +536,91 @@ def moment_estimate(stream: _Stream) -> tuple[float, float]:
     return float(q), float(sigma2)
 
 
-def _search(profile: _Profile, u0: float) -> float:
-    """The u that minimizes the profile: half decades around u0, widened, then Brent.
+def stride_estimate(stream: _Stream, blocks: Sequence[tuple[int, int]] | None = None
+                    ) -> tuple[float, float]:
+    """(q, sigma^2) from the variances of the chain's n-th differences at strides 1, 2, 4, ...
 
-    The grid spans u0 +- 2 decades and grows by a decade at an end while that end is the
-    least or within FLAT of it (a plateau: the likelihood cannot tell sigma, or q, from 0
-    there), up to RHO_BOUNDS; Brent then refines between the neighbours of the least.
+    At a uniform T the n-th difference at stride m of the chain of n integrators (white
+    noise of intensity q on its last state, encoder noise sigma) has the variance::
+
+        var = c_n q (m T)^(2n-1) + binom(2n, n) sigma^2
+
+    with ``c_n`` the integral of the square of the cardinal B-spline of order n
+    (:func:`_spline_energy`: 2/3 for n = 2, 11/20 for n = 3). The strides reach the time
+    scales where q shows when ``q T^(2n-1)`` is far below ``sigma^2``, which
+    :func:`moment_estimate`'s lags at stride 1 cannot resolve; the variances are fitted
+    with relative weights, q and sigma^2 >= 0. Over ``blocks`` ((start, stop) sample
+    ranges, differences within each) or the whole stream. A start for the search only.
+    """
+    n, T = stream.n, stream.T
+    spans = [(0, len(stream.y))] if blocks is None else blocks
+    shortest = min(stop - start for start, stop in spans)
+    rows, variances = [], []
+    m = 1
+    while n * m < shortest // 8:
+        total, count = 0.0, 0
+        for start, stop in spans:
+            d = stream.y[start:stop]
+            for _ in range(n):
+                d = d[m:] - d[:-m]
+            total, count = total + float(np.dot(d, d)), count + len(d)
+        rows.append([_spline_energy(n) * (m * T) ** (2 * n - 1), math.comb(2 * n, n)])
+        variances.append(total / count)
+        m *= 2
+    if not rows or not min(variances) > 0:
+        return 0.0, 0.0
+    weight = 1.0 / np.array(variances)
+    X = np.array(rows) * weight[:, None]
+    scale = np.abs(X).max(axis=0)
+    solution, _ = scipy.optimize.nnls(X / scale, np.ones(len(variances)))
+    q, sigma2 = solution / scale
+    return float(q), float(sigma2)
+
+
+def _spline_energy(n: int) -> float:
+    """The integral of the squared cardinal B-spline of order n: M_2n(n), the centre of order 2n.
+
+    ``M_2n(n) = sum_k (-1)^k binom(2n, k) (n - k)^(2n-1) / (2n-1)!`` over k = 0..n-1.
+    """
+    return sum((-1) ** k * math.comb(2 * n, k) * (n - k) ** (2 * n - 1)
+               for k in range(n)) / math.factorial(2 * n - 1)
+
+
+def _rho_start(q: float, sigma2: float, scale: float) -> float:
+    """u = ln(q scale / sigma^2) of a (q, sigma^2) estimate, within LOG_RHO_BOUNDS."""
+    rho = q * scale / sigma2 if sigma2 > 0 else RHO_BOUNDS[1]
+    lo, hi = LOG_RHO_BOUNDS
+    return min(max(math.log(max(rho, RHO_BOUNDS[0])), lo), hi)
+
+
+def search_starts(profile: _Profile) -> list[float]:
+    """Where the search may start, in u: estimates of the optimum, the likeliest taken.
+
+    The strides' moment estimate (:func:`stride_estimate`, over the profile's blocks) and,
+    for white acceleration, :func:`moment_estimate`'s. Neither decides the answer: the
+    search starts from the one of least -ln L and finds the optimum of its bracket.
+    """
+    stream = profile.stream
+    starts = [_rho_start(*stride_estimate(stream, profile.blocks), stream.scale)]
+    if stream.n == 2:
+        starts.append(_rho_start(*moment_estimate(stream), stream.scale))
+    return list(dict.fromkeys(starts))
+
+
+#: the search's grid: half decades in rho; the whole search spans GRID_SPAN of them each way
+GRID_STEP = 0.5 * math.log(10.0)
+GRID_SPAN = 4
+
+
+def _grid(profile: _Profile, u0: float, span: int) -> tuple[list[float], list[float]]:
+    """The grid u0 +- span half decades and its -ln L, widened over plateaus (see _search).
+
+    It grows by a decade at an end while that end is the least or within FLAT of it, up
+    to RHO_BOUNDS.
     """
     lo, hi = LOG_RHO_BOUNDS
-    step = 0.5 * math.log(10.0)
-    grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-4, 5)})
+    step = GRID_STEP
+    grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-span, span + 1)})
     values = [profile.objective(u) for u in grid]
     while True:
         least = min(values)
@@ -553,6 +632,23 @@ def _search(profile: _Profile, u0: float) -> float:
             values.append(profile.objective(grid[-1]))
         else:
             break
+    return grid, values
+
+
+def _search(profile: _Profile, u0: float) -> float:
+    """The u that minimizes the profile: half decades around u0, widened, then Brent.
+
+    The grid spans u0 +- 2 decades (GRID_SPAN half decades) and grows by a decade at an
+    end while that end is the least or within FLAT of it (a plateau: the likelihood
+    cannot tell sigma, or q, from 0 there), up to RHO_BOUNDS; Brent then refines between
+    the neighbours of the least.
+    """
+    grid, values = _grid(profile, u0, GRID_SPAN)
+    return _brent(profile, grid, values)
+
+
+def _brent(profile: _Profile, grid: list[float], values: list[float]) -> float:
+    """Brent's minimum of the profile between the neighbours of the grid's least."""
     best = int(np.argmin(values))
     a, b = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
     result = scipy.optimize.minimize_scalar(profile.objective, bounds=(a, b), method='bounded',
@@ -561,62 +657,131 @@ def _search(profile: _Profile, u0: float) -> float:
     return u if profile.objective(u) <= values[best] else grid[best]
 
 
+def _search_near(profile: _Profile, starts: Sequence[float]) -> tuple[float, float | None]:
+    """The u that minimizes the profile, from the likeliest of ``starts``: (u, at).
+
+    The grid of :func:`_search` with one half decade each way of the start (widened as
+    there: the plateaus are followed alike), then Newton's method (:func:`_newton`) from
+    the vertex of the parabola through the least and its neighbours, within them; ``at``
+    as :func:`_newton` returns it. Where the least is at a bound of the search range, or
+    Newton's method does not settle within the neighbours, Brent's method refines between
+    them as :func:`_search` does (``at`` None).
+    """
+    u0 = min(starts, key=profile.objective)
+    grid, values = _grid(profile, u0, 1)
+    best = int(np.argmin(values))
+    if 0 < best < len(grid) - 1:
+        a, b = grid[best - 1], grid[best + 1]
+        found = _newton(profile, _refined_start(profile, grid[best - 1:best + 2],
+                                                values[best - 1:best + 2]), (a, b), b - a)
+        if found is not None and profile.objective(found[0]) <= values[best]:
+            return found
+    return _brent(profile, grid, values), None
+
+
+def _refined_start(profile: _Profile, u: Sequence[float], f: Sequence[float]) -> float:
+    """Newton's start in a bracket of three points (the middle least): a cubic's minimum.
+
+    The parabola's vertex through them is off by about the profile's asymmetry over the
+    bracket (0.05 to 0.6 in u on bags/); with the profile at the vertex too, the cubic
+    through the four points has its minimum nearer, where Newton's method needs one step
+    fewer. The vertex where the cubic has no minimum inside the bracket.
+    """
+    v = _vertex(u, f)
+    if not u[0] < v < u[2] or v == u[1]:
+        return v
+    x = np.array([*u, v])
+    c3, c2, c1, _ = np.polyfit(x - u[1], np.array([*f, profile.objective(v)]), 3)
+    # the cubic's derivative 3 c3 d^2 + 2 c2 d + c1 = 0 where its second derivative is > 0
+    roots = np.roots([3.0 * c3, 2.0 * c2, c1]) if c3 != 0 else np.array([-c1 / (2.0 * c2)])
+    inside = [float(r.real) + u[1] for r in roots if abs(r.imag) == 0
+              and 6.0 * c3 * r.real + 2.0 * c2 > 0 and u[0] < r.real + u[1] < u[2]]
+    return inside[0] if inside else v
+
+
+def _vertex(u: Sequence[float], f: Sequence[float]) -> float:
+    """The vertex of the parabola through three points (u[0] < u[1] < u[2], f[1] least)."""
+    a, b, c = u
+    fa, fb, fc = f
+    num = (b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    return b - 0.5 * num / den if den != 0 else b
+
+
 #: a stream of more samples than this is searched on a subset first: SUBSET_BLOCKS blocks
-#: spread evenly over it, SUBSET_SAMPLES samples in all (see :func:`_search_long`)
+#: spread evenly over it, SUBSET_SAMPLES samples in all (see :func:`_optimum`)
 SUBSET_FROM = 400_000
 SUBSET_SAMPLES = 100_000
 SUBSET_BLOCKS = 10
-#: Newton's steps on the whole stream's profile: central differences over NEWTON_H in u,
-#: done when a step is below NEWTON_TOL, at most NEWTON_STEPS of them
+#: Newton's steps on a profile: central differences over NEWTON_H in u, done when a step
+#: is below NEWTON_TOL, at most NEWTON_STEPS of them
 NEWTON_H = 0.01
 NEWTON_TOL = 1e-5
 NEWTON_STEPS = 6
 
 
-def _search_long(profile: _Profile, u0: float) -> tuple[float, float | None]:
-    """The u that minimizes the whole stream's profile, searched on a subset first.
+def _optimum(profile: _Profile) -> tuple[float, float | None]:
+    """The u that minimizes the whole stream's profile: (u, at).
 
-    Returns (u, at): the profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step
-    from u (:func:`_standard_errors` takes its differences there); ``at`` is None when
-    the whole stream was searched by :func:`_search`.
+    The profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step from u
+    (:func:`_standard_errors` takes its differences there); ``at`` is None where Brent's
+    method found u.
 
-    A stream of at most SUBSET_FROM samples is searched whole (:func:`_search`). A longer
-    one: the search runs on SUBSET_BLOCKS blocks spread evenly over it (SUBSET_SAMPLES in
-    all: the same noise, a tenth or less of the cost), and from the subset's optimum
-    Newton's method on the whole stream's profile (central differences over NEWTON_H)
-    finds the whole stream's own, until a step is below NEWTON_TOL (the whole search's
-    own tolerance; the central differences move the optimum by about NEWTON_H^2 / 6 times
-    the profile's third over its second derivative, 2e-5 in ln r, against a standard
-    error of 4e-3 on the hour at 1 kHz), or until the step's own error is: Newton's error
-    after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and third
-    derivatives, f3 from the change of the curvature between the last two points), and
-    when that is below NEWTON_TOL / 10 the step is taken without three more whole passes
-    to confirm it. The subset only picks the start: the answer is the whole log's
-    optimum, where a check on the whole log settles. Where the subset cannot separate q
-    from sigma, or Newton's method does not settle (a profile not convex there), the
-    whole stream is searched as a short one is.
+    A stream of at most SUBSET_FROM samples is searched whole from the likeliest of its
+    starts (:func:`_search_near`). A longer one: that search runs on SUBSET_BLOCKS blocks
+    spread evenly over it (SUBSET_SAMPLES in all: the same noise, a tenth or less of the
+    cost), and from the subset's optimum Newton's method on the whole stream's profile
+    (:func:`_newton`, steps of at most 10 NEWTON_H) finds the whole stream's own. The
+    subset only picks the start: the answer is the whole log's optimum, where a check on
+    the whole log settles. Where the subset cannot separate q from sigma, or Newton's
+    method does not settle (a profile not convex there), the whole stream is searched as
+    :func:`_search` does, from the subset's likeliest start.
     """
     stream = profile.stream
     if profile.N <= SUBSET_FROM:
-        return _search(profile, u0), None
+        return _search_near(profile, search_starts(profile))
     size = SUBSET_SAMPLES // SUBSET_BLOCKS
     starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
     subset = _Profile(stream, [(int(a), int(a) + size) for a in starts])
-    u = _search(subset, u0)
-    se_q, se_sigma = _standard_errors(subset, u)
-    lo, hi = LOG_RHO_BOUNDS
+    begin = search_starts(subset)
+    u, at = _search_near(subset, begin)
+    se_q, se_sigma = (_standard_errors(subset, u) if at is None
+                      else _standard_errors(subset, at, NEWTON_H))
+    u0 = min(begin, key=subset.objective)
     if (se_q is None or se_sigma is None or se_q > MAX_SE_LOG_Q
             or se_sigma > MAX_SE_LOG_SIGMA):
         return _search(profile, u0), None
+    found = _newton(profile, u, LOG_RHO_BOUNDS, 10 * NEWTON_H)
+    return (_search(profile, u0), None) if found is None else found
+
+
+def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float
+            ) -> tuple[float, float] | None:
+    """Newton's method on the profile from u, within ``bounds``: (the optimum, at) or None.
+
+    The derivatives by central differences over NEWTON_H at each centre, steps of at most
+    ``max_step``; ``at`` is the last centre (the profile is known there and NEWTON_H each
+    side). Done when a step is below NEWTON_TOL (the central differences move the
+    optimum by about NEWTON_H^2 / 6 times the profile's third over its second
+    derivative, 2e-5 in ln r, against a standard error of 4e-3 on the hour at 1 kHz), or
+    when the step's own error is: Newton's error after a step s is about
+    |f3 / (2 f2)| s^2 (f2, f3 the profile's second and third derivatives, f3 from the
+    change of the curvature between the last two centres), and when that is below
+    NEWTON_TOL / 10 the step is taken without three more passes to confirm it; its sums
+    from the parabola through the last centre's three points (:meth:`_Profile.interpolated`).
+    None when a centre leaves ``bounds``, the profile is not convex there, or
+    NEWTON_STEPS steps do not settle.
+    """
+    lo, hi = bounds
     h = NEWTON_H
     last: tuple[float, float] | None = None  # the last point and its rise (f2 h^2)
     for _ in range(NEWTON_STEPS):
         if not lo + h <= u <= hi - h:
-            break
+            return None
         fm, f0, fp = (profile.objective(u + k * h) for k in (-1, 0, 1))
         rise = fm + fp - 2.0 * f0
         if not rise > 0:
-            break
+            return None
         step = h * (fm - fp) / (2.0 * rise)
         if abs(step) < NEWTON_TOL:
             return profile.interpolated(u, h, step), u
@@ -625,8 +790,8 @@ def _search_long(profile: _Profile, u0: float) -> tuple[float, float | None]:
             if 0.5 * abs(f3_over_f2) * step * step < 0.1 * NEWTON_TOL:
                 return profile.interpolated(u, h, step), u
         last = (u, rise)
-        u += max(min(step, 10 * h), -10 * h)
-    return _search(profile, u0), None
+        u += max(min(step, max_step), -max_step)
+    return None
 
 
 def _standard_errors(profile: _Profile, u: float, h: float = 0.05
@@ -662,22 +827,37 @@ def _standard_errors(profile: _Profile, u: float, h: float = 0.05
 
 
 def _deviance_bound(profile: _Profile, u: float, end: float) -> float:
-    """The u between u and end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if never.
+    """The first u' from u toward end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if none.
+
+    f is the profile (u its optimum). The points of the profile known already bracket the
+    crossing where one of them is beyond it (else end, when it is not beyond either);
+    Brent's method then finds the root, to 1e-3 in u, of the signed root deviance
+    ``sqrt(2 (f(u') - f(u))) - sqrt(3.84)``, nearly linear in u' where the profile is nearly
+    a parabola: the same root as the deviance's, in a few passes.
 
     A u' where the filter's variances break down in floats (a NaN objective: white_jerk's
     covariance at rho ~ e^32 across a gap of seconds) counts as beyond the bound.
     """
     f0 = profile.objective(u)
-    level = float(_chi2_quantile(0.95, 1))
+    level = math.sqrt(float(_chi2_quantile(0.95, 1)))
 
-    def excess(x: float) -> float:
+    def beyond(x: float) -> float:  # > 0 beyond the bound
         with np.errstate(invalid='ignore', divide='ignore'):  # the log of a lost variance
             value = profile.objective(x)
-        return 2.0 * (value - f0) - level if math.isfinite(value) else level
+        return math.sqrt(max(2.0 * (value - f0), 0.0)) - level if math.isfinite(value) else level
 
-    if end == u or excess(end) <= 0:
+    if end == u:
         return end
-    return float(scipy.optimize.brentq(excess, u, end, xtol=1e-3))
+    near, far = u, end  # the points known already, from u outward, up to the first beyond
+    for x in sorted((x for x in profile.known() if min(u, end) < x < max(u, end)),
+                    key=lambda x: abs(x - u)):
+        if beyond(x) > 0:
+            far = x
+            break
+        near = x
+    if far == end and beyond(end) <= 0:
+        return end
+    return float(scipy.optimize.brentq(beyond, near, far, xtol=1e-3))
 
 
 # -- the pieces of the report -------------------------------------------------------------
@@ -1068,17 +1248,11 @@ def _identify(stream: _Stream, dropped: int, D: float | None, name: str,
               dynamics: Callable[[bool], tuple[Dynamics | None, str]], *, report: bool
               ) -> JointTuning:
     """:func:`identify_joint` of a stream that moves: the search and the report."""
-    n = stream.n
     profile = _Profile(stream)
-    lo, hi = LOG_RHO_BOUNDS
-    rho0 = 1.0  # a longer chain has no moment estimate: the search widens from rho = 1
-    if n == 2:
-        q0, sigma2_0 = moment_estimate(stream)
-        rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
-    u_best, at = _search_long(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
+    u_best, at = _optimum(profile)
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
-    # a long stream's errors where Newton's last differences are (a step from u_best)
+    # the errors where Newton's last differences are (a step from u_best), where it found u
     se_q, se_sigma = (_standard_errors(profile, u_best) if at is None
                       else _standard_errors(profile, at, NEWTON_H))
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
