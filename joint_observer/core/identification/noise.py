@@ -672,31 +672,38 @@ def _search_near(profile: _Profile, starts: Sequence[float]) -> tuple[float, flo
     best = int(np.argmin(values))
     if 0 < best < len(grid) - 1:
         a, b = grid[best - 1], grid[best + 1]
-        found = _newton(profile, _refined_start(profile, grid[best - 1:best + 2],
-                                                values[best - 1:best + 2]), (a, b), b - a)
+        start, ratio = _refined_start(profile, grid[best - 1:best + 2],
+                                      values[best - 1:best + 2])
+        found = _newton(profile, start, (a, b), b - a, ratio)
         if found is not None and profile.objective(found[0]) <= values[best]:
             return found
     return _brent(profile, grid, values), None
 
 
-def _refined_start(profile: _Profile, u: Sequence[float], f: Sequence[float]) -> float:
-    """Newton's start in a bracket of three points (the middle least): a cubic's minimum.
+def _refined_start(profile: _Profile, u: Sequence[float], f: Sequence[float]
+                   ) -> tuple[float, float | None]:
+    """Newton's start in a bracket of three points (the middle least), and f3 / f2 there.
 
     The parabola's vertex through them is off by about the profile's asymmetry over the
     bracket (0.05 to 0.6 in u on bags/); with the profile at the vertex too, the cubic
     through the four points has its minimum nearer, where Newton's method needs one step
-    fewer. The vertex where the cubic has no minimum inside the bracket.
+    fewer, and its third over its second derivative there estimates the profile's (what
+    :func:`_newton` judges its first step's error by). The vertex and None where the
+    cubic has no minimum inside the bracket.
     """
     v = _vertex(u, f)
     if not u[0] < v < u[2] or v == u[1]:
-        return v
+        return v, None
     x = np.array([*u, v])
     c3, c2, c1, _ = np.polyfit(x - u[1], np.array([*f, profile.objective(v)]), 3)
     # the cubic's derivative 3 c3 d^2 + 2 c2 d + c1 = 0 where its second derivative is > 0
     roots = np.roots([3.0 * c3, 2.0 * c2, c1]) if c3 != 0 else np.array([-c1 / (2.0 * c2)])
-    inside = [float(r.real) + u[1] for r in roots if abs(r.imag) == 0
+    inside = [float(r.real) for r in roots if abs(r.imag) == 0
               and 6.0 * c3 * r.real + 2.0 * c2 > 0 and u[0] < r.real + u[1] < u[2]]
-    return inside[0] if inside else v
+    if not inside:
+        return v, None
+    d = inside[0]
+    return d + u[1], 6.0 * c3 / (6.0 * c3 * d + 2.0 * c2)
 
 
 def _vertex(u: Sequence[float], f: Sequence[float]) -> float:
@@ -714,9 +721,10 @@ SUBSET_FROM = 400_000
 SUBSET_SAMPLES = 100_000
 SUBSET_BLOCKS = 10
 #: Newton's steps on a profile: central differences over NEWTON_H in u, done when a step
-#: is below NEWTON_TOL, at most NEWTON_STEPS of them
+#: is below NEWTON_TOL or NEWTON_SE standard errors of u, at most NEWTON_STEPS of them
 NEWTON_H = 0.01
 NEWTON_TOL = 1e-5
+NEWTON_SE = 1e-2
 NEWTON_STEPS = 6
 
 
@@ -755,25 +763,26 @@ def _optimum(profile: _Profile) -> tuple[float, float | None]:
     return (_search(profile, u0), None) if found is None else found
 
 
-def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float
-            ) -> tuple[float, float] | None:
+def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float,
+            f3_over_f2: float | None = None) -> tuple[float, float] | None:
     """Newton's method on the profile from u, within ``bounds``: (the optimum, at) or None.
 
     The derivatives by central differences over NEWTON_H at each centre, steps of at most
     ``max_step``; ``at`` is the last centre (the profile is known there and NEWTON_H each
-    side). Done when a step is below NEWTON_TOL (the central differences move the
-    optimum by about NEWTON_H^2 / 6 times the profile's third over its second
-    derivative, 2e-5 in ln r, against a standard error of 4e-3 on the hour at 1 kHz), or
-    when the step's own error is: Newton's error after a step s is about
-    |f3 / (2 f2)| s^2 (f2, f3 the profile's second and third derivatives, f3 from the
-    change of the curvature between the last two centres), and when that is below
-    NEWTON_TOL / 10 the step is taken without three more passes to confirm it; its sums
-    from the parabola through the last centre's three points (:meth:`_Profile.interpolated`).
-    None when a centre leaves ``bounds``, the profile is not convex there, or
-    NEWTON_STEPS steps do not settle.
+    side). The central differences move the optimum by about NEWTON_H^2 / 6 times the
+    profile's third over its second derivative (2e-5 in ln r). Done when a step is below
+    the tolerance, the larger of NEWTON_TOL and NEWTON_SE standard errors of u (1 / sqrt
+    of the curvature), or when the step's own error is below a tenth of it: Newton's
+    error after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and
+    third derivatives; f3 / f2 from the change of the curvature between the last two
+    centres, or ``f3_over_f2`` before there are two), so the step is taken without three
+    more passes to confirm it. Its sums from the parabola through the last centre's three
+    points (:meth:`_Profile.interpolated`). None when a centre leaves ``bounds``, the
+    profile is not convex there, or NEWTON_STEPS steps do not settle.
     """
     lo, hi = bounds
     h = NEWTON_H
+    ratio = f3_over_f2
     last: tuple[float, float] | None = None  # the last point and its rise (f2 h^2)
     for _ in range(NEWTON_STEPS):
         if not lo + h <= u <= hi - h:
@@ -783,12 +792,12 @@ def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: 
         if not rise > 0:
             return None
         step = h * (fm - fp) / (2.0 * rise)
-        if abs(step) < NEWTON_TOL:
+        tol = max(NEWTON_TOL, NEWTON_SE * h / math.sqrt(rise))
+        if last is not None and u != last[0]:
+            ratio = (rise - last[1]) / (u - last[0]) / rise
+        if abs(step) < tol or (ratio is not None and abs(step) < h
+                               and 0.5 * abs(ratio) * step * step < 0.1 * tol):
             return profile.interpolated(u, h, step), u
-        if last is not None and u != last[0] and abs(step) < h:
-            f3_over_f2 = (rise - last[1]) / (u - last[0]) / rise
-            if 0.5 * abs(f3_over_f2) * step * step < 0.1 * NEWTON_TOL:
-                return profile.interpolated(u, h, step), u
         last = (u, rise)
         u += max(min(step, max_step), -max_step)
     return None
