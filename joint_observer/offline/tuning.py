@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer, registry
 from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import (
+    FIND,
     Holding,
     IdentificationError,
     JointTuning,
@@ -46,7 +47,7 @@ from joint_observer.core.schema import by_name
 from joint_observer.offline.streams import JointStream
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
 
 #: a gap of this many median periods resets the estimate (at least the schema's timeout)
 TIMEOUT_PERIODS = 10
@@ -115,13 +116,17 @@ def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = T
 
     """
     classes = [registry.model_class(model) for model in models]
+    in_order = bool(np.all(np.diff(stream.stamps) > 0))
     per_joint = []
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
         keep = _identified_samples(stream, j, holding)
+        y = stream.position[keep, j]
+        # the samples identified are those the holding's step was found on: every one, in order
+        plain = in_order and not holding.held and bool(np.isfinite(y).all())
         per_joint.append(identify_joint_models(
-            stream.stamps[keep], stream.position[keep, j],
-            None if stream.effort is None else stream.effort[keep, j], name=name,
-            models=classes, given=GIVEN, report=report))
+            stream.stamps[keep], y, None if stream.effort is None else stream.effort[keep, j],
+            name=name, models=classes, given=GIVEN, report=report,
+            quantization=quantization_steps(stream)[j] if plain else FIND))
     return {model: tuple(t[i] for t in per_joint) for i, model in enumerate(models)}
 
 
@@ -139,29 +144,45 @@ def _new_values(position: NDArray[np.float64]) -> NDArray[np.bool_]:
     return np.concatenate([[True], np.diff(position) != 0])
 
 
-#: holdings() of the streams alive, by id: tune, its report and its parameters each ask
-_HOLDINGS: dict[int, tuple[Holding, ...]] = {}
+#: what is found once per stream, by the stream's id and what: tune, its report and its
+#: parameters each ask for the holdings
+_PER_STREAM: dict[tuple[int, str], tuple[Any, ...]] = {}
+
+
+def _once(stream: JointStream, what: str, find: Callable[[], tuple[Any, ...]]
+          ) -> tuple[Any, ...]:
+    """``find()`` of ``stream``, found once (kept while the stream lives: its id is not reused)."""
+    key = (id(stream), what)
+    found = _PER_STREAM.get(key)
+    if found is None:
+        found = find()
+        _PER_STREAM[key] = found
+        weakref.finalize(stream, _PER_STREAM.pop, key, None)
+    return found
 
 
 def holdings(stream: JointStream) -> tuple[Holding, ...]:
     """Each joint's held samples (:func:`~.core.identification.noise.detect_holding`).
 
-    Found once per stream (kept while the stream lives: its id is not reused before).
+    Found once per stream.
     """
-    key = id(stream)
-    found = _HOLDINGS.get(key)
-    if found is None:
-        found = tuple(_holding(stream, j) for j in range(len(stream.joints)))
-        _HOLDINGS[key] = found
-        weakref.finalize(stream, _HOLDINGS.pop, key, None)
-    return found
+    steps = quantization_steps(stream)
+    return _once(stream, 'holdings', lambda: tuple(
+        detect_holding(stream.stamps, stream.position[:, j], steps[j])
+        for j in range(len(stream.joints))))
 
 
-def _holding(stream: JointStream, j: int) -> Holding:
-    y = stream.position[:, j]
-    finite = y[np.isfinite(y)]
-    step = quantization_step(finite) if len(finite) > 1 else None
-    return detect_holding(stream.stamps, y, step)
+def quantization_steps(stream: JointStream) -> tuple[float | None, ...]:
+    """Each joint's encoder step over its finite readings, in the stream's order, or None.
+
+    :func:`~.core.identification.noise.quantization_step`, found once per stream.
+    """
+    def step(j: int) -> float | None:
+        y = stream.position[:, j]
+        finite = y[np.isfinite(y)]
+        return quantization_step(finite) if len(finite) > 1 else None
+
+    return _once(stream, 'steps', lambda: tuple(step(j) for j in range(len(stream.joints))))
 
 
 def holding_report(stream: JointStream) -> str:

@@ -43,11 +43,18 @@ class _Integrals:
 
 def _integrals(t: Array, y: Array, u: Array) -> _Integrals:
     """The running integrals at each stamp (trapezoids for q; u held over the interval)."""
-    Iq = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])  # int q dt
     h = np.diff(t)
-    mid = 0.5 * (t[1:] + t[:-1])
-    Iu = np.concatenate([[0.0], np.cumsum(u[1:] * h)])  # int u dt
-    Ium = np.concatenate([[0.0], np.cumsum(u[1:] * h * mid)])  # int u s ds
+    Iq, Iu, Ium = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))  # each 0 at t[0]
+    part = y[1:] + y[:-1]  # each product in place, in the order 0.5 (q0 + q1) h, u h mid
+    part *= 0.5
+    part *= h
+    np.cumsum(part, out=Iq[1:])  # int q dt
+    np.multiply(u[1:], h, out=part)
+    np.cumsum(part, out=Iu[1:])  # int u dt
+    mid = t[1:] + t[:-1]
+    mid *= 0.5
+    part *= mid
+    np.cumsum(part, out=Ium[1:])  # int u s ds
     return _Integrals(t, y, Iq, Iu, Ium)
 
 

@@ -57,8 +57,12 @@ Array = NDArray[np.float64]
 
 #: fewer samples than this are not identified
 MIN_SAMPLES = 20
-#: a joint with fewer distinct positions than this is still
+#: a joint with fewer distinct positions than this is still (counted over the first
+#: DISTINCT_PROBE samples, and over all where those have fewer)
 MIN_DISTINCT = 5
+DISTINCT_PROBE = 4096
+#: identify_joint_models' ``quantization`` when the caller has not found it
+FIND = 'find'
 #: a joint moves when its positions span more than this many sigma
 MOVE_SPAN_SIGMAS = 20.0
 #: separable: the standard error of log sigma is at most ln(1.2) / 3 (sigma within 20 %
@@ -199,7 +203,7 @@ CYCLE = 12
 def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0915, PLR0917 - one loop, compiled whole
                   e: Array, s: Array, X: Array, Pd: Array, cycle: int = CYCLE
                   ) -> tuple[float, float]:
-    """:func:`chain_scan`'s filter; writes e, s, X, Pd where they have rows (or none).
+    """:func:`chain_scan`'s filter; writes e and s, X and Pd where they have rows (or none).
 
     Returns (sum ln s, sum e^2 / s), each summed with Kahan's compensation (3.6 M terms
     must not drift by more than the rise the likelihood's search resolves).
@@ -214,7 +218,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     """
     T = y.shape[0]
     n = x0.shape[0]
-    store = e.shape[0] > 0
+    store, states = e.shape[0] > 0, X.shape[0] > 0
     fact = np.ones(2 * n)
     for i in range(1, 2 * n):
         fact[i] = fact[i - 1] * i
@@ -237,9 +241,11 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     h_last, run, frozen = np.nan, 0, False
     S_logged, log_S = np.nan, 0.0
     L, L_c, M, M_c = 0.0, 0.0, 0.0, 0.0
+    now = m_ - 1  # k mod m, stepped (no division in the loop); before: (k - 1) mod m
     for k in range(T):
         h = dt[k]
-        now, before = k % m_, (k + m_ - 1) % m_
+        before = now
+        now = 0 if now == m_ - 1 else now + 1
         if h == h_last:
             run += 1
         else:
@@ -281,6 +287,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
         if store:
             e[k] = innovation
             s[k] = S
+        if states:
             for i in range(n):
                 X[k, i] = x[i]
                 Pd[k, i] = Ph[now, i, i]
@@ -409,6 +416,23 @@ def filter_pass(dt: Array, y: Array, q: float, R: float, n: int = 2
     return e, s, X[:, VELOCITY].copy(), Pd[:, VELOCITY].copy()
 
 
+def filter_innovations(dt: Array, y: Array, q: float, R: float, n: int = 2
+                       ) -> tuple[Array, Array]:
+    """:func:`filter_pass`'s innovations e (rad) and their variances s (rad^2) alone.
+
+    The same floats, without the filtered states and their variances (one pass, two
+    arrays stored).
+    """
+    x, P = diffuse_start(dt, y, q, R, n)
+    T = len(y) - n
+    e, s = np.empty(T), np.empty(T)
+    rows = np.empty((0, n))
+    _chain_filter(np.ascontiguousarray(dt[n - 1:], dtype=np.float64),
+                  np.ascontiguousarray(y[n:], dtype=np.float64), x, P, float(q), float(R),
+                  e, s, rows, rows)
+    return e, s
+
+
 def filter_sums(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[float, float]:
     """(sum ln s, sum e^2 / s) of :func:`filter_pass`'s innovations, in one pass."""
     x, P = diffuse_start(dt, y, q, R, n)
@@ -508,7 +532,8 @@ class _Profile:
         return math.exp(u) / self.stream.scale * sigma2, sigma2
 
 
-def moment_estimate(stream: _Stream) -> tuple[float, float]:
+def moment_estimate(stream: _Stream, blocks: Sequence[tuple[int, int]] | None = None
+                    ) -> tuple[float, float]:
     """(q, sigma^2) by least squares on the autocovariances of second differences (ALS).
 
     With the jittered dts, the second difference of mean velocities
@@ -517,19 +542,21 @@ def moment_estimate(stream: _Stream) -> tuple[float, float]:
     + 1/dt[k-1]^2)``, ``E a[k] a[k+1] = q dt[k] / 6 - sigma^2 (...)``,
     ``E a[k] a[k+2] = sigma^2 / (dt[k] dt[k+1])``; at a uniform T these are
     ``c0 = 2/3 q T^3 + 6 sigma^2``, ``c1 = 1/6 q T^3 - 4 sigma^2``, ``c2 = sigma^2`` (times
-    1 / T^2), Odelson, Rajamani, Rawlings 2006. The three sums are fitted with q, sigma^2 >= 0.
+    1 / T^2), Odelson, Rajamani, Rawlings 2006. The three sums (over ``blocks``, (start,
+    stop) sample ranges, or the whole stream) are fitted with q, sigma^2 >= 0.
     """
-    dt, y = stream.dt, stream.y
-    a = np.diff(np.diff(y) / dt)
-    inv = 1.0 / dt
-    h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
-    i0, i1 = inv[:-1], inv[1:]
-    rows = [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
-            [np.sum(h1[:-1]) / 6.0,
-             -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
-            [0.0, np.sum(i1[:-2] * i1[1:-1])]]
-    moments = [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
-    X, b = np.array(rows), np.array(moments)
+    X, b = np.zeros((3, 2)), np.zeros(3)
+    for start, stop in [(0, len(stream.y))] if blocks is None else blocks:
+        dt, y = stream.dt[start:stop - 1], stream.y[start:stop]
+        a = np.diff(np.diff(y) / dt)
+        inv = 1.0 / dt
+        h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
+        i0, i1 = inv[:-1], inv[1:]
+        X += [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
+              [np.sum(h1[:-1]) / 6.0,
+               -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
+              [0.0, np.sum(i1[:-2] * i1[1:-1])]]
+        b += [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
     scale = np.abs(X).max(axis=0)
     solution, _ = scipy.optimize.nnls(X / scale, b)
     q, sigma2 = solution / scale
@@ -596,14 +623,14 @@ def _rho_start(q: float, sigma2: float, scale: float) -> float:
 def search_starts(profile: _Profile) -> list[float]:
     """Where the search may start, in u: estimates of the optimum, the likeliest taken.
 
-    The strides' moment estimate (:func:`stride_estimate`, over the profile's blocks) and,
-    for white acceleration, :func:`moment_estimate`'s. Neither decides the answer: the
+    The strides' moment estimate (:func:`stride_estimate`) and, for white acceleration,
+    :func:`moment_estimate`'s, each over the profile's blocks. Neither decides the answer: the
     search starts from the one of least -ln L and finds the optimum of its bracket.
     """
     stream = profile.stream
     starts = [_rho_start(*stride_estimate(stream, profile.blocks), stream.scale)]
     if stream.n == 2:
-        starts.append(_rho_start(*moment_estimate(stream), stream.scale))
+        starts.append(_rho_start(*moment_estimate(stream, profile.blocks), stream.scale))
     return list(dict.fromkeys(starts))
 
 
@@ -1030,13 +1057,20 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64)
-    order = np.argsort(stamps, kind='stable')
-    order = order[np.isfinite(y[order])]
-    order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
-    t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
-    dt = np.diff(stamps[order]) / NS_PER_S  # from the integer steps: one dt, one float
+    steps = np.diff(stamps)
+    if np.all(steps > 0) and np.isfinite(y).all():  # every sample, in order: no copy by index
+        kept, y = stamps, np.ascontiguousarray(y)
+    else:
+        order = np.argsort(stamps, kind='stable')
+        order = order[np.isfinite(y[order])]
+        order = (order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order)
+                 else order)
+        kept, y, u = stamps[order], y[order], None if u is None else u[order]
+        steps = np.diff(kept)
+    t = (kept - (kept[0] if len(kept) else 0)) / NS_PER_S
+    dt = steps / NS_PER_S  # from the integer steps: one dt, one float
     T = float(np.median(dt)) if len(dt) else 0.0
-    return _Stream(t=t, dt=dt, y=y[order], T=T, n=n), (None if u is None else u[order])
+    return _Stream(t=t, dt=dt, y=y, T=T, n=n), u
 
 
 def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: str
@@ -1152,7 +1186,7 @@ def log_likelihood(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: f
         raise IdentificationError(msg)
     if len(stream.y) <= given or not (q >= 0 and sigma > 0):
         return math.nan
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
+    e, s = filter_innovations(stream.dt, stream.y, q, sigma ** 2, stream.n)
     e, s = e[given - stream.n:], s[given - stream.n:]
     return float(-0.5 * np.sum(np.log(2.0 * math.pi * s) + e * e / s))
 
@@ -1177,7 +1211,7 @@ def _profile_log_likelihood(profile: _Profile, u: float, given: int) -> float:
     q, sigma2 = profile.estimates(u)
     total = -0.5 * (profile.N * math.log(2.0 * math.pi * sigma2) + L + M / sigma2)
     if given > n:  # the innovations of y[n:given], conditioned on, not counted
-        e, s, _, _ = filter_pass(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
+        e, s = filter_innovations(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
         total += 0.5 * float(np.sum(np.log(2.0 * math.pi * s) + e * e / s))
     return total
 
@@ -1209,7 +1243,8 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
 def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
                           effort: ArrayLike | None = None, *, name: str = '',
                           models: Sequence[type[JointModel]] = (WhiteAcceleration,),
-                          given: int | None = None, report: bool = True
+                          given: int | None = None, report: bool = True,
+                          quantization: float | str | None = FIND
                           ) -> tuple[JointTuning, ...]:
     """:func:`identify_joint` of one joint for each of ``models``, in their order.
 
@@ -1217,7 +1252,9 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
     quantization step, the distinct positions, and d and b (the dynamics fit takes the
     positions and the effort alone). ``report=False``: no pass for the innovations'
     whiteness (None), for a caller that keeps one model's tunings and judges those alone
-    (:func:`judge_whiteness`).
+    (:func:`judge_whiteness`). ``quantization``: :func:`quantization_step` of the usable
+    samples where the caller has it already (the samples as given, every one finite and
+    after the one before), else FIND.
 
     Raises:
         IdentificationError: as :func:`identify_joint`, for any of ``models``.
@@ -1227,8 +1264,13 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
     total = int(np.asarray(position).size)
     stream, u = _usable(stamps_ns, position, effort, n=ns[0] if ns else 2)
     dropped = total - len(stream.y)
-    D = quantization_step(stream.y) if len(stream.y) > 1 else None
-    distinct = len(np.unique(stream.y))
+    if isinstance(quantization, str):
+        D = quantization_step(stream.y) if len(stream.y) > 1 else None
+    else:
+        D = quantization
+    distinct = len(np.unique(stream.y[:DISTINCT_PROBE]))  # enough where these have enough
+    if distinct < MIN_DISTINCT:
+        distinct = len(np.unique(stream.y))
     if len(stream.y) < MIN_SAMPLES:
         still = f'too few samples: {len(stream.y)} (need at least {MIN_SAMPLES})'
     elif distinct < MIN_DISTINCT:
@@ -1294,13 +1336,16 @@ def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
         return None, 'no effort in the bag' if u is None else 'no finite effort in the bag'
     if not moves:
         return None, 'the joint does not move enough'
+    if finite.all():
+        return identify_dynamics(stream.t, stream.y, u)
     return identify_dynamics(stream.t[finite], stream.y[finite], u[finite])
 
 
 def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
     """Normalized innovations of the kinematic filter over a usable stream."""
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
-    return np.asarray(e / np.sqrt(s), dtype=np.float64)
+    e, s = filter_innovations(stream.dt, stream.y, q, sigma ** 2, stream.n)
+    np.sqrt(s, out=s)
+    return np.divide(e, s, out=e)
 
 
 def _predicted(q: float, sigma: float, dt: float, model: type[JointModel]
