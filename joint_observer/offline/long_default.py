@@ -51,6 +51,7 @@ from joint_observer.offline.tuning import (
     holdings,
     model_free,
     observer_parameters,
+    peak_position,
     summary,
     tune_model,
 )
@@ -112,7 +113,7 @@ def model_free_default(stream: JointStream, model: str) -> Default:
                        f'  {checked}: {stream.joints[worst]} {nis[worst]:.3f} is beyond 1 +- '
                        f'{NIS_TOLERANCE:g}: identified on the whole log')
     params = observer_parameters(sub, choice.tunings)
-    params['max_position'] = max(params['max_position'], POSITION_MARGIN * _peak(stream))
+    params['max_position'] = max(params['max_position'], POSITION_MARGIN * peak_position(stream))
     adapted = [t.name for t in choice.tunings if _not_its_model(t)]
     how = f'{params["estimator"]} with process_noise_adaptation for {", ".join(adapted)}'
     if not adapted:  # the single filter at the identified q: the steady state's kernel
@@ -122,19 +123,6 @@ def model_free_default(stream: JointStream, model: str) -> Default:
                'out of band): one Kalman filter without process_noise_adaptation, the '
                'steady-state path')
     return Default(parse_observer(params), choice, sub, f'  {checked}; {how}')
-
-
-def _peak(stream: JointStream) -> float:
-    """The largest finite |position| of the stream (0 with none), without a copy of it."""
-    peaks = []
-    for j in range(stream.position.shape[1]):
-        y = stream.position[:, j]
-        top, bottom = np.fmax.reduce(y, initial=-np.inf), np.fmin.reduce(y, initial=np.inf)
-        if not (math.isfinite(top) and math.isfinite(bottom)):  # an infinite reading
-            y = y[np.isfinite(y)]
-            top, bottom = y.max(initial=-np.inf), y.min(initial=np.inf)
-        peaks += [abs(v) for v in (top, bottom) if math.isfinite(v)]
-    return float(max(peaks, default=0.0))
 
 
 def _span(values: list[float]) -> str:

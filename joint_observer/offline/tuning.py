@@ -252,8 +252,7 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
     rate = min(max(nominal_rate(float(np.median(rates))), 1.0), 1e5) if rates else by_name(
         OBSERVER, 'rate').default
     timeout = min(max(by_name(OBSERVER, 'timeout').default, TIMEOUT_PERIODS / rate), 3600.0)
-    peak = float(np.max(np.abs(stream.position), where=np.isfinite(stream.position),
-                        initial=0.0))  # the largest finite |position|, none copied out
+    peak = peak_position(stream)
     model = tunings[0].model if tunings else WhiteAcceleration.name
     return {
         'joints': list(stream.joints),
@@ -275,6 +274,19 @@ def observer_parameters(stream: JointStream, tunings: Sequence[JointTuning]) -> 
         'process_noise_adaptation': True,
         'held_samples': any(h.held for h in holdings(stream)),
     }
+
+
+def peak_position(stream: JointStream) -> float:
+    """The largest finite |position| (rad) of the stream (0 with none), without a copy of it."""
+    peaks = []
+    for j in range(stream.position.shape[1]):
+        y = stream.position[:, j]
+        top, bottom = np.fmax.reduce(y, initial=-np.inf), np.fmin.reduce(y, initial=np.inf)
+        if not (math.isfinite(top) and math.isfinite(bottom)):  # an infinite reading
+            y = y[np.isfinite(y)]
+            top, bottom = y.max(initial=-np.inf), y.min(initial=np.inf)
+        peaks += [abs(v) for v in (top, bottom) if math.isfinite(v)]
+    return float(max(peaks, default=0.0))
 
 
 def model_free_config(stream: JointStream, model: str = AUTO_MODEL

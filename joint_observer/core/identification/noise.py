@@ -928,8 +928,8 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
     N = len(v)
     energy = float(np.dot(v, v))
     K = min(lags, N - 1)
-    acf = tuple(float(np.dot(v[:-j], v[j:]) / energy) if energy > 0 else 0.0
-                for j in range(1, K + 1))
+    products = _lag_products(v, K)  # sum(v[k] v[k+j]) for j = 1..K, in one pass
+    acf = tuple(float(products[j - 1] / energy) if energy > 0 else 0.0 for j in range(1, K + 1))
     band = Z95 / math.sqrt(N)
     outside = float(np.mean(np.abs(acf) > band)) if K > 0 else 0.0
     windows = np.array_split(v * v, min(NIS_WINDOWS, N))
@@ -940,6 +940,18 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
     return Whiteness(autocorrelation=acf, band=band, outside=outside,
                      nis_mean=energy / N, nis_band=(float(low[-1]), float(high[-1])),
                      nis_windows_outside=float(np.mean(misses)))
+
+
+@njit
+def _lag_products(v: Array, K: int) -> Array:
+    """sum_k v[k] v[k+j] for j = 1..K (K >= 0), each summed in k's order, v read once."""
+    out = np.zeros(max(K, 0))
+    N = v.shape[0]
+    for k in range(N):
+        vk = v[k]
+        for j in range(1, min(K, N - 1 - k) + 1):
+            out[j - 1] += vk * v[k + j]
+    return out
 
 
 def nis_band(n: int) -> tuple[float, float]:
