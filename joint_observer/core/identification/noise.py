@@ -786,12 +786,17 @@ def _optimum(profile: _Profile) -> tuple[float, float | None]:
     if (se_q is None or se_sigma is None or se_q > MAX_SE_LOG_Q
             or se_sigma > MAX_SE_LOG_SIGMA):
         return _search(profile, u0), None
-    found = _newton(profile, u, LOG_RHO_BOUNDS, 10 * NEWTON_H)
+    rise = None  # the subset's curvature, scaled to the whole: its first step needs no f(u)
+    if at is not None:
+        rise = (subset.objective(at - NEWTON_H) + subset.objective(at + NEWTON_H)
+                - 2.0 * subset.objective(at)) * profile.N / subset.N
+    found = _newton(profile, u, LOG_RHO_BOUNDS, 10 * NEWTON_H, rise=rise)
     return (_search(profile, u0), None) if found is None else found
 
 
 def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float,
-            f3_over_f2: float | None = None) -> tuple[float, float] | None:
+            f3_over_f2: float | None = None, rise: float | None = None
+            ) -> tuple[float, float] | None:
     """Newton's method on the profile from u, within ``bounds``: (the optimum, at) or None.
 
     The derivatives by central differences over NEWTON_H at each centre, steps of at most
@@ -802,30 +807,40 @@ def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: 
     of the curvature), or when the step's own error is below a tenth of it: Newton's
     error after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and
     third derivatives; f3 / f2 from the change of the curvature between the last two
-    centres, or ``f3_over_f2`` before there are two), so the step is taken without three
-    more passes to confirm it. Its sums from the parabola through the last centre's three
-    points (:meth:`_Profile.interpolated`). None when a centre leaves ``bounds``, the
-    profile is not convex there, or NEWTON_STEPS steps do not settle.
+    centres, or of the slope where the last one's curvature was not measured, or
+    ``f3_over_f2`` before there are two), so the step is taken without three more passes
+    to confirm it. Its sums from the parabola through the last centre's three points
+    (:meth:`_Profile.interpolated`). ``rise``: the curvature at u times NEWTON_H^2, known
+    closely enough for a first step (then two passes, not three: the slope alone; that
+    step is not taken as the answer). None when a centre leaves ``bounds``, the profile
+    is not convex there, or NEWTON_STEPS steps do not settle.
     """
     lo, hi = bounds
     h = NEWTON_H
     ratio = f3_over_f2
-    last: tuple[float, float] | None = None  # the last point and its rise (f2 h^2)
+    last: tuple[float, float, float, bool] | None = None  # u, slope, rise, rise measured
     for _ in range(NEWTON_STEPS):
         if not lo + h <= u <= hi - h:
             return None
-        fm, f0, fp = (profile.objective(u + k * h) for k in (-1, 0, 1))
-        rise = fm + fp - 2.0 * f0
-        if not rise > 0:
+        fm, fp = profile.objective(u - h), profile.objective(u + h)
+        measured = last is not None or rise is None
+        if measured:
+            rise = fm + fp - 2.0 * profile.objective(u)
+        if rise is None or not rise > 0:
             return None
-        step = h * (fm - fp) / (2.0 * rise)
+        slope = (fp - fm) / (2.0 * h)
+        step = -h * h * slope / rise
         tol = max(NEWTON_TOL, NEWTON_SE * h / math.sqrt(rise))
         if last is not None and u != last[0]:
-            ratio = (rise - last[1]) / (u - last[0]) / rise
-        if abs(step) < tol or (ratio is not None and abs(step) < h
-                               and 0.5 * abs(ratio) * step * step < 0.1 * tol):
+            if last[3]:  # the change of the curvature
+                ratio = (rise - last[2]) / (u - last[0]) / rise
+            else:  # the slopes' secant is the curvature half way
+                half = (slope - last[1]) / (u - last[0]) * h * h
+                ratio = 2.0 * (rise - half) / (u - last[0]) / rise
+        if measured and (abs(step) < tol or (ratio is not None and abs(step) < h
+                                             and 0.5 * abs(ratio) * step * step < 0.1 * tol)):
             return profile.interpolated(u, h, step), u
-        last = (u, rise)
+        last = (u, slope, rise, measured)
         u += max(min(step, max_step), -max_step)
     return None
 
