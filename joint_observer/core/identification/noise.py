@@ -57,8 +57,12 @@ Array = NDArray[np.float64]
 
 #: fewer samples than this are not identified
 MIN_SAMPLES = 20
-#: a joint with fewer distinct positions than this is still
+#: a joint with fewer distinct positions than this is still (counted over the first
+#: DISTINCT_PROBE samples, and over all where those have fewer)
 MIN_DISTINCT = 5
+DISTINCT_PROBE = 4096
+#: identify_joint_models' ``quantization`` when the caller has not found it
+FIND = 'find'
 #: a joint moves when its positions span more than this many sigma
 MOVE_SPAN_SIGMAS = 20.0
 #: separable: the standard error of log sigma is at most ln(1.2) / 3 (sigma within 20 %
@@ -199,7 +203,7 @@ CYCLE = 12
 def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,  # noqa: C901, PLR0912, PLR0915, PLR0917 - one loop, compiled whole
                   e: Array, s: Array, X: Array, Pd: Array, cycle: int = CYCLE
                   ) -> tuple[float, float]:
-    """:func:`chain_scan`'s filter; writes e, s, X, Pd where they have rows (or none).
+    """:func:`chain_scan`'s filter; writes e and s, X and Pd where they have rows (or none).
 
     Returns (sum ln s, sum e^2 / s), each summed with Kahan's compensation (3.6 M terms
     must not drift by more than the rise the likelihood's search resolves).
@@ -214,7 +218,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     """
     T = y.shape[0]
     n = x0.shape[0]
-    store = e.shape[0] > 0
+    store, states = e.shape[0] > 0, X.shape[0] > 0
     fact = np.ones(2 * n)
     for i in range(1, 2 * n):
         fact[i] = fact[i - 1] * i
@@ -237,9 +241,11 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
     h_last, run, frozen = np.nan, 0, False
     S_logged, log_S = np.nan, 0.0
     L, L_c, M, M_c = 0.0, 0.0, 0.0, 0.0
+    now = m_ - 1  # k mod m, stepped (no division in the loop); before: (k - 1) mod m
     for k in range(T):
         h = dt[k]
-        now, before = k % m_, (k + m_ - 1) % m_
+        before = now
+        now = 0 if now == m_ - 1 else now + 1
         if h == h_last:
             run += 1
         else:
@@ -281,6 +287,7 @@ def _chain_filter(dt: Array, y: Array, x0: Array, P0: Array, q: float, R: float,
         if store:
             e[k] = innovation
             s[k] = S
+        if states:
             for i in range(n):
                 X[k, i] = x[i]
                 Pd[k, i] = Ph[now, i, i]
@@ -409,6 +416,23 @@ def filter_pass(dt: Array, y: Array, q: float, R: float, n: int = 2
     return e, s, X[:, VELOCITY].copy(), Pd[:, VELOCITY].copy()
 
 
+def filter_innovations(dt: Array, y: Array, q: float, R: float, n: int = 2
+                       ) -> tuple[Array, Array]:
+    """:func:`filter_pass`'s innovations e (rad) and their variances s (rad^2) alone.
+
+    The same floats, without the filtered states and their variances (one pass, two
+    arrays stored).
+    """
+    x, P = diffuse_start(dt, y, q, R, n)
+    T = len(y) - n
+    e, s = np.empty(T), np.empty(T)
+    rows = np.empty((0, n))
+    _chain_filter(np.ascontiguousarray(dt[n - 1:], dtype=np.float64),
+                  np.ascontiguousarray(y[n:], dtype=np.float64), x, P, float(q), float(R),
+                  e, s, rows, rows)
+    return e, s
+
+
 def filter_sums(dt: Array, y: Array, q: float, R: float, n: int = 2) -> tuple[float, float]:
     """(sum ln s, sum e^2 / s) of :func:`filter_pass`'s innovations, in one pass."""
     x, P = diffuse_start(dt, y, q, R, n)
@@ -493,6 +517,10 @@ class _Profile:
             self._memo[at] = (parabola(Lm, L0, Lp), parabola(Mm, M0, Mp))
         return at
 
+    def known(self) -> list[float]:
+        """The u where the sums are known already (found or interpolated)."""
+        return list(self._memo)
+
     def objective(self, u: float) -> float:
         """-ln L at u with sigma^2 = M / N, up to a constant: (N ln(M / N) + L) / 2."""
         L, M = self.sums(u)
@@ -504,7 +532,8 @@ class _Profile:
         return math.exp(u) / self.stream.scale * sigma2, sigma2
 
 
-def moment_estimate(stream: _Stream) -> tuple[float, float]:
+def moment_estimate(stream: _Stream, blocks: Sequence[tuple[int, int]] | None = None
+                    ) -> tuple[float, float]:
     """(q, sigma^2) by least squares on the autocovariances of second differences (ALS).
 
     With the jittered dts, the second difference of mean velocities
@@ -513,35 +542,112 @@ def moment_estimate(stream: _Stream) -> tuple[float, float]:
     + 1/dt[k-1]^2)``, ``E a[k] a[k+1] = q dt[k] / 6 - sigma^2 (...)``,
     ``E a[k] a[k+2] = sigma^2 / (dt[k] dt[k+1])``; at a uniform T these are
     ``c0 = 2/3 q T^3 + 6 sigma^2``, ``c1 = 1/6 q T^3 - 4 sigma^2``, ``c2 = sigma^2`` (times
-    1 / T^2), Odelson, Rajamani, Rawlings 2006. The three sums are fitted with q, sigma^2 >= 0.
+    1 / T^2), Odelson, Rajamani, Rawlings 2006. The three sums (over ``blocks``, (start,
+    stop) sample ranges, or the whole stream) are fitted with q, sigma^2 >= 0.
     """
-    dt, y = stream.dt, stream.y
-    a = np.diff(np.diff(y) / dt)
-    inv = 1.0 / dt
-    h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
-    i0, i1 = inv[:-1], inv[1:]
-    rows = [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
-            [np.sum(h1[:-1]) / 6.0,
-             -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
-            [0.0, np.sum(i1[:-2] * i1[1:-1])]]
-    moments = [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
-    X, b = np.array(rows), np.array(moments)
+    X, b = np.zeros((3, 2)), np.zeros(3)
+    for start, stop in [(0, len(stream.y))] if blocks is None else blocks:
+        dt, y = stream.dt[start:stop - 1], stream.y[start:stop]
+        a = np.diff(np.diff(y) / dt)
+        inv = 1.0 / dt
+        h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
+        i0, i1 = inv[:-1], inv[1:]
+        X += [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
+              [np.sum(h1[:-1]) / 6.0,
+               -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
+              [0.0, np.sum(i1[:-2] * i1[1:-1])]]
+        b += [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
     scale = np.abs(X).max(axis=0)
     solution, _ = scipy.optimize.nnls(X / scale, b)
     q, sigma2 = solution / scale
     return float(q), float(sigma2)
 
 
-def _search(profile: _Profile, u0: float) -> float:
-    """The u that minimizes the profile: half decades around u0, widened, then Brent.
+def stride_estimate(stream: _Stream, blocks: Sequence[tuple[int, int]] | None = None
+                    ) -> tuple[float, float]:
+    """(q, sigma^2) from the variances of the chain's n-th differences at strides 1, 2, 4, ...
 
-    The grid spans u0 +- 2 decades and grows by a decade at an end while that end is the
-    least or within FLAT of it (a plateau: the likelihood cannot tell sigma, or q, from 0
-    there), up to RHO_BOUNDS; Brent then refines between the neighbours of the least.
+    At a uniform T the n-th difference at stride m of the chain of n integrators (white
+    noise of intensity q on its last state, encoder noise sigma) has the variance::
+
+        var = c_n q (m T)^(2n-1) + binom(2n, n) sigma^2
+
+    with ``c_n`` the integral of the square of the cardinal B-spline of order n
+    (:func:`_spline_energy`: 2/3 for n = 2, 11/20 for n = 3). The strides reach the time
+    scales where q shows when ``q T^(2n-1)`` is far below ``sigma^2``, which
+    :func:`moment_estimate`'s lags at stride 1 cannot resolve; the variances are fitted
+    with relative weights, q and sigma^2 >= 0. Over ``blocks`` ((start, stop) sample
+    ranges, differences within each) or the whole stream. A start for the search only.
+    """
+    n, T = stream.n, stream.T
+    spans = [(0, len(stream.y))] if blocks is None else blocks
+    shortest = min(stop - start for start, stop in spans)
+    rows, variances = [], []
+    m = 1
+    while n * m < shortest // 8:
+        total, count = 0.0, 0
+        for start, stop in spans:
+            d = stream.y[start:stop]
+            for _ in range(n):
+                d = d[m:] - d[:-m]
+            total, count = total + float(np.dot(d, d)), count + len(d)
+        rows.append([_spline_energy(n) * (m * T) ** (2 * n - 1), math.comb(2 * n, n)])
+        variances.append(total / count)
+        m *= 2
+    if not rows or not min(variances) > 0:
+        return 0.0, 0.0
+    weight = 1.0 / np.array(variances)
+    X = np.array(rows) * weight[:, None]
+    scale = np.abs(X).max(axis=0)
+    solution, _ = scipy.optimize.nnls(X / scale, np.ones(len(variances)))
+    q, sigma2 = solution / scale
+    return float(q), float(sigma2)
+
+
+def _spline_energy(n: int) -> float:
+    """The integral of the squared cardinal B-spline of order n: M_2n(n), the centre of order 2n.
+
+    ``M_2n(n) = sum_k (-1)^k binom(2n, k) (n - k)^(2n-1) / (2n-1)!`` over k = 0..n-1.
+    """
+    return sum((-1) ** k * math.comb(2 * n, k) * (n - k) ** (2 * n - 1)
+               for k in range(n)) / math.factorial(2 * n - 1)
+
+
+def _rho_start(q: float, sigma2: float, scale: float) -> float:
+    """u = ln(q scale / sigma^2) of a (q, sigma^2) estimate, within LOG_RHO_BOUNDS."""
+    rho = q * scale / sigma2 if sigma2 > 0 else RHO_BOUNDS[1]
+    lo, hi = LOG_RHO_BOUNDS
+    return min(max(math.log(max(rho, RHO_BOUNDS[0])), lo), hi)
+
+
+def search_starts(profile: _Profile) -> list[float]:
+    """Where the search may start, in u: estimates of the optimum, the likeliest taken.
+
+    The strides' moment estimate (:func:`stride_estimate`) and, for white acceleration,
+    :func:`moment_estimate`'s, each over the profile's blocks. Neither decides the answer: the
+    search starts from the one of least -ln L and finds the optimum of its bracket.
+    """
+    stream = profile.stream
+    starts = [_rho_start(*stride_estimate(stream, profile.blocks), stream.scale)]
+    if stream.n == 2:
+        starts.append(_rho_start(*moment_estimate(stream, profile.blocks), stream.scale))
+    return list(dict.fromkeys(starts))
+
+
+#: the search's grid: half decades in rho; the whole search spans GRID_SPAN of them each way
+GRID_STEP = 0.5 * math.log(10.0)
+GRID_SPAN = 4
+
+
+def _grid(profile: _Profile, u0: float, span: int) -> tuple[list[float], list[float]]:
+    """The grid u0 +- span half decades and its -ln L, widened over plateaus (see _search).
+
+    It grows by a decade at an end while that end is the least or within FLAT of it, up
+    to RHO_BOUNDS.
     """
     lo, hi = LOG_RHO_BOUNDS
-    step = 0.5 * math.log(10.0)
-    grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-4, 5)})
+    step = GRID_STEP
+    grid = sorted({min(max(u0 + i * step, lo), hi) for i in range(-span, span + 1)})
     values = [profile.objective(u) for u in grid]
     while True:
         least = min(values)
@@ -553,6 +659,23 @@ def _search(profile: _Profile, u0: float) -> float:
             values.append(profile.objective(grid[-1]))
         else:
             break
+    return grid, values
+
+
+def _search(profile: _Profile, u0: float) -> float:
+    """The u that minimizes the profile: half decades around u0, widened, then Brent.
+
+    The grid spans u0 +- 2 decades (GRID_SPAN half decades) and grows by a decade at an
+    end while that end is the least or within FLAT of it (a plateau: the likelihood
+    cannot tell sigma, or q, from 0 there), up to RHO_BOUNDS; Brent then refines between
+    the neighbours of the least.
+    """
+    grid, values = _grid(profile, u0, GRID_SPAN)
+    return _brent(profile, grid, values)
+
+
+def _brent(profile: _Profile, grid: list[float], values: list[float]) -> float:
+    """Brent's minimum of the profile between the neighbours of the grid's least."""
     best = int(np.argmin(values))
     a, b = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
     result = scipy.optimize.minimize_scalar(profile.objective, bounds=(a, b), method='bounded',
@@ -561,72 +684,165 @@ def _search(profile: _Profile, u0: float) -> float:
     return u if profile.objective(u) <= values[best] else grid[best]
 
 
+def _search_near(profile: _Profile, starts: Sequence[float]) -> tuple[float, float | None]:
+    """The u that minimizes the profile, from the likeliest of ``starts``: (u, at).
+
+    The grid of :func:`_search` with one half decade each way of the start (widened as
+    there: the plateaus are followed alike), then Newton's method (:func:`_newton`) from
+    the vertex of the parabola through the least and its neighbours, within them; ``at``
+    as :func:`_newton` returns it. Where the least is at a bound of the search range, or
+    Newton's method does not settle within the neighbours, Brent's method refines between
+    them as :func:`_search` does (``at`` None).
+    """
+    u0 = min(starts, key=profile.objective)
+    grid, values = _grid(profile, u0, 1)
+    best = int(np.argmin(values))
+    if 0 < best < len(grid) - 1:
+        a, b = grid[best - 1], grid[best + 1]
+        start, ratio = _refined_start(profile, grid[best - 1:best + 2],
+                                      values[best - 1:best + 2])
+        found = _newton(profile, start, (a, b), b - a, ratio)
+        if found is not None and profile.objective(found[0]) <= values[best]:
+            return found
+    return _brent(profile, grid, values), None
+
+
+def _refined_start(profile: _Profile, u: Sequence[float], f: Sequence[float]
+                   ) -> tuple[float, float | None]:
+    """Newton's start in a bracket of three points (the middle least), and f3 / f2 there.
+
+    The parabola's vertex through them is off by about the profile's asymmetry over the
+    bracket (0.05 to 0.6 in u on bags/); with the profile at the vertex too, the cubic
+    through the four points has its minimum nearer, where Newton's method needs one step
+    fewer, and its third over its second derivative there estimates the profile's (what
+    :func:`_newton` judges its first step's error by). The vertex and None where the
+    cubic has no minimum inside the bracket.
+    """
+    v = _vertex(u, f)
+    if not u[0] < v < u[2] or v == u[1]:
+        return v, None
+    x = np.array([*u, v])
+    c3, c2, c1, _ = np.polyfit(x - u[1], np.array([*f, profile.objective(v)]), 3)
+    # the cubic's derivative 3 c3 d^2 + 2 c2 d + c1 = 0 where its second derivative is > 0
+    roots = np.roots([3.0 * c3, 2.0 * c2, c1]) if c3 != 0 else np.array([-c1 / (2.0 * c2)])
+    inside = [float(r.real) for r in roots if abs(r.imag) == 0
+              and 6.0 * c3 * r.real + 2.0 * c2 > 0 and u[0] < r.real + u[1] < u[2]]
+    if not inside:
+        return v, None
+    d = inside[0]
+    return d + u[1], 6.0 * c3 / (6.0 * c3 * d + 2.0 * c2)
+
+
+def _vertex(u: Sequence[float], f: Sequence[float]) -> float:
+    """The vertex of the parabola through three points (u[0] < u[1] < u[2], f[1] least)."""
+    a, b, c = u
+    fa, fb, fc = f
+    num = (b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    return b - 0.5 * num / den if den != 0 else b
+
+
 #: a stream of more samples than this is searched on a subset first: SUBSET_BLOCKS blocks
-#: spread evenly over it, SUBSET_SAMPLES samples in all (see :func:`_search_long`)
+#: spread evenly over it, SUBSET_SAMPLES samples in all (see :func:`_optimum`)
 SUBSET_FROM = 400_000
 SUBSET_SAMPLES = 100_000
 SUBSET_BLOCKS = 10
-#: Newton's steps on the whole stream's profile: central differences over NEWTON_H in u,
-#: done when a step is below NEWTON_TOL, at most NEWTON_STEPS of them
+#: Newton's steps on a profile: central differences over NEWTON_H in u, done when a step
+#: is below NEWTON_TOL or NEWTON_SE standard errors of u, at most NEWTON_STEPS of them
 NEWTON_H = 0.01
 NEWTON_TOL = 1e-5
+NEWTON_SE = 1e-2
 NEWTON_STEPS = 6
 
 
-def _search_long(profile: _Profile, u0: float) -> tuple[float, float | None]:
-    """The u that minimizes the whole stream's profile, searched on a subset first.
+def _optimum(profile: _Profile) -> tuple[float, float | None]:
+    """The u that minimizes the whole stream's profile: (u, at).
 
-    Returns (u, at): the profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step
-    from u (:func:`_standard_errors` takes its differences there); ``at`` is None when
-    the whole stream was searched by :func:`_search`.
+    The profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step from u
+    (:func:`_standard_errors` takes its differences there); ``at`` is None where Brent's
+    method found u.
 
-    A stream of at most SUBSET_FROM samples is searched whole (:func:`_search`). A longer
-    one: the search runs on SUBSET_BLOCKS blocks spread evenly over it (SUBSET_SAMPLES in
-    all: the same noise, a tenth or less of the cost), and from the subset's optimum
-    Newton's method on the whole stream's profile (central differences over NEWTON_H)
-    finds the whole stream's own, until a step is below NEWTON_TOL (the whole search's
-    own tolerance; the central differences move the optimum by about NEWTON_H^2 / 6 times
-    the profile's third over its second derivative, 2e-5 in ln r, against a standard
-    error of 4e-3 on the hour at 1 kHz), or until the step's own error is: Newton's error
-    after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and third
-    derivatives, f3 from the change of the curvature between the last two points), and
-    when that is below NEWTON_TOL / 10 the step is taken without three more whole passes
-    to confirm it. The subset only picks the start: the answer is the whole log's
-    optimum, where a check on the whole log settles. Where the subset cannot separate q
-    from sigma, or Newton's method does not settle (a profile not convex there), the
-    whole stream is searched as a short one is.
+    A stream of at most SUBSET_FROM samples is searched whole from the likeliest of its
+    starts (:func:`_search_near`). A longer one: that search runs on SUBSET_BLOCKS blocks
+    spread evenly over it (SUBSET_SAMPLES in all: the same noise, a tenth or less of the
+    cost), and from the subset's optimum Newton's method on the whole stream's profile
+    (:func:`_newton`, steps of at most 10 NEWTON_H) finds the whole stream's own. The
+    subset only picks the start: the answer is the whole log's optimum, where a check on
+    the whole log settles. Where the subset cannot separate q from sigma, or Newton's
+    method does not settle (a profile not convex there), the whole stream is searched as
+    :func:`_search` does, from the subset's likeliest start.
     """
     stream = profile.stream
     if profile.N <= SUBSET_FROM:
-        return _search(profile, u0), None
+        return _search_near(profile, search_starts(profile))
     size = SUBSET_SAMPLES // SUBSET_BLOCKS
     starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
     subset = _Profile(stream, [(int(a), int(a) + size) for a in starts])
-    u = _search(subset, u0)
-    se_q, se_sigma = _standard_errors(subset, u)
-    lo, hi = LOG_RHO_BOUNDS
+    begin = search_starts(subset)
+    u, at = _search_near(subset, begin)
+    se_q, se_sigma = (_standard_errors(subset, u) if at is None
+                      else _standard_errors(subset, at, NEWTON_H))
+    u0 = min(begin, key=subset.objective)
     if (se_q is None or se_sigma is None or se_q > MAX_SE_LOG_Q
             or se_sigma > MAX_SE_LOG_SIGMA):
         return _search(profile, u0), None
+    rise = None  # the subset's curvature, scaled to the whole: its first step needs no f(u)
+    if at is not None:
+        rise = (subset.objective(at - NEWTON_H) + subset.objective(at + NEWTON_H)
+                - 2.0 * subset.objective(at)) * profile.N / subset.N
+    found = _newton(profile, u, LOG_RHO_BOUNDS, 10 * NEWTON_H, rise=rise)
+    return (_search(profile, u0), None) if found is None else found
+
+
+def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float,
+            f3_over_f2: float | None = None, rise: float | None = None
+            ) -> tuple[float, float] | None:
+    """Newton's method on the profile from u, within ``bounds``: (the optimum, at) or None.
+
+    The derivatives by central differences over NEWTON_H at each centre, steps of at most
+    ``max_step``; ``at`` is the last centre (the profile is known there and NEWTON_H each
+    side). The central differences move the optimum by about NEWTON_H^2 / 6 times the
+    profile's third over its second derivative (2e-5 in ln r). Done when a step is below
+    the tolerance, the larger of NEWTON_TOL and NEWTON_SE standard errors of u (1 / sqrt
+    of the curvature), or when the step's own error is below a tenth of it: Newton's
+    error after a step s is about |f3 / (2 f2)| s^2 (f2, f3 the profile's second and
+    third derivatives; f3 / f2 from the change of the curvature between the last two
+    centres, or of the slope where the last one's curvature was not measured, or
+    ``f3_over_f2`` before there are two), so the step is taken without three more passes
+    to confirm it. Its sums from the parabola through the last centre's three points
+    (:meth:`_Profile.interpolated`). ``rise``: the curvature at u times NEWTON_H^2, known
+    closely enough for a first step (then two passes, not three: the slope alone; that
+    step is not taken as the answer). None when a centre leaves ``bounds``, the profile
+    is not convex there, or NEWTON_STEPS steps do not settle.
+    """
+    lo, hi = bounds
     h = NEWTON_H
-    last: tuple[float, float] | None = None  # the last point and its rise (f2 h^2)
+    ratio = f3_over_f2
+    last: tuple[float, float, float, bool] | None = None  # u, slope, rise, rise measured
     for _ in range(NEWTON_STEPS):
         if not lo + h <= u <= hi - h:
-            break
-        fm, f0, fp = (profile.objective(u + k * h) for k in (-1, 0, 1))
-        rise = fm + fp - 2.0 * f0
-        if not rise > 0:
-            break
-        step = h * (fm - fp) / (2.0 * rise)
-        if abs(step) < NEWTON_TOL:
+            return None
+        fm, fp = profile.objective(u - h), profile.objective(u + h)
+        measured = last is not None or rise is None
+        if measured:
+            rise = fm + fp - 2.0 * profile.objective(u)
+        if rise is None or not rise > 0:
+            return None
+        slope = (fp - fm) / (2.0 * h)
+        step = -h * h * slope / rise
+        tol = max(NEWTON_TOL, NEWTON_SE * h / math.sqrt(rise))
+        if last is not None and u != last[0]:
+            if last[3]:  # the change of the curvature
+                ratio = (rise - last[2]) / (u - last[0]) / rise
+            else:  # the slopes' secant is the curvature half way
+                half = (slope - last[1]) / (u - last[0]) * h * h
+                ratio = 2.0 * (rise - half) / (u - last[0]) / rise
+        if measured and (abs(step) < tol or (ratio is not None and abs(step) < h
+                                             and 0.5 * abs(ratio) * step * step < 0.1 * tol)):
             return profile.interpolated(u, h, step), u
-        if last is not None and u != last[0] and abs(step) < h:
-            f3_over_f2 = (rise - last[1]) / (u - last[0]) / rise
-            if 0.5 * abs(f3_over_f2) * step * step < 0.1 * NEWTON_TOL:
-                return profile.interpolated(u, h, step), u
-        last = (u, rise)
-        u += max(min(step, 10 * h), -10 * h)
-    return _search(profile, u0), None
+        last = (u, slope, rise, measured)
+        u += max(min(step, max_step), -max_step)
+    return None
 
 
 def _standard_errors(profile: _Profile, u: float, h: float = 0.05
@@ -662,22 +878,37 @@ def _standard_errors(profile: _Profile, u: float, h: float = 0.05
 
 
 def _deviance_bound(profile: _Profile, u: float, end: float) -> float:
-    """The u between u and end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if never.
+    """The first u' from u toward end where 2 (f(u') - f(u)) = 3.84 (95 %), or end if none.
+
+    f is the profile (u its optimum). The points of the profile known already bracket the
+    crossing where one of them is beyond it (else end, when it is not beyond either);
+    Brent's method then finds the root, to 1e-3 in u, of the signed root deviance
+    ``sqrt(2 (f(u') - f(u))) - sqrt(3.84)``, nearly linear in u' where the profile is nearly
+    a parabola: the same root as the deviance's, in a few passes.
 
     A u' where the filter's variances break down in floats (a NaN objective: white_jerk's
     covariance at rho ~ e^32 across a gap of seconds) counts as beyond the bound.
     """
     f0 = profile.objective(u)
-    level = float(_chi2_quantile(0.95, 1))
+    level = math.sqrt(float(_chi2_quantile(0.95, 1)))
 
-    def excess(x: float) -> float:
+    def beyond(x: float) -> float:  # > 0 beyond the bound
         with np.errstate(invalid='ignore', divide='ignore'):  # the log of a lost variance
             value = profile.objective(x)
-        return 2.0 * (value - f0) - level if math.isfinite(value) else level
+        return math.sqrt(max(2.0 * (value - f0), 0.0)) - level if math.isfinite(value) else level
 
-    if end == u or excess(end) <= 0:
+    if end == u:
         return end
-    return float(scipy.optimize.brentq(excess, u, end, xtol=1e-3))
+    near, far = u, end  # the points known already, from u outward, up to the first beyond
+    for x in sorted((x for x in profile.known() if min(u, end) < x < max(u, end)),
+                    key=lambda x: abs(x - u)):
+        if beyond(x) > 0:
+            far = x
+            break
+        near = x
+    if far == end and beyond(end) <= 0:
+        return end
+    return float(scipy.optimize.brentq(beyond, near, far, xtol=1e-3))
 
 
 # -- the pieces of the report -------------------------------------------------------------
@@ -712,8 +943,8 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
     N = len(v)
     energy = float(np.dot(v, v))
     K = min(lags, N - 1)
-    acf = tuple(float(np.dot(v[:-j], v[j:]) / energy) if energy > 0 else 0.0
-                for j in range(1, K + 1))
+    products = _lag_products(v, K)  # sum(v[k] v[k+j]) for j = 1..K, in one pass
+    acf = tuple(float(products[j - 1] / energy) if energy > 0 else 0.0 for j in range(1, K + 1))
     band = Z95 / math.sqrt(N)
     outside = float(np.mean(np.abs(acf) > band)) if K > 0 else 0.0
     windows = np.array_split(v * v, min(NIS_WINDOWS, N))
@@ -724,6 +955,18 @@ def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
     return Whiteness(autocorrelation=acf, band=band, outside=outside,
                      nis_mean=energy / N, nis_band=(float(low[-1]), float(high[-1])),
                      nis_windows_outside=float(np.mean(misses)))
+
+
+@njit
+def _lag_products(v: Array, K: int) -> Array:
+    """sum_k v[k] v[k+j] for j = 1..K (K >= 0), each summed in k's order, v read once."""
+    out = np.zeros(max(K, 0))
+    N = v.shape[0]
+    for k in range(N):
+        vk = v[k]
+        for j in range(1, min(K, N - 1 - k) + 1):
+            out[j - 1] += vk * v[k + j]
+    return out
 
 
 def nis_band(n: int) -> tuple[float, float]:
@@ -841,13 +1084,20 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64)
-    order = np.argsort(stamps, kind='stable')
-    order = order[np.isfinite(y[order])]
-    order = order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order) else order
-    t = (stamps[order] - (stamps[order[0]] if len(order) else 0)) / NS_PER_S
-    dt = np.diff(stamps[order]) / NS_PER_S  # from the integer steps: one dt, one float
+    steps = np.diff(stamps)
+    if np.all(steps > 0) and np.isfinite(y).all():  # every sample, in order: no copy by index
+        kept, y = stamps, np.ascontiguousarray(y)
+    else:
+        order = np.argsort(stamps, kind='stable')
+        order = order[np.isfinite(y[order])]
+        order = (order[np.concatenate([[True], np.diff(stamps[order]) > 0])] if len(order)
+                 else order)
+        kept, y, u = stamps[order], y[order], None if u is None else u[order]
+        steps = np.diff(kept)
+    t = (kept - (kept[0] if len(kept) else 0)) / NS_PER_S
+    dt = steps / NS_PER_S  # from the integer steps: one dt, one float
     T = float(np.median(dt)) if len(dt) else 0.0
-    return _Stream(t=t, dt=dt, y=y[order], T=T, n=n), (None if u is None else u[order])
+    return _Stream(t=t, dt=dt, y=y, T=T, n=n), u
 
 
 def _still(name: str, stream: _Stream, dropped: int, D: float | None, reason: str
@@ -963,7 +1213,7 @@ def log_likelihood(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: f
         raise IdentificationError(msg)
     if len(stream.y) <= given or not (q >= 0 and sigma > 0):
         return math.nan
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
+    e, s = filter_innovations(stream.dt, stream.y, q, sigma ** 2, stream.n)
     e, s = e[given - stream.n:], s[given - stream.n:]
     return float(-0.5 * np.sum(np.log(2.0 * math.pi * s) + e * e / s))
 
@@ -988,7 +1238,7 @@ def _profile_log_likelihood(profile: _Profile, u: float, given: int) -> float:
     q, sigma2 = profile.estimates(u)
     total = -0.5 * (profile.N * math.log(2.0 * math.pi * sigma2) + L + M / sigma2)
     if given > n:  # the innovations of y[n:given], conditioned on, not counted
-        e, s, _, _ = filter_pass(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
+        e, s = filter_innovations(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
         total += 0.5 * float(np.sum(np.log(2.0 * math.pi * s) + e * e / s))
     return total
 
@@ -1020,7 +1270,8 @@ def identify_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike 
 def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
                           effort: ArrayLike | None = None, *, name: str = '',
                           models: Sequence[type[JointModel]] = (WhiteAcceleration,),
-                          given: int | None = None, report: bool = True
+                          given: int | None = None, report: bool = True,
+                          quantization: float | str | None = FIND
                           ) -> tuple[JointTuning, ...]:
     """:func:`identify_joint` of one joint for each of ``models``, in their order.
 
@@ -1028,7 +1279,9 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
     quantization step, the distinct positions, and d and b (the dynamics fit takes the
     positions and the effort alone). ``report=False``: no pass for the innovations'
     whiteness (None), for a caller that keeps one model's tunings and judges those alone
-    (:func:`judge_whiteness`).
+    (:func:`judge_whiteness`). ``quantization``: :func:`quantization_step` of the usable
+    samples where the caller has it already (the samples as given, every one finite and
+    after the one before), else FIND.
 
     Raises:
         IdentificationError: as :func:`identify_joint`, for any of ``models``.
@@ -1038,8 +1291,13 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
     total = int(np.asarray(position).size)
     stream, u = _usable(stamps_ns, position, effort, n=ns[0] if ns else 2)
     dropped = total - len(stream.y)
-    D = quantization_step(stream.y) if len(stream.y) > 1 else None
-    distinct = len(np.unique(stream.y))
+    if isinstance(quantization, str):
+        D = quantization_step(stream.y) if len(stream.y) > 1 else None
+    else:
+        D = quantization
+    distinct = len(np.unique(stream.y[:DISTINCT_PROBE]))  # enough where these have enough
+    if distinct < MIN_DISTINCT:
+        distinct = len(np.unique(stream.y))
     if len(stream.y) < MIN_SAMPLES:
         still = f'too few samples: {len(stream.y)} (need at least {MIN_SAMPLES})'
     elif distinct < MIN_DISTINCT:
@@ -1068,17 +1326,11 @@ def _identify(stream: _Stream, dropped: int, D: float | None, name: str,
               dynamics: Callable[[bool], tuple[Dynamics | None, str]], *, report: bool
               ) -> JointTuning:
     """:func:`identify_joint` of a stream that moves: the search and the report."""
-    n = stream.n
     profile = _Profile(stream)
-    lo, hi = LOG_RHO_BOUNDS
-    rho0 = 1.0  # a longer chain has no moment estimate: the search widens from rho = 1
-    if n == 2:
-        q0, sigma2_0 = moment_estimate(stream)
-        rho0 = q0 * stream.scale / sigma2_0 if sigma2_0 > 0 else RHO_BOUNDS[1]
-    u_best, at = _search_long(profile, min(max(math.log(max(rho0, RHO_BOUNDS[0])), lo), hi))
+    u_best, at = _optimum(profile)
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
-    # a long stream's errors where Newton's last differences are (a step from u_best)
+    # the errors where Newton's last differences are (a step from u_best), where it found u
     se_q, se_sigma = (_standard_errors(profile, u_best) if at is None
                       else _standard_errors(profile, at, NEWTON_H))
     separable, note = _separability_note(profile, u_best, se_q, se_sigma)
@@ -1111,13 +1363,16 @@ def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
         return None, 'no effort in the bag' if u is None else 'no finite effort in the bag'
     if not moves:
         return None, 'the joint does not move enough'
+    if finite.all():
+        return identify_dynamics(stream.t, stream.y, u)
     return identify_dynamics(stream.t[finite], stream.y[finite], u[finite])
 
 
 def _innovations_of(stream: _Stream, q: float, sigma: float) -> Array:
     """Normalized innovations of the kinematic filter over a usable stream."""
-    e, s, _, _ = filter_pass(stream.dt, stream.y, q, sigma ** 2, stream.n)
-    return np.asarray(e / np.sqrt(s), dtype=np.float64)
+    e, s = filter_innovations(stream.dt, stream.y, q, sigma ** 2, stream.n)
+    np.sqrt(s, out=s)
+    return np.divide(e, s, out=e)
 
 
 def _predicted(q: float, sigma: float, dt: float, model: type[JointModel]
