@@ -552,10 +552,11 @@ def moment_estimate(stream: _Stream, blocks: Sequence[tuple[int, int]] | None = 
         inv = 1.0 / dt
         h0, h1 = dt[:-1], dt[1:]  # a[k] spans dt[k-1] = h0[k], dt[k] = h1[k]
         i0, i1 = inv[:-1], inv[1:]
-        X += [[np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
-              [np.sum(h1[:-1]) / 6.0,
-               -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
-              [0.0, np.sum(i1[:-2] * i1[1:-1])]]
+        X += np.array([
+            [np.sum(h0 + h1) / 3.0, np.sum(i1 ** 2 + (i1 + i0) ** 2 + i0 ** 2)],
+            [np.sum(h1[:-1]) / 6.0,
+             -np.sum(i1[:-1] * (i1[1:] + i1[:-1]) + (i1[:-1] + i0[:-1]) * i1[:-1])],
+            [0.0, np.sum(i1[:-2] * i1[1:-1])]])
         b += [np.sum(a * a), np.sum(a[:-1] * a[1:]), np.sum(a[:-2] * a[2:])]
     scale = np.abs(X).max(axis=0)
     solution, _ = scipy.optimize.nnls(X / scale, b)
@@ -614,7 +615,10 @@ def _spline_energy(n: int) -> float:
 
 
 def _rho_start(q: float, sigma2: float, scale: float) -> float:
-    """u = ln(q scale / sigma^2) of a (q, sigma^2) estimate, within LOG_RHO_BOUNDS."""
+    """The search's start of a (q, sigma^2) estimate: u = ln(q scale / sigma^2), in bounds.
+
+    Within LOG_RHO_BOUNDS.
+    """
     rho = q * scale / sigma2 if sigma2 > 0 else RHO_BOUNDS[1]
     lo, hi = LOG_RHO_BOUNDS
     return min(max(math.log(max(rho, RHO_BOUNDS[0])), lo), hi)
