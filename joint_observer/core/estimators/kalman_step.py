@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from joint_observer.core.compiled import njit
+from joint_observer.core.linear.compiled_zoh import sandwich
 
 Array = NDArray[np.float64]
 
@@ -43,28 +44,10 @@ def predict_state(Ad: Array, Bd: Array, x: Array, u: float, out: Array) -> None:
 
 
 @njit(inline='always')
-def _sandwich(A: Array, M: Array, T: Array, out: Array) -> None:
-    """Write (A M) A' to out through T (n, n), each sum from its first term on; out may be M."""
-    n = M.shape[0]
-    for r in range(n):
-        for c in range(n):
-            acc = A[r, 0] * M[0, c]
-            for m in range(1, n):
-                acc += A[r, m] * M[m, c]
-            T[r, c] = acc
-    for r in range(n):
-        for c in range(n):
-            acc = T[r, 0] * A[c, 0]
-            for m in range(1, n):
-                acc += T[r, m] * A[c, m]
-            out[r, c] = acc
-
-
-@njit(inline='always')
 def predict_covariance(Ad: Array, Qd: Array, scale: float, P: Array, AP: Array, out: Array
                        ) -> None:
     """Write (Ad P) Ad' + Qd scale to out: all (n, n), through AP (n, n); out is not P."""
-    _sandwich(Ad, P, AP, out)
+    sandwich(Ad, P, AP, out)
     for r in range(P.shape[0]):
         for c in range(P.shape[0]):
             out[r, c] += Qd[r, c] * scale
@@ -73,7 +56,7 @@ def predict_covariance(Ad: Array, Qd: Array, scale: float, P: Array, AP: Array, 
 @njit(inline='always')
 def joseph(IGC: Array, P: Array, gain: Array, R: float, T: Array) -> None:
     """P = IGC P IGC' + gain gain' R in place, through T (n, n)."""
-    _sandwich(IGC, P, T, P)
+    sandwich(IGC, P, T, P)
     for r in range(P.shape[0]):
         for c in range(P.shape[0]):
             P[r, c] += gain[r] * gain[c] * R

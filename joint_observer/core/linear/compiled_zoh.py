@@ -37,6 +37,24 @@ def _matmul(a: Array, b: Array, out: Array) -> None:
 
 
 @njit(inline='always')
+def sandwich(A: Array, M: Array, T: Array, out: Array) -> None:
+    """Write (A M) A' to out through T (n, n), each sum from its first term on; out may be M."""
+    n = M.shape[0]
+    for r in range(n):
+        for c in range(n):
+            acc = A[r, 0] * M[0, c]
+            for m in range(1, n):
+                acc += A[r, m] * M[m, c]
+            T[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = T[r, 0] * A[c, 0]
+            for m in range(1, n):
+                acc += T[r, m] * A[c, m]
+            out[r, c] = acc
+
+
+@njit(inline='always')
 def _norm1(a: Array) -> float:
     """The largest column sum of |a|, rows summed in order (exact.norm1)."""
     best = 0.0
@@ -156,13 +174,7 @@ def process_noise_into(A: Array, Q: Array, dt: float, Qd: Array) -> bool:  # noq
     PD = np.empty((n, n))
     T = np.empty((n, n))
     for _ in range(halvings):  # Qd(2h) = Qd(h) + Phi Qd(h) Phi', Phi(2h) = Phi(h)^2
-        _matmul(Phi, D, PD)
-        for r in range(n):
-            for c in range(n):
-                acc = PD[r, 0] * Phi[c, 0]
-                for k in range(1, n):
-                    acc += PD[r, k] * Phi[c, k]
-                T[r, c] = acc
+        sandwich(Phi, D, PD, T)
         for r in range(n):
             for c in range(n):
                 D[r, c] = D[r, c] + T[r, c]
