@@ -288,6 +288,43 @@ def test_a_teardown_stuck_past_its_limit_writes_every_threads_stack_and_exits_1(
     assert _abandoned(proc.stderr, 0.2) is bool(code), proc.stderr
 
 
+SETTLED_NODE = """
+import gc
+import sys
+
+from rclpy.node import Node
+
+from joint_observer.nodes import runtime
+
+
+class Settled(Node):
+    def __init__(self):
+        super().__init__('settled')
+        self.kept = [[i] for i in range(20000)]  # the node's own objects, built before it spins
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        print('frozen', gc.get_freeze_count(), flush=True)
+        self.context.try_shutdown()
+
+
+sys.exit(runtime.run(Settled, 'observer', 'a node reporting the collector at its first tick', []))
+"""
+
+
+def test_the_objects_a_node_is_built_with_are_frozen_before_it_spins():
+    """No collection walks the start's objects again: gc.freeze() before the first callback.
+
+    A full collection of a node's objects stalls its callbacks (a demo under load lost 232 ms
+    of samples to one); frozen, they are out of every collection after the start.
+    """
+    proc = _run_script(SETTLED_NODE)
+    assert proc.returncode == 0, proc.stderr
+    line = next(t for t in proc.stdout.splitlines() if t.startswith('frozen '))
+    frozen = int(line.split()[1])
+    assert frozen > 20000, line  # the node's 20 000 lists and the imports' objects
+
+
 BROKEN_NODE = """
 import sys
 

@@ -14,6 +14,7 @@ docs/BENCHMARKS.md) or ``single`` (rclpy's SingleThreadedExecutor, ``rclpy.spin`
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -241,6 +242,21 @@ def _build(classes: Sequence[Callable[[], Node]], args: Sequence[str], nodes: li
         diagnostics.log_topics(node)
 
 
+def settle_garbage() -> None:
+    """Collect once, then freeze every object alive: no later collection scans them again.
+
+    A node's process holds some 10^5 objects once built (rclpy, numpy, scipy, numba and its
+    kernels). A full collection walks them all: 75 ms on an idle machine here, several times
+    that on a loaded one, and the cycle collector starts one on its own when enough objects
+    have been allocated, soon after the start. Meanwhile no callback runs: at 1 kHz the
+    demo's loop lost 232 ms of samples to one under a test run's load, and its plant went
+    open loop for as long. Frozen (``gc.freeze``), the start's objects are left out of every
+    later collection, which then walks only what the callbacks allocate since.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str,
         description: str, argv: Sequence[str] | None = None,
         wire: Callable[[Sequence[Node]], object] | None = None) -> int:
@@ -280,6 +296,7 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
         _build(classes, args, nodes)
         if wire is not None:
             wire(nodes)
+        settle_garbage()
         spin(nodes, executor)
     except (ConfigError, _rclpy.RCLInvalidROSArgsError) as exc:
         sys.stderr.write(f'{kind}: error: {exc}\n')
