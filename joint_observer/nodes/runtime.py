@@ -243,15 +243,15 @@ def _build(classes: Sequence[Callable[[], Node]], args: Sequence[str], nodes: li
 
 
 def settle_garbage() -> None:
-    """Collect once, then freeze every object alive: no later collection scans them again.
+    """Collect once, then freeze every object alive: no later collection walks them again.
 
     A node's process holds some 10^5 objects once built (rclpy, numpy, scipy, numba and its
-    kernels). A full collection walks them all: 75 ms on an idle machine here, several times
-    that on a loaded one, and the cycle collector starts one on its own when enough objects
-    have been allocated, soon after the start. Meanwhile no callback runs: at 1 kHz the
-    demo's loop lost 232 ms of samples to one under a test run's load, and its plant went
-    open loop for as long. Frozen (``gc.freeze``), the start's objects are left out of every
-    later collection, which then walks only what the callbacks allocate since.
+    kernels). A full collection walks them all while no callback runs, and the collector
+    starts one on its own soon after the start, when enough objects have been allocated: at
+    1 kHz the loop misses samples for as long, and the plant runs on the last command
+    (docs/BENCHMARKS.md, "The cycle collector's pauses"). Frozen (``gc.freeze``), the
+    start's objects are left out of every later collection, which walks only what the
+    callbacks allocated since.
     """
     gc.collect()
     gc.freeze()
