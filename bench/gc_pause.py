@@ -22,10 +22,9 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from _common import REPO_ROOT, figure, header, parser
+from _common import REPO_ROOT, best_time, figure, header, parser
 
 #: the probe each process of the demo loads at its start: one line per oldest-generation pass
 PROBE = """
@@ -42,30 +41,20 @@ gc.callbacks.append(_probe)
 """
 
 
-def full_collection_ms(repeats: int = 3) -> float:
-    """The best of ``repeats`` full collections, in ms."""
-    best = float('inf')
-    for _ in range(repeats):
-        start = time.perf_counter()
-        gc.collect()
-        best = min(best, (time.perf_counter() - start) * 1e3)
-    return best
-
-
 def in_process() -> None:
     """A full collection of a started node's objects, before and after they are frozen."""
     import joint_observer.nodes.loop  # noqa: F401 - the loop's nodes, imported as they start
     from joint_observer.core.stream.warm import warm
+    from joint_observer.nodes.runtime import settle_garbage
 
     warm()
     objects = len(gc.get_objects())
-    before = full_collection_ms()
-    gc.freeze()
-    after = full_collection_ms()
+    before = best_time(gc.collect, 3) * 1e3
+    settle_garbage()
+    after = best_time(gc.collect, 3) * 1e3
     figure('objects alive once the nodes are imported and warm', objects, '')
     figure("full collection, the start's objects not frozen", before, 'ms', 'best of 3')
     figure("full collection, the start's objects frozen", after, 'ms', 'best of 3')
-    gc.unfreeze()
 
 
 def demo_pauses(seconds: float, source: Path | None, label: str) -> None:
@@ -86,7 +75,7 @@ def demo_pauses(seconds: float, source: Path | None, label: str) -> None:
         pauses: list[tuple[float, float]] = []
         for log in logs.glob('gc.*'):
             lines = [line.split() for line in log.read_text(encoding='utf-8').splitlines()]
-            if lines and Path(lines[0][2]).parts[-2:] == ('nodes', 'loop.py'):
+            if any(Path(line[2]).parts[-2:] == ('nodes', 'loop.py') for line in lines):
                 pauses += [(float(t), float(ms)) for t, ms, _ in lines]
         running = _feedback_active(Path(tmp) / 'out')
         run = [ms for at, ms in pauses if at >= running]

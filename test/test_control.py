@@ -257,10 +257,19 @@ def test_sampled_feedforward_tracking_error_vanishes_linearly_with_dt():
     np.testing.assert_allclose(errors[:-1] / errors[1:], 2.0, rtol=0.05)
 
 
+@pytest.mark.parametrize('compiled', [True, False], ids=['compiled', 'interpreted'])
 @pytest.mark.parametrize('seed', range(6))
-def test_the_compiled_law_gives_numpys_floats_to_the_bit(seed):
-    """feedback_torque against the law in numpy's operations, clipping included."""
+def test_the_compiled_law_gives_numpys_floats_to_the_bit(seed, compiled, monkeypatch):
+    """feedback_torque against the law in numpy's operations, clipping included.
+
+    Compiled, and as the Python function numba compiles (what NUMBA_DISABLE_JIT runs).
+    """
     from joint_observer.core import exact
+    from joint_observer.core.plant import control
+
+    if not compiled:
+        monkeypatch.setattr(control, 'feedback_torque',
+                            getattr(control.feedback_torque, 'py_func', control.feedback_torque))
 
     rng = np.random.default_rng(seed)
     N, n = 5, 2 + seed % 2

@@ -304,7 +304,8 @@ class Settled(Node):
         self.create_timer(0.01, self.tick)
 
     def tick(self):
-        print('frozen', gc.get_freeze_count(), flush=True)
+        seen = any(o is self.kept for o in gc.get_objects())  # the collector's, frozen left out
+        print('frozen', gc.get_freeze_count(), 'kept seen', seen, flush=True)
         self.context.try_shutdown()
 
 
@@ -323,6 +324,7 @@ def test_the_objects_a_node_is_built_with_are_frozen_before_it_spins():
     line = next(t for t in proc.stdout.splitlines() if t.startswith('frozen '))
     frozen = int(line.split()[1])
     assert frozen > 20000, line  # the node's 20 000 lists and the imports' objects
+    assert line.endswith('kept seen False'), line  # frozen after the node was built
 
 
 BROKEN_NODE = """

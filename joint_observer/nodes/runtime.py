@@ -188,7 +188,8 @@ def executor_kind(value: str | None = None) -> str:
 def spin(node: Node | Sequence[Node], kind: str | None = None) -> None:
     """Spin ``node`` (or nodes, on one executor) until the context shuts down.
 
-    The executor is ``kind`` (:func:`executor_kind`).
+    The executor is ``kind`` (:func:`executor_kind`). The objects alive are frozen first
+    (:func:`settle_garbage`): whatever the process spins, a node or the benches' relay.
 
     'single' is ``rclpy.spin``. 'events' runs rclpy's C++ EventsExecutor in slices of
     :data:`EVENTS_SLICE` s (``spin_until_future_complete`` on a future that never completes),
@@ -198,6 +199,7 @@ def spin(node: Node | Sequence[Node], kind: str | None = None) -> None:
     """
     nodes = [node] if isinstance(node, Node) else list(node)
     context = nodes[0].context
+    settle_garbage()
     if executor_kind(kind) == 'single':
         if len(nodes) == 1:
             rclpy.spin(nodes[0])
@@ -296,7 +298,6 @@ def run(node_class: Callable[[], Node] | Sequence[Callable[[], Node]], kind: str
         _build(classes, args, nodes)
         if wire is not None:
             wire(nodes)
-        settle_garbage()
         spin(nodes, executor)
     except (ConfigError, _rclpy.RCLInvalidROSArgsError) as exc:
         sys.stderr.write(f'{kind}: error: {exc}\n')

@@ -22,8 +22,8 @@ from joint_observer.offline.estimate_files import write_bag, write_csv
 from joint_observer.offline.replay import replay
 from joint_observer.offline.streams import joint_stream, read_joint_states, read_joint_stream
 
-# the tuning (scipy.stats) and its report (matplotlib) are imported where they are used: a
-# replay with a config needs neither, and they cost 0.7 s of its start
+# the tuning (scipy.optimize, scipy.special) and its report (matplotlib) are imported
+# where they are used: a replay with a config needs neither, and they cost 0.7 s of its start
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -86,7 +86,7 @@ def _replay_bag(bag: BagSource, config: ObserverConfig | None, *,
         default = model_free_default(stream, model)
         config, tunings = default.config, default.choice.tunings
         emit(default.summary())
-        del stream  # its columns are the replay's read (or a copy of them)
+        del stream, default  # the columns are the replay's read (the default holds its stream)
     result = replay(bag, config, topic=topic, progress=progress, read=read)
     if replayed is not None:
         replayed()
@@ -192,6 +192,7 @@ def _smooth_bag(bag: BagSource, config: ObserverConfig | None, *,
         default = model_free_default(stream, model)
         config, tunings = default.config, default.choice.tunings
         emit(default.summary())
+        del default  # it holds the stream it was identified on: its columns too
     stream = smoothed_columns(stream, config)  # the columns it does not read freed
     result = smooth_stream(stream, config, progress=progress)
     if smoothed is not None:

@@ -63,6 +63,7 @@ from joint_observer.core.estimators.kalman_kernel import (
     ROWS,
     USED,
     find_slot,
+    finite_state,
     message_key,
     write_row,
 )
@@ -163,7 +164,7 @@ def bank_step(Ad: Array, Bd: Array, Qd: Array, R: Array, u: Array, y: Array,  # 
 
 
 @njit
-def bank_run(  # noqa: C901, PLR0917 - one compiled loop, the arrays by position
+def bank_run(  # noqa: PLR0917 - one compiled loop, the arrays by position
         k0: int, stamps: NDArray[np.int64], clean: NDArray[np.bool_],
         has_y: NDArray[np.bool_], Y: Array, U: Array, clock: NDArray[np.int64],
         dts: NDArray[np.int64], n_slots: int, Ad: Array, Bd: Array, Qd: Array, R: Array,
@@ -182,7 +183,7 @@ def bank_run(  # noqa: C901, PLR0917 - one compiled loop, the arrays by position
     NON_FINITE: the caller's Python step then takes that message as it would have.
     """
     s_x, s_P, s_L, s_last, s_held, s_out_x, s_out_P = saved
-    N, n = x.shape[1], x.shape[2]
+    N = x.shape[1]
     slot = -1
     for k in range(k0, stamps.shape[0]):
         key = message_key(k, stamps, clean, clock)
@@ -202,13 +203,7 @@ def bank_run(  # noqa: C901, PLR0917 - one compiled loop, the arrays by position
         hy = has_y[k]
         bank_step(Ad[slot], Bd[slot], Qd[slot], R, U[k], Y[k], hy, held_on, x, P, L, last_y,
                   held, window, gap, out_x, out_P, out_nu, *work)
-        finite = True
-        for i in range(N):
-            for r in range(n):
-                finite = finite and np.isfinite(out_x[i, r])
-                for c in range(n):
-                    finite = finite and np.isfinite(out_P[i, r, c])
-        if not finite:
+        if not finite_state(out_x, out_P):
             x[:] = s_x
             P[:] = s_P
             L[:] = s_L

@@ -165,7 +165,7 @@ N_MODE = 4
 
 
 @njit(inline='always')
-def _finite(x: Array, P: Array) -> bool:
+def finite_state(x: Array, P: Array) -> bool:
     """Whether every entry of x (N, n) and P (N, n, n) is finite."""
     for i in range(x.shape[0]):
         for r in range(x.shape[1]):
@@ -420,7 +420,7 @@ def kalman_run(  # noqa: C901, PLR0912, PLR0915, PLR0917 - the arrays, by positi
                         settled_new = key
                         P_new[:] = P_ss[slot]
             flags_new[SETTLED], flags_new[RUN], flags_new[LAST_DT] = settled_new, run_new, key
-            if not _finite(x_new, P_new):
+            if not finite_state(x_new, P_new):
                 return k, NON_FINITE
             x[:] = x_new
             P[:] = P_new

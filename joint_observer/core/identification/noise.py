@@ -1087,7 +1087,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
     if u is not None and u.shape != y.shape:
         msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
         raise IdentificationError(msg)
-    stamps = stamps.astype(np.int64)
+    stamps = stamps.astype(np.int64, copy=False)  # read only: no copy of int64 stamps
     steps = np.diff(stamps)
     if np.all(steps > 0) and np.isfinite(y).all():  # every sample, in order: no copy by index
         kept, y = stamps, np.ascontiguousarray(y)
