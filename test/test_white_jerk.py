@@ -24,11 +24,14 @@ from joint_observer.core.closed_loop.band import loop_noise_std
 from joint_observer.core.config import OBSERVER, make_estimator, parse, parse_observer, registry
 from joint_observer.core.errors import ConfigError, ModelError
 from joint_observer.core.estimators import FiniteDifference, Kalman
+from joint_observer.core.identification import noise
 from joint_observer.core.identification.noise import (
     IdentificationError,
     chain_scan,
     diffuse_start,
     identify_joint,
+    identify_joint_models,
+    log_likelihood,
 )
 from joint_observer.core.linear.design import steady_state_kalman
 from joint_observer.core.linear.system import discretize_process_noise, require_observable
@@ -45,9 +48,10 @@ from joint_observer.core.stream.pipeline import (
     covariance_fields,
     covariance_rows,
 )
+from joint_observer.offline import tuning
 from joint_observer.offline.estimate_files import write_bag, write_csv
 from joint_observer.offline.replay import replay
-from joint_observer.offline.streams import read_joint_stream
+from joint_observer.offline.streams import JointStream, read_joint_stream
 from joint_observer.offline.tuning import KINEMATIC_MODELS, choose_model, model_free_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -404,3 +408,67 @@ def test_the_nominal_loop_refuses_an_observer_of_other_states_than_the_plant():
                                          r"observer's white_jerk \['q', 'qdot', 'qddot'\]"):
         loop_noise_std(sim, parse_observer(JERK), controller)
     assert loop_noise_std(sim, parse_observer({'rate': RATE}), controller)[0] > 0
+
+
+# -- a long stream: the model chosen on its subsets, the kept one identified whole ------
+def _joint_stream(stamps: np.ndarray, y: np.ndarray) -> JointStream:
+    t = stamps.astype(np.int64) + T0
+    return JointStream(topic='/joint_states', joints=('joint1',), by_index=False,
+                       messages=len(t), other_name_sets=(), stamps=t, log_times=t,
+                       position=y.reshape(-1, 1), velocity=None, effort=None,
+                       report=None)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def short_subsets(monkeypatch):
+    """A "long" stream is one of more than 20 000 samples; its subset 10 blocks of 500."""
+    for module in (noise, tuning):
+        monkeypatch.setattr(module, 'SUBSET_FROM', 20_000)
+    monkeypatch.setattr(noise, 'SUBSET_SAMPLES', 5_000)
+
+
+@pytest.mark.usefixtures('short_subsets')
+def test_a_long_stream_chooses_its_model_on_the_subsets_and_identifies_the_kept_one_whole():
+    """The choice of 30 000 samples from 10 blocks of 500; the answers the whole stream's."""
+    stamps, _, y = noisy_path(52, 30.0, 1e3, 1e-3)
+    jerk = _joint_stream(stamps, y)
+    choice = choose_model(jerk)
+    assert choice.model == 'white_jerk'
+    assert choice.log_likelihood['white_jerk'] > choice.log_likelihood['white_acceleration'] + 10
+    whole = tuning.tune_streams(jerk, KINEMATIC_MODELS, report=False)
+    on_subsets = tuning.tune_streams(jerk, KINEMATIC_MODELS, report=False, subset=True)
+    # the kept model and the velocity filler's (white acceleration) are the whole stream's
+    for model in KINEMATIC_MODELS:
+        assert choice.candidates[model][0].q == whole[model][0].q
+        assert choice.candidates[model][0].sigma == whole[model][0].sigma
+    assert choice.tunings[0].whiteness is not None  # judged, on the whole stream
+    # the likelihoods compared are the subsets', not the whole stream's
+    assert choice.log_likelihood == {m: on_subsets[m][0].log_likelihood for m in KINEMATIC_MODELS}
+    assert on_subsets['white_jerk'][0].q != whole['white_jerk'][0].q
+    rng = np.random.default_rng(53)
+    acceleration_stamps = np.arange(30_000, dtype=np.int64) * DT_NS
+    position, _ = white_acceleration_path(acceleration_stamps, 1.0, rng)
+    acceleration = _joint_stream(acceleration_stamps,
+                                 position + 1e-3 * rng.standard_normal(len(position)))
+    choice = choose_model(acceleration)
+    assert choice.model == 'white_acceleration'
+    assert choice.tunings[0].q == tuning.tune_streams(
+        acceleration, ('white_acceleration',), report=False)['white_acceleration'][0].q
+    # white jerk, not kept, is its subsets' alone
+    assert choice.candidates['white_jerk'][0].q == tuning.tune_streams(
+        acceleration, ('white_jerk',), report=False, subset=True)['white_jerk'][0].q
+
+
+@pytest.mark.usefixtures('short_subsets')
+def test_a_subsets_log_likelihood_is_each_blocks_given_its_first_readings():
+    """Both models condition every block on its first GIVEN readings: they compare fairly."""
+    stamps, _, y = noisy_path(54, 30.0, 1e3, 1e-3)
+    for model in (WhiteAcceleration, WhiteJerk):
+        [tuned] = identify_joint_models(stamps, y, models=(model,), given=3, subset=True)
+        by_blocks = noise._subset(noise._Stream(np.zeros(len(y)), np.zeros(len(y) - 1), y,
+                                                DT, noise.chain_states(model))).blocks
+        assert len(by_blocks) == noise.SUBSET_BLOCKS
+        assert sum(stop - start for start, stop in by_blocks) == 5_000
+        each = sum(log_likelihood(stamps[start:stop], y[start:stop], tuned.q, tuned.sigma,
+                                  model=model, given=3) for start, stop in by_blocks)
+        assert tuned.log_likelihood == pytest.approx(each, rel=1e-9, abs=1e-6)

@@ -110,7 +110,12 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
                 path: str | Path) -> None:
     """Per joint: the innovations' autocorrelation with its band, and their running NIS."""
     n = max(len(tunings), 1)
-    fig, axes = plt.subplots(n, 2, figsize=(11, 2.4 * n + 0.6), squeeze=False)
+    height = 2.4 * n + 0.6  # inches
+    fig, axes = plt.subplots(n, 2, figsize=(11, height), squeeze=False)
+    # margins in inches, not fig.tight_layout(): that draws the whole figure once more to
+    # measure its text (0.7 s of an hour's tune, 7 joints), and these labels are known
+    fig.subplots_adjust(left=0.05, right=0.99, wspace=0.15, top=1.0 - 0.35 / height,
+                        bottom=0.5 / height, hspace=0.85 / (2.4 - 0.85))
     for row, (t, nu) in enumerate(zip(tunings, innovations, strict=True)):
         acf, nis = axes[row]
         w = t.whiteness
@@ -141,7 +146,6 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
         nis.set_title(f'{t.name}: sigma {t.sigma_used:.3g} rad, q {t.q_used:.3g}', fontsize=9)
         nis.set_xlabel('sample', fontsize=8)
         nis.legend(fontsize=7, loc='upper right')
-    fig.tight_layout()
     fig.savefig(Path(path), dpi=90)
     plt.close(fig)
 

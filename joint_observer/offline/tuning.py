@@ -31,14 +31,17 @@ from joint_observer.core.config import OBSERVER, ObserverConfig, parse_observer,
 from joint_observer.core.estimators.kalman_bank import KalmanBank
 from joint_observer.core.identification.noise import (
     FIND,
+    SUBSET_FROM,
     Holding,
     IdentificationError,
     JointTuning,
+    PreparedJoint,
     chain_states,
     detect_holding,
-    identify_joint_models,
+    identify_prepared,
     judge_whiteness,
     log_likelihood,
+    prepare_joint,
     quantization_step,
 )
 from joint_observer.core.models.base import quantization_variance
@@ -102,14 +105,18 @@ def tune_stream(stream: JointStream, model: str = WhiteAcceleration.name
     return tune_streams(stream, (model,))[model]
 
 
-def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = True
+def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = True,
+                 subset: bool = False, prepared: Sequence[PreparedJoint] | None = None
                  ) -> dict[str, tuple[JointTuning, ...]]:
     """:func:`tune_stream` for each of ``models``, by model.
 
     Each joint's samples are taken once for all the models, and what does not depend on
-    the model (the quantization step, d and b) found once
-    (:func:`~joint_observer.core.identification.noise.identify_joint_models`; ``report``
-    as there: False, no innovations' whiteness).
+    the model (the quantization step, d and b) found once: ``prepared``, the stream's
+    :func:`prepared_joints` (else prepared here), keeps them, and the sums of the
+    searches, for a caller that tunes the stream again
+    (:func:`~joint_observer.core.identification.noise.identify_prepared`; ``report`` and
+    ``subset`` as there: False, no innovations' whiteness; True, a long joint identified
+    on its subset alone).
 
     Raises:
         ConfigError: a model is not a registered model.
@@ -117,18 +124,34 @@ def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = T
 
     """
     classes = [registry.model_class(model) for model in models]
+    prepared = prepared_joints(stream) if prepared is None else prepared
+    per_joint = [identify_prepared(joint, classes, given=GIVEN, report=report, subset=subset)
+                 for joint in prepared]
+    return {model: tuple(t[i] for t in per_joint) for i, model in enumerate(models)}
+
+
+def prepared_joints(stream: JointStream) -> tuple[PreparedJoint, ...]:
+    """Each joint's samples prepared for its identification, in the stream's order.
+
+    :func:`~joint_observer.core.identification.noise.prepare_joint` of the samples it is
+    identified on (:func:`_identified_samples`); the joints that keep every sample share
+    their times. Each keeps its d and b and its likelihood's sums as they are found, for
+    every model and search it is given to; its positions are a copy of the stream's
+    column (an hour at 1 kHz: 29 MB a joint), so they are kept no longer than a tuning.
+    """
     in_order = bool(np.all(np.diff(stream.stamps) > 0))
-    per_joint = []
+    joints: list[PreparedJoint] = []
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
         keep = _identified_samples(stream, j, holding)
         y = stream.position[keep, j]
-        # the samples identified are those the holding's step was found on: every one, in order
+        # the samples identified are those the holding's step was found on: each, in order
         plain = in_order and not holding.held and bool(np.isfinite(y).all())
-        per_joint.append(identify_joint_models(
-            stream.stamps[keep], y, None if stream.effort is None else stream.effort[keep, j],
-            name=name, models=classes, given=GIVEN, report=report,
-            quantization=quantization_steps(stream)[j] if plain else FIND))
-    return {model: tuple(t[i] for t in per_joint) for i, model in enumerate(models)}
+        joints.append(prepare_joint(
+            stream.stamps if plain else stream.stamps[keep], y,
+            None if stream.effort is None else stream.effort[keep, j], name=name,
+            quantization=quantization_steps(stream)[j] if plain else FIND,
+            like=joints[0] if plain and joints else None))
+    return tuple(joints)
 
 
 def _identified_samples(stream: JointStream, j: int, holding: Holding
@@ -393,12 +416,28 @@ def choose_model(stream: JointStream, *, innovations: bool = False) -> ModelChoi
     sigma (white_jerk has one more state, not one more parameter), so the likelihood ranks
     them as AIC and BIC do. The innovations' whiteness is judged for the model kept alone
     (``innovations``: as :func:`tune_model`).
+
+    A long stream (more than SUBSET_FROM messages: 400 000, under 7 minutes at 1 kHz) is
+    chosen for on its joints' subsets (SUBSET_BLOCKS blocks spread evenly over each,
+    SUBSET_SAMPLES in all, the same blocks for every model: their likelihoods compare as
+    the whole stream's do), and the model kept (with white acceleration, the velocity
+    filler's model, when it is another) identified on the whole stream: a whole-stream
+    search costs some five passes over it, a subset's a few over a tenth or less of it.
+    The gap between two models' log-likelihoods grows with the samples: where 100 000 do
+    not tell them apart, the models follow the joint alike. ``log_likelihood`` is then
+    the subsets', and ``candidates`` holds the other model's tunings of its subsets.
     """
-    tunings = tune_streams(stream, KINEMATIC_MODELS, report=False)
+    long = len(stream.stamps) > SUBSET_FROM
+    joints = prepared_joints(stream)
+    tunings = tune_streams(stream, KINEMATIC_MODELS, report=False, subset=long, prepared=joints)
     per_joint = {m: joint_log_likelihoods(stream, t) for m, t in tunings.items()}
     finite = np.logical_and.reduce([np.isfinite(v) for v in per_joint.values()])
     ll = {m: float(np.sum(v[finite])) for m, v in per_joint.items()}
     best = max(KINEMATIC_MODELS, key=lambda m: (ll[m], -KINEMATIC_MODELS.index(m)))
+    if long:
+        whole = tuple(dict.fromkeys((best, registry.OBSERVER_MODEL.name)))
+        tunings.update(tune_streams(stream, whole, report=False, prepared=joints))
+    del joints  # each joint's positions, copied, and its searches' sums
     kept, nus = _judged(stream, best, tunings[best])
     return ModelChoice(best, kept, ll, {**tunings, best: kept}, nus if innovations else ())
 

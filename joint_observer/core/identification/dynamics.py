@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from joint_observer.core.compiled import njit
+
 Array = NDArray[np.float64]
 
 #: effort explains the acceleration when the windowed fit has at least this R^2
@@ -43,19 +45,30 @@ class _Integrals:
 
 def _integrals(t: Array, y: Array, u: Array) -> _Integrals:
     """The running integrals at each stamp (trapezoids for q; u held over the interval)."""
-    h = np.diff(t)
-    Iq, Iu, Ium = np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))  # each 0 at t[0]
-    part = y[1:] + y[:-1]  # each product in place, in the order 0.5 (q0 + q1) h, u h mid
-    part *= 0.5
-    part *= h
-    np.cumsum(part, out=Iq[1:])  # int q dt
-    np.multiply(u[1:], h, out=part)
-    np.cumsum(part, out=Iu[1:])  # int u dt
-    mid = t[1:] + t[:-1]
-    mid *= 0.5
-    part *= mid
-    np.cumsum(part, out=Ium[1:])  # int u s ds
+    Iq, Iu, Ium = np.empty(len(t)), np.empty(len(t)), np.empty(len(t))
+    _running_integrals(t, y, u, Iq, Iu, Ium)
     return _Integrals(t, y, Iq, Iu, Ium)
+
+
+@njit
+def _running_integrals(t: Array, y: Array, u: Array, Iq: Array, Iu: Array, Ium: Array
+                       ) -> None:
+    """Write int q dt, int u dt and int u s ds at each stamp (0 at t[0]) in one pass.
+
+    Each term in the order ``0.5 (q0 + q1) h`` and ``u h mid`` and summed in the stamps'
+    order: the floats of numpy's products and cumsum over the whole arrays, without their
+    six temporaries of the stream's length (an hour at 1 kHz: 29 MB each).
+    """
+    aq, au, am = 0.0, 0.0, 0.0
+    if len(t):
+        Iq[0], Iu[0], Ium[0] = 0.0, 0.0, 0.0
+    for k in range(1, len(t)):
+        h = t[k] - t[k - 1]
+        aq += (y[k] + y[k - 1]) * 0.5 * h
+        part = u[k] * h
+        au += part
+        am += part * ((t[k] + t[k - 1]) * 0.5)
+        Iq[k], Iu[k], Ium[k] = aq, au, am
 
 
 def _window_fit(run: _Integrals, m: int) -> Dynamics | None:

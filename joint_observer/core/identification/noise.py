@@ -759,7 +759,8 @@ NEWTON_SE = 1e-2
 NEWTON_STEPS = 6
 
 
-def _optimum(profile: _Profile) -> tuple[float, float | None]:
+def _optimum(profile: _Profile, subset_of: Callable[[], _Profile] | None = None
+             ) -> tuple[float, float | None]:
     """The u that minimizes the whole stream's profile: (u, at).
 
     The profile is known at ``at`` and ``at +- NEWTON_H``, a Newton step from u
@@ -774,14 +775,12 @@ def _optimum(profile: _Profile) -> tuple[float, float | None]:
     subset only picks the start: the answer is the whole log's optimum, where a check on
     the whole log settles. Where the subset cannot separate q from sigma, or Newton's
     method does not settle (a profile not convex there), the whole stream is searched as
-    :func:`_search` does, from the subset's likeliest start.
+    :func:`_search` does, from the subset's likeliest start. ``subset_of``: the subset's
+    profile (its sums known where it was searched before), else :func:`_subset`'s.
     """
-    stream = profile.stream
     if profile.N <= SUBSET_FROM:
         return _search_near(profile, search_starts(profile))
-    size = SUBSET_SAMPLES // SUBSET_BLOCKS
-    starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
-    subset = _Profile(stream, [(int(a), int(a) + size) for a in starts])
+    subset = _subset(profile.stream) if subset_of is None else subset_of()
     begin = search_starts(subset)
     u, at = _search_near(subset, begin)
     se_q, se_sigma = (_standard_errors(subset, u) if at is None
@@ -796,6 +795,18 @@ def _optimum(profile: _Profile) -> tuple[float, float | None]:
                 - 2.0 * subset.objective(at)) * profile.N / subset.N
     found = _newton(profile, u, LOG_RHO_BOUNDS, 10 * NEWTON_H, rise=rise)
     return (_search(profile, u0), None) if found is None else found
+
+
+def _subset(stream: _Stream) -> _Profile:
+    """The profile of SUBSET_BLOCKS blocks spread evenly over ``stream``, SUBSET_SAMPLES in all.
+
+    The same blocks for every chain of the same samples: the subsets' likelihoods of two
+    models compare (:func:`_profile_log_likelihood` conditions each block on its first
+    ``given`` readings).
+    """
+    size = SUBSET_SAMPLES // SUBSET_BLOCKS
+    starts = np.linspace(0, len(stream.y) - size, SUBSET_BLOCKS).astype(int)
+    return _Profile(stream, [(int(a), int(a) + size) for a in starts])
 
 
 def _newton(profile: _Profile, u: float, bounds: tuple[float, float], max_step: float,
@@ -1066,13 +1077,15 @@ def chain_states(model: type[JointModel]) -> int:
 
 # -- the whole joint -------------------------------------------------------------------------
 def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None, *,
-            n: int = 2) -> tuple[_Stream, Array | None]:
+            n: int = 2, like: _Stream | None = None) -> tuple[_Stream, Array | None]:
     """The samples with a finite position in stamp order, each stamp after the previous one.
 
     The effort, in the same order, plays no part in which samples are kept: q and sigma
     are identified from the positions alone, and a NaN effort (ros2_control's for a joint
     without an effort interface) leaves the sample in (the dynamics fit takes the
-    samples whose effort is finite).
+    samples whose effort is finite). ``like``: the usable stream of another joint of the
+    same stamps, every one of them kept: where this joint keeps every sample too, its
+    times (t, dt, T) are taken, not computed again (the same floats).
     """
     stamps = np.asarray(stamps_ns)
     y = np.asarray(position, dtype=np.float64)
@@ -1088,6 +1101,8 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64, copy=False)  # read only: no copy of int64 stamps
+    if like is not None and len(like.y) == len(y) and np.isfinite(y).all():
+        return dataclasses.replace(like, y=np.ascontiguousarray(y), n=n), u
     steps = np.diff(stamps)
     if np.all(steps > 0) and np.isfinite(y).all():  # every sample, in order: no copy by index
         kept, y = stamps, np.ascontiguousarray(y)
@@ -1229,20 +1244,23 @@ def _profile_log_likelihood(profile: _Profile, u: float, given: int) -> float:
     innovations, variances sigma^2 s. So over y[n:] the log-density is
     ``-(N ln(2 pi sigma^2) + L + M / sigma^2) / 2`` from the sums the search already has
     (no pass over the stream); the readings before ``given`` are taken out by a pass over
-    the first ``given`` alone. Equal to :func:`log_likelihood`'s pass to rounding.
+    the first ``given`` alone. Equal to :func:`log_likelihood`'s pass to rounding. Of a
+    profile of blocks (:func:`_subset`): the sum over the blocks of ln p(block[given:] |
+    block[:given]), each block's first ``given`` taken out so.
     """
     stream = profile.stream
     n = stream.n
     if given < n:
         msg = f"given must be at least the chain's {n} states; found {given}"
         raise IdentificationError(msg)
-    if len(stream.y) <= given:
+    if min(stop - start for start, stop in profile.blocks) <= given:
         return math.nan
     L, M = profile.sums(u)
     q, sigma2 = profile.estimates(u)
     total = -0.5 * (profile.N * math.log(2.0 * math.pi * sigma2) + L + M / sigma2)
-    if given > n:  # the innovations of y[n:given], conditioned on, not counted
-        e, s = filter_innovations(stream.dt[:given - 1], stream.y[:given], q, sigma2, n)
+    for start, _ in profile.blocks if given > n else ():  # y[n:given], conditioned on
+        e, s = filter_innovations(stream.dt[start:start + given - 1],
+                                  stream.y[start:start + given], q, sigma2, n)
         total += 0.5 * float(np.sum(np.log(2.0 * math.pi * s) + e * e / s))
     return total
 
@@ -1275,25 +1293,85 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
                           effort: ArrayLike | None = None, *, name: str = '',
                           models: Sequence[type[JointModel]] = (WhiteAcceleration,),
                           given: int | None = None, report: bool = True,
-                          quantization: float | str | None = FIND
+                          quantization: float | str | None = FIND, subset: bool = False
                           ) -> tuple[JointTuning, ...]:
     """:func:`identify_joint` of one joint for each of ``models``, in their order.
 
-    What does not depend on the model is found once for all: the usable samples, the
-    quantization step, the distinct positions, and d and b (the dynamics fit takes the
-    positions and the effort alone). ``report=False``: no pass for the innovations'
-    whiteness (None), for a caller that keeps one model's tunings and judges those alone
-    (:func:`judge_whiteness`). ``quantization``: :func:`quantization_step` of the usable
-    samples where the caller has it already (the samples as given, every one finite and
-    after the one before), else FIND.
+    What does not depend on the model is found once for all (:func:`prepare_joint`: the
+    usable samples, the quantization step, the distinct positions, and d and b, the
+    dynamics fit taking the positions and the effort alone). ``report=False``: no pass for
+    the innovations' whiteness (None), for a caller that keeps one model's tunings and
+    judges those alone (:func:`judge_whiteness`). ``quantization``: as
+    :func:`prepare_joint`. ``subset``: as :func:`identify_prepared`.
 
     Raises:
         IdentificationError: as :func:`identify_joint`, for any of ``models``.
 
     """
-    ns = [chain_states(model) for model in models]
+    for model in models:  # refused before the samples are looked at
+        chain_states(model)
+    return identify_prepared(prepare_joint(stamps_ns, position, effort, name=name,
+                                           quantization=quantization),
+                             models, given=given, report=report, subset=subset)
+
+
+@dataclass
+class PreparedJoint:
+    """One joint's usable samples and what its models share (:func:`prepare_joint`).
+
+    ``still``: why the joint's noise cannot be identified ('' when it can). The dynamics
+    fit (d and b) and the likelihood's profiles (their sums at every u searched) are kept
+    as they are found: a caller that identifies the joint again (other models, or the
+    whole stream after its subset) repeats no pass.
+    """
+
+    name: str
+    stamps: ArrayLike  # as given to prepare_joint (its ``like`` compares them)
+    stream: _Stream
+    effort: Array | None
+    dropped: int
+    D: float | None
+    still: str
+    fitted: list[tuple[Dynamics | None, str]] = dataclasses.field(default_factory=list)
+    profiles: dict[tuple[int, bool], _Profile] = dataclasses.field(default_factory=dict)
+
+    def profile(self, n: int, *, subset: bool) -> _Profile:
+        """The profile of the chain of n states: the whole stream's, or its subset's."""
+        key = (n, subset)
+        if key not in self.profiles:
+            stream = dataclasses.replace(self.stream, n=n)
+            self.profiles[key] = _subset(stream) if subset else _Profile(stream)
+        return self.profiles[key]
+
+    def dynamics(self, *, moves: bool) -> tuple[Dynamics | None, str]:
+        """D and b of the joint (fitted once, where it moves), or None and why not."""
+        if not moves or self.effort is None:
+            return _dynamics(self.stream, self.effort, moves=moves)
+        if not self.fitted:
+            self.fitted.append(_dynamics(self.stream, self.effort, moves=moves))
+        return self.fitted[0]
+
+
+def prepare_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
+                  *, name: str = '', quantization: float | str | None = FIND,
+                  like: PreparedJoint | None = None) -> PreparedJoint:
+    """The usable samples of one joint, its quantization step and whether it moves enough.
+
+    ``quantization``: :func:`quantization_step` of the usable samples where the caller
+    has it already (the samples as given, every one finite and after the one before),
+    else FIND. ``like``: a joint prepared from the very same ``stamps_ns`` (the array
+    object), every sample of it kept: its times are shared, not computed again (the
+    joints of a stream whose messages all carry them).
+
+    Raises:
+        IdentificationError: as :func:`identify_joint` (the arrays' shapes and types).
+
+    """
     total = int(np.asarray(position).size)
-    stream, u = _usable(stamps_ns, position, effort, n=ns[0] if ns else 2)
+    same = (like is not None and like.stamps is stamps_ns and like.dropped == 0
+            and len(like.stream.y) == total)
+    stream, u = _usable(stamps_ns, position, effort,
+                        like=like.stream if same and like is not None else None)
     dropped = total - len(stream.y)
     if isinstance(quantization, str):
         D = quantization_step(stream.y) if len(stream.y) > 1 else None
@@ -1309,29 +1387,41 @@ def identify_joint_models(stamps_ns: ArrayLike, position: ArrayLike,
                  f'{len(stream.y)} samples')
     else:
         still = ''
-    if still:
-        return tuple(_still(name, stream, dropped, D, still) for _ in models)
-    fitted: list[tuple[Dynamics | None, str]] = []  # d and b, fitted once, where moving
+    return PreparedJoint(name, stamps_ns, stream, u, dropped, D, still)
 
-    def dynamics(moves: bool) -> tuple[Dynamics | None, str]:
-        if not moves or u is None:
-            return _dynamics(stream, u, moves=moves)
-        if not fitted:
-            fitted.append(_dynamics(stream, u, moves=moves))
-        return fitted[0]
 
-    return tuple(_identify(dataclasses.replace(stream, n=n), dropped, D, name, model, given,
-                           dynamics, report=report)
+def identify_prepared(joint: PreparedJoint, models: Sequence[type[JointModel]], *,
+                      given: int | None = None, report: bool = True, subset: bool = False
+                      ) -> tuple[JointTuning, ...]:
+    """:func:`identify_joint_models` of a :func:`prepare_joint`'s joint.
+
+    ``subset``: a stream of more than SUBSET_FROM samples is identified on its subset
+    alone (:func:`_subset`: SUBSET_BLOCKS blocks, SUBSET_SAMPLES samples; q, sigma, their
+    errors and ``log_likelihood`` all the subset's), e.g. to choose among models before
+    the one kept is identified on the whole stream (whose search then starts from the
+    subset's, its sums known).
+
+    Raises:
+        IdentificationError: a model is no chain of integrators without input, or
+            ``given`` is below its chain's n.
+
+    """
+    ns = [chain_states(model) for model in models]
+    if joint.still:
+        return tuple(_still(joint.name, joint.stream, joint.dropped, joint.D, joint.still)
+                     for _ in models)
+    return tuple(_identify(joint, n, model, given, report=report, subset=subset)
                  for n, model in zip(ns, models, strict=True))
 
 
-def _identify(stream: _Stream, dropped: int, D: float | None, name: str,
-              model: type[JointModel], given: int | None,
-              dynamics: Callable[[bool], tuple[Dynamics | None, str]], *, report: bool
-              ) -> JointTuning:
+def _identify(joint: PreparedJoint, n: int, model: type[JointModel], given: int | None, *,
+              report: bool, subset: bool = False) -> JointTuning:
     """:func:`identify_joint` of a stream that moves: the search and the report."""
-    profile = _Profile(stream)
-    u_best, at = _optimum(profile)
+    profile = joint.profile(n, subset=False)
+    if subset and profile.N > SUBSET_FROM:
+        profile = joint.profile(n, subset=True)
+    stream, dropped, D, name = profile.stream, joint.dropped, joint.D, joint.name
+    u_best, at = _optimum(profile, lambda: joint.profile(n, subset=True))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
     # the errors where Newton's last differences are (a step from u_best), where it found u
@@ -1341,7 +1431,7 @@ def _identify(stream: _Stream, dropped: int, D: float | None, name: str,
     moves = float(np.ptp(stream.y)) > MOVE_SPAN_SIGMAS * sigma
     q_used, sigma_used, used_note = _used_noise(profile, u_best, se_q, se_sigma, D)
     nu = _innovations_of(stream, q_used, sigma_used) if report else np.zeros(0)
-    fit, dynamics_note = dynamics(moves)
+    fit, dynamics_note = joint.dynamics(moves=moves)
     return JointTuning(
         name=name, samples=len(stream.y), dropped=dropped, rate=1.0 / stream.T, moves=moves,
         sigma=sigma, quantization=D,
