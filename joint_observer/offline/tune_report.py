@@ -114,7 +114,7 @@ def plot_report(tunings: Sequence[JointTuning], innovations: Sequence[NDArray[np
     fig, axes = plt.subplots(n, 2, figsize=(11, height), squeeze=False)
     # margins in inches, not fig.tight_layout(): that draws the whole figure once more to
     # measure its text (0.7 s of an hour's tune, 7 joints), and these labels are known
-    fig.subplots_adjust(left=0.05, right=0.99, wspace=0.15, top=1.0 - 0.35 / height,
+    fig.subplots_adjust(left=0.075, right=0.99, wspace=0.2, top=1.0 - 0.35 / height,
                         bottom=0.5 / height, hspace=0.85 / (2.4 - 0.85))
     for row, (t, nu) in enumerate(zip(tunings, innovations, strict=True)):
         acf, nis = axes[row]

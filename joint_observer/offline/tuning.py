@@ -39,7 +39,7 @@ from joint_observer.core.identification.noise import (
     chain_states,
     detect_holding,
     identify_prepared,
-    judge_whiteness,
+    judge_prepared,
     log_likelihood,
     prepare_joint,
     quantization_step,
@@ -202,9 +202,8 @@ def quantization_steps(stream: JointStream) -> tuple[float | None, ...]:
     :func:`~.core.identification.noise.quantization_step`, found once per stream.
     """
     def step(j: int) -> float | None:
-        y = stream.position[:, j]
-        finite = y[np.isfinite(y)]
-        return quantization_step(finite) if len(finite) > 1 else None
+        y = stream.position[:, j]  # quantization_step takes the finite readings itself
+        return quantization_step(y) if np.count_nonzero(np.isfinite(y)) > 1 else None
 
     return _once(stream, 'steps', lambda: tuple(step(j) for j in range(len(stream.joints))))
 
@@ -385,25 +384,23 @@ def tune_model(stream: JointStream, model: str = AUTO_MODEL, *, innovations: boo
     """
     if model == AUTO_MODEL:
         return choose_model(stream, innovations=innovations)
-    tunings, nus = _judged(stream, model, tune_streams(stream, (model,), report=False)[model])
+    joints = prepared_joints(stream)
+    tunings, nus = _judged(model, tune_streams(stream, (model,), report=False,
+                                               prepared=joints)[model], joints)
     return ModelChoice(model, tunings, {}, {}, nus if innovations else ())
 
 
-def _judged(stream: JointStream, model: str, tunings: Sequence[JointTuning]
+def _judged(model: str, tunings: Sequence[JointTuning], joints: Sequence[PreparedJoint]
             ) -> tuple[tuple[JointTuning, ...], tuple[NDArray[np.float64], ...]]:
     """``tunings`` of ``model`` (``report=False``), their whiteness judged, and the innovations.
 
-    Each joint's innovations are those it was judged on (:func:`judge_whiteness`).
+    Each joint's innovations are those it was judged on
+    (:func:`~joint_observer.core.identification.noise.judge_prepared`: on the samples it
+    was identified on, ``joints``).
     """
     cls = registry.model_class(model)
-    judged = [judge_whiteness(t, stream.stamps[keep], stream.position[keep, j], model=cls)
-              for j, (t, keep) in enumerate(zip(tunings, _all_identified(stream), strict=True))]
+    judged = [judge_prepared(t, joint, cls) for t, joint in zip(tunings, joints, strict=True)]
     return tuple(t for t, _ in judged), tuple(nu for _, nu in judged)
-
-
-def _all_identified(stream: JointStream) -> list[NDArray[np.bool_] | slice]:
-    """Each joint's :func:`_identified_samples`."""
-    return [_identified_samples(stream, j, h) for j, h in enumerate(holdings(stream))]
 
 
 def choose_model(stream: JointStream, *, innovations: bool = False) -> ModelChoice:
@@ -437,8 +434,7 @@ def choose_model(stream: JointStream, *, innovations: bool = False) -> ModelChoi
     if long:
         whole = tuple(dict.fromkeys((best, registry.OBSERVER_MODEL.name)))
         tunings.update(tune_streams(stream, whole, report=False, prepared=joints))
-    del joints  # each joint's positions, copied, and its searches' sums
-    kept, nus = _judged(stream, best, tunings[best])
+    kept, nus = _judged(best, tunings[best], joints)
     return ModelChoice(best, kept, ll, {**tunings, best: kept}, nus if innovations else ())
 
 

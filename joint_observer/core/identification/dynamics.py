@@ -84,10 +84,11 @@ def _window_fit(run: _Integrals, m: int) -> Dynamics | None:
     term from position means. The effort is held over the interval that ends at its stamp.
     """
     t, y, Iq, Iu, Ium = run.t, run.y, run.Iq, run.Iu, run.Ium
-    i0 = np.arange(0, len(t) - 2 * m, 2 * m)
-    if len(i0) < 10:
+    windows = len(range(0, len(t) - 2 * m, 2 * m))
+    if windows < 10:
         return None
-    i1, i2 = i0 + m, i0 + 2 * m
+    # the samples i0 = 0, 2m, 4m, ... and i1 = i0 + m, i2 = i0 + 2m: strided views, no copies
+    i0, i1, i2 = (slice(k * m, k * m + 2 * m * windows, 2 * m) for k in range(3))
     t0, t1, t2 = t[i0], t[i1], t[i2]
     W1, W2 = t1 - t0, t2 - t1
     lhs = (y[i2] - y[i1]) / W2 - (y[i1] - y[i0]) / W1

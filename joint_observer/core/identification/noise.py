@@ -935,21 +935,29 @@ def quantization_step(position: ArrayLike) -> float | None:
     the positions are within 1e-6 D of it.
     """
     y = np.asarray(position, dtype=np.float64)
-    y = y[np.isfinite(y)]
-    steps = np.abs(np.diff(y))
+    finite = np.isfinite(y)
+    if not finite.all():
+        y = y[finite]
+    del finite
+    steps = np.diff(y)
+    np.abs(steps, out=steps)
     steps = steps[steps > 0]
     if len(steps) == 0:
         return None
     least = steps.min()
     D = float(np.mean(steps[steps < 1.5 * least]))
+    del steps
+    rel = y - y[0]  # each product as (y - y[0]) op ..., in numpy's order: the same floats
+    work = np.empty_like(rel)
     for _ in range(2):  # counts from D, D from the counts
-        counts = np.round((y - y[0]) / D)
+        counts = np.round(np.divide(rel, D, out=work), out=work)
         if not np.any(counts):
             return None
-        D = float(np.sum(counts * (y - y[0])) / np.sum(counts * counts))
-    off = (y - y[0]) / D
-    on = np.abs(off - np.round(off)) <= LATTICE_TOLERANCE
-    return D if np.mean(on) > LATTICE_FRACTION else None
+        num = np.sum(counts * rel)
+        D = float(num / np.sum(np.multiply(counts, counts, out=work)))
+    off = np.divide(rel, D, out=rel)
+    on = np.abs(np.subtract(off, np.round(off, out=work), out=work), out=work)
+    return D if np.mean(on <= LATTICE_TOLERANCE) > LATTICE_FRACTION else None
 
 
 def whiteness(nu: ArrayLike, lags: int = WHITENESS_LAGS) -> Whiteness:
@@ -1036,6 +1044,11 @@ def innovations(stamps_ns: ArrayLike, position: ArrayLike, q: float, sigma: floa
     the joint's.
     """
     stream, _ = _usable(stamps_ns, position, n=chain_states(model))
+    return _stream_innovations(stream, q, sigma)
+
+
+def _stream_innovations(stream: _Stream, q: float, sigma: float) -> Array:
+    """:func:`innovations` of a usable stream (none with too few samples, or no sigma)."""
     if len(stream.y) <= stream.n or not (q >= 0 and sigma > 0):
         return np.zeros(0)
     return _innovations_of(stream, q, sigma)
@@ -1050,9 +1063,26 @@ def judge_whiteness(tuning: JointTuning, stamps_ns: ArrayLike, position: ArrayLi
     and the normalized innovations it was judged on (:func:`innovations`); a tuning judged
     already, or of a joint not identified (no q: its spread only), as it is, with none.
     """
+    return _judge(tuning, lambda: innovations(stamps_ns, position, tuning.q_used,
+                                              tuning.sigma_used, model=model))
+
+
+def judge_prepared(tuning: JointTuning, joint: PreparedJoint,
+                   model: type[JointModel] = WhiteAcceleration) -> tuple[JointTuning, Array]:
+    """:func:`judge_whiteness` of the tuning of a :func:`prepare_joint`'s joint.
+
+    Its usable samples as they were prepared: the same innovations, without taking them
+    from the stream again.
+    """
+    stream = dataclasses.replace(joint.stream, n=chain_states(model))
+    return _judge(tuning, lambda: _stream_innovations(stream, tuning.q_used, tuning.sigma_used))
+
+
+def _judge(tuning: JointTuning, normalized: Callable[[], Array]) -> tuple[JointTuning, Array]:
+    """The tuning with its whiteness judged on ``normalized()``'s innovations, and those."""
     if tuning.whiteness is not None or not tuning.q_used > 0:
         return tuning, np.zeros(0)
-    nu = innovations(stamps_ns, position, tuning.q_used, tuning.sigma_used, model=model)
+    nu = normalized()
     return dataclasses.replace(tuning, whiteness=whiteness(nu) if len(nu) > 1 else None), nu
 
 
@@ -1532,19 +1562,24 @@ def detect_holding(stamps_ns: ArrayLike, position: ArrayLike,
     t = np.asarray(stamps_ns, dtype=np.int64)
     y = np.asarray(position, dtype=np.float64)
     keep = np.isfinite(y)
-    t, y = t[keep], y[keep]
+    if not keep.all():
+        t, y = t[keep], y[keep]
+    del keep
     if len(y) < MIN_SAMPLES or t[-1] <= t[0]:
         return Holding(0.0, 0.0, 1.0, 0.0, 0.0, held=False, reason='too few samples')
     d = np.diff(y)
     repeat = d == 0
     fraction = float(np.mean(repeat))
-    changes = np.abs(d[~repeat])
+    new_value = np.logical_not(repeat, out=repeat)
+    changes = d[new_value]
+    del d
+    np.abs(changes, out=changes)
     rate = len(changes) / ((t[-1] - t[0]) / NS_PER_S)
-    runs = np.diff(np.flatnonzero(np.concatenate([[True], ~repeat, [True]])))
+    runs = np.diff(np.flatnonzero(np.concatenate([[True], new_value, [True]])))
     length = float(np.mean(runs))
     cv = float(np.std(runs) / length)
     steps = (math.inf if not changes.size or not quantization
-             else float(np.median(changes)) / quantization)
+             else float(np.median(changes, overwrite_input=True)) / quantization)
     figures = (fraction, rate, length, cv, steps)
     if not changes.size:
         return Holding(*figures, held=False, reason='the joint does not move')
