@@ -472,3 +472,26 @@ def test_a_subsets_log_likelihood_is_each_blocks_given_its_first_readings():
         each = sum(log_likelihood(stamps[start:stop], y[start:stop], tuned.q, tuned.sigma,
                                   model=model, given=3) for start, stop in by_blocks)
         assert tuned.log_likelihood == pytest.approx(each, rel=1e-9, abs=1e-6)
+
+
+def test_the_joints_of_every_sample_share_their_times_and_tune_as_each_alone():
+    """A held joint first: the two others still share one t and dt, and tune as alone."""
+    stamps, _, y = noisy_path(55, 3.0, 1e3, 1e-3)
+    held = np.repeat(y[::5], 5)[:len(y)]
+    position = np.column_stack([held, y, 0.5 * y + 1e-3 * np.sin(np.arange(len(y)))])
+    t = stamps.astype(np.int64) + T0
+    stream = JointStream(topic='/joint_states', joints=('held', 'a', 'b'), by_index=False,
+                         messages=len(t), other_name_sets=(), stamps=t, log_times=t,
+                         position=position, velocity=None, effort=None,
+                         report=None)  # type: ignore[arg-type]
+    assert [h.held for h in tuning.holdings(stream)] == [True, False, False]
+    joints = tuning.prepared_joints(stream)
+    assert joints[1].stream.dt is joints[2].stream.dt
+    assert joints[1].stream.t is joints[2].stream.t
+    assert joints[0].stream.dt is not joints[1].stream.dt
+    assert len(joints[0].stream.y) < len(y)  # its new values alone
+    tuned = tuning.tune_streams(stream, KINEMATIC_MODELS, prepared=joints)
+    for j in (1, 2):
+        alone = identify_joint_models(t, position[:, j], models=(WhiteAcceleration, WhiteJerk),
+                                      name=stream.joints[j], given=3)
+        assert [tuned[m][j] for m in KINEMATIC_MODELS] == list(alone)

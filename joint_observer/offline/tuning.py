@@ -141,6 +141,7 @@ def prepared_joints(stream: JointStream) -> tuple[PreparedJoint, ...]:
     """
     in_order = bool(np.all(np.diff(stream.stamps) > 0))
     joints: list[PreparedJoint] = []
+    shared: PreparedJoint | None = None  # the first joint of every sample, its times shared
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
         keep = _identified_samples(stream, j, holding)
         y = stream.position[keep, j]
@@ -150,7 +151,8 @@ def prepared_joints(stream: JointStream) -> tuple[PreparedJoint, ...]:
             stream.stamps if plain else stream.stamps[keep], y,
             None if stream.effort is None else stream.effort[keep, j], name=name,
             quantization=quantization_steps(stream)[j] if plain else FIND,
-            like=joints[0] if plain and joints else None))
+            like=shared if plain else None))
+        shared = joints[-1] if plain and shared is None else shared
     return tuple(joints)
 
 
