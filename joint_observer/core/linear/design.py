@@ -136,14 +136,41 @@ class KalmanDesign:
     P: Matrix
 
 
+#: the designs solved, by their (Ad, C, Qd, R) bit for bit: at most this many kept
+DESIGNS_KEPT = 256
+_designs: dict[bytes, KalmanDesign] = {}
+
+
 def steady_state_kalman(dmodel: DiscreteModel, Qd: ArrayLike, R: ArrayLike) -> KalmanDesign:
     """Solve the DARE for the predicted covariance and return the steady-state filter.
 
     ``P- = Ad P- Ad' - Ad P- C' (C P- C' + R)^-1 C P- Ad' + Qd``, ``G = P- C' (C P- C' + R)^-1``.
+
+    A design is a function of the floats of Ad, C, Qd and R alone: one solved already (the
+    last DESIGNS_KEPT of them, in this process) is returned again, as copies, without its
+    DARE (the identification's predicted std, the replay's filter and the fleet's analysis
+    of one bag solve the same one; a fleet with one config, every bag's). One that fails
+    is solved, and refused, each time.
     """
     n, p = dmodel.Ad.shape[0], dmodel.C.shape[0]
     Qd = as_matrix(Qd, 'Qd', (n, n))
     R = as_matrix(R, 'R', (p, p))
+    Ad, C = np.asarray(dmodel.Ad, dtype=np.float64), np.asarray(dmodel.C, dtype=np.float64)
+    key = b''.join((np.array([n, p], dtype=np.int64).tobytes(), Ad.tobytes(), C.tobytes(),
+                    np.asarray(Qd, dtype=np.float64).tobytes(),
+                    np.asarray(R, dtype=np.float64).tobytes()))
+    known = _designs.get(key)
+    if known is None:
+        known = _solve_design(dmodel, Qd, R)
+        if len(_designs) >= DESIGNS_KEPT:
+            _designs.pop(next(iter(_designs)), None)  # the oldest
+        _designs[key] = known
+    return KalmanDesign(gain=known.gain.copy(), P_pred=known.P_pred.copy(), P=known.P.copy())
+
+
+def _solve_design(dmodel: DiscreteModel, Qd: Matrix, R: Matrix) -> KalmanDesign:
+    """:func:`steady_state_kalman`'s solution (Qd and R checked matrices)."""
+    n = dmodel.Ad.shape[0]
     if np.any(np.linalg.eigvalsh(R) <= 0):
         msg = f'R must be positive definite (rad^2); found {R.tolist()}'
         raise ModelError(msg)
