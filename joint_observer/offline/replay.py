@@ -117,7 +117,7 @@ def _replay(bag: str | Path, config: ObserverConfig, *, topic: str | None,
             command_topic: str, progress: Callable[[int, int], None] | None,
             read: tuple[JointStateArrays, ReadReport] | None) -> ReplayResult:
     topic = find_topic(bag, JOINT_STATE, preferred=topic)
-    pipeline = ObserverPipeline(config)
+    pipeline = ObserverPipeline(config, prepared_periods=1)  # no callback to stall offline
     if config.input_source == 'effort_commands':
         wanted = [topic, find_topic(bag, COMMANDS, preferred=command_topic)]
         messages, report = read_messages_tolerant(bag, wanted)

@@ -122,8 +122,17 @@ class InnovationStats:
 class ObserverPipeline:
     """Message in, estimate out, with every unused sample counted by reason."""
 
-    def __init__(self, config: ObserverConfig) -> None:
-        """Build the reader and estimator of an observer config."""
+    def __init__(self, config: ObserverConfig, *, prepared_periods: int = PREPARED_PERIODS
+                 ) -> None:
+        """Build the reader and estimator of an observer config.
+
+        ``prepared_periods``: the multiples of the nominal period discretized (and their
+        DAREs solved) at configure. A node's callback must not stall on a dt it has not
+        seen; a replay of a bag (1: the nominal period only) builds any other dt where its
+        stream first has it, the same floats (a steady-state filter: a DARE
+        each, 0.5 ms, that a bag without drops never needs).
+        """
+        self.prepared_periods = prepared_periods
         self.used = 0
         self.drops: Counter[str] = Counter()
         self.resets: Counter[str] = Counter()
@@ -153,7 +162,7 @@ class ObserverPipeline:
         # the nominal period and its first multiples (dropped samples) discretized now: a
         # miss in the stream stalls the callback, the queue overflows, the next dt is new
         period = round(NS_PER_S / config.rate)
-        self.estimator.prepare(k * period for k in range(1, PREPARED_PERIODS + 1))
+        self.estimator.prepare(k * period for k in range(1, self.prepared_periods + 1))
         self.innovations = InnovationStats(config.n_joints)
         if old is not None and old.x is not None and old.stamp is not None:
             P = getattr(old, 'P', None) if old.has_covariance else None
