@@ -544,12 +544,14 @@ def velocity_std(config: Any) -> list[float | None]:  # noqa: ANN401 - an Observ
 
     None for an estimator the analysis has no figure for, or a model it cannot analyze.
     """
-    from joint_observer.core.closed_loop.analysis import analyze
+    from joint_observer.core.closed_loop.analysis import analyze, kalman_velocity_std
 
     attribute = VELOCITY_STD.get(config.estimator)
     if attribute is None:
         return [None] * config.n_joints
     try:
+        if config.estimator == 'kalman':  # its design alone (solved by the replay already)
+            return list(kalman_velocity_std(config))
         return [float(getattr(a, attribute)) for a in analyze(config)]
     except (ModelError, np.linalg.LinAlgError):
         return [None] * config.n_joints

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from joint_observer.core.config import ControllerConfig, ObserverConfig
 from joint_observer.core.estimators import Kalman, Luenberger
-from joint_observer.core.linear.design import steady_state_kalman
+from joint_observer.core.linear.design import KalmanDesign, steady_state_kalman
 from joint_observer.core.linear.system import (
     LinearModel,
     closed_loop_matrix,
@@ -66,14 +66,13 @@ def analyze(observer: ObserverConfig, controller: ControllerConfig | None = None
     luenberger = Luenberger.from_config(observer)
     F, _, Gy = luenberger._discretize(dt)  # noqa: SLF001 - the discrete observer itself
     Q, R = observer.noise.Q, observer.noise.R
-    kalman = Kalman(observer.models, Q, R, discretization=observer.discretization)
+    designs = kalman_designs(observer)
     out = []
     for i, (name, model) in enumerate(zip(observer.joints, observer.models, strict=True)):
         K = np.zeros((1, n)) if controller is None else controller.K[i:i + 1]
         L = observer.L[i].reshape(n, 1)
-        dmodel = kalman.discrete_models(dt)[i]
         Qd = discretize_process_noise(model.A, Q[i], dt)
-        design = steady_state_kalman(dmodel, Qd, [[R[i]]])
+        design = designs[i]
         # e[k] = F e[k-1] - Gy v[k-1] + w[k]  =>  Sigma = F Sigma F' + Gy R Gy' + Qd
         sigma_l = scipy.linalg.solve_discrete_lyapunov(F[i], Gy[i] * R[i] @ Gy[i].T + Qd)
         out.append(JointAnalysis(
@@ -93,3 +92,18 @@ def analyze(observer: ObserverConfig, controller: ControllerConfig | None = None
             kalman_velocity_std=float(np.sqrt(design.P[VELOCITY, VELOCITY])),
         ))
     return out
+
+
+def kalman_designs(observer: ObserverConfig) -> list[KalmanDesign]:
+    """Each joint's steady-state Kalman filter at the configured rate (:func:`analyze`'s)."""
+    dt = 1.0 / observer.rate
+    Q, R = observer.noise.Q, observer.noise.R
+    dmodels = Kalman(observer.models, Q, R,
+                     discretization=observer.discretization).discrete_models(dt)
+    return [steady_state_kalman(dmodels[i], discretize_process_noise(model.A, Q[i], dt),
+                                [[R[i]]]) for i, model in enumerate(observer.models)]
+
+
+def kalman_velocity_std(observer: ObserverConfig) -> list[float]:
+    """Each joint's ``kalman_velocity_std`` of :func:`analyze`, without the rest of it."""
+    return [float(np.sqrt(d.P[VELOCITY, VELOCITY])) for d in kalman_designs(observer)]
