@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import weakref
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -36,13 +37,14 @@ from joint_observer.core.identification.noise import (
     IdentificationError,
     JointTuning,
     PreparedJoint,
+    SearchedJoint,
     chain_states,
     detect_holding,
-    identify_prepared,
     judge_prepared,
     log_likelihood,
     prepare_joint,
     quantization_step,
+    search_prepared,
 )
 from joint_observer.core.models.base import quantization_variance
 from joint_observer.core.models.white_acceleration import WhiteAcceleration
@@ -123,9 +125,23 @@ def tune_streams(stream: JointStream, models: Sequence[str], *, report: bool = T
         IdentificationError: a model is no chain of integrators.
 
     """
+    searched = search_streams(stream, models, subset=subset, prepared=prepared)
+    return {model: tuple(s.tuning(report=report) for s in joints)
+            for model, joints in searched.items()}
+
+
+def search_streams(stream: JointStream, models: Sequence[str], *, subset: bool = False,
+                   prepared: Sequence[PreparedJoint] | None = None
+                   ) -> dict[str, tuple[SearchedJoint, ...]]:
+    """:func:`tune_streams`'s searches, by model: each joint's optimum and log-likelihood.
+
+    Each joint's tuning is its :meth:`SearchedJoint.tuning
+    <joint_observer.core.identification.noise.SearchedJoint.tuning>` (what
+    :func:`tune_streams` gives): made for the models a caller keeps alone.
+    """
     classes = [registry.model_class(model) for model in models]
     prepared = prepared_joints(stream) if prepared is None else prepared
-    per_joint = [identify_prepared(joint, classes, given=GIVEN, report=report, subset=subset)
+    per_joint = [search_prepared(joint, classes, given=GIVEN, subset=subset)
                  for joint in prepared]
     return {model: tuple(t[i] for t in per_joint) for i, model in enumerate(models)}
 
@@ -364,7 +380,7 @@ class ModelChoice:
     model: str
     tunings: tuple[JointTuning, ...]
     log_likelihood: dict[str, float]
-    candidates: dict[str, tuple[JointTuning, ...]]
+    candidates: Mapping[str, tuple[JointTuning, ...]]
     innovations: tuple[NDArray[np.float64], ...] = ()
 
     @property
@@ -428,32 +444,78 @@ def choose_model(stream: JointStream, *, innovations: bool = False) -> ModelChoi
     """
     long = len(stream.stamps) > SUBSET_FROM
     joints = prepared_joints(stream)
-    tunings = tune_streams(stream, KINEMATIC_MODELS, report=False, subset=long, prepared=joints)
-    per_joint = {m: joint_log_likelihoods(stream, t) for m, t in tunings.items()}
+    searched = search_streams(stream, KINEMATIC_MODELS, subset=long, prepared=joints)
+    per_joint = {m: joint_log_likelihoods(stream, ss) for m, ss in searched.items()}
     finite = np.logical_and.reduce([np.isfinite(v) for v in per_joint.values()])
     ll = {m: float(np.sum(v[finite])) for m, v in per_joint.items()}
     best = max(KINEMATIC_MODELS, key=lambda m: (ll[m], -KINEMATIC_MODELS.index(m)))
-    if long:
+    candidates = _Candidates(searched)
+    if long:  # the other model's subset tunings made now: the joints are not kept
         whole = tuple(dict.fromkeys((best, registry.OBSERVER_MODEL.name)))
-        tunings.update(tune_streams(stream, whole, report=False, prepared=joints))
-    kept, nus = _judged(best, tunings[best], joints)
-    return ModelChoice(best, kept, ll, {**tunings, best: kept}, nus if innovations else ())
+        candidates.update(tune_streams(stream, whole, report=False, prepared=joints))
+        candidates.complete()
+    kept, nus = _judged(best, candidates[best], joints)
+    candidates.update({best: kept})
+    return ModelChoice(best, kept, ll, candidates, nus if innovations else ())
 
 
-def joint_log_likelihoods(stream: JointStream, tunings: Sequence[JointTuning]
-                          ) -> NDArray[np.float64]:
+class _Candidates(Mapping[str, tuple[JointTuning, ...]]):
+    """Every model's tunings of :func:`choose_model`, a model's made when first asked for.
+
+    The model not kept was searched (its log-likelihood is the choice's) and its tuning
+    (its errors, bounds, predicted std: some passes and a DARE more) is made from the
+    same sums, the very tuning made at once, only when a caller takes it (the tune's
+    velocity filler, when white_jerk is kept); until then it holds the joints' searches.
+    """
+
+    def __init__(self, searched: dict[str, tuple[SearchedJoint, ...]]) -> None:
+        self._order = list(searched)
+        self._searched = dict(searched)
+        self._made: dict[str, tuple[JointTuning, ...]] = {}
+
+    def __getitem__(self, model: str) -> tuple[JointTuning, ...]:
+        if model not in self._made:
+            joints = self._searched.pop(model)  # KeyError: no such model
+            self._made[model] = tuple(s.tuning(report=False) for s in joints)
+        return self._made[model]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def update(self, tunings: Mapping[str, tuple[JointTuning, ...]]) -> None:
+        """Take these models' tunings as made (in place of their searches)."""
+        for model, made in tunings.items():
+            self._searched.pop(model, None)
+            self._made[model] = made
+            if model not in self._order:
+                self._order.append(model)
+
+    def complete(self) -> None:
+        """Make every model's tunings now (the searches are then no longer held)."""
+        for model in list(self._searched):
+            self[model]
+
+
+def joint_log_likelihoods(stream: JointStream,
+                          tunings: Sequence[JointTuning | SearchedJoint]) -> NDArray[np.float64]:
     """Per joint, the log-likelihood (nats) of its readings at its identified q and sigma.
 
     :func:`~joint_observer.core.identification.log_likelihood` over the samples the joint
     was identified on, given the first :data:`GIVEN` (NaN where there are too few, or no
     sigma): the tuning's own where :func:`tune_stream` found it (from the search's sums,
-    no pass over the stream), else by a pass.
+    no pass over the stream), else by a pass. A joint's search (:func:`search_streams`)
+    serves as its tuning: the tuning is made only where its log-likelihood is not known.
     """
     out = np.full(len(tunings), np.nan)
     for j, (t, holding) in enumerate(zip(tunings, holdings(stream), strict=True)):
         if t.log_likelihood is not None:
             out[j] = t.log_likelihood
             continue
+        if isinstance(t, SearchedJoint):
+            t = t.tuning(report=False)  # noqa: PLW2901 - the joint's tuning in its place
         keep = _identified_samples(stream, j, holding)
         out[j] = log_likelihood(stream.stamps[keep], stream.position[keep, j], t.q, t.sigma,
                                 model=registry.model_class(t.model), given=GIVEN)

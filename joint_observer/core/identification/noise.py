@@ -26,6 +26,7 @@ finite: what cannot be identified is None, with the reason.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -1436,22 +1437,68 @@ def identify_prepared(joint: PreparedJoint, models: Sequence[type[JointModel]], 
             ``given`` is below its chain's n.
 
     """
+    return tuple(s.tuning(report=report)
+                 for s in search_prepared(joint, models, given=given, subset=subset))
+
+
+@dataclass(frozen=True)
+class SearchedJoint:
+    """A prepared joint's likelihood searched for one model: its optimum now, its tuning later.
+
+    ``log_likelihood``: the tuning's (:func:`identify_prepared`'s ``given``), known from the
+    search's sums; None for a joint that does not move (its tuning is its spread alone).
+    :meth:`tuning` makes the rest of the tuning (its errors, the bounds of what the data
+    cannot identify, the predicted std, the dynamics) from the same sums: the very
+    tuning :func:`identify_prepared` gives, for a model a caller keeps, not for every
+    model it compares.
+    """
+
+    joint: PreparedJoint
+    model: type[JointModel]
+    found: tuple[_Profile, float, float | None] | None  # (profile, u, at); None: still
+    log_likelihood: float | None
+
+    def tuning(self, *, report: bool = True) -> JointTuning:
+        """The joint's tuning for the model (``report``: as :func:`identify_prepared`)."""
+        joint = self.joint
+        if self.found is None:
+            return _still(joint.name, joint.stream, joint.dropped, joint.D, joint.still)
+        profile, u, at = self.found
+        return _identify(joint, profile, u, at, self.model, self.log_likelihood, report=report)
+
+
+def search_prepared(joint: PreparedJoint, models: Sequence[type[JointModel]], *,
+                    given: int | None = None, subset: bool = False
+                    ) -> tuple[SearchedJoint, ...]:
+    """Each model's search of a :func:`prepare_joint`'s joint (:class:`SearchedJoint`).
+
+    ``given`` and ``subset`` as :func:`identify_prepared`, which is this, then each one's
+    :meth:`SearchedJoint.tuning`.
+
+    Raises:
+        IdentificationError: as :func:`identify_prepared`.
+
+    """
     ns = [chain_states(model) for model in models]
     if joint.still:
-        return tuple(_still(joint.name, joint.stream, joint.dropped, joint.D, joint.still)
-                     for _ in models)
-    return tuple(_identify(joint, n, model, given, report=report, subset=subset)
-                 for n, model in zip(ns, models, strict=True))
+        return tuple(SearchedJoint(joint, model, None, None) for model in models)
+    out = []
+    for n, model in zip(ns, models, strict=True):
+        profile = joint.profile(n, subset=False)
+        if subset and profile.N > SUBSET_FROM:
+            profile = joint.profile(n, subset=True)
+        u_best, at = _optimum(profile, functools.partial(joint.profile, n, subset=True))
+        out.append(SearchedJoint(joint, model, (profile, u_best, at),
+                                 None if given is None
+                                 else _profile_log_likelihood(profile, u_best, given)))
+    return tuple(out)
 
 
-def _identify(joint: PreparedJoint, n: int, model: type[JointModel], given: int | None, *,
-              report: bool, subset: bool = False) -> JointTuning:
-    """:func:`identify_joint` of a stream that moves: the search and the report."""
-    profile = joint.profile(n, subset=False)
-    if subset and profile.N > SUBSET_FROM:
-        profile = joint.profile(n, subset=True)
+def _identify(joint: PreparedJoint, profile: _Profile, u_best: float, at: float | None,
+              model: type[JointModel], log_likelihood: float | None, *, report: bool
+              ) -> JointTuning:
+    """:func:`identify_joint` of a stream that moves: the report at the search's optimum."""
     stream, dropped, D, name = profile.stream, joint.dropped, joint.D, joint.name
-    u_best, at = _optimum(profile, lambda: joint.profile(n, subset=True))
     q, sigma2 = profile.estimates(u_best)
     sigma = math.sqrt(sigma2)
     # the errors where Newton's last differences are (a step from u_best), where it found u
@@ -1476,7 +1523,7 @@ def _identify(joint: PreparedJoint, n: int, model: type[JointModel], given: int 
         **_predicted(q_used, sigma_used, stream.T, model),
         whiteness=whiteness(nu) if len(nu) > 1 else None, model=model.name,
         q_used=q_used, sigma_used=sigma_used, used_note=used_note,
-        log_likelihood=None if given is None else _profile_log_likelihood(profile, u_best, given))
+        log_likelihood=log_likelihood)
 
 
 def _dynamics(stream: _Stream, u: Array | None, *, moves: bool
