@@ -160,7 +160,7 @@ def prepared_joints(stream: JointStream) -> tuple[PreparedJoint, ...]:
     shared: PreparedJoint | None = None  # the first joint of every sample, its times shared
     for j, (name, holding) in enumerate(zip(stream.joints, holdings(stream), strict=True)):
         keep = _identified_samples(stream, j, holding)
-        y = stream.position[keep, j]
+        y = np.ascontiguousarray(stream.position[keep, j])  # its copy, taken once
         # the samples identified are those the holding's step was found on: each, in order
         plain = in_order and not holding.held and bool(np.isfinite(y).all())
         joints.append(prepare_joint(
@@ -206,24 +206,35 @@ def _once(stream: JointStream, what: str, find: Callable[[], tuple[Any, ...]]
 def holdings(stream: JointStream) -> tuple[Holding, ...]:
     """Each joint's held samples (:func:`~.core.identification.noise.detect_holding`).
 
-    Found once per stream.
+    Found once per stream (:func:`_column_figures`).
     """
-    steps = quantization_steps(stream)
-    return _once(stream, 'holdings', lambda: tuple(
-        detect_holding(stream.stamps, stream.position[:, j], steps[j])
-        for j in range(len(stream.joints))))
+    return tuple(holding for _, holding in _column_figures(stream))
 
 
 def quantization_steps(stream: JointStream) -> tuple[float | None, ...]:
     """Each joint's encoder step over its finite readings, in the stream's order, or None.
 
-    :func:`~.core.identification.noise.quantization_step`, found once per stream.
+    :func:`~.core.identification.noise.quantization_step`, found once per stream
+    (:func:`_column_figures`).
     """
-    def step(j: int) -> float | None:
-        y = stream.position[:, j]  # quantization_step takes the finite readings itself
-        return quantization_step(y) if np.count_nonzero(np.isfinite(y)) > 1 else None
+    return tuple(step for step, _ in _column_figures(stream))
 
-    return _once(stream, 'steps', lambda: tuple(step(j) for j in range(len(stream.joints))))
+
+def _column_figures(stream: JointStream) -> tuple[tuple[float | None, Holding], ...]:
+    """Per joint, its quantization step and its holding, from one contiguous copy of its column.
+
+    A column of the (T, N) positions is strided (N floats apart: a cache line a reading at
+    7 joints), and the two take some fifteen passes over it: each joint's is copied once
+    (an hour at 1 kHz: 29 MB, kept while its figures are found), the same floats.
+    """
+    def figures(j: int) -> tuple[float | None, Holding]:
+        y = np.ascontiguousarray(stream.position[:, j])
+        # quantization_step takes the finite readings itself
+        step = quantization_step(y) if np.count_nonzero(np.isfinite(y)) > 1 else None
+        return step, detect_holding(stream.stamps, y, step)
+
+    return _once(stream, 'columns', lambda: tuple(figures(j)
+                                                  for j in range(len(stream.joints))))
 
 
 def holding_report(stream: JointStream) -> str:
