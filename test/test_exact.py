@@ -166,18 +166,45 @@ def test_dare_agrees_with_scipy_solve_discrete_are(system, data):
     Qd = Q * dt + 1e-12 * np.eye(n)  # positive definite: the DARE has a stabilizing solution
     theirs = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, R)
     design = steady_state_kalman(DiscreteModel(Ad, np.zeros((n, 1)), C, dt), Qd, R)
-    # the floor: the residual's own rounding (a dozen products and sums of magnitude |X|)
-    assert residual(Ad, C, Qd, R, design.P_pred) <= max(2 * residual(Ad, C, Qd, R, theirs),
-                                                        64 * np.finfo(np.float64).eps)
     S = C @ theirs @ C.T + R
     F = Ad - Ad @ theirs @ C.T / S @ C
+    radius = float(np.max(np.abs(np.linalg.eigvals(F))))
+    # the floor: the residual's own rounding (a dozen products and sums of magnitude |X|),
+    # grown by the solution's sensitivity 1 / (1 - radius^2) near the unit circle (fast
+    # filters at a short dt: radius 0.9997 at dt 0.2 ms, where the doubling's residual is
+    # 1.3e-13 of |X| and scipy's 3e-14 or 8e-15, as its LAPACK takes it)
+    floor = 64 * np.finfo(np.float64).eps / max(1.0 - radius ** 2, 1e-3)
+    assert residual(Ad, C, Qd, R, design.P_pred) <= max(2 * residual(Ad, C, Qd, R, theirs),
+                                                        floor)
     obs = np.vstack([C @ np.linalg.matrix_power(Ad, k) for k in range(n)])
-    assume(np.max(np.abs(np.linalg.eigvals(F))) <= 0.995 and np.linalg.cond(obs) <= 1e4)
+    assume(radius <= 0.995 and np.linalg.cond(obs) <= 1e4)
     assert close(design.P_pred, theirs)
     # G = P- C' / S: normwise, relative to |P-| |C| / S (the product may cancel)
     gain = theirs @ C.T / S
     assert np.max(np.abs(design.gain - gain)) <= RTOL * (
         np.abs(theirs).max() * np.abs(C).max() * n / S[0, 0])
+
+
+def test_dare_near_the_unit_circle_has_the_residual_of_its_sensitivity():
+    """CI's example: a fast filter at 0.2 ms (error radius 0.9997): within the floor above.
+
+    The doubling's residual is 1.3e-13 of |X| there, scipy's 0.8 to 3e-14 as its LAPACK
+    takes it: the floor grows with the sensitivity 1 / (1 - radius^2), 1517 here.
+    """
+    A = np.array([[-1.56356912, -0.34639198], [-1.40104471, -3.05290165]])
+    C, dt = np.array([[-0.70373524, -1.26542147]]), 2e-4
+    Q = np.array([[79.44848075, -95.65037953], [-95.65037953, 180.74074316]])
+    R = np.array([[0.01]])
+    Ad = scipy.linalg.expm(A * dt)
+    Qd = Q * dt + 1e-12 * np.eye(2)
+    theirs = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, R)
+    ours = steady_state_kalman(DiscreteModel(Ad, np.zeros((2, 1)), C, dt), Qd, R).P_pred
+    F = Ad - Ad @ theirs @ C.T / (C @ theirs @ C.T + R) @ C
+    radius = float(np.max(np.abs(np.linalg.eigvals(F))))
+    assert 0.999 < radius < 1.0
+    floor = 64 * np.finfo(np.float64).eps / (1.0 - radius ** 2)
+    assert residual(Ad, C, Qd, R, ours) <= floor
+    assert close(ours, theirs, rtol=1e-8)  # the two agree to their sensitivity
 
 
 def test_dare_agrees_with_python_control():
