@@ -1115,8 +1115,9 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
     are identified from the positions alone, and a NaN effort (ros2_control's for a joint
     without an effort interface) leaves the sample in (the dynamics fit takes the
     samples whose effort is finite). ``like``: the usable stream of another joint of the
-    same stamps, every one of them kept: where this joint keeps every sample too, its
-    times (t, dt, T) are taken, not computed again (the same floats).
+    very same stamps, every one of them kept (:func:`prepare_joint` checks): where this
+    joint's readings are all finite too, its times (t, dt, T) are taken, not computed
+    again (the same floats).
     """
     stamps = np.asarray(stamps_ns)
     y = np.asarray(position, dtype=np.float64)
@@ -1132,7 +1133,7 @@ def _usable(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None 
         msg = f'effort must have the shape of position {y.shape}; found {u.shape}'
         raise IdentificationError(msg)
     stamps = stamps.astype(np.int64, copy=False)  # read only: no copy of int64 stamps
-    if like is not None and len(like.y) == len(y) and np.isfinite(y).all():
+    if like is not None and np.isfinite(y).all():
         return dataclasses.replace(like, y=np.ascontiguousarray(y), n=n), u
     steps = np.diff(stamps)
     if np.all(steps > 0) and np.isfinite(y).all():  # every sample, in order: no copy by index
@@ -1363,7 +1364,7 @@ class PreparedJoint:
     dropped: int
     D: float | None
     still: str
-    fitted: list[tuple[Dynamics | None, str]] = dataclasses.field(default_factory=list)
+    fitted: tuple[Dynamics | None, str] | None = None
     profiles: dict[tuple[int, bool], _Profile] = dataclasses.field(default_factory=dict)
 
     def profile(self, n: int, *, subset: bool) -> _Profile:
@@ -1378,9 +1379,9 @@ class PreparedJoint:
         """D and b of the joint (fitted once, where it moves), or None and why not."""
         if not moves or self.effort is None:
             return _dynamics(self.stream, self.effort, moves=moves)
-        if not self.fitted:
-            self.fitted.append(_dynamics(self.stream, self.effort, moves=moves))
-        return self.fitted[0]
+        if self.fitted is None:
+            self.fitted = _dynamics(self.stream, self.effort, moves=moves)
+        return self.fitted
 
 
 def prepare_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike | None = None,
@@ -1399,10 +1400,9 @@ def prepare_joint(stamps_ns: ArrayLike, position: ArrayLike, effort: ArrayLike |
 
     """
     total = int(np.asarray(position).size)
-    same = (like is not None and like.stamps is stamps_ns and like.dropped == 0
-            and len(like.stream.y) == total)
-    stream, u = _usable(stamps_ns, position, effort,
-                        like=like.stream if same and like is not None else None)
+    shared = (like.stream if like is not None and like.stamps is stamps_ns
+              and like.dropped == 0 and len(like.stream.y) == total else None)
+    stream, u = _usable(stamps_ns, position, effort, like=shared)
     dropped = total - len(stream.y)
     if isinstance(quantization, str):
         D = quantization_step(stream.y) if len(stream.y) > 1 else None
